@@ -1,0 +1,314 @@
+"""Planar serial nR chain: kinematics, Jacobians and inverse kinematics.
+
+Conventions (the lecture's, ../shared/seeds/000: "Forward/inverse kinematics
+analysis of redundant link mechanisms"):
+
+* ``q`` (n,) are *relative* joint angles (rad); joint 0 turns link 0 about the base.
+* The absolute angle of link i is ``phi_i = q_0 + ... + q_i``; the end effector's
+  posture is ``phi = phi_{n-1} = sum(q)``.
+* Joint i sits at ``p_i``; ``p_0 = base`` and ``p_{i+1} = p_i + L_i (cos phi_i, sin phi_i)``;
+  the end effector is ``p_n``.
+* Jacobian column j is the vector from joint j to the end effector turned by +90°:
+  ``J[:, j] = R90 (p_n - p_j)``, so ``J[0, j] = -sum_{i>=j} L_i sin phi_i`` and
+  ``J[1, j] = sum_{i>=j} L_i cos phi_i``. The posture Jacobian ``J_p`` (3, n) appends a
+  row of ones (``d phi / d q_j = 1``).
+
+Redundant parameters (lecture §2 and §4.3): for an nR arm the absolute angles of the
+distal links 2..n-1, ``[phi_2, ..., phi_{n-1}]``; the last of them is the posture
+``phi``. Given them, the wrist ``p_2 = x - sum_{i>=2} L_i e(phi_i)`` is reached by the
+closed-form 2R solution for joints 0 and 1.
+
+Dynamic parameters (masses, centre-of-mass offsets, radii of gyration, tip mass) live
+here too so one object describes one arm; :mod:`redlink.dynamics` uses them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..validation import ParameterError, finite_array, finite_float
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of an inverse-kinematics query.
+
+    ``q`` is None when ``ok`` is False; ``reason`` then says why in words, with the
+    numbers (distance from the base, the reachable annulus).
+    """
+
+    ok: bool
+    q: np.ndarray | None
+    reason: str = ""
+    distance: float = float("nan")
+    reach_min: float = float("nan")
+    reach_max: float = float("nan")
+
+
+def wrap_angle(a):
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(a) + math.pi) % TWO_PI - math.pi
+
+
+def unwrap_to(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Shift each angle of ``q`` by a multiple of 2π to lie nearest ``q_ref``."""
+    return q_ref + wrap_angle(q - q_ref)
+
+
+def solve_2r(dx: float, dy: float, l0: float, l1: float, elbow: int = 1,
+             tol: float = 1e-12) -> IKResult:
+    """Closed-form inverse kinematics of a planar 2R arm (lecture §2, "Ex. Planar 2R").
+
+    .. math::
+        \\theta_0 = \\operatorname{atan2}(dy, dx) - e\\,\\beta,\\quad
+        \\theta_1 = e\\,(\\pi - \\gamma),\\\\
+        \\beta = \\cos^{-1}\\frac{L^2 + L_0^2 - L_1^2}{2 L L_0},\\quad
+        \\gamma = \\cos^{-1}\\frac{L_0^2 + L_1^2 - L^2}{2 L_0 L_1},\\quad
+        L = \\sqrt{dx^2 + dy^2}
+
+    with ``e = +1`` the lecture's branch (elbow turned counter-clockwise, θ1 ≥ 0) and
+    ``e = -1`` the mirror branch. ``(dx, dy)`` is the target relative to joint 0 (m).
+
+    >>> r = solve_2r(1.0, 1.0, 1.0, 1.0)
+    >>> [round(float(v), 6) for v in r.q]
+    [0.0, 1.570796]
+    """
+    dist = math.hypot(dx, dy)
+    rmin, rmax = abs(l0 - l1), l0 + l1
+    if not (math.isfinite(dx) and math.isfinite(dy)):
+        return IKResult(False, None, f"target ({dx}, {dy}) is not finite", dist, rmin, rmax)
+    scale = tol * max(1.0, rmax)
+    if dist > rmax + scale or dist < rmin - scale:
+        side = "beyond the reach" if dist > rmax else "inside the inner reach"
+        return IKResult(False, None,
+                        f"wrist target at distance {dist:.6g} m from joint 0 is {side}: "
+                        f"reachable distances are [{rmin:.6g}, {rmax:.6g}] m", dist, rmin, rmax)
+    if dist < 1e-15:  # l0 == l1 and target on the base: any theta0 works
+        return IKResult(True, np.array([0.0, elbow * math.pi]), "", dist, rmin, rmax)
+    cb = (dist * dist + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
+    cg = (l0 * l0 + l1 * l1 - dist * dist) / (2.0 * l0 * l1)
+    beta = math.acos(min(1.0, max(-1.0, cb)))
+    gamma = math.acos(min(1.0, max(-1.0, cg)))
+    e = 1 if elbow >= 0 else -1
+    theta0 = math.atan2(dy, dx) - e * beta
+    theta1 = e * (math.pi - gamma)
+    return IKResult(True, np.array([theta0, theta1]), "", dist, rmin, rmax)
+
+
+@dataclass(frozen=True, eq=False)
+class SerialChain:
+    """A planar serial chain of n revolute joints (n >= 2).
+
+    Parameters
+    ----------
+    lengths : (n,) link lengths L_i (m), > 0.
+    masses : (n,) link masses m_i (kg), >= 0. Default 1 kg each.
+    com : (n,) distance from joint i to the centre of mass of link i along the link (m).
+        Default L_i / 2.
+    gyration : (n,) radius of gyration k_i of link i about its centre of mass (m), so
+        the link's inertia about its centre of mass is ``m_i k_i**2``. Default L_i/√12
+        (a slender rod). Give ``inertias`` instead to set ``I_i`` (kg·m²) directly.
+    tip_mass : point mass M at the end effector (kg), >= 0 (the report's payload).
+    q_min, q_max : (n,) joint position limits (rad). Default ±π.
+    qd_max : (n,) joint speed limits (rad/s), > 0. Default inf.
+    tau_max : (n,) joint torque limits (N·m), > 0. Default inf.
+    base : (2,) base position (m).
+    gravity : acceleration of gravity along -y (m/s²); 0 for a horizontal arm.
+    name : a label, used in logs and bags.
+    """
+
+    lengths: np.ndarray
+    masses: np.ndarray | None = None
+    com: np.ndarray | None = None
+    gyration: np.ndarray | None = None
+    inertias: np.ndarray | None = None
+    tip_mass: float = 0.0
+    q_min: np.ndarray | None = None
+    q_max: np.ndarray | None = None
+    qd_max: np.ndarray | None = None
+    tau_max: np.ndarray | None = None
+    base: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    gravity: float = 0.0
+    name: str = "serial"
+
+    def __post_init__(self):
+        L = finite_array("lengths", self.lengths, low=0.0, low_open=True, unit="m", min_size=2)
+        n = L.shape[0]
+        put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
+        put("lengths", L)
+        put("masses", np.ones(n) if self.masses is None else
+            finite_array("masses", self.masses, size=n, low=0.0, unit="kg"))
+        put("com", L / 2.0 if self.com is None else
+            finite_array("com", self.com, size=n, low=0.0, unit="m"))
+        if self.inertias is not None and self.gyration is not None:
+            raise ParameterError("inertias", self.inertias, "either gyration or inertias, not both")
+        if self.inertias is not None:
+            inertias = finite_array("inertias", self.inertias, size=n, low=0.0, unit="kg·m²")
+        else:
+            k = L / math.sqrt(12.0) if self.gyration is None else \
+                finite_array("gyration", self.gyration, size=n, low=0.0, unit="m")
+            inertias = self.masses * k * k
+        put("inertias", inertias)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            put("gyration", np.where(self.masses > 0, np.sqrt(inertias / np.where(self.masses > 0, self.masses, 1.0)), 0.0))
+        put("tip_mass", finite_float("tip_mass", self.tip_mass, low=0.0, unit="kg"))
+        put("q_min", np.full(n, -math.pi) if self.q_min is None else
+            finite_array("q_min", self.q_min, size=n, unit="rad", allow_inf=True))
+        put("q_max", np.full(n, math.pi) if self.q_max is None else
+            finite_array("q_max", self.q_max, size=n, unit="rad", allow_inf=True))
+        bad = np.flatnonzero(self.q_max <= self.q_min)
+        if bad.size:
+            i = int(bad[0])
+            raise ParameterError(f"q_max[{i}]", float(self.q_max[i]), f"a value > q_min[{i}] = {self.q_min[i]:g} (rad)")
+        put("qd_max", np.full(n, np.inf) if self.qd_max is None else
+            finite_array("qd_max", self.qd_max, size=n, low=0.0, low_open=True, unit="rad/s", allow_inf=True))
+        put("tau_max", np.full(n, np.inf) if self.tau_max is None else
+            finite_array("tau_max", self.tau_max, size=n, low=0.0, low_open=True, unit="N·m", allow_inf=True))
+        put("base", finite_array("base", self.base, size=2, unit="m"))
+        put("gravity", finite_float("gravity", self.gravity, low=0.0, unit="m/s²"))
+        for arr in (self.lengths, self.masses, self.com, self.inertias, self.gyration,
+                    self.q_min, self.q_max, self.qd_max, self.tau_max, self.base):
+            arr.setflags(write=False)
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def n(self) -> int:
+        """Number of joints (= actuated coordinates)."""
+        return self.lengths.shape[0]
+
+    @property
+    def n_redundant(self) -> int:
+        """Redundant parameters for a position-only task (n - 2)."""
+        return self.n - 2
+
+    @property
+    def reach(self) -> float:
+        """Outer reach sum(L) (m)."""
+        return float(self.lengths.sum())
+
+    def replace(self, **changes: Any) -> "SerialChain":
+        """A copy with some parameters changed (e.g. a controller model with a wrong tip mass)."""
+        kwargs = {k: getattr(self, k) for k in ("lengths", "masses", "com", "tip_mass", "q_min", "q_max",
+                                                 "qd_max", "tau_max", "base", "gravity", "name")}
+        kwargs["inertias"] = self.inertias
+        if "gyration" in changes:
+            kwargs.pop("inertias")
+        kwargs.update(changes)
+        return SerialChain(**kwargs)
+
+    # ------------------------------------------------------------- kinematics
+    def link_angles(self, q: np.ndarray) -> np.ndarray:
+        """Absolute link angles phi_i = q_0 + ... + q_i (rad), shape (n,)."""
+        return np.cumsum(q)
+
+    def joint_positions(self, q: np.ndarray) -> np.ndarray:
+        """Positions of joints 0..n-1 and the end effector, shape (n+1, 2) (m)."""
+        phi = np.cumsum(q)
+        pts = np.empty((self.n + 1, 2))
+        pts[0] = self.base
+        pts[1:, 0] = self.base[0] + np.cumsum(self.lengths * np.cos(phi))
+        pts[1:, 1] = self.base[1] + np.cumsum(self.lengths * np.sin(phi))
+        return pts
+
+    def forward_kinematics(self, q: np.ndarray) -> np.ndarray:
+        """End-effector pose ``(x, y, phi)`` (m, m, rad) with phi = sum(q)."""
+        phi = np.cumsum(q)
+        return np.array([self.base[0] + self.lengths @ np.cos(phi),
+                         self.base[1] + self.lengths @ np.sin(phi), phi[-1]])
+
+    def _lever_arms(self, q: np.ndarray):
+        """Reverse cumulative sums of L_i cos phi_i and L_i sin phi_i: p_n - p_j per joint."""
+        phi = np.cumsum(q)
+        lc = self.lengths * np.cos(phi)
+        ls = self.lengths * np.sin(phi)
+        rx = np.cumsum(lc[::-1])[::-1]
+        ry = np.cumsum(ls[::-1])[::-1]
+        return rx, ry
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Position Jacobian J (2, n): ``xd = J qd`` (m/rad)."""
+        rx, ry = self._lever_arms(q)
+        return np.vstack((-ry, rx))
+
+    def jacobian_posture(self, q: np.ndarray) -> np.ndarray:
+        """Position-and-posture Jacobian J_p (3, n), the lecture's ``r_p = J_p θ̇``."""
+        rx, ry = self._lever_arms(q)
+        return np.vstack((-ry, rx, np.ones(self.n)))
+
+    def jdot_qd(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """The velocity-product term J̇ q̇ (2,) (m/s²): ``xdd = J qdd + J̇ q̇``.
+
+        .. math:: \\dot J \\dot q = -\\sum_i L_i \\dot\\phi_i^2 (\\cos\\phi_i, \\sin\\phi_i)
+        """
+        phi = np.cumsum(q)
+        w2 = np.cumsum(qd) ** 2 * self.lengths
+        return -np.array([w2 @ np.cos(phi), w2 @ np.sin(phi)])
+
+    # ------------------------------------------------------ inverse kinematics
+    def redundant_parameters(self, q: np.ndarray) -> np.ndarray:
+        """The lecture's redundant parameters of a configuration: [phi_2, ..., phi_{n-1}] (rad)."""
+        return np.cumsum(q)[2:]
+
+    def ik_2r(self, x: float, y: float, elbow: int = 1) -> IKResult:
+        """Closed-form IK of the first two links to the point (x, y) (see :func:`solve_2r`)."""
+        return solve_2r(x - self.base[0], y - self.base[1], self.lengths[0], self.lengths[1], elbow)
+
+    def ik_from_redundant(self, x: float, y: float, params, elbow: int = 1,
+                          q_ref: np.ndarray | None = None) -> IKResult:
+        """IK of an nR chain from its n-2 redundant parameters (lecture §2, §4.3).
+
+        ``params = [phi_2, ..., phi_{n-1}]`` are the absolute angles of the distal links;
+        the wrist ``p_2 = (x, y) - sum_{i>=2} L_i e(phi_i)`` is solved in closed form for
+        joints 0 and 1; then ``q_i = phi_i - phi_{i-1}``. For a 2R chain ``params`` is empty.
+        For 3R, ``params = [phi]`` is the closed-form solution with the posture given.
+
+        With ``q_ref`` each joint angle is shifted by 2πk to lie nearest it (continuity
+        along a path); otherwise joint angles are wrapped to [-π, π).
+        """
+        params = np.asarray(params, dtype=float).reshape(-1)
+        if params.shape[0] != self.n - 2:
+            raise ParameterError("params", params, f"{self.n - 2} redundant parameters for a {self.n}R chain")
+        if not np.all(np.isfinite(params)):
+            return IKResult(False, None, f"redundant parameters {params.tolist()} are not finite")
+        if params.size:
+            Ld = self.lengths[2:]
+            wx = x - Ld @ np.cos(params)
+            wy = y - Ld @ np.sin(params)
+        else:
+            wx, wy = x, y
+        r = solve_2r(wx - self.base[0], wy - self.base[1], self.lengths[0], self.lengths[1], elbow)
+        if not r.ok:
+            return r
+        phi = np.empty(self.n)
+        phi[0] = r.q[0]
+        phi[1] = r.q[0] + r.q[1]
+        phi[2:] = params
+        q = np.empty(self.n)
+        q[0] = phi[0]
+        q[1:] = np.diff(phi)
+        q = wrap_angle(q) if q_ref is None else unwrap_to(q, q_ref)
+        return IKResult(True, q, "", r.distance, r.reach_min, r.reach_max)
+
+    def ik_3r_posture(self, x: float, y: float, phi: float, elbow: int = 1) -> IKResult:
+        """Closed-form IK of a 3R arm with the end-effector posture φ given (lecture §2)."""
+        if self.n != 3:
+            raise ParameterError("n", self.n, "a 3R chain for ik_3r_posture")
+        return self.ik_from_redundant(x, y, [phi], elbow)
+
+    def within_limits(self, q: np.ndarray) -> bool:
+        return bool(np.all(q >= self.q_min) and np.all(q <= self.q_max))
+
+    def describe(self) -> dict:
+        """Plain-data description (for bags, logs and YAML)."""
+        return {"name": self.name, "n": self.n, "lengths": self.lengths.tolist(),
+                "masses": self.masses.tolist(), "com": self.com.tolist(),
+                "inertias": self.inertias.tolist(), "tip_mass": self.tip_mass,
+                "q_min": self.q_min.tolist(), "q_max": self.q_max.tolist(),
+                "qd_max": self.qd_max.tolist(), "tau_max": self.tau_max.tolist(),
+                "base": self.base.tolist(), "gravity": self.gravity}
