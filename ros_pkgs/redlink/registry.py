@@ -39,8 +39,8 @@ class Registry(Generic[T]):
         except KeyError:
             raise UnknownNameError(self.kind, name, self._factories) from None
 
-    def create(self, name: str, **kwargs) -> T:
-        return self.get(name)(**kwargs)
+    def create(self, registered_name: str, /, **kwargs) -> T:
+        return self.get(registered_name)(**kwargs)
 
     def names(self) -> list[str]:
         return sorted(self._factories)

@@ -33,6 +33,7 @@ import numpy as np
 from ..validation import ParameterError, finite_array, finite_float
 
 TWO_PI = 2.0 * math.pi
+_SMALL_N = 8  # below this, plain-float code beats numpy
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,9 @@ class SerialChain:
             finite_array("tau_max", self.tau_max, size=n, low=0.0, low_open=True, unit="N·m", allow_inf=True))
         put("base", finite_array("base", self.base, size=2, unit="m"))
         put("gravity", finite_float("gravity", self.gravity, low=0.0, unit="m/s²"))
+        put("_lengths_list", [float(v) for v in self.lengths])
+        put("_base_x", float(self.base[0]))
+        put("_base_y", float(self.base[1]))
         for arr in (self.lengths, self.masses, self.com, self.inertias, self.gyration,
                     self.q_min, self.q_max, self.qd_max, self.tau_max, self.base):
             arr.setflags(write=False)
@@ -223,23 +227,30 @@ class SerialChain:
                          self.base[1] + self.lengths @ np.sin(phi), phi[-1]])
 
     def _lever_arms(self, q: np.ndarray):
-        """Reverse cumulative sums of L_i cos phi_i and L_i sin phi_i: p_n - p_j per joint."""
+        """Components of ``r_j = p_n - p_j`` for every joint j: reverse cumulative sums of
+        ``L_i cos phi_i`` and ``L_i sin phi_i`` (each (n,))."""
+        J = self._rotated_lever_arms(q)
+        return J[1], -J[0]
+
+    def _rotated_lever_arms(self, q: np.ndarray) -> np.ndarray:
+        # One (2, n) reverse cumulative sum is cheaper than two 1-D ones.
         phi = np.cumsum(q)
-        lc = self.lengths * np.cos(phi)
-        ls = self.lengths * np.sin(phi)
-        rx = np.cumsum(lc[::-1])[::-1]
-        ry = np.cumsum(ls[::-1])[::-1]
-        return rx, ry
+        E = np.empty((2, phi.shape[0]))
+        np.multiply(self.lengths, np.sin(phi), out=E[0])
+        np.negative(E[0], out=E[0])
+        np.multiply(self.lengths, np.cos(phi), out=E[1])
+        return np.cumsum(E[:, ::-1], axis=1)[:, ::-1]
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Position Jacobian J (2, n): ``xd = J qd`` (m/rad)."""
-        rx, ry = self._lever_arms(q)
-        return np.vstack((-ry, rx))
+        return self._rotated_lever_arms(q)
 
     def jacobian_posture(self, q: np.ndarray) -> np.ndarray:
         """Position-and-posture Jacobian J_p (3, n), the lecture's ``r_p = J_p θ̇``."""
-        rx, ry = self._lever_arms(q)
-        return np.vstack((-ry, rx, np.ones(self.n)))
+        Jp = np.empty((3, self.n))
+        Jp[:2] = self._rotated_lever_arms(q)
+        Jp[2] = 1.0
+        return Jp
 
     def jdot_qd(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """The velocity-product term J̇ q̇ (2,) (m/s²): ``xdd = J qdd + J̇ q̇``.
@@ -271,6 +282,10 @@ class SerialChain:
         With ``q_ref`` each joint angle is shifted by 2πk to lie nearest it (continuity
         along a path); otherwise joint angles are wrapped to [-π, π).
         """
+        if self.n <= _SMALL_N and q_ref is None:
+            params = params.tolist() if isinstance(params, np.ndarray) and params.ndim == 1 else list(params)
+            if len(params) == self.n - 2:
+                return self._ik_from_redundant_small(float(x), float(y), params, elbow)
         params = np.asarray(params, dtype=float).reshape(-1)
         if params.shape[0] != self.n - 2:
             raise ParameterError("params", params, f"{self.n - 2} redundant parameters for a {self.n}R chain")
@@ -294,6 +309,69 @@ class SerialChain:
         q[1:] = np.diff(phi)
         q = wrap_angle(q) if q_ref is None else unwrap_to(q, q_ref)
         return IKResult(True, q, "", r.distance, r.reach_min, r.reach_max)
+
+    def _ik_from_redundant_small(self, x, y, params, elbow):
+        for p in params:
+            if not math.isfinite(p):
+                return IKResult(False, None, f"redundant parameters {list(params)} are not finite")
+        q, excess = self.ik_small(x, y, params, elbow)
+        if q is None:
+            return self.ik_from_redundant(x, y, np.asarray(params, dtype=float), elbow, q_ref=np.zeros(self.n))
+        return IKResult(True, np.array(q), "", math.nan, abs(self._lengths_list[0] - self._lengths_list[1]),
+                        self._lengths_list[0] + self._lengths_list[1])
+
+    def ik_small(self, x: float, y: float, params: list, elbow: int = 1):
+        """Plain-float :meth:`ik_from_redundant` for n <= 8: returns ``(q list, 0.0)`` or,
+        when the wrist is out of the 2R annulus, ``(None, distance outside it in m)``.
+
+        For small n the numpy call overhead dominates and the optimum-configuration
+        resolver calls this about a hundred times per CP point.
+        """
+        L = self._lengths_list
+        wx, wy = x - self._base_x, y - self._base_y
+        for li, p in zip(L[2:], params):
+            wx -= li * math.cos(p)
+            wy -= li * math.sin(p)
+        l0, l1 = L[0], L[1]
+        d2 = wx * wx + wy * wy
+        dist = math.sqrt(d2)
+        rmax, rmin = l0 + l1, abs(l0 - l1)
+        tol = 1e-12 * max(1.0, rmax)
+        if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:  # also catches NaN
+            excess = max(dist - rmax, rmin - dist, 1e-15)
+            return None, excess if math.isfinite(excess) else 1e6
+        cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
+        cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
+        beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
+        gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
+        e = 1 if elbow >= 0 else -1
+        t0 = math.atan2(wy, wx) - e * beta
+        t1 = e * (math.pi - gamma)
+        q = [t0, t1]
+        prev = t0 + t1
+        for p in params:
+            q.append(p - prev)
+            prev = p
+        pi = math.pi
+        return [(a + pi) % TWO_PI - pi for a in q], 0.0
+
+    def lever_arms_small(self, q) -> tuple[list, list]:
+        """``r_j = p_n - p_j`` as plain float lists (fast path for n <= 8)."""
+        L = self._lengths_list
+        phi = 0.0
+        cx, cy = [], []
+        for li, qi in zip(L, q):
+            phi += qi
+            cx.append(li * math.cos(phi))
+            cy.append(li * math.sin(phi))
+        rx, ry = [0.0] * len(L), [0.0] * len(L)
+        ax = ay = 0.0
+        for j in range(len(L) - 1, -1, -1):
+            ax += cx[j]
+            ay += cy[j]
+            rx[j] = ax
+            ry[j] = ay
+        return rx, ry
 
     def ik_3r_posture(self, x: float, y: float, phi: float, elbow: int = 1) -> IKResult:
         """Closed-form IK of a 3R arm with the end-effector posture φ given (lecture §2)."""

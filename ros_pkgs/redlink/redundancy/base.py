@@ -1,0 +1,239 @@
+"""The redundancy-resolver interface: CP target in, joint setpoint and a report out.
+
+A resolver holds the last setpoint as its state (``reset`` / ``step``). Every step
+reports the objective, the dexterity indices, the redundant parameters, iterations,
+solve time and a status; when a target cannot be met (unreachable, non-finite, too low a
+transmission index) the resolver keeps the last feasible setpoint with zero velocity and
+says why, so no NaN ever leaves it.
+
+Task-consistent derivatives. Whatever produced ``q``, the velocity and acceleration
+setpoints are made consistent with the task (lecture §2: θ̇ = J⁺ṙ + (I − J⁺J)a):
+
+    q̇ = J⁺ ẋ + N (q − q_prev)/dt,        N = I − J⁺J
+    q̈ = J⁺ (ẍ − J̇ q̇) + N (q̇ − q̇_prev)/dt
+
+so ``J q̇ = ẋ`` and ``J q̈ + J̇ q̇ = ẍ`` hold exactly away from singularities; only the
+null-space (self-motion) part comes from differences.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from ..objectives import Objective, kinematic_indices
+from ..registry import Registry
+from ..trajectory import CartesianSample
+from ..validation import ParameterError, finite_array, finite_float
+
+RESOLVERS: Registry = Registry("resolver.method")
+
+
+class ResolverStatus(IntEnum):
+    """Per-step outcome; the values are those of ``redlink_msgs/ResolverState``."""
+
+    OK = 0
+    UNREACHABLE = 1
+    NEAR_SINGULAR = 2
+    AT_LIMIT = 3
+    INVALID_TARGET = 4
+    TOO_FEW_JOINTS = 5
+    LOW_TRANSMISSION = 6
+
+
+@dataclass
+class ResolverStep:
+    """One resolver output: the joint setpoint (rad, rad/s, rad/s²) and its report."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    objective: str
+    objective_value: float
+    w: float
+    w_p: float
+    tau: float
+    condition_number: float
+    redundant_parameters: np.ndarray
+    iterations: int
+    solve_time: float
+    status: ResolverStatus
+    status_text: str
+    index: int = 0
+    t: float = 0.0
+    #: False only when no feasible setpoint exists yet (the first targets were all
+    #: unreachable); ``q`` is then zeros and must not be sent to a controller.
+    has_setpoint: bool = True
+
+    @property
+    def held(self) -> bool:
+        """True when the target was not met and the last feasible setpoint was kept."""
+        return self.status in (ResolverStatus.UNREACHABLE, ResolverStatus.INVALID_TARGET,
+                               ResolverStatus.LOW_TRANSMISSION, ResolverStatus.TOO_FEW_JOINTS)
+
+
+def pseudo_inverse(J: np.ndarray, damping: float = 0.0) -> np.ndarray:
+    """J⁺ = Jᵀ (J Jᵀ + λ² I)⁻¹ (m⁻¹ for a position task); λ = 0 is the Moore–Penrose inverse
+    of a full-row-rank J, λ > 0 the damped least-squares inverse."""
+    G = J @ J.T
+    if damping:
+        G = G + (damping * damping) * np.eye(G.shape[0])
+    return np.linalg.solve(G, J).T
+
+
+def jdot_qd(mechanism, q: np.ndarray, qd: np.ndarray, posture: bool = False) -> np.ndarray:
+    """J̇q̇ of the task Jacobian; analytic where the mechanism has it, else a central difference of J along q̇."""
+    if hasattr(mechanism, "jdot_qd"):
+        v = mechanism.jdot_qd(q, qd)
+        return np.append(v, 0.0) if posture else v
+    jac = mechanism.jacobian_posture if posture else mechanism.jacobian
+    eps = 1e-7
+    return (jac(q + eps * qd) - jac(q - eps * qd)) @ qd / (2.0 * eps)
+
+
+class RedundancyResolver:
+    """Base class. Subclasses implement :meth:`_solve`.
+
+    Parameters
+    ----------
+    mechanism : a serial or closed chain (``jacobian``, ``forward_kinematics``, limits).
+    objective : the objective Φ(q) to maximise.
+    condition_limit : condition number of J above which a step is reported near-singular.
+    tau_threshold : for closed chains, the lowest transmission index the resolver accepts;
+        a setpoint with τ below it is refused (status LOW_TRANSMISSION) and the last one kept.
+    """
+
+    method = "resolver"
+
+    def __init__(self, mechanism, objective: Objective, condition_limit: float = 1e3,
+                 tau_threshold: float = 0.0):
+        self.mechanism = mechanism
+        self.objective = objective
+        if not objective.supports(mechanism):
+            raise ParameterError("resolver.objective", objective.name,
+                                 f"an objective defined for mechanism {getattr(mechanism, 'name', '?')!r}")
+        self.condition_limit = finite_float("resolver.condition_limit", condition_limit, low=1.0)
+        self.tau_threshold = finite_float("resolver.tau_threshold", tau_threshold, low=0.0, high=1.0)
+        self.has_posture = hasattr(mechanism, "jacobian_posture")
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, q0: np.ndarray | None = None) -> None:
+        """Forget the path; ``q0`` (n,) seeds the first step (rad)."""
+        n = self.mechanism.n
+        self.q = None if q0 is None else finite_array("q0", q0, size=n, unit="rad")
+        self.qd = np.zeros(n)
+        self._last_index = -1
+
+    def set_objective(self, objective: Objective) -> None:
+        """Change the objective at run time (e.g. from a ROS parameter)."""
+        if not objective.supports(self.mechanism):
+            raise ParameterError("resolver.objective", objective.name,
+                                 f"an objective defined for mechanism {getattr(self.mechanism, 'name', '?')!r}")
+        self.objective = objective
+
+    def uses_posture(self, target: CartesianSample) -> bool:
+        """Whether the posture φ is part of this step's task (needs n >= 3 and a serial arm)."""
+        return bool(target.phi_specified and self.has_posture and self.mechanism.n >= 3)
+
+    # ------------------------------------------------------------------- step
+    def step(self, target: CartesianSample, dt: float) -> ResolverStep:
+        """Resolve one CP target; ``dt`` (s) is the time since the previous target."""
+        start = time.perf_counter()  # solve time is a measurement only; the core keeps no clock
+        if not target.is_finite():
+            return self._hold(target, ResolverStatus.INVALID_TARGET,
+                              "target has non-finite values; keeping the last setpoint", 0, start)
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ParameterError("dt", dt, "a finite time step > 0 (s)")
+        q, qd, iterations, status, text, params = self._solve(target, dt)
+        if q is None:
+            return self._hold(target, status, text, iterations, start)
+        idx = kinematic_indices(self.mechanism, q)
+        if self.tau_threshold > 0.0 and math.isfinite(idx.tau) and idx.tau < self.tau_threshold:
+            return self._hold(target, ResolverStatus.LOW_TRANSMISSION,
+                              f"transmission index {idx.tau:.4g} would fall below resolver.tau_threshold = "
+                              f"{self.tau_threshold:g}; keeping the last setpoint", iterations, start)
+        qd, qdd = self._task_consistent_rates(q, qd, target, dt)
+        # Joint-speed limits: scale the whole velocity so its direction (the task) is kept.
+        speed_ratio = float(np.max(np.abs(qd) / self.mechanism.qd_max))
+        if speed_ratio > 1.0:
+            qd = qd / speed_ratio
+        at_limit = not self.mechanism.within_limits(q) or speed_ratio > 1.0
+        if status == ResolverStatus.OK:
+            if at_limit:
+                status, text = ResolverStatus.AT_LIMIT, "a joint is at its position or speed limit"
+            elif idx.condition_number > self.condition_limit:
+                status, text = ResolverStatus.NEAR_SINGULAR, (
+                    f"condition number {idx.condition_number:.3g} above resolver.condition_limit = {self.condition_limit:g}")
+        self.q, self.qd = q, qd
+        self._last_index = target.index
+        value = float(self.objective.value(self.mechanism, q))
+        return ResolverStep(q=q, qd=qd, qdd=qdd, objective=self.objective.name, objective_value=value,
+                            w=idx.w, w_p=idx.w_p, tau=idx.tau, condition_number=idx.condition_number,
+                            redundant_parameters=params, iterations=int(iterations),
+                            solve_time=time.perf_counter() - start, status=status, status_text=text,
+                            index=target.index, t=target.t)
+
+    def _task_consistent_rates(self, q, qd_native, target, dt):
+        posture = self.uses_posture(target)
+        J = self.mechanism.jacobian_posture(q) if posture else self.mechanism.jacobian(q)
+        xd = np.append(target.xd, target.phid) if posture else target.xd
+        xdd = np.append(target.xdd, target.phidd) if posture else target.xdd
+        if self.q is None:
+            qd_null = np.zeros_like(q)
+        elif qd_native is not None:
+            qd_null = qd_native
+        else:
+            qd_null = (q - self.q) / dt
+        Jp = self._rates_inverse(J)
+        qd = Jp @ xd + qd_null - Jp @ (J @ qd_null)
+        qdd_null = np.zeros_like(q) if self.q is None else (qd - self.qd) / dt
+        qdd = Jp @ (xdd - jdot_qd(self.mechanism, q, qd, posture)) + qdd_null - Jp @ (J @ qdd_null)
+        return qd, qdd
+
+    def _rates_inverse(self, J: np.ndarray) -> np.ndarray:
+        """The inverse used for the rate setpoints; resolvers that damp near singularities override it."""
+        return pseudo_inverse(J)
+
+    def _hold(self, target, status, text, iterations, start) -> ResolverStep:
+        n = self.mechanism.n
+        if self.q is None:
+            q = np.zeros(n)
+            status = status if status != ResolverStatus.OK else ResolverStatus.UNREACHABLE
+            text = text + " (no feasible setpoint yet: nothing to send; check the start of the path)"
+        else:
+            q = self.q.copy()
+        self.qd = np.zeros(n)
+        if self.q is None:
+            idx_w = idx_wp = idx_tau = cond = float("nan")
+            value = float("nan")
+        else:
+            try:
+                idx = kinematic_indices(self.mechanism, q)
+                idx_w, idx_wp, idx_tau, cond = idx.w, idx.w_p, idx.tau, idx.condition_number
+                value = float(self.objective.value(self.mechanism, q))
+            except Exception:  # a configuration the mechanism cannot assemble
+                idx_w = idx_wp = idx_tau = cond = value = float("nan")
+        params = self.redundant_parameters(q) if self.q is not None else np.zeros(0)
+        return ResolverStep(q=q, qd=np.zeros(n), qdd=np.zeros(n), objective=self.objective.name,
+                            objective_value=value, w=idx_w, w_p=idx_wp, tau=idx_tau, condition_number=cond,
+                            redundant_parameters=params, iterations=int(iterations),
+                            solve_time=time.perf_counter() - start, status=status, status_text=text,
+                            index=target.index, t=target.t, has_setpoint=self.q is not None)
+
+    def redundant_parameters(self, q: np.ndarray) -> np.ndarray:
+        if hasattr(self.mechanism, "redundant_parameters"):
+            return np.asarray(self.mechanism.redundant_parameters(q), dtype=float)
+        return np.zeros(0)
+
+    def _solve(self, target: CartesianSample, dt: float):
+        """Return (q or None, native q̇ or None, iterations, status, status text, redundant params)."""
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        return {"method": self.method, "objective": self.objective.describe(),
+                "condition_limit": self.condition_limit, "tau_threshold": self.tau_threshold}

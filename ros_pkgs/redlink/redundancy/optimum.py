@@ -1,0 +1,203 @@
+"""Optimum configuration by downhill simplex over the redundant parameters (lecture §4.3–4.5).
+
+For each CP target ``x`` the redundant parameters ``p`` (the absolute angles of the
+distal links, the lecture's φ, φ1, φ2, …) fix the configuration through closed-form
+inverse kinematics ``q = IK(x, p)``, so the target is reached exactly and the
+optimisation is unconstrained in ``p``:
+
+    maximise  Φ(IK(x, p))  over p ∈ R^(n−2)   (SciPy Nelder–Mead on −Φ)
+
+Parameters for which the wrist cannot be reached, or joint limits are violated, get a
+penalty growing with the violation, so the simplex walks back into the feasible set.
+
+Modes:
+
+* ``continuation`` (default): warm-started from the previous point (extrapolated to
+  first order), which keeps the path of configurations smooth;
+* ``global``: at every point a grid (k <= 3 parameters) or ``n_starts`` random starts,
+  the best few refined by Nelder–Mead — the lecture's per-point optimum, whose jumps
+  between optima are its "discontinuity of velocities";
+* when the target specifies the posture φ (lecture §4.5) the last parameter is fixed to
+  φ and only the others are optimised (a 3R arm is then solved in closed form).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import minimize
+
+from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle
+from ..validation import choice, finite_float, positive_float
+from .base import RESOLVERS, RedundancyResolver, ResolverStatus
+
+MODES = ("continuation", "global")
+_PENALTY = 1.0e3
+
+
+@RESOLVERS.register("optimum")
+class OptimumConfigurationResolver(RedundancyResolver):
+    """Downhill-simplex optimum configuration (see module docstring).
+
+    Parameters
+    ----------
+    mechanism, objective : see :class:`RedundancyResolver`.
+    mode : "continuation" or "global".
+    elbow : 2R branch for the first two joints (+1 the lecture's, −1 the mirror).
+    n_starts : random starts in global mode for more than 3 free parameters.
+    grid : grid points per parameter in global mode for up to 3 free parameters.
+    n_refine : how many of the best starts Nelder–Mead refines in global mode.
+    xatol, fatol : Nelder–Mead tolerances on the parameters (rad) and on Φ.
+    initial_step : simplex size for a cold start (rad).
+    max_iterations : Nelder–Mead iteration cap per start.
+    seed : random seed of the global starts (runs are reproducible).
+    """
+
+    method = "optimum"
+
+    def __init__(self, mechanism, objective, mode: str = "continuation", elbow: int = 1, n_starts: int = 20,
+                 grid: int = 12, n_refine: int = 4, xatol: float = 1e-9, fatol: float = 1e-14,
+                 initial_step: float = 0.1, max_iterations: int = 4000, seed: int = 0, **kwargs):
+        self.mode = choice("resolver.mode", mode, MODES)
+        self.elbow = 1 if elbow >= 0 else -1
+        self.n_starts = int(n_starts)
+        self.grid = int(grid)
+        self.n_refine = int(n_refine)
+        self.xatol = positive_float("resolver.xatol", xatol, unit="rad")
+        self.fatol = positive_float("resolver.fatol", fatol)
+        self.initial_step = positive_float("resolver.initial_step", initial_step, unit="rad")
+        self.max_iterations = int(max_iterations)
+        self.seed = int(seed)
+        super().__init__(mechanism, objective, **kwargs)
+
+    def reset(self, q0=None):
+        mech = self.mechanism
+        self._small = isinstance(mech, SerialChain) and mech.n <= 8 and \
+            self.objective.name in ("manipulability", "posture_manipulability")
+        self._qmin = mech.q_min.tolist()
+        self._qmax = mech.q_max.tolist()
+        super().reset(q0)
+        self._params = None if q0 is None else self.redundant_parameters(self.q)
+        self._history = [] if self._params is None else [self._params]
+        self._rng = np.random.default_rng(self.seed)
+
+    # ------------------------------------------------------------ inner model
+    def _ik(self, x, y, params):
+        if isinstance(self.mechanism, SerialChain):
+            return self.mechanism.ik_from_redundant(x, y, params, elbow=self.elbow)
+        return self.mechanism.ik_from_redundant(x, y, params)
+
+    def _cost(self, x, y, params):
+        """−Φ(IK(x, p)), or a positive penalty growing with the violation."""
+        mech = self.mechanism
+        if self._small:
+            q, excess = mech.ik_small(x, y, params.tolist(), self.elbow)
+            if q is None:
+                return _PENALTY * (1.0 + excess)
+            over = 0.0
+            for qi, lo, hi in zip(q, self._qmin, self._qmax):
+                if qi > hi:
+                    over += qi - hi
+                elif qi < lo:
+                    over += lo - qi
+            if over > 0.0:
+                return _PENALTY * (1.0 + over)
+            return -float(self.objective.value(mech, q))
+        r = self._ik(x, y, params)
+        if not r.ok:
+            excess = 1.0
+            if math.isfinite(r.distance):
+                excess += max(r.distance - r.reach_max, r.reach_min - r.distance, 0.0)
+            return _PENALTY * excess
+        q = r.q
+        mech = self.mechanism
+        over = np.maximum(q - mech.q_max, 0.0) + np.maximum(mech.q_min - q, 0.0)
+        if over.any():
+            return _PENALTY * (1.0 + float(over.sum()))
+        return -float(self.objective.value(mech, q))
+
+    # ----------------------------------------------------------------- solve
+    def _solve(self, target, dt):
+        x, y = float(target.x[0]), float(target.x[1])
+        k_total = self.mechanism.n_redundant
+        fixed = None
+        if self.uses_posture(target):
+            fixed = float(target.phi)
+        k_free = k_total - (1 if fixed is not None else 0)
+
+        def full(free):
+            return np.append(free, fixed) if fixed is not None else np.asarray(free, dtype=float)
+
+        def cost(free):
+            return self._cost(x, y, full(free))
+
+        iterations = 0
+        if k_free == 0:
+            best = np.zeros(0)
+        elif self.mode == "global" or self._params is None:
+            best, iterations = self._global(cost, k_free, fixed)
+        else:
+            best, iterations = self._continue(cost, fixed)
+        params = full(best)
+        r = self._ik(x, y, params)
+        if not r.ok:
+            return None, None, iterations, ResolverStatus.UNREACHABLE, f"target ({x:.6g}, {y:.6g}) m: {r.reason}", params
+        if self._cost(x, y, params) >= _PENALTY:
+            return None, None, iterations, ResolverStatus.UNREACHABLE, (
+                f"target ({x:.6g}, {y:.6g}) m cannot be reached within the joint limits"), params
+        q = r.q if self.q is None else unwrap_to(r.q, self.q)
+        self._params = params
+        self._history = (self._history + [params])[-3:]
+        return q, None, iterations, ResolverStatus.OK, "ok", params
+
+    def _free_part(self, params, fixed):
+        return params[:-1] if fixed is not None else params
+
+    def _continue(self, cost, fixed):
+        # Predict the next optimum from the last ones (quadratic extrapolation along the
+        # path) and start a simplex about as large as the prediction's expected error.
+        hist = [self._free_part(p, fixed) for p in self._history]
+        p = hist[-1]
+        step = self.initial_step
+        if len(hist) >= 3:
+            d1 = wrap_angle(hist[-1] - hist[-2])
+            d2 = wrap_angle(hist[-2] - hist[-3])
+            p = hist[-1] + 2.0 * d1 - d2
+            step = float(np.clip(4.0 * np.max(np.abs(d1 - d2)) + 0.05 * np.max(np.abs(d1)),
+                                 100 * self.xatol, self.initial_step))
+        elif len(hist) == 2:
+            d1 = wrap_angle(hist[-1] - hist[-2])
+            p = hist[-1] + d1
+            step = float(np.clip(4.0 * np.max(np.abs(d1)), 100 * self.xatol, self.initial_step))
+        return self._nelder_mead(cost, p, step)
+
+    def _nelder_mead(self, cost, x0, step):
+        k = x0.shape[0]
+        simplex = np.vstack([x0] + [x0 + step * e for e in np.eye(k)])
+        res = minimize(cost, x0, method="Nelder-Mead",
+                       options={"initial_simplex": simplex, "xatol": self.xatol, "fatol": self.fatol,
+                                "maxiter": self.max_iterations, "maxfev": 4 * self.max_iterations})
+        return wrap_angle(res.x) if k else res.x, int(res.nit)
+
+    def _global(self, cost, k, fixed):
+        if k <= 3:
+            axes = [np.linspace(-math.pi, math.pi, self.grid, endpoint=False)] * k
+            starts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
+        else:
+            starts = self._rng.uniform(-math.pi, math.pi, size=(self.n_starts, k))
+        if self._params is not None:
+            starts = np.vstack([self._free_part(self._params, fixed), starts])
+        costs = np.array([cost(s) for s in starts])
+        order = np.argsort(costs)[: max(1, self.n_refine)]
+        best, best_cost, total_it = None, math.inf, 0
+        for i in order:
+            x, it = self._nelder_mead(cost, starts[i], self.initial_step)
+            total_it += it
+            c = cost(x)
+            if c < best_cost:
+                best, best_cost = x, c
+        return best, total_it
+
+    def describe(self):
+        return {**super().describe(), "mode": self.mode, "elbow": self.elbow, "xatol": self.xatol}

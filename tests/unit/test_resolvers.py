@@ -1,0 +1,166 @@
+"""Redundancy resolvers: optimum configuration (Nelder–Mead) and gradient projection."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from redlink.mechanisms import make_mechanism
+from redlink.objectives import make_objective
+from redlink.redundancy import ResolverStatus, make_resolver
+from redlink.trajectory import CartesianSample, trajectory_from_config
+from redlink.validation import ParameterError
+
+DT = 0.001
+
+
+def target(x, y, xd=(0.0, 0.0), phi=None, index=0):
+    return CartesianSample(t=index * DT, x=np.array([x, y]), xd=np.array(xd), xdd=np.zeros(2),
+                           phi=0.0 if phi is None else phi, phi_specified=phi is not None, index=index)
+
+
+def run(resolver, traj, stride=1):
+    out = []
+    for k, s in enumerate(traj.samples(DT)):
+        if k % stride == 0:
+            out.append((s, resolver.step(s, DT * stride)))
+    return out
+
+
+@pytest.mark.parametrize("arm", ["3R", "4R", "5R"])
+def test_global_optimum_is_the_best_of_twenty_random_starts(arm):
+    m = make_mechanism(arm)
+    obj = make_objective("posture_manipulability")
+    rng = np.random.default_rng(42)
+    for x, y in [(0.144, -0.3), (0.3, 0.1), (0.36, 0.2)]:
+        step = make_resolver("optimum", m, obj, mode="global").step(target(x, y), DT)
+        assert step.status in (ResolverStatus.OK, ResolverStatus.AT_LIMIT)
+        np.testing.assert_allclose(m.forward_kinematics(step.q)[:2], [x, y], atol=1e-12)
+
+        def neg(p):
+            r = m.ik_from_redundant(x, y, p)
+            return 1e3 if not r.ok else -obj.value(m, r.q)
+        best = -min(minimize(neg, rng.uniform(-math.pi, math.pi, m.n - 2), method="Nelder-Mead",
+                             options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 20000}).fun for _ in range(20))
+        assert step.objective_value >= best - 1e-6
+
+
+def test_3r_maximum_is_l0_l1_at_right_elbow():
+    m = make_mechanism("3R")
+    step = make_resolver("optimum", m, make_objective("posture_manipulability"), mode="global").step(
+        target(0.2, 0.1), DT)
+    assert step.w_p == pytest.approx(0.25 * 0.125, rel=1e-9)
+    assert abs(math.sin(step.q[1])) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_continuation_tracks_the_path_exactly_with_task_consistent_rates():
+    m = make_mechanism("4R")
+    traj = trajectory_from_config({"kind": "lecture", "name": "B", "duration": 2.0})
+    res = make_resolver("optimum", m, make_objective("posture_manipulability"))
+    for s, step in run(res, traj, stride=5):
+        np.testing.assert_allclose(m.forward_kinematics(step.q)[:2], s.x, atol=1e-12)
+        np.testing.assert_allclose(m.jacobian(step.q) @ step.qd, s.xd, atol=1e-10)
+        np.testing.assert_allclose(m.jacobian(step.q) @ step.qdd + m.jdot_qd(step.q, step.qd), s.xdd, atol=1e-8)
+        assert step.redundant_parameters.shape == (2,) and step.solve_time > 0
+        assert np.all(np.isfinite(step.q))
+
+
+def test_posture_specified_continuously_gives_smooth_joints():
+    m = make_mechanism("4R")
+    traj = trajectory_from_config({"kind": "lecture", "name": "B", "duration": 2.0,
+                                   "posture": "linear", "phi_start": -1.0, "phi_end": 1.0})
+    res = make_resolver("optimum", m, make_objective("posture_manipulability"))
+    steps = run(res, traj)
+    q = np.array([st.q for _, st in steps])
+    phi = np.array([m.forward_kinematics(st.q)[2] for _, st in steps])
+    np.testing.assert_allclose(phi, [s.phi for s, _ in steps], atol=1e-12)
+    # Smooth: the largest per-step change is of the order of the path speed times dt.
+    assert np.abs(np.diff(q, axis=0)).max() < 0.01
+    assert np.abs(np.diff(q, 2, axis=0)).max() < 1e-4
+
+
+def test_3r_with_posture_is_closed_form():
+    m = make_mechanism("3R")
+    step = make_resolver("optimum", m, make_objective("posture_manipulability")).step(
+        target(0.3, 0.1, phi=0.4), DT)
+    assert step.iterations == 0 and step.has_setpoint
+    np.testing.assert_allclose(m.forward_kinematics(step.q), [0.3, 0.1, 0.4], atol=1e-12)
+    # With this posture the wrist falls inside the 2R inner reach: a reason, no setpoint.
+    fresh = make_resolver("optimum", m, make_objective("posture_manipulability"))
+    step = fresh.step(target(0.2, 0.1, phi=0.4), DT)
+    assert step.status == ResolverStatus.UNREACHABLE and not step.has_setpoint
+    assert "inner reach" in step.status_text
+
+
+@pytest.mark.parametrize("n", [4, 10, 50, 100])
+def test_gradient_projection_is_task_exact_and_climbs_the_objective(n):
+    m = make_mechanism("uniform", n=n, reach=0.5)
+    obj = make_objective("manipulability")
+    res = make_resolver("gradient_projection", m, obj, gain=2.0)
+    q0 = np.full(n, 0.5 * math.pi / n) + 0.02
+    res.reset(q0)
+    x0 = m.forward_kinematics(q0)[:2]
+    values = []
+    for k in range(200):
+        s = target(*x0, xd=(0.01, -0.02), index=k)
+        step = res.step(s, DT)
+        np.testing.assert_allclose(m.jacobian(step.q) @ step.qd, s.xd, atol=1e-10)
+        np.testing.assert_allclose(m.forward_kinematics(step.q)[:2], x0, atol=1e-9)
+        values.append(step.objective_value)
+    assert values[-1] > values[0]
+
+
+def test_gradient_projection_damps_near_a_singularity():
+    m = make_mechanism("3R")
+    res = make_resolver("gradient_projection", m, make_objective("manipulability"), gain=0.0,
+                        damping=0.05, singular_epsilon=0.05)
+    q0 = np.array([0.0, 1e-4, 1e-4])  # arm stretched: singular
+    res.reset(q0)
+    x = m.forward_kinematics(q0)[:2]
+    step = res.step(target(*x, xd=(-0.01, 0.0)), DT)
+    assert step.status == ResolverStatus.NEAR_SINGULAR
+    assert np.all(np.isfinite(step.qd)) and np.abs(step.qd).max() < 10.0
+
+
+def test_joint_speed_limits_scale_the_velocity():
+    m = make_mechanism("4R", qd_max=[0.1] * 4)
+    res = make_resolver("gradient_projection", m, make_objective("manipulability"), gain=0.0)
+    q0 = np.array([-0.5, 1.0, 0.5, 0.3])
+    res.reset(q0)
+    x = m.forward_kinematics(q0)[:2]
+    step = res.step(target(*x, xd=(0.5, 0.5)), DT)
+    assert step.status == ResolverStatus.AT_LIMIT
+    assert np.all(np.abs(step.qd) <= 0.1 + 1e-12)
+
+
+@pytest.mark.parametrize("method", ["optimum", "gradient_projection"])
+def test_unreachable_and_non_finite_targets_keep_the_last_setpoint(method):
+    m = make_mechanism("4R")
+    res = make_resolver(method, m, make_objective("posture_manipulability"))
+    first = make_resolver("optimum", m, make_objective("posture_manipulability")).step(target(0.2, 0.1), DT)
+    res.reset(first.q)
+    ok = res.step(target(0.2, 0.1, index=1), DT)
+    far = res.step(target(0.9, 0.1, index=2), DT)
+    assert far.status == ResolverStatus.UNREACHABLE and far.held
+    np.testing.assert_array_equal(far.q, ok.q)
+    assert np.all(far.qd == 0) and "reach" in far.status_text
+    bad = res.step(target(float("nan"), 0.1, index=3), DT)
+    assert bad.status == ResolverStatus.INVALID_TARGET
+    np.testing.assert_array_equal(bad.q, ok.q)
+    for st in (far, bad):
+        assert np.all(np.isfinite(st.q)) and np.all(np.isfinite(st.qd)) and np.all(np.isfinite(st.qdd))
+    back = res.step(target(0.2, 0.1, index=4), DT)
+    assert back.status == ResolverStatus.OK
+
+
+def test_bad_resolver_parameters():
+    m = make_mechanism("4R")
+    with pytest.raises(ParameterError, match="resolver.method"):
+        make_resolver("pseudo", m, make_objective("manipulability"))
+    with pytest.raises(ParameterError, match="resolver.mode"):
+        make_resolver("optimum", m, make_objective("manipulability"), mode="random")
+    with pytest.raises(ParameterError, match="resolver.gain"):
+        make_resolver("gradient_projection", m, make_objective("manipulability"), gain=-1)
+    with pytest.raises(ParameterError, match="resolver.objective"):
+        make_resolver("optimum", m, make_objective("transmission_manipulability"))
