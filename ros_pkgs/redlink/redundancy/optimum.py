@@ -50,6 +50,10 @@ class OptimumConfigurationResolver(RedundancyResolver):
     n_refine : how many of the best starts Nelder–Mead refines in global mode.
     xatol, fatol : Nelder–Mead tolerances on the parameters (rad) and on Φ.
     initial_step : simplex size for a cold start (rad).
+    continuity_weight : λ of the proximity term λ |p − p_prev|² added in continuation mode
+        (units of Φ per rad²); where several configurations are equally good it keeps the
+        one nearest the previous point, and it makes a unique optimum lag by only
+        ~λ Δp / ∂²Φ per step.
     max_iterations : Nelder–Mead iteration cap per start.
     seed : random seed of the global starts (runs are reproducible).
     """
@@ -58,7 +62,8 @@ class OptimumConfigurationResolver(RedundancyResolver):
 
     def __init__(self, mechanism, objective, mode: str = "continuation", elbow: int = 1, n_starts: int = 20,
                  grid: int = 12, n_refine: int = 4, xatol: float = 1e-9, fatol: float = 1e-14,
-                 initial_step: float = 0.1, max_iterations: int = 4000, seed: int = 0, **kwargs):
+                 initial_step: float = 0.1, max_iterations: int = 4000, seed: int = 0,
+                 continuity_weight: float = 1e-4, **kwargs):
         self.mode = choice("resolver.mode", mode, MODES)
         self.elbow = 1 if elbow >= 0 else -1
         self.n_starts = int(n_starts)
@@ -69,6 +74,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         self.initial_step = positive_float("resolver.initial_step", initial_step, unit="rad")
         self.max_iterations = int(max_iterations)
         self.seed = int(seed)
+        self.continuity_weight = finite_float("resolver.continuity_weight", continuity_weight, low=0.0)
         super().__init__(mechanism, objective, **kwargs)
 
     def reset(self, q0=None):
@@ -170,6 +176,15 @@ class OptimumConfigurationResolver(RedundancyResolver):
             d1 = wrap_angle(hist[-1] - hist[-2])
             p = hist[-1] + d1
             step = float(np.clip(4.0 * np.max(np.abs(d1)), 100 * self.xatol, self.initial_step))
+        if self.continuity_weight > 0.0:
+            # Where the optimum is not unique (a ridge of equal Φ, as w_p of the 4R arm in the
+            # middle of trajectory B) plain warm starts drift along the ridge at high speed;
+            # a small proximity term to the previous optimum picks the nearest point of the ridge.
+            pred, lam, base = hist[-1].copy(), self.continuity_weight, cost
+
+            def cost(free):
+                d = wrap_angle(free - pred)
+                return base(free) + lam * float(d @ d)
         return self._nelder_mead(cost, p, step)
 
     def _nelder_mead(self, cost, x0, step):

@@ -1,0 +1,326 @@
+"""One source of truth for every scenario parameter.
+
+:data:`SCHEMA` lists each parameter once, with its type, default, unit, bounds and a
+description. The ROS nodes declare their parameters from it (with descriptions and
+ranges), the runner and the CLI validate against it, and a test loads every shipped
+scenario YAML through it, so defaults, YAML files and docs cannot drift apart.
+
+Scenario files use the usual ROS 2 ``ros__parameters`` form; everything shared sits
+under the ``/**`` wildcard so one file configures every node::
+
+    /**:
+      ros__parameters:
+        mechanism:
+          preset: 4R
+        trajectory:
+          kind: lecture
+          name: B
+
+Nested mappings are flattened to dotted names (``mechanism.preset``), as ROS does.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+from .validation import ParameterError, UnknownNameError
+
+SCENARIO_DIR = pathlib.Path(__file__).resolve().parent / "scenarios"
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: dotted name, type, default, unit, bounds, allowed names, description.
+
+    ``kind`` is one of "float", "int", "bool", "str", "float[]", "str[]". ``dynamic``
+    parameters may be changed on a running node (``ros2 param set``).
+    """
+
+    name: str
+    kind: str
+    default: Any
+    description: str
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] | None = None
+    dynamic: bool = False
+
+    @property
+    def section(self) -> str:
+        return self.name.split(".", 1)[0]
+
+    def allowed(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        text = {"float": "a number", "int": "an integer", "bool": "true or false", "str": "a string",
+                "float[]": "a list of numbers", "str[]": "a list of strings"}[self.kind]
+        if self.low is not None and self.high is not None:
+            text += f" in [{self.low:g}, {self.high:g}]"
+        elif self.low is not None:
+            text += f" >= {self.low:g}"
+        elif self.high is not None:
+            text += f" <= {self.high:g}"
+        return text + (f" ({self.unit})" if self.unit else "")
+
+    def check(self, value: Any) -> Any:
+        """Coerce and validate one value; raises :class:`ParameterError` naming this parameter."""
+        k = self.kind
+        try:
+            if k == "float":
+                if isinstance(value, bool):
+                    raise TypeError
+                v = float(value)
+                if not math.isfinite(v):
+                    raise ValueError
+            elif k == "int":
+                if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                    raise TypeError
+                v = int(value)
+            elif k == "bool":
+                if not isinstance(value, bool):
+                    raise TypeError
+                v = value
+            elif k == "str":
+                if not isinstance(value, str):
+                    raise TypeError
+                v = value
+            elif k == "float[]":
+                if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+                    raise TypeError
+                v = [float(x) for x in value]
+                if any(isinstance(x, bool) for x in value) or not all(math.isfinite(x) or
+                                                                       (self.name.endswith(("_max", "_min")) and math.isinf(x))
+                                                                       for x in v):
+                    raise ValueError
+            elif k == "str[]":
+                if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+                    raise TypeError
+                v = [str(x) for x in value]
+            else:  # pragma: no cover - schema error
+                raise AssertionError(k)
+        except (TypeError, ValueError):
+            raise ParameterError(self.name, value, self.allowed()) from None
+        if self.choices and v not in self.choices:
+            raise UnknownNameError(self.name, v, self.choices)
+        if k in ("float", "int"):
+            if (self.low is not None and v < self.low) or (self.high is not None and v > self.high):
+                raise ParameterError(self.name, value, self.allowed())
+        if k == "float[]" and (self.low is not None or self.high is not None):
+            for i, x in enumerate(v):
+                if (self.low is not None and x < self.low) or (self.high is not None and x > self.high):
+                    raise ParameterError(f"{self.name}[{i}]", x, self.allowed())
+        return v
+
+
+def _p(*args, **kwargs) -> ParamSpec:
+    return ParamSpec(*args, **kwargs)
+
+
+METHODS = ("optimum", "gradient_projection")
+TRAJECTORY_KINDS = ("lecture", "line", "circle", "polyline", "demand_filter")
+
+SCHEMA: tuple[ParamSpec, ...] = (
+    _p("scenario.name", "str", "default", "Scenario label, used in bag names and reports."),
+    # --- mechanism (the true arm; the controller may use a different model)
+    _p("mechanism.preset", "str", "4R", "Mechanism preset: 2R, 3R, 4R, 5R (the lecture's arms), two_link_report, "
+       "uniform (n equal links), five_bar, closed_6dof, four_bar."),
+    _p("mechanism.first_length", "float", 0.25, "First link length of the lecture's arms; the others follow the "
+       "lecture's ratios.", "m", low=1e-6),
+    _p("mechanism.mu", "float", 0.5, "Tip-mass ratio M/m of the report's two-link arm.", low=0.0),
+    _p("mechanism.n", "int", 10, "Number of links of the uniform preset.", low=2, high=1000),
+    _p("mechanism.reach", "float", 0.5, "Total length of the uniform preset.", "m", low=1e-6),
+    _p("mechanism.lengths", "float[]", [], "Link lengths overriding the preset's (empty: the preset's).", "m"),
+    _p("mechanism.masses", "float[]", [], "Link masses (empty: the preset's).", "kg"),
+    _p("mechanism.com", "float[]", [], "Joint-to-centre-of-mass distances (empty: the preset's).", "m"),
+    _p("mechanism.gyration", "float[]", [], "Radii of gyration about the centres of mass (empty: the preset's).", "m"),
+    _p("mechanism.tip_mass", "float", -1.0, "Point mass at the end effector; negative keeps the preset's value.", "kg"),
+    _p("mechanism.q_min", "float[]", [], "Lower joint limits (empty: -pi).", "rad"),
+    _p("mechanism.q_max", "float[]", [], "Upper joint limits (empty: +pi).", "rad"),
+    _p("mechanism.qd_max", "float[]", [], "Joint speed limits (empty: none).", "rad/s"),
+    _p("mechanism.tau_max", "float[]", [], "Joint torque limits (empty: none).", "N·m"),
+    _p("mechanism.base", "float[]", [0.0, 0.0], "Base position (serial arms).", "m"),
+    _p("mechanism.gravity", "float", 0.0, "Gravity along -y; 0 for a horizontal arm.", "m/s^2", low=0.0),
+    # --- trajectory
+    _p("trajectory.kind", "str", "lecture", "CP path kind, or demand_filter for the report's joint-space demand.",
+       choices=TRAJECTORY_KINDS),
+    _p("trajectory.name", "str", "B", "The lecture's trajectory A-E (kind lecture).", choices=("A", "B", "C", "D", "E")),
+    _p("trajectory.start", "float[]", [0.144, -0.407], "Line start (kind line).", "m"),
+    _p("trajectory.end", "float[]", [0.144, 0.407], "Line end (kind line).", "m"),
+    _p("trajectory.center", "float[]", [0.25, 0.0], "Circle centre (kind circle).", "m"),
+    _p("trajectory.radius", "float", 0.1, "Circle radius (kind circle).", "m", low=1e-9),
+    _p("trajectory.start_angle", "float", 0.0, "Arc start angle (kind circle).", "rad"),
+    _p("trajectory.end_angle", "float", 2 * math.pi, "Arc end angle (kind circle).", "rad"),
+    _p("trajectory.waypoints", "float[]", [0.2, -0.2, 0.3, 0.0, 0.2, 0.2], "Polyline waypoints x0, y0, x1, y1, ...", "m"),
+    _p("trajectory.duration", "float", 4.0, "Time to travel the path.", "s", low=1e-3),
+    _p("trajectory.scaling", "str", "quintic", "Time scaling.", choices=("quintic", "trapezoidal")),
+    _p("trajectory.blend", "float", 0.25, "Ramp fraction of the trapezoidal scaling.", low=1e-3, high=0.5),
+    _p("trajectory.posture", "str", "free", "End-effector posture: free (the resolver chooses), constant, or "
+       "linear from phi_start to phi_end (the lecture's §4.5).", choices=("free", "constant", "linear")),
+    _p("trajectory.phi_start", "float", 0.0, "Posture at the start of the path.", "rad"),
+    _p("trajectory.phi_end", "float", 0.0, "Posture at the end of the path.", "rad"),
+    _p("trajectory.hold", "float", 0.5, "Time the final target is held after the path ends.", "s", low=0.0),
+    _p("trajectory.theta_final", "float[]", [1.0, 0.5], "Demand filter: final joint angles theta_d0.", "rad"),
+    _p("trajectory.theta_start", "float[]", [], "Demand filter: start angles (empty: zeros).", "rad"),
+    _p("trajectory.time_constant", "float", 0.1, "Demand filter time constant tau.", "s", low=1e-6),
+    _p("trajectory.lookahead", "int", 50, "Lockstep: how many targets the generator may publish ahead of the "
+       "simulated clock.", low=1, high=100000),
+    # --- resolver
+    _p("resolver.method", "str", "optimum", "Redundancy resolution method.", choices=METHODS),
+    _p("resolver.objective", "str", "posture_manipulability", "Objective to maximise (a registered name).",
+       dynamic=True),
+    _p("resolver.objective_exponent", "float", 2.0, "Exponent n of tau in the objective tau^n w.", low=0.0,
+       dynamic=True),
+    _p("resolver.objective_terms", "str[]", [], "Terms of a weighted_sum objective.", dynamic=True),
+    _p("resolver.objective_weights", "float[]", [], "Weights of the weighted_sum terms.", dynamic=True),
+    _p("resolver.mode", "str", "continuation", "Optimum configuration: continuation (warm start) or global "
+       "(multi-start at every point).", choices=("continuation", "global")),
+    _p("resolver.elbow", "int", 1, "2R branch of the first two joints: 1 (lecture) or -1.", low=-1, high=1),
+    _p("resolver.gain", "float", 1.0, "Gradient projection: null-space gain k.", low=0.0, dynamic=True),
+    _p("resolver.damping", "float", 0.01, "Gradient projection: largest damping factor lambda.", "m", low=0.0),
+    _p("resolver.singular_epsilon", "float", 0.01, "Gradient projection: smallest singular value below which "
+       "damping starts.", "m", low=0.0),
+    _p("resolver.condition_limit", "float", 1000.0, "Condition number above which a step is near-singular.", low=1.0),
+    _p("resolver.tau_threshold", "float", 0.0, "Closed chains: lowest transmission index accepted.", low=0.0,
+       high=1.0, dynamic=True),
+    _p("resolver.xatol", "float", 1e-9, "Nelder-Mead tolerance on the redundant parameters.", "rad", low=1e-15),
+    _p("resolver.seed", "int", 0, "Seed of the global mode's random starts.", low=0),
+    # --- controller
+    _p("controller.omega_n", "float", 30.0, "Natural frequency of the critically damped error dynamics "
+       "(Kp = wn^2, Kd = 2 wn).", "rad/s", low=0.0, dynamic=True),
+    _p("controller.kp", "float[]", [], "Per-joint position gains overriding omega_n (empty: wn^2).", "1/s^2",
+       low=0.0, dynamic=True),
+    _p("controller.kd", "float[]", [], "Per-joint velocity gains overriding omega_n (empty: 2 wn).", "1/s",
+       low=0.0, dynamic=True),
+    _p("controller.model_tip_mass", "float", -1.0, "Tip mass the controller's model assumes; negative: the "
+       "true one (a different value studies model error).", "kg"),
+    # --- simulator
+    _p("sim.dt", "float", 0.001, "Control and simulation period.", "s", low=1e-6, high=1.0),
+    _p("sim.substeps", "int", 1, "Integrator steps per control period.", low=1, high=1000),
+    _p("sim.integrator", "str", "rk4", "Fixed-step integrator.", choices=("rk4", "semi_implicit_euler")),
+    _p("sim.mode", "str", "lockstep", "lockstep: advance when the command for the step has arrived "
+       "(deterministic); realtime: paced by the wall clock, zero-order hold.", choices=("lockstep", "realtime")),
+    _p("sim.q0", "float[]", [], "Initial joint angles (empty: the resolver's configuration at the path start).", "rad"),
+    _p("sim.qd0", "float[]", [], "Initial joint velocities (empty: zeros).", "rad/s"),
+    _p("sim.damping", "float", 0.0, "Viscous joint damping.", "N·m·s/rad", low=0.0),
+    _p("sim.backend", "str", "auto", "Dynamics backend.", choices=("auto", "numpy", "pinocchio")),
+    _p("sim.duration", "float", 0.0, "Simulated time; 0: the trajectory's duration.", "s", low=0.0),
+    _p("sim.wait_for_subscribers", "int", 1, "Subscribers of /joint_states to wait for before the first step "
+       "(the launcher sets it to every node that listens, recorder included).", low=0, high=100),
+    _p("sim.command_timeout", "float", 10.0, "Lockstep: wall time to wait for a command before reporting the "
+       "pipeline stalled.", "s", low=0.01),
+)
+
+SPECS: dict[str, ParamSpec] = {s.name: s for s in SCHEMA}
+
+#: The sections each node declares.
+NODE_SECTIONS = {
+    "trajectory_generator": ("scenario", "mechanism", "trajectory", "resolver", "sim"),
+    "redundancy_resolver": ("scenario", "mechanism", "trajectory", "resolver", "sim"),
+    "computed_torque_controller": ("scenario", "mechanism", "trajectory", "resolver", "controller", "sim"),
+    "manipulator_sim": ("scenario", "mechanism", "trajectory", "resolver", "sim"),
+}
+
+
+def specs_for(sections: Iterable[str]) -> list[ParamSpec]:
+    sections = set(sections)
+    return [s for s in SCHEMA if s.section in sections]
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def defaults() -> dict[str, Any]:
+    return {s.name: (list(s.default) if isinstance(s.default, list) else s.default) for s in SCHEMA}
+
+
+def validate(values: Mapping[str, Any], *, strict: bool = True) -> dict[str, Any]:
+    """Complete ``values`` with the defaults and check every entry against :data:`SCHEMA`.
+
+    Unknown names raise (``strict``) with the list of the section's known names.
+    """
+    out = defaults()
+    for name, value in values.items():
+        spec = SPECS.get(name)
+        if spec is None:
+            if strict:
+                section = name.split(".", 1)[0]
+                known = [s.name for s in SCHEMA if s.section == section] or sorted({s.section for s in SCHEMA})
+                raise UnknownNameError("parameter", name, known)
+            continue
+        out[name] = spec.check(value)
+    return out
+
+
+def parse_ros_parameters_yaml(text: str, node_name: str | None = None) -> dict[str, Any]:
+    """Flat parameters from a ``ros__parameters`` YAML (``/**`` first, then the node's own section)."""
+    doc = yaml.safe_load(text) or {}
+    if not isinstance(doc, Mapping):
+        raise ParameterError("scenario file", type(doc).__name__, "a mapping of node names to ros__parameters")
+    merged: dict[str, Any] = {}
+    keys = ["/**"] + ([node_name, "/" + node_name] if node_name else [])
+    for key in keys:
+        section = doc.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, Mapping) or "ros__parameters" not in section:
+            raise ParameterError(f"scenario file [{key}]", section, "a mapping with a ros__parameters key")
+        merged.update(flatten(section["ros__parameters"] or {}))
+    if not merged and doc:
+        raise ParameterError("scenario file", list(doc), "a '/**:' section with ros__parameters")
+    return merged
+
+
+def scenario_path(name_or_path: str | pathlib.Path) -> pathlib.Path:
+    """A shipped scenario by name (``lecture_4r_B``) or a path to a YAML file."""
+    p = pathlib.Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.exists():
+            raise ParameterError("scenario", str(p), "an existing YAML file or a shipped scenario name")
+        return p
+    candidate = SCENARIO_DIR / f"{name_or_path}.yaml"
+    if not candidate.exists():
+        raise UnknownNameError("scenario", str(name_or_path), shipped_scenarios())
+    return candidate
+
+
+def shipped_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str | pathlib.Path, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Validated flat parameters of a scenario (shipped name or YAML path) plus overrides."""
+    path = scenario_path(name_or_path)
+    values = parse_ros_parameters_yaml(path.read_text())
+    if overrides:
+        values.update(overrides)
+    cfg = validate(values)
+    if cfg["scenario.name"] == "default" and path.parent == SCENARIO_DIR:
+        cfg["scenario.name"] = path.stem
+    return cfg
+
+
+def to_ros_parameters_yaml(cfg: Mapping[str, Any]) -> str:
+    """The inverse of :func:`parse_ros_parameters_yaml`: every parameter under ``/**``."""
+    tree: dict[str, Any] = {}
+    for name, value in cfg.items():
+        node = tree
+        parts = name.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return yaml.safe_dump({"/**": {"ros__parameters": tree}}, sort_keys=False)

@@ -1,0 +1,156 @@
+"""The whole loop in one process, without ROS: trajectory → resolver → controller → plant.
+
+It is built from the same objects as the nodes (:mod:`redlink.scenario`) and follows the
+same lockstep order, so it is both the fast path for sweeps and the oracle the ROS stack
+is checked against. At step k (t_k = k·dt):
+
+1. the trajectory gives the CP target at t_k (or the joint demand);
+2. the resolver turns it into the joint setpoint (q_d, q̇_d, q̈_d);
+3. the controller computes τ_k from the plant state (q_k, q̇_k) and the setpoint;
+4. the plant integrates τ_k (held over the step) to (q_{k+1}, q̇_{k+1}).
+
+>>> from redlink.config import load_scenario
+>>> result = run(load_scenario("lecture_4r_B", {"trajectory.duration": 0.2, "trajectory.hold": 0.0}))
+>>> result.steps, bool(result.ok)
+(200, True)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from . import scenario as sc
+from .redundancy import ResolverStatus
+
+
+@dataclass
+class RunResult:
+    """Time series of one run; arrays have one row per control step (k = 0 … steps−1).
+
+    Attributes (units SI): t (s); q, qd (rad, rad/s) the plant state at t_k; q_des, qd_des,
+    qdd_des the setpoint; tau (N·m) the applied torque; x_des, x (m) the target and actual
+    end-effector positions; phi (rad) the actual posture; w, w_p, tau_index,
+    objective_value, condition_number, solve_time (s), iterations, status per resolver step.
+    """
+
+    cfg: dict
+    mechanism: Any
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    q_des: np.ndarray
+    qd_des: np.ndarray
+    qdd_des: np.ndarray
+    tau: np.ndarray
+    x_des: np.ndarray
+    x: np.ndarray
+    phi: np.ndarray
+    w: np.ndarray
+    w_p: np.ndarray
+    tau_index: np.ndarray
+    objective_value: np.ndarray
+    condition_number: np.ndarray
+    solve_time: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+    ok: bool = True
+    reason: str = ""
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return int(self.t.shape[0])
+
+    def tracking_error(self) -> np.ndarray:
+        """Cartesian distance between target and actual end effector (m) per step."""
+        return np.hypot(*(self.x - self.x_des).T)
+
+    def joint_error(self) -> np.ndarray:
+        return self.q_des - self.q
+
+
+def run(cfg: Mapping[str, Any], progress: Callable[[int, int], None] | None = None) -> RunResult:
+    """Run a validated scenario (see :func:`redlink.config.load_scenario`) to the end."""
+    cfg = dict(cfg)
+    mech = sc.build_mechanism(cfg)
+    traj = sc.build_trajectory(cfg)
+    joint_space = sc.is_joint_space(cfg)
+    resolver = None if joint_space else sc.build_resolver(cfg, mech)
+    controller = sc.build_controller(cfg, mech)
+    plant = sc.build_plant(cfg, mech)
+    dt = cfg["sim.dt"]
+    steps = sc.step_count(cfg, traj)
+    q0, qd0 = sc.initial_state(cfg, mech, traj)
+    plant.reset(q0, qd0)
+    if resolver is not None:
+        resolver.reset(q0)
+    n = mech.n
+    out = {k: np.full((steps, n), np.nan) for k in ("q", "qd", "q_des", "qd_des", "qdd_des", "tau")}
+    x_des = np.full((steps, 2), np.nan)
+    x = np.full((steps, 2), np.nan)
+    scal = {k: np.full(steps, np.nan) for k in ("phi", "w", "w_p", "tau_index", "objective_value",
+                                                 "condition_number", "solve_time")}
+    iterations = np.zeros(steps, dtype=int)
+    status = np.zeros(steps, dtype=int)
+    t = np.arange(steps) * dt
+    ok, reason = True, ""
+    setpoint = (q0, np.zeros(n), np.zeros(n))
+    for k in range(steps):
+        tk = sc.stamp_ns(k, dt) / sc.NS_PER_S
+        state = plant.state
+        if joint_space:
+            js = traj.sample(tk, index=k)
+            setpoint = (js.q, js.qd, js.qdd)
+            x_des[k] = mech.forward_kinematics(js.q)[:2]
+        else:
+            target = traj.sample(tk, index=k, final=(k == steps - 1))
+            rs = resolver.step(target, dt)
+            if rs.has_setpoint:
+                setpoint = (rs.q, rs.qd, rs.qdd)
+            x_des[k] = target.x
+            scal["w"][k], scal["w_p"][k], scal["tau_index"][k] = rs.w, rs.w_p, rs.tau
+            scal["objective_value"][k], scal["condition_number"][k] = rs.objective_value, rs.condition_number
+            scal["solve_time"][k], iterations[k], status[k] = rs.solve_time, rs.iterations, int(rs.status)
+        ctl = controller.compute(state.q, state.qd, *setpoint)
+        out["q"][k], out["qd"][k] = state.q, state.qd
+        out["q_des"][k], out["qd_des"][k], out["qdd_des"][k] = setpoint
+        pose = mech.forward_kinematics(state.q)
+        x[k], scal["phi"][k] = pose[:2], pose[2]
+        new = plant.step(ctl.tau)
+        out["tau"][k] = new.tau_applied
+        if new.diverged:
+            ok, reason = False, new.reason
+            keep = k + 1
+            t = t[:keep]
+            out = {kk: v[:keep] for kk, v in out.items()}
+            x_des, x = x_des[:keep], x[:keep]
+            scal = {kk: v[:keep] for kk, v in scal.items()}
+            iterations, status = iterations[:keep], status[:keep]
+            break
+        if progress is not None:
+            progress(k + 1, steps)
+    return RunResult(cfg=cfg, mechanism=mech, t=t, x_des=x_des, x=x, iterations=iterations, status=status,
+                     ok=ok, reason=reason, **out, **scal)
+
+
+def summary(result: RunResult) -> dict:
+    """Headline numbers of a run (also printed by ``redlink run``)."""
+    err = result.tracking_error()
+    st = result.status
+    return {
+        "scenario": result.cfg.get("scenario.name", ""),
+        "steps": result.steps,
+        "simulated_time_s": float(result.steps * result.cfg["sim.dt"]),
+        "ok": bool(result.ok),
+        "reason": result.reason,
+        "tracking_error_rms_m": float(np.sqrt(np.mean(err ** 2))) if err.size else math.nan,
+        "tracking_error_max_m": float(err.max()) if err.size else math.nan,
+        "joint_error_max_rad": float(np.abs(result.joint_error()).max()) if err.size else math.nan,
+        "torque_peak_Nm": np.abs(result.tau).max(axis=0).tolist() if err.size else [],
+        "w_p_min": float(np.nanmin(result.w_p)) if np.isfinite(result.w_p).any() else math.nan,
+        "status_counts": {ResolverStatus(s).name: int((st == s).sum()) for s in np.unique(st)},
+    }

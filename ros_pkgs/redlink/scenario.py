@@ -1,0 +1,197 @@
+"""Build the core objects of a scenario from its validated parameters.
+
+The ROS nodes and :mod:`redlink.runner` call these same functions, so the stack and the
+one-process runner are built from identical objects (and give identical numbers).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from .control import ComputedTorqueController, FirstOrderDemandFilter
+from .dynamics import Plant
+from .mechanisms import SerialChain, make_mechanism
+from .mechanisms.presets import LECTURE_RATIOS
+from .objectives import Objective, make_objective
+from .redundancy import OptimumConfigurationResolver, RedundancyResolver, make_resolver
+from .trajectory import CPTrajectory, trajectory_from_config
+from .validation import ParameterError
+
+NS_PER_S = 1_000_000_000
+
+
+def _nonempty(cfg, key):
+    v = cfg.get(key)
+    return None if v is None or (isinstance(v, list) and len(v) == 0) else v
+
+
+def build_mechanism(cfg: Mapping[str, Any]):
+    """The true mechanism of the scenario (``mechanism.*``)."""
+    preset = cfg["mechanism.preset"]
+    overrides: dict[str, Any] = {}
+    for key in ("lengths", "masses", "com", "gyration", "q_min", "q_max", "qd_max", "tau_max"):
+        v = _nonempty(cfg, f"mechanism.{key}")
+        if v is not None:
+            overrides[key] = v
+    is_serial_preset = preset in LECTURE_RATIOS or preset in ("two_link_report", "uniform", "serial")
+    if is_serial_preset:
+        if cfg["mechanism.tip_mass"] >= 0.0:
+            overrides["tip_mass"] = cfg["mechanism.tip_mass"]
+        overrides["base"] = cfg["mechanism.base"]
+        overrides["gravity"] = cfg["mechanism.gravity"]
+    if preset in LECTURE_RATIOS:
+        overrides["first_length"] = cfg["mechanism.first_length"]
+    elif preset == "two_link_report":
+        overrides["mu"] = cfg["mechanism.mu"]
+    elif preset == "uniform":
+        overrides["n"] = int(cfg["mechanism.n"])
+        overrides["reach"] = cfg["mechanism.reach"]
+    try:
+        return make_mechanism(preset, **overrides)
+    except ParameterError as err:
+        if not err.name.startswith(("mechanism.", "mechanism")):
+            raise ParameterError("mechanism." + err.name, err.value, err.allowed) from None
+        raise
+
+
+def build_objective(cfg: Mapping[str, Any]) -> Objective:
+    name = cfg["resolver.objective"]
+    if name == "transmission_manipulability":
+        return make_objective(name, exponent=cfg["resolver.objective_exponent"])
+    if name == "weighted_sum":
+        names, weights = cfg["resolver.objective_terms"], cfg["resolver.objective_weights"]
+        if not names or len(names) != len(weights):
+            raise ParameterError("resolver.objective_weights", weights,
+                                 f"one weight per term of resolver.objective_terms ({len(names)} terms, at least one)")
+        terms = [{"name": n, "weight": w} for n, w in zip(names, weights)]
+        for t in terms:
+            if t["name"] == "transmission_manipulability":
+                t["exponent"] = cfg["resolver.objective_exponent"]
+        return make_objective(name, terms=terms)
+    try:
+        return make_objective(name)
+    except ParameterError as err:
+        raise ParameterError("resolver.objective", err.value, err.allowed) from None
+
+
+def build_resolver(cfg: Mapping[str, Any], mechanism) -> RedundancyResolver:
+    method = cfg["resolver.method"]
+    common = dict(condition_limit=cfg["resolver.condition_limit"], tau_threshold=cfg["resolver.tau_threshold"])
+    if method == "optimum":
+        params = dict(mode=cfg["resolver.mode"], elbow=cfg["resolver.elbow"], xatol=cfg["resolver.xatol"],
+                      seed=cfg["resolver.seed"], **common)
+    else:
+        params = dict(gain=cfg["resolver.gain"], damping=cfg["resolver.damping"],
+                      singular_epsilon=cfg["resolver.singular_epsilon"], **common)
+    return make_resolver(method, mechanism, build_objective(cfg), **params)
+
+
+def is_joint_space(cfg: Mapping[str, Any]) -> bool:
+    """True for the report's joint-space demand (no CP path, no resolver)."""
+    return cfg["trajectory.kind"] == "demand_filter"
+
+
+def build_trajectory(cfg: Mapping[str, Any]):
+    """A :class:`CPTrajectory`, or a :class:`JointDemand` for ``trajectory.kind: demand_filter``."""
+    if is_joint_space(cfg):
+        return JointDemand.from_config(cfg)
+    t = {k.split(".", 1)[1]: v for k, v in cfg.items() if k.startswith("trajectory.")}
+    return trajectory_from_config(t)
+
+
+@dataclass(frozen=True)
+class JointSample:
+    """A joint-space setpoint sample (rad, rad/s, rad/s²)."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    index: int = 0
+    final: bool = False
+
+
+class JointDemand:
+    """The report's demand: every joint follows θd(t) = θs + (θd0 − θs)(1 − e^(−t/τ))."""
+
+    def __init__(self, demand: FirstOrderDemandFilter, duration: float):
+        self.demand = demand
+        self.duration = duration
+
+    @classmethod
+    def from_config(cls, cfg):
+        final = cfg["trajectory.theta_final"]
+        start = _nonempty(cfg, "trajectory.theta_start")
+        demand = FirstOrderDemandFilter(final, cfg["trajectory.time_constant"],
+                                        theta_start=0.0 if start is None else start)
+        return cls(demand, cfg["trajectory.duration"] + cfg["trajectory.hold"])
+
+    def sample(self, t: float, index: int = 0, final: bool = False) -> JointSample:
+        q, qd, qdd = self.demand.sample(t)
+        return JointSample(t, np.asarray(q, dtype=float), np.asarray(qd, dtype=float),
+                           np.asarray(qdd, dtype=float), index, final)
+
+
+def build_controller(cfg: Mapping[str, Any], mechanism: SerialChain) -> ComputedTorqueController:
+    """Computed-torque controller with the scenario's gains; its model may differ (tip mass)."""
+    model = mechanism
+    if cfg["controller.model_tip_mass"] >= 0.0:
+        model = mechanism.replace(tip_mass=cfg["controller.model_tip_mass"])
+    kp = _nonempty(cfg, "controller.kp")
+    kd = _nonempty(cfg, "controller.kd")
+    for key, v in (("controller.kp", kp), ("controller.kd", kd)):
+        if v is not None and len(v) != mechanism.n:
+            raise ParameterError(key, v, f"{mechanism.n} gains, one per joint (or empty)")
+    return ComputedTorqueController(model, omega_n=cfg["controller.omega_n"], kp=kp, kd=kd,
+                                    backend=_backend(cfg))
+
+
+def _backend(cfg):
+    return cfg["sim.backend"]
+
+
+def build_plant(cfg: Mapping[str, Any], mechanism: SerialChain) -> Plant:
+    if not isinstance(mechanism, SerialChain):
+        raise ParameterError("mechanism.preset", cfg["mechanism.preset"],
+                             "a serial arm for the dynamic simulation (closed-chain dynamics are not simulated yet)")
+    return Plant(mechanism, integrator=cfg["sim.integrator"], dt=cfg["sim.dt"], substeps=cfg["sim.substeps"],
+                 damping=cfg["sim.damping"], backend=_backend(cfg))
+
+
+def step_count(cfg: Mapping[str, Any], trajectory) -> int:
+    """Number of control periods of the run: duration / dt, rounded to the nearest step."""
+    duration = cfg["sim.duration"] or trajectory.duration
+    return int(round(duration / cfg["sim.dt"]))
+
+
+def stamp_ns(k: int, dt: float) -> int:
+    """Time of step k in integer nanoseconds: every node computes the same stamp."""
+    return k * int(round(dt * NS_PER_S))
+
+
+def initial_state(cfg: Mapping[str, Any], mechanism, trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Start configuration and velocity: ``sim.q0`` / ``sim.qd0`` or, by default, the
+    optimum configuration (global search, same objective) at the start of the path, at rest.
+    For the joint-space demand the default is the demand's start."""
+    n = mechanism.n
+    q0 = _nonempty(cfg, "sim.q0")
+    qd0 = _nonempty(cfg, "sim.qd0")
+    if q0 is not None and len(q0) != n:
+        raise ParameterError("sim.q0", q0, f"{n} joint angles (or empty)")
+    if qd0 is not None and len(qd0) != n:
+        raise ParameterError("sim.qd0", qd0, f"{n} joint velocities (or empty)")
+    qd0 = np.zeros(n) if qd0 is None else np.asarray(qd0, dtype=float)
+    if q0 is not None:
+        return np.asarray(q0, dtype=float), qd0
+    if isinstance(trajectory, JointDemand):
+        return np.asarray(trajectory.sample(0.0).q, dtype=float) * np.ones(n), qd0
+    seeker = OptimumConfigurationResolver(mechanism, build_objective(cfg), mode="global",
+                                          elbow=cfg["resolver.elbow"], seed=cfg["resolver.seed"])
+    first = seeker.step(trajectory.sample(0.0), cfg["sim.dt"])
+    if not first.has_setpoint:
+        raise ParameterError("trajectory", trajectory.describe(), f"a path whose start is reachable: {first.status_text}")
+    return first.q, qd0
