@@ -1,0 +1,184 @@
+"""What every redlink node shares: parameters declared from the schema, QoS, diagnostics,
+and the ``main()`` shape of ros2/demos.
+
+A node does five things: declare parameters, build core objects from a validated
+config, convert incoming messages, call the core, convert and publish. No math here.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from typing import Any, Callable, Iterable
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from redlink.config import SPECS, ParamSpec, specs_for, validate
+from redlink.validation import ParameterError
+
+from . import conversions as cv
+
+#: Pipeline topics: reliable, with a deep history and transient-local durability, so a
+#: subscriber that matches late (a slow start) still gets every message of a lockstep run.
+PIPELINE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+_TYPES = {"float": ParameterType.PARAMETER_DOUBLE, "int": ParameterType.PARAMETER_INTEGER,
+          "bool": ParameterType.PARAMETER_BOOL, "str": ParameterType.PARAMETER_STRING,
+          "float[]": ParameterType.PARAMETER_DOUBLE_ARRAY, "str[]": ParameterType.PARAMETER_STRING_ARRAY}
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    d = ParameterDescriptor(name=spec.name, type=_TYPES[spec.kind],
+                            description=spec.description + (f" [{spec.unit}]" if spec.unit else ""),
+                            additional_constraints="allowed: " + spec.allowed(),
+                            read_only=False, dynamic_typing=True)
+    # Ranges are shown by `ros2 param describe`; validation itself is the schema's, which
+    # also accepts an integer where a float is expected (YAML `omega_n: 30`).
+    if spec.kind == "float" and spec.low is not None and spec.high is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    if spec.kind == "int" and spec.low is not None and spec.high is not None:
+        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)]
+    return d
+
+
+class ConfigError(SystemExit):
+    """Raised at start when a parameter is invalid; the process exits with code 2."""
+
+
+class RedlinkNode(Node):
+    """A node whose parameters come from :data:`redlink.config.SCHEMA`.
+
+    Subclasses call ``super().__init__(name, sections)`` and then build from ``self.cfg``.
+    Dynamic parameters (gains, objective) are applied through :meth:`apply_parameters`.
+    """
+
+    sections: tuple[str, ...] = ()
+
+    def __init__(self, node_name: str, *, sections: Iterable[str], use_sim_time: bool = True, **kwargs):
+        # The simulator owns time: every other node follows /clock.
+        super().__init__(node_name, parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)], **kwargs)
+        self.counters: dict[str, int] = {}
+        self._specs = specs_for(sections)
+        values: dict[str, Any] = {}
+        for spec in self._specs:
+            default = spec.default
+            # An empty list has no ROS type: declare it unset (dynamic typing), default [].
+            initial = None if isinstance(default, list) and not default else default
+            declared = self.declare_parameter(spec.name, initial, descriptor(spec))
+            value = declared.value if declared.type_ != Parameter.Type.NOT_SET else default
+            values[spec.name] = [] if value is None else (list(value) if spec.kind.endswith("[]") else value)
+        try:
+            self.cfg = validate(values)
+        except ParameterError as err:
+            self._fail_start(err)
+        self.diagnostics_pub = self.create_publisher(cv.DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _fail_start(self, err: Exception):
+        print(f"{self.get_name()}: invalid parameter: {err}", file=sys.stderr, flush=True)
+        raise ConfigError(2)
+
+    def build(self, what: str, factory: Callable[[], Any]):
+        """Build a core object; a ParameterError becomes the one-line start-up failure."""
+        try:
+            return factory()
+        except ParameterError as err:
+            self._fail_start(err)
+
+    # ------------------------------------------------------------- params
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        changes = {}
+        for p in params:
+            spec = SPECS.get(p.name)
+            if spec is None or spec not in self._specs:
+                continue
+            if not spec.dynamic:
+                return SetParametersResult(successful=False,
+                                           reason=f"{p.name} is fixed while the node runs; restart with the new value")
+            try:
+                changes[p.name] = spec.check(list(p.value) if spec.kind.endswith("[]") else p.value)
+            except ParameterError as err:
+                return SetParametersResult(successful=False, reason=str(err))
+        if not changes:
+            return SetParametersResult(successful=True)
+        new_cfg = dict(self.cfg, **changes)
+        try:
+            self.apply_parameters(new_cfg, changes)
+        except ParameterError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        self.cfg = new_cfg
+        self.get_logger().info(f"parameters changed: {changes}")
+        return SetParametersResult(successful=True)
+
+    def apply_parameters(self, cfg: dict, changes: dict) -> None:
+        """Apply dynamic parameter changes to the core objects (override in nodes)."""
+        raise ParameterError(next(iter(changes)), next(iter(changes.values())), "a parameter this node uses")
+
+    # -------------------------------------------------------- diagnostics
+    def count(self, key: str, by: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + by
+
+    def publish_diagnostics(self, stamp_ns: int, level: str, message: str, **values) -> None:
+        merged = dict(self.counters)
+        merged.update(values)
+        self.diagnostics_pub.publish(cv.diagnostics_msg(stamp_ns, self.get_name(), level, message, merged))
+
+
+def _sigterm_as_interrupt(signum, frame):
+    """SIGTERM behaves like Ctrl-C, so every node shuts down through the same clean path."""
+    raise KeyboardInterrupt
+
+
+def spin_node(make_node: Callable[[], Node], args=None) -> int:
+    """The ros2/demos main(): init, build, spin on an EventsExecutor, clean shutdown.
+
+    Returns the process exit code: 0, 2 for an invalid parameter, or the node's
+    ``exit_code`` attribute (the simulator sets 3 when it diverged or stalled).
+    """
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    try:
+        node = make_node()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        node.executor_ref = executor
+        while rclpy.ok() and not getattr(node, "done", False):
+            executor.spin_once(timeout_sec=0.1)
+        code = int(getattr(node, "exit_code", 0))
+    except ConfigError as err:
+        code = int(err.code)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = int(getattr(node, "exit_code", 0)) if node is not None else 0
+    finally:
+        if node is not None:
+            try:
+                node.on_shutdown()
+            except Exception as err:  # a failing shutdown hook must not hide the exit code
+                print(f"shutdown hook failed: {err}", file=sys.stderr)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+class ShutdownMixin:
+    """``on_shutdown`` hook (publish final diagnostics); ``done`` ends ``spin_node``."""
+
+    done = False
+    exit_code = 0
+
+    def on_shutdown(self) -> None:
+        pass

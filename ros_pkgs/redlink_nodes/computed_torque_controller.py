@@ -1,0 +1,105 @@
+"""``computed_torque_controller``: joint setpoints + joint states in, torques out.
+
+τ = M̂(q) v + ĥ(q, q̇), v = q̈_d + Kd (q̇_d − q̇) + Kp (q_d − q) (redlink.control). It answers
+every ``/joint_states`` message with one ``/effort_command`` (std_msgs/Float64MultiArray,
+one torque per joint, N·m) and one ``/controller_state``.
+
+* lockstep: the answer to the state stamped t_k uses the setpoint stamped t_k, waiting
+  for it if it has not arrived yet, so a run is deterministic;
+* realtime: the newest setpoint not later than t_k (zero-order hold).
+
+``controller.omega_n``, ``controller.kp`` and ``controller.kd`` may be changed while it runs.
+"""
+
+from __future__ import annotations
+
+from redlink import scenario as sc
+from redlink_msgs.msg import ControllerState
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from . import conversions as cv
+from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+
+DIAGNOSTICS_EVERY = 1000  # control periods
+
+
+class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
+    def __init__(self, **kwargs):
+        super().__init__("computed_torque_controller",
+                         sections=("scenario", "mechanism", "trajectory", "resolver", "controller", "sim"), **kwargs)
+        cfg = self.cfg
+        self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
+        self.controller = self.build("controller", lambda: sc.build_controller(cfg, self.mechanism))
+        self.n = self.mechanism.n
+        self.dt = cfg["sim.dt"]
+        self.lockstep = cfg["sim.mode"] == "lockstep"
+        self.names = cv.joint_names(self.n)
+        self.setpoints: dict[int, tuple] = {}
+        self.latest_setpoint = None
+        self.pending_state = None
+        self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
+        self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
+        self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, PIPELINE_QOS)
+        self.create_subscription(JointState, "/joint_states", self._on_state, PIPELINE_QOS)
+        self.get_logger().info(f"computed torque, Kp = {self.controller.kp.tolist()}, Kd = {self.controller.kd.tolist()}")
+
+    def apply_parameters(self, cfg, changes):
+        kp = cfg["controller.kp"] or None
+        kd = cfg["controller.kd"] or None
+        self.controller.set_gains(omega_n=cfg["controller.omega_n"], kp=kp, kd=kd)
+
+    def _on_setpoint(self, msg: JointTrajectory) -> None:
+        sp = cv.msg_to_setpoint(msg, self.n)
+        if sp is None:
+            self.count("dropped_setpoints")
+            return
+        stamp = sp[0]
+        self.setpoints[stamp] = sp
+        if self.latest_setpoint is None or stamp >= self.latest_setpoint[0]:
+            self.latest_setpoint = sp
+        if self.pending_state is not None and self.pending_state[0] == stamp:
+            state, self.pending_state = self.pending_state, None
+            self._control(state, sp)
+
+    def _on_state(self, msg: JointState) -> None:
+        st = cv.msg_to_joint_state(msg, self.n)
+        if st is None:
+            self.count("dropped_states")
+            return
+        stamp = st[0]
+        if self.lockstep:
+            sp = self.setpoints.get(stamp)
+            if sp is None:
+                self.pending_state = st  # answered as soon as its setpoint arrives
+                return
+        else:
+            sp = self.latest_setpoint
+            if sp is None:
+                self.count("no_setpoint_yet")
+                return
+        self._control(st, sp)
+
+    def _control(self, state, setpoint) -> None:
+        stamp, q, qd = state
+        _, q_des, qd_des, qdd_des = setpoint
+        out = self.controller.compute(q, qd, q_des, qd_des, qdd_des)
+        self.effort_pub.publish(cv.effort_to_msg(out.tau))
+        k = int(round(stamp / (self.dt * cv.NS)))
+        self.state_pub.publish(cv.controller_state_to_msg(stamp, self.names, q_des, qd_des, qdd_des, q, qd, out, k))
+        self.count("commands")
+        if out.saturated.any():
+            self.count("saturated_periods")
+        for old in [s for s in self.setpoints if s < stamp]:
+            del self.setpoints[old]
+        if k % DIAGNOSTICS_EVERY == 0:
+            self.publish_diagnostics(stamp, "ok", "tracking", index=k)
+
+
+def main(args=None) -> int:
+    return spin_node(ComputedTorqueControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

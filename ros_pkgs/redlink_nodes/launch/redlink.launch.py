@@ -1,0 +1,36 @@
+"""Standard ROS 2 launch file for a full ROS install (``launch`` / ``launch_ros``).
+
+    ros2 launch <path>/redlink.launch.py scenario:=<path to scenario YAML>
+
+It starts the same executables as ``redlink run`` with the scenario as ``--params-file``
+and records every redlink topic with redlink's recorder. The PyPI wheels used here do
+not ship ``launch``; ``redlink run`` is the equivalent that works everywhere.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+TOPICS = ["/cp_target", "/joint_setpoint", "/resolver_state", "/effort_command", "/controller_state",
+          "/joint_states", "/ee_pose", "/clock", "/diagnostics"]
+
+
+def generate_launch_description():
+    scenario = LaunchConfiguration("scenario")
+    bag = LaunchConfiguration("bag")
+    nodes = [Node(package="redlink", executable=exe, name=exe, parameters=[scenario], output="screen")
+             for exe in ("redundancy_resolver", "computed_torque_controller", "trajectory_generator")]
+    sim = Node(package="redlink", executable="manipulator_sim", name="manipulator_sim",
+               parameters=[scenario, {"sim.wait_for_subscribers": 3}], output="screen")
+    recorder = Node(package="redlink", executable="recorder", name="recorder", output="screen",
+                    parameters=[{"output": bag, "topics": TOPICS, "finish_on": "redlink/manipulator_sim"}])
+    return LaunchDescription([
+        DeclareLaunchArgument("scenario", description="scenario YAML in ros__parameters form"),
+        DeclareLaunchArgument("bag", default_value="redlink_bag", description="bag directory to create"),
+        recorder, *nodes, sim,
+        # The run is over when the recorder has closed the bag after the simulator finished.
+        RegisterEventHandler(OnProcessExit(target_action=recorder, on_exit=[EmitEvent(event=Shutdown())])),
+    ])

@@ -1,0 +1,289 @@
+"""Launch a scenario through the whole stack and record it (``redlink run``).
+
+Multi-process (default): the recorder, the redundancy resolver, the computed-torque
+controller, the trajectory generator and the simulator each run as their own process
+(own process group), over real DDS on loopback with a leased ``ROS_DOMAIN_ID``.
+``single_process=True`` composes the same node classes on one EventsExecutor.
+
+Every run writes ``bags/<UTC time>_<scenario>/``: the rosbag2 + MCAP directory, and
+beside the bag files ``scenario.yaml`` (every parameter, ``ros__parameters`` form, so
+``--params-file`` reruns it), ``version.json`` (code version) and ``logs/``.
+
+The run ends when the simulator finishes (or fails); the recorder drains and closes by
+itself once the simulator's final ``/diagnostics`` arrived, then the other nodes get
+SIGINT. A node that dies stops the run: the launcher says which one and why (its exit
+code and the last lines of its log) and keeps the bag. SIGINT/SIGTERM to the launcher
+stop everything cleanly and also keep the bag.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import yaml
+
+from redlink import __version__
+from redlink import scenario as sc
+from redlink.config import to_ros_parameters_yaml
+
+from .ros_env import ros_environment
+
+#: Topics of a redlink run (all recorded).
+TOPICS = ["/cp_target", "/joint_setpoint", "/resolver_state", "/effort_command", "/controller_state",
+          "/joint_states", "/ee_pose", "/clock", "/diagnostics"]
+
+#: node name -> module with main(); the order is the start order.
+NODE_MODULES = {
+    "redundancy_resolver": "redlink_nodes.redundancy_resolver",
+    "computed_torque_controller": "redlink_nodes.computed_torque_controller",
+    "trajectory_generator": "redlink_nodes.trajectory_generator",
+    "manipulator_sim": "redlink_sim.manipulator_sim",
+}
+SIM_STATUS = "redlink/manipulator_sim"
+
+
+@dataclass
+class LaunchResult:
+    bag: pathlib.Path
+    ok: bool
+    message: str
+    exit_codes: dict = field(default_factory=dict)
+    wall_time: float = 0.0
+    simulated_time: float = 0.0
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.simulated_time / self.wall_time if self.wall_time > 0 else float("nan")
+
+
+def code_version() -> dict:
+    root = pathlib.Path(__file__).resolve().parents[2]
+    info = {"redlink": __version__, "python": sys.version.split()[0]}
+    try:
+        info["git_commit"] = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                                            text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        info["git_dirty"] = bool(dirty)
+    except (OSError, subprocess.SubprocessError):
+        info["git_commit"] = "unknown"
+    return info
+
+
+def run_name(cfg: dict) -> str:
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"
+    return f"{stamp}_{cfg['scenario.name']}"
+
+
+def _nodes_for(cfg: dict) -> list[str]:
+    names = list(NODE_MODULES)
+    if sc.is_joint_space(cfg):
+        names.remove("redundancy_resolver")
+    return names
+
+
+def _with_wiring(cfg: dict, record: bool) -> dict:
+    cfg = dict(cfg)
+    # /joint_states listeners: controller and generator (and the recorder).
+    cfg["sim.wait_for_subscribers"] = 2 + (1 if record else 0)
+    return cfg
+
+
+def _tail(path: pathlib.Path, lines: int = 6) -> str:
+    try:
+        text = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return "\n".join(text[-lines:])
+
+
+class _Stop(Exception):
+    pass
+
+
+def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: bool = False,
+           domain_id: int | None = None, record: bool = True, log: Callable[[str], None] = print,
+           name: str | None = None) -> LaunchResult:
+    """Run a validated scenario through the stack; returns where the bag is and how it went."""
+    bags_dir = pathlib.Path(bags_dir).resolve()
+    bags_dir.mkdir(parents=True, exist_ok=True)
+    name = name or run_name(cfg)
+    bag = bags_dir / name
+    work = bags_dir / ".runs" / name  # logs and the params file while the run lasts
+    work.mkdir(parents=True, exist_ok=True)
+    cfg = _with_wiring(cfg, record)
+    params_file = work / "scenario.yaml"
+    params_file.write_text(to_ros_parameters_yaml(cfg))
+    env = ros_environment(work, domain_id)
+    trajectory = sc.build_trajectory(cfg)
+    simulated = sc.step_count(cfg, trajectory) * cfg["sim.dt"]
+    start = time.monotonic()
+    if single_process:
+        result = _launch_single(cfg, bag, params_file, env, record, log)
+    else:
+        result = _launch_multi(cfg, bag, work, params_file, env, record, log)
+    result.wall_time = time.monotonic() - start
+    result.simulated_time = simulated if result.ok else result.simulated_time
+    if bag.exists():
+        shutil.copy(params_file, bag / "scenario.yaml")
+        (bag / "version.json").write_text(json.dumps(code_version(), indent=2) + "\n")
+        logs = work / "ros_log"
+        target = bag / "logs"
+        if target.exists():
+            shutil.rmtree(target)
+        shutil.copytree(work, target, ignore=shutil.ignore_patterns("scenario.yaml"))
+        shutil.rmtree(work, ignore_errors=True)
+    return result
+
+
+# ---------------------------------------------------------------- multi
+def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult:
+    procs: dict[str, subprocess.Popen] = {}
+    logs: dict[str, pathlib.Path] = {}
+    interrupted = []
+
+    def start(node: str, argv: list[str]) -> None:
+        logs[node] = work / f"{node}.log"
+        fh = open(logs[node], "w")
+        procs[node] = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                                       stdin=subprocess.DEVNULL)
+        fh.close()
+
+    def signal_group(p: subprocess.Popen, sig) -> None:
+        try:
+            os.killpg(p.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def on_signal(signum, frame):
+        interrupted.append(signum)
+        raise _Stop
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    ok, message = False, ""
+    try:
+        if record:
+            start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args",
+                               "-p", f"output:={bag}", "-p", "topics:=[" + ",".join(TOPICS) + "]",
+                               "-p", f"finish_on:={SIM_STATUS}", "-p", "use_sim_time:=false"])
+            deadline = time.monotonic() + 30.0
+            while not bag.exists():
+                if procs["recorder"].poll() is not None:
+                    raise RuntimeError(f"recorder exited with code {procs['recorder'].returncode} before recording:\n"
+                                       + _tail(logs["recorder"]))
+                if time.monotonic() > deadline:
+                    raise RuntimeError("recorder did not create the bag within 30 s")
+                time.sleep(0.02)
+        for node in _nodes_for(cfg):
+            start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", "--params-file", str(params_file)])
+        log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})")
+        sim = procs["manipulator_sim"]
+        while True:
+            if sim.poll() is not None:
+                code = sim.returncode
+                ok = code == 0
+                message = "finished" if ok else f"manipulator_sim exited with code {code}: {_tail(logs['manipulator_sim'], 3)}"
+                break
+            dead = [(n, p.returncode) for n, p in procs.items() if n != "manipulator_sim" and p.poll() is not None]
+            if dead:
+                n, code = dead[0]
+                message = f"{n} died (exit code {code}):\n{_tail(logs[n])}"
+                break
+            time.sleep(0.02)
+        if record:
+            try:  # the recorder drains and closes by itself after the simulator's last word
+                procs["recorder"].wait(timeout=30.0 if ok else 3.0)
+            except subprocess.TimeoutExpired:
+                signal_group(procs["recorder"], signal.SIGINT)
+    except _Stop:
+        message = f"interrupted by signal {interrupted[0]}; the bag is kept"
+    except RuntimeError as err:
+        message = str(err)
+    finally:
+        # Recorder first gets SIGINT (it closes the bag), then everybody else.
+        order = (["recorder"] if "recorder" in procs else []) + [n for n in procs if n != "recorder"]
+        for n in order:
+            if procs[n].poll() is None:
+                signal_group(procs[n], signal.SIGINT)
+        for n in order:
+            try:
+                procs[n].wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                signal_group(procs[n], signal.SIGKILL)
+                procs[n].wait()
+        for s, h in old.items():
+            signal.signal(s, h)
+    codes = {n: p.returncode for n, p in procs.items()}
+    return LaunchResult(bag=bag, ok=ok, message=message, exit_codes=codes)
+
+
+# --------------------------------------------------------------- single
+def _launch_single(cfg, bag, params_file, env, record, log) -> LaunchResult:
+    import importlib
+
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+
+    from .base import ConfigError
+    from .recorder import Recorder
+
+    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "OPENBLAS_NUM_THREADS", "AMENT_PREFIX_PATH")
+    saved = {k: os.environ.get(k) for k in keys}
+    os.environ.update({k: env[k] for k in keys})
+    context = rclpy.Context()
+    rclpy.init(args=["--ros-args", "--params-file", str(params_file)], context=context)
+    nodes, recorder = [], None
+    ok, message = False, ""
+    classes = {"redundancy_resolver": ("redlink_nodes.redundancy_resolver", "RedundancyResolverNode"),
+               "computed_torque_controller": ("redlink_nodes.computed_torque_controller",
+                                              "ComputedTorqueControllerNode"),
+               "trajectory_generator": ("redlink_nodes.trajectory_generator", "TrajectoryGenerator"),
+               "manipulator_sim": ("redlink_sim.manipulator_sim", "ManipulatorSim")}
+    executor = EventsExecutor(context=context)
+    try:
+        if record:
+            recorder = Recorder(output=str(bag), topics=TOPICS, context=context)
+            executor.add_node(recorder)
+        for name in _nodes_for(cfg):
+            module, cls = classes[name]
+            node = getattr(importlib.import_module(module), cls)(context=context)
+            nodes.append(node)
+            executor.add_node(node)
+        sim = nodes[-1]
+        log(f"started {', '.join(n.get_name() for n in nodes)} in one process")
+        while context.ok() and not sim.done:
+            executor.spin_once(timeout_sec=0.1)
+        ok = sim.exit_code == 0
+        message = "finished" if ok else "manipulator_sim failed (see /diagnostics)"
+        # Drain: let the last messages reach the recorder.
+        drain_until = time.monotonic() + 0.3
+        while time.monotonic() < drain_until:
+            executor.spin_once(timeout_sec=0.02)
+    except ConfigError as err:
+        message = f"invalid parameter (exit code {err.code})"
+    except KeyboardInterrupt:
+        message = "interrupted; the bag is kept"
+    finally:
+        if recorder is not None:
+            recorder.close()
+        for node in nodes + ([recorder] if recorder is not None else []):
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return LaunchResult(bag=bag, ok=ok, message=message, exit_codes={})

@@ -1,0 +1,545 @@
+"""``recorder``: record ROS topics to a rosbag2 directory with MCAP storage.
+
+rosbag2 is not in the PyPI wheels, so redlink records with ``rosbags``: the bags are
+plain rosbag2 (``metadata.yaml`` + one ``.mcap``) that ``ros2 bag`` and Foxglove read
+where ROS is installed in full, and that :mod:`redlink.analysis.bag` reads with no ROS.
+
+Run it as a process::
+
+    python -m redlink_nodes.recorder --ros-args -p output:=runs/r1/bag \\
+        -p "topics:=[/cartesian_target, /joint_states]"
+    ros2 run redlink recorder --ros-args -p output:=...        # same thing
+
+or compose :class:`Recorder` in-process on one executor with other nodes (a launcher)
+and call :meth:`Recorder.close` when done.
+
+Parameters
+----------
+output : string
+    Bag directory to create (must not exist). Default ``redlink_<YYYYmmdd_HHMMSS>``.
+topics : string[]
+    Topics to record. Empty or unset: every topic discovered (hidden topics excluded),
+    re-checked every ``discovery_period``. A listed topic is subscribed as soon as a
+    publisher reveals its type.
+exclude_topics : string[]
+    Topics never recorded (only meaningful when ``topics`` is empty).
+discovery_period : double
+    Seconds between graph checks for new topics (default 0.5).
+flush_period : double
+    Seconds between flushes of the pending MCAP chunk to disk (default 1.0; 0 = only
+    when closing). Bounds what a SIGKILL can lose; see ``read_bag(..., recover=True)``.
+
+Recording details
+-----------------
+- Subscriptions use ``raw=True``: the serialized CDR bytes are stored as received,
+  never re-serialized (``rclpy.serialization`` adds 4 bytes to messages with empty
+  sequences, which rosbags then rejects).
+- QoS: reliable, keep-last 1000, volatile, so lockstep runs do not drop; if every
+  publisher of a topic offers best-effort (resp. transient-local), the subscription
+  follows (as rosbag2 does), otherwise it could never match (resp. would miss latched
+  messages).
+- Message definitions: the installed ``.msg`` texts *with their comments* (the units
+  of every redlink_msgs field travel inside every bag), concatenated as rosbag2 does;
+  the RIHS01 hash is computed from that text (it equals the one rosidl generates).
+  The rosbags typestore (``Stores.ROS2_JAZZY`` + redlink_msgs read from
+  ``share/redlink_msgs/msg/*.msg``) is the fallback for types without a ``.msg`` file.
+
+Timestamps
+----------
+Two choices exist for the bag (log) timestamp of a message:
+
+1. *Receive time* (what rosbag2 does, **the default here**): the node clock when the
+   callback runs. With ``use_sim_time:=true`` the node clock follows ``/clock`` (the
+   simulator is the time source), so the same scenario gives the same timestamps;
+   messages received before the first ``/clock`` get timestamp 0.
+2. *Header stamp*: ``header.stamp`` of messages that have one. It would need every
+   message deserialized, fails for header-less types and lets publishers put the bag
+   out of order; analysis code can read the stamps from the messages anyway.
+
+Shutdown
+--------
+SIGINT or SIGTERM at any moment request a clean stop: pending messages are drained,
+then the writer is closed (the chunk, summary, footer and ``metadata.yaml`` written),
+so the bag is complete and readable. Further signals while closing are ignored (and
+reported) instead of interrupting the writer. rclpy's own signal handlers are not
+installed (``SignalHandlerOptions.NO``): the EventsExecutor installs asio handlers for
+SIGINT/SIGTERM at construction, and those are replaced by ours after it is created.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import ParameterDescriptor
+
+from redlink.analysis.bag import BagError, installed_typestore, message_definition
+
+QOS_DEPTH = 1000
+
+
+def recorder_qos(reliability: ReliabilityPolicy = ReliabilityPolicy.RELIABLE,
+                 durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
+    """QoS of the recorder's subscriptions: keep-last 1000, reliable, volatile by default."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH,
+                      reliability=reliability, durability=durability)
+
+
+def import_message_type(msgtype: str) -> type:
+    """Python class of a ROS message type name such as ``'sensor_msgs/msg/JointState'``."""
+    parts = msgtype.split("/")
+    if len(parts) != 3:
+        raise ValueError(f"message type {msgtype!r} is not of the form 'pkg/msg/Name'")
+    pkg, kind, name = parts
+    module = importlib.import_module(f"{pkg}.{kind}")
+    try:
+        return getattr(module, name)
+    except AttributeError:
+        raise ImportError(f"{pkg}.{kind} has no message {name!r}") from None
+
+
+def _is_hidden(topic: str) -> bool:
+    return any(part.startswith("_") for part in topic.split("/") if part)
+
+
+def _type_hash_str(type_hash: Any) -> str:
+    """'RIHS01_<hex>' from an rclpy TypeHash (empty when unknown)."""
+    try:
+        if type_hash.version != 1:
+            return ""
+        return "RIHS01_" + bytes(type_hash.value).hex()
+    except Exception:
+        return ""
+
+
+def _to_rosbags_qos(profile: QoSProfile):
+    """rclpy QoSProfile -> rosbags Qos for ``offered_qos_profiles`` in metadata.yaml."""
+    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                    QosReliability, QosTime)
+
+    def enum(cls, value):
+        try:
+            return cls[value.name]
+        except (KeyError, AttributeError):
+            return cls.UNKNOWN if hasattr(cls, "UNKNOWN") else cls.SYSTEM_DEFAULT
+
+    def qtime(duration) -> QosTime:
+        ns = int(duration.nanoseconds) if duration is not None else 0
+        if ns < 0 or ns >= (2**31 - 1) * 10**9:   # infinite, as rosbag2 writes it
+            return QosTime(2147483647, 4294967295)
+        return QosTime(*divmod(ns, 10**9))
+
+    return Qos(history=enum(QosHistory, profile.history), depth=int(profile.depth),
+               reliability=enum(QosReliability, profile.reliability),
+               durability=enum(QosDurability, profile.durability),
+               deadline=qtime(profile.deadline), lifespan=qtime(profile.lifespan),
+               liveliness=enum(QosLiveliness, profile.liveliness),
+               liveliness_lease_duration=qtime(profile.liveliness_lease_duration),
+               avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+
+
+@dataclass
+class _Topic:
+    name: str
+    msgtype: str
+    connection: Any
+    subscription: Any
+    count: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    checked: bool = False
+
+
+@dataclass
+class RecordingSummary:
+    """What a recording wrote (returned by :meth:`Recorder.close`)."""
+
+    path: str
+    topics: dict[str, tuple[str, int]] = field(default_factory=dict)  # topic -> (type, count)
+    dropped_after_close: int = 0
+
+    @property
+    def message_count(self) -> int:
+        return sum(count for _type, count in self.topics.values())
+
+    def __str__(self) -> str:
+        lines = [f"recorder: {self.message_count} message(s) on {len(self.topics)} "
+                 f"topic(s) written to {self.path}"]
+        for topic, (msgtype, count) in sorted(self.topics.items()):
+            lines.append(f"  {topic:<32} {msgtype:<40} {count}")
+        if self.dropped_after_close:
+            lines.append(f"  ({self.dropped_after_close} message(s) arrived after closing "
+                         f"and were not written)")
+        return "\n".join(lines)
+
+
+class Recorder(Node):
+    """Node recording topics to a rosbag2 + MCAP directory (see the module docstring).
+
+    Parameters
+    ----------
+    output : str, optional
+        Overrides the ``output`` parameter.
+    topics : iterable of str, optional
+        Overrides the ``topics`` parameter (empty = every topic).
+    node_name : str
+        Node name (default ``recorder``).
+    **node_kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``namespace``,
+        ``parameter_overrides``, ...).
+
+    The bag is created in the constructor. Call :meth:`close` exactly when recording
+    should end (idempotent, thread-safe); messages arriving afterwards are counted as
+    dropped. In-process users must close before destroying the node.
+    """
+
+    def __init__(self, *, output: str | None = None, topics: Iterable[str] | None = None,
+                 node_name: str = "recorder", **node_kwargs: Any):
+        overrides = list(node_kwargs.pop("parameter_overrides", []) or [])
+        if output is not None:
+            overrides.append(Parameter("output", Parameter.Type.STRING, str(output)))
+        if topics is not None:
+            overrides.append(Parameter("topics", Parameter.Type.STRING_ARRAY, list(topics)))
+        super().__init__(node_name, parameter_overrides=overrides, **node_kwargs)
+
+        self.declare_parameter(
+            "output", "", ParameterDescriptor(
+                description="bag directory to create (must not exist); "
+                            "default redlink_<YYYYmmdd_HHMMSS>", read_only=True))
+        self.declare_parameter(
+            "topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+                description="topics to record; empty or unset = every topic discovered",
+                read_only=True))
+        self.declare_parameter(
+            "exclude_topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+                description="topics never recorded (when recording every topic)",
+                read_only=True))
+        self.declare_parameter(
+            "discovery_period", 0.5, ParameterDescriptor(
+                description="seconds between graph checks for new topics (> 0)",
+                read_only=True))
+        self.declare_parameter(
+            "flush_period", 1.0, ParameterDescriptor(
+                description="seconds between flushes of the pending MCAP chunk "
+                            "(0 = only at close)", read_only=True))
+
+        out = self.get_parameter("output").value or time.strftime("redlink_%Y%m%d_%H%M%S")
+        self.output = Path(out).expanduser().resolve()
+        self._wanted = [self._resolve(t) for t in self._string_list("topics")]
+        self._excluded = {self._resolve(t) for t in self._string_list("exclude_topics")}
+        discovery_period = float(self.get_parameter("discovery_period").value)
+        flush_period = float(self.get_parameter("flush_period").value)
+        if discovery_period <= 0:
+            raise ValueError(f"parameter discovery_period must be > 0 s, got {discovery_period}")
+        if flush_period < 0:
+            raise ValueError(f"parameter flush_period must be >= 0 s, got {flush_period}")
+
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        self.typestore = installed_typestore(("redlink_msgs",))
+        self._lock = threading.RLock()
+        self._topics: dict[str, _Topic] = {}
+        self._warned: set[str] = set()
+        self._dropped = 0
+        self._closed = False
+        self._summary: RecordingSummary | None = None
+        self._writer = Writer(self.output, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+
+        what = ", ".join(self._wanted) if self._wanted else "every topic"
+        self.get_logger().info(f"recording {what} to {self.output}")
+        self._discover()
+        self._discovery_timer = self.create_timer(discovery_period, self._discover)
+        self._flush_timer = (self.create_timer(flush_period, self.flush)
+                             if flush_period > 0 else None)
+
+    # ----------------------------------------------------------------- public API
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def recorded_topics(self) -> dict[str, str]:
+        """Topics subscribed so far: topic -> type."""
+        with self._lock:
+            return {name: t.msgtype for name, t in self._topics.items()}
+
+    def message_counts(self) -> dict[str, int]:
+        """Messages written so far per topic."""
+        with self._lock:
+            return {name: t.count for name, t in self._topics.items()}
+
+    def flush(self) -> None:
+        """Write the pending MCAP chunk to disk (bounds what a SIGKILL loses)."""
+        with self._lock:
+            if self._closed:
+                return
+            storage = getattr(self._writer, "storage", None)
+            chunk = getattr(storage, "chunk", None)
+            # rosbags' McapWriter keeps up to 1 MiB in memory per chunk.
+            if chunk is not None and hasattr(storage, "close_chunk") and chunk.bio.tell():
+                if chunk.msgs:
+                    storage.close_chunk()
+                storage.bio.flush()
+
+    def close(self) -> RecordingSummary:
+        """Stop recording and close the bag (idempotent, thread-safe).
+
+        Returns the :class:`RecordingSummary`. After this, the bag directory holds a
+        complete ``metadata.yaml`` and ``.mcap``.
+        """
+        with self._lock:
+            if self._summary is not None:
+                return self._summary
+            self._closed = True
+            for timer in (self._discovery_timer, self._flush_timer):
+                if timer is not None:
+                    timer.cancel()
+            try:
+                self._writer.close()
+            finally:
+                self._summary = RecordingSummary(
+                    path=str(self.output),
+                    topics={n: (t.msgtype, t.count) for n, t in self._topics.items()},
+                    dropped_after_close=self._dropped)
+            self.get_logger().info(
+                f"closed {self.output}: {self._summary.message_count} message(s) on "
+                f"{len(self._topics)} topic(s)")
+            return self._summary
+
+    def destroy_node(self) -> None:
+        if not self._closed:
+            self.close()
+        super().destroy_node()
+
+    # ----------------------------------------------------------------- internals
+    def _string_list(self, name: str) -> list[str]:
+        """Value of a string-array parameter; [] when unset (declared without default)."""
+        try:
+            value = self.get_parameter(name).value
+        except Exception:  # ParameterUninitializedException: not given
+            return []
+        if value is None:
+            return []
+        if isinstance(value, str):
+            value = [value]
+        return [str(v).strip() for v in value if str(v).strip()]
+
+    def _resolve(self, topic: str) -> str:
+        try:
+            return self.resolve_topic_name(topic)
+        except Exception:
+            return topic if topic.startswith("/") else "/" + topic
+
+    def _warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().warning(text)
+
+    def _discover(self) -> None:
+        if self._closed:
+            return
+        wanted = set(self._wanted)
+        if wanted and wanted.issubset(self._topics):
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._topics:
+                continue
+            if wanted:
+                if topic not in wanted:
+                    continue
+            elif topic in self._excluded or _is_hidden(topic):
+                continue
+            if len(types) != 1:
+                self._warn_once(topic, f"{topic} has several types {types}: recording {types[0]}")
+            try:
+                self._subscribe(topic, types[0])
+            except Exception as exc:  # an unknown type must not stop the recording
+                self._warn_once(topic, f"cannot record {topic} ({types[0]}): {exc}")
+
+    def _publisher_qos(self, topic: str) -> tuple[list[QoSProfile], str]:
+        infos = self.get_publishers_info_by_topic(topic)
+        hashes = {h for h in (_type_hash_str(i.topic_type_hash) for i in infos) if h}
+        return [i.qos_profile for i in infos], (hashes.pop() if len(hashes) == 1 else "")
+
+    def _subscribe(self, topic: str, msgtype: str) -> None:
+        msg_class = import_message_type(msgtype)
+        offered, wire_hash = self._publisher_qos(topic)
+        try:
+            definition = message_definition(msgtype, fallback_typestore=self.typestore)
+        except BagError as exc:
+            raise ImportError(str(exc)) from None
+        if wire_hash and wire_hash != definition.rihs01:
+            self._warn_once(topic + "#hash",
+                            f"{topic}: publisher type hash {wire_hash} differs from the installed "
+                            f"definition's {definition.rihs01}; recording the installed one")
+        try:  # make the typestore able to decode it too (first-message sanity check)
+            new = {k: v for k, v in definition.types.items() if k not in self.typestore.fielddefs}
+            if new:
+                self.typestore.register(new)
+        except Exception:
+            pass
+
+        reliability = ReliabilityPolicy.RELIABLE
+        durability = DurabilityPolicy.VOLATILE
+        if offered and all(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered):
+            reliability = ReliabilityPolicy.BEST_EFFORT
+        if offered and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered):
+            durability = DurabilityPolicy.TRANSIENT_LOCAL
+
+        with self._lock:
+            if self._closed or topic in self._topics:
+                return
+            connection = self._writer.add_connection(
+                topic, msgtype, msgdef=definition.text, rihs01=definition.rihs01,
+                offered_qos_profiles=[_to_rosbags_qos(q) for q in offered])
+            entry = _Topic(topic, msgtype, connection, None)
+            self._topics[topic] = entry
+        entry.subscription = self.create_subscription(
+            msg_class, topic, self._make_callback(entry), recorder_qos(reliability, durability),
+            raw=True)
+        self.get_logger().info(f"subscribed {topic} [{msgtype}]")
+
+    def _make_callback(self, entry: _Topic) -> Callable[[bytes], None]:
+        clock = self.get_clock()
+        writer = self._writer
+        lock = self._lock
+
+        def callback(data: bytes) -> None:
+            t_ns = clock.now().nanoseconds
+            with lock:
+                if self._closed:
+                    self._dropped += 1
+                    return
+                writer.write(entry.connection, t_ns, data)
+                entry.count += 1
+                if entry.first_ns is None:
+                    entry.first_ns = t_ns
+                entry.last_ns = t_ns
+            if not entry.checked:
+                entry.checked = True
+                try:
+                    self.typestore.deserialize_cdr(data, entry.msgtype)
+                except Exception as exc:
+                    self._warn_once(entry.name + "#cdr",
+                                    f"{entry.name}: first message does not decode with the "
+                                    f"recorded definition ({exc}); it is stored as received")
+
+        return callback
+
+
+class GracefulStop:
+    """SIGINT/SIGTERM handlers that only *request* a stop (never raise).
+
+    ``requested`` becomes True at the first signal; later signals are counted and
+    reported, so a second Ctrl-C while a bag is being closed cannot corrupt it.
+    Install *after* creating an EventsExecutor (it installs its own handlers).
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, on_signal: Callable[[int], None] | None = None):
+        self.requested = False
+        self.count = 0
+        self.last_signal: int | None = None
+        self._on_signal = on_signal
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> "GracefulStop":
+        """Install (or re-assert) the handlers; only main-thread callers may do this."""
+        for sig in self.SIGNALS:
+            previous = signal.signal(sig, self._handle)
+            self._previous.setdefault(sig, previous)
+        return self
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            try:
+                signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+            except (TypeError, ValueError):
+                pass
+        self._previous.clear()
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        self.count += 1
+        self.last_signal = signum
+        first = not self.requested
+        self.requested = True
+        name = signal.Signals(signum).name
+        if first:
+            sys.stderr.write(f"recorder: {name} received, closing the bag\n")
+        else:
+            sys.stderr.write(f"recorder: {name} received again, still closing the bag "
+                             f"(ignored so that the bag stays complete)\n")
+        if self._on_signal is not None:
+            self._on_signal(signum)
+
+
+def drain(executor: Any, recorder: Recorder, idle: float = 0.05, timeout: float = 2.0) -> None:
+    """Spin until no message arrived for ``idle`` s (at most ``timeout`` s).
+
+    Takes what DDS already delivered (e.g. messages a publisher saw acknowledged just
+    before the stop) so that the bag holds them.
+    """
+    deadline = time.monotonic() + timeout
+    last_total, quiet_since = -1, time.monotonic()
+    while time.monotonic() < deadline:
+        try:
+            executor.spin_once(timeout_sec=idle / 2)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            return
+        total = sum(recorder.message_counts().values())
+        now = time.monotonic()
+        if total != last_total:
+            last_total, quiet_since = total, now
+        elif now - quiet_since >= idle:
+            return
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``python -m redlink_nodes.recorder`` / ``ros2 run redlink recorder``."""
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    executor = EventsExecutor()
+    stop = GracefulStop().install()   # after the EventsExecutor: replaces its handlers
+    recorder = None
+    status = 0
+    try:
+        recorder = Recorder()
+        executor.add_node(recorder)
+        while not stop.requested and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+        if rclpy.ok():
+            drain(executor, recorder)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # e.g. the output directory exists already
+        sys.stderr.write(f"recorder: {exc}\n")
+        status = 1
+    finally:
+        if recorder is not None:
+            summary = recorder.close()
+            print(summary, flush=True)
+            executor.remove_node(recorder)
+            recorder.destroy_node()
+        executor.shutdown()
+        stop.install()   # the executor's teardown may have reset SIGINT/SIGTERM to default
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,190 @@
+"""Process environment for every ROS process a launcher or test starts.
+
+ROS 2 Jazzy here comes from PyPI wheels (see ``shared/ros-wheels.md``); the rules that
+keep runs isolated and reproducible are collected in one place:
+
+- ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``: discovery stays on 127.0.0.1 (faster,
+  no multicast out of the machine).
+- ``ROS_DOMAIN_ID``: a distinct id per run so parallel or leftover processes never
+  cross-talk. When none is given, one is chosen from the pid and *leased* with a lock
+  file, so that two cooperating processes on the machine (two pytest sessions, two
+  launchers) never pick the same id.
+- ``ROS_LOG_DIR=<run_dir>/ros_log``: logs stay in the run's folder, not ``~/.ros/log``.
+- ``OPENBLAS_NUM_THREADS=1``: numpy on 2 cores is faster and far more predictable.
+- ``AMENT_PREFIX_PATH`` includes ``sys.prefix`` (the venv is the ROS prefix).
+- ``PYTHONUNBUFFERED=1``: child output arrives line by line.
+
+``_ROS_WHEELS_BOOTSTRAP_COMPLETE`` is never set (rclpy then fails to load); it is
+removed from the returned environment if the caller's environment has it, so that a
+child Python re-runs the wheels' bootstrap itself.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Mapping
+
+#: Valid domain ids on Linux with Fast DDS default ports (0..101). 0 is the default
+#: every unconfigured ROS process uses, so automatic choices avoid it.
+DOMAIN_ID_MIN = 0
+DOMAIN_ID_MAX = 101
+_AUTO_MIN = 1
+
+_BOOTSTRAP_FLAG = "_ROS_WHEELS_BOOTSTRAP_COMPLETE"
+_LOCK_DIR = Path(tempfile.gettempdir()) / "redlink-ros-domains"
+
+
+class DomainLease:
+    """A ``ROS_DOMAIN_ID`` held with an exclusive lock file until :meth:`release`.
+
+    Use as a context manager or keep the object alive for the lifetime of the run.
+    The lock is an ``flock`` on ``<tmp>/redlink-ros-domains/<id>.lock``: it is freed by
+    the kernel when the process dies, so a crashed run never leaks an id.
+    """
+
+    def __init__(self, domain_id: int, fd: int | None):
+        self.domain_id = domain_id
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            try:
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+            finally:
+                os.close(self._fd)
+                self._fd = None
+
+    def __enter__(self) -> "DomainLease":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        try:
+            self.release()
+        except Exception:
+            pass
+
+    def __repr__(self) -> str:
+        return f"DomainLease(domain_id={self.domain_id}, held={self._fd is not None})"
+
+
+def check_domain_id(domain_id: int) -> int:
+    """Return ``domain_id`` as int, or raise ValueError naming the allowed range."""
+    try:
+        value = int(domain_id)
+    except (TypeError, ValueError):
+        raise ValueError(f"ROS_DOMAIN_ID must be an integer in "
+                         f"[{DOMAIN_ID_MIN}, {DOMAIN_ID_MAX}], got {domain_id!r}") from None
+    if not DOMAIN_ID_MIN <= value <= DOMAIN_ID_MAX:
+        raise ValueError(f"ROS_DOMAIN_ID must be in [{DOMAIN_ID_MIN}, {DOMAIN_ID_MAX}], "
+                         f"got {value}")
+    return value
+
+
+def _try_lock(domain_id: int) -> int | None:
+    _LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    fd = os.open(_LOCK_DIR / f"{domain_id}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        os.close(fd)
+        if exc.errno in (errno.EWOULDBLOCK, errno.EACCES):
+            return None
+        raise
+    return fd
+
+
+def lease_domain_id(start: int | None = None) -> DomainLease:
+    """Lease a free domain id in [1, 101], trying ids from ``start`` (default: from pid).
+
+    If every id is taken (or the lock directory is unusable) the pid-derived id is
+    returned without a lock rather than failing.
+    """
+    span = DOMAIN_ID_MAX - _AUTO_MIN + 1
+    first = (os.getpid() if start is None else int(start)) % span
+    for k in range(span):
+        candidate = _AUTO_MIN + (first + k) % span
+        try:
+            fd = _try_lock(candidate)
+        except OSError:
+            break
+        if fd is not None:
+            return DomainLease(candidate, fd)
+    return DomainLease(_AUTO_MIN + first, None)
+
+
+# Leases taken implicitly by ros_environment(domain_id=None): held for the process life.
+_PROCESS_LEASES: list[DomainLease] = []
+
+
+def ros_environment(run_dir: str | os.PathLike[str],
+                    domain_id: int | None = None,
+                    base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Return an environment for a ROS child process of the run in ``run_dir``.
+
+    Parameters
+    ----------
+    run_dir : path
+        The run's folder; logs go to ``<run_dir>/ros_log`` (created).
+    domain_id : int, optional
+        ``ROS_DOMAIN_ID`` in [0, 101]. Default: chosen from the pid and leased for the
+        life of this process (see :func:`lease_domain_id`), so repeated calls in one
+        process return the same id.
+    base : mapping, optional
+        Environment to start from (default ``os.environ``).
+
+    Returns
+    -------
+    dict
+        A new dict; ``os.environ`` is not modified.
+    """
+    env = dict(os.environ if base is None else base)
+    if domain_id is None:
+        if not _PROCESS_LEASES:
+            _PROCESS_LEASES.append(lease_domain_id())
+        domain_id = _PROCESS_LEASES[0].domain_id
+    domain_id = check_domain_id(domain_id)
+
+    log_dir = Path(run_dir).resolve() / "ros_log"
+    log_dir.mkdir(parents=True, exist_ok=True)
+
+    prefixes = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if sys.prefix not in prefixes:
+        prefixes.insert(0, sys.prefix)
+
+    env.update({
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "ROS_DOMAIN_ID": str(domain_id),
+        "ROS_LOG_DIR": str(log_dir),
+        "OPENBLAS_NUM_THREADS": "1",
+        "AMENT_PREFIX_PATH": os.pathsep.join(prefixes),
+        "PYTHONUNBUFFERED": "1",
+    })
+    # Only rmw_fastrtps_cpp ships in the wheels; anything else makes rcl exit with 102.
+    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        env.pop("RMW_IMPLEMENTATION")
+    env.pop(_BOOTSTRAP_FLAG, None)
+    return env
+
+
+def apply_to_current_process(run_dir: str | os.PathLike[str],
+                             domain_id: int | None = None) -> dict[str, str]:
+    """Put :func:`ros_environment` into ``os.environ`` (call before ``rclpy.init``).
+
+    For in-process use (a launcher composing nodes on one executor). The wheels'
+    bootstrap flag already present in this process is kept: this process's rclpy is
+    loaded. Returns the variables that were set.
+    """
+    env = ros_environment(run_dir, domain_id)
+    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR",
+            "OPENBLAS_NUM_THREADS", "AMENT_PREFIX_PATH", "PYTHONUNBUFFERED")
+    changed = {k: env[k] for k in keys}
+    os.environ.update(changed)
+    return changed

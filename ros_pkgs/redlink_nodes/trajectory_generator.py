@@ -1,0 +1,77 @@
+"""``trajectory_generator``: publishes the scenario's CP targets on ``/cp_target``.
+
+For the report's joint-space demand (``trajectory.kind: demand_filter``) it publishes
+the joint setpoints on ``/joint_setpoint`` directly (there is no redundancy to resolve).
+
+Targets do not depend on the arm's state, so the generator runs ahead of the simulated
+clock by up to ``trajectory.lookahead`` samples (it learns the clock from the stamps of
+``/joint_states``): the pipeline stays full and the only round trip per control period
+is simulator ↔ controller. Target k carries the stamp k·dt exactly.
+"""
+
+from __future__ import annotations
+
+from redlink import scenario as sc
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from redlink_msgs.msg import CartesianTarget
+
+from . import conversions as cv
+from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+
+
+class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
+    def __init__(self, **kwargs):
+        super().__init__("trajectory_generator", sections=("scenario", "mechanism", "trajectory", "resolver", "sim"),
+                         **kwargs)
+        cfg = self.cfg
+        self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
+        self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
+        self.joint_space = sc.is_joint_space(cfg)
+        if self.joint_space and len(cfg["trajectory.theta_final"]) != self.mechanism.n:
+            from redlink.validation import ParameterError
+            self._fail_start(ParameterError("trajectory.theta_final", cfg["trajectory.theta_final"],
+                                            f"{self.mechanism.n} joint angles, one per joint"))
+        self.dt = cfg["sim.dt"]
+        self.total = sc.step_count(cfg, self.trajectory)
+        self.lookahead = cfg["trajectory.lookahead"]
+        self.names = cv.joint_names(self.mechanism.n)
+        if self.joint_space:
+            self.pub = self.create_publisher(JointTrajectory, "/joint_setpoint", PIPELINE_QOS)
+        else:
+            self.pub = self.create_publisher(CartesianTarget, "/cp_target", PIPELINE_QOS)
+        self.next_index = 0
+        self.sub = self.create_subscription(JointState, "/joint_states", self._on_state, PIPELINE_QOS)
+        # The first window goes out as soon as the node is up; the rest follows the clock.
+        self._publish_until(self.lookahead)
+        self.get_logger().info(f"{self.total} targets, dt = {self.dt} s, lookahead {self.lookahead}")
+
+    def _on_state(self, msg: JointState) -> None:
+        stamp = cv.from_time(msg.header.stamp)
+        k = int(round(stamp / (self.dt * cv.NS)))
+        self._publish_until(k + self.lookahead)
+
+    def _publish_until(self, last: int) -> None:
+        last = min(last, self.total - 1)
+        while self.next_index <= last:
+            k = self.next_index
+            stamp = sc.stamp_ns(k, self.dt)
+            final = k == self.total - 1
+            sample = self.trajectory.sample(stamp / cv.NS, index=k, final=final)
+            if self.joint_space:
+                self.pub.publish(cv.setpoint_to_msg(sample.q, sample.qd, sample.qdd, stamp, self.names, k))
+            else:
+                self.pub.publish(cv.target_to_msg(sample, stamp))
+            self.count("published")
+            self.next_index += 1
+            if final:
+                self.publish_diagnostics(stamp, "ok", "trajectory complete", targets=self.total)
+
+
+def main(args=None) -> int:
+    return spin_node(TrajectoryGenerator, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The simulated manipulator node around :mod:`redlink.dynamics`."""

@@ -1,0 +1,198 @@
+"""``manipulator_sim``: the simulated arm, and the owner of time.
+
+It integrates the scenario's true dynamics (redlink.dynamics.Plant) and publishes
+``/clock``, ``/joint_states`` (position, velocity and the effort applied over the last
+period) and ``/ee_pose`` at every control period; it applies ``/effort_command``.
+
+* lockstep (default): state k is published, then the simulator waits for the command
+  that answers it before integrating to k+1 — as fast as the pipeline allows and
+  deterministic. A command missing for ``sim.command_timeout`` s of wall time stops the
+  run with an error (a stalled pipeline).
+* realtime: a loop paced by the wall clock (absolute deadlines, not timer periods)
+  integrates every period with the newest command (zero-order hold); periods without a
+  fresh command are counted as missed, and the latency from publishing a state to
+  receiving the answer is measured; both go to ``/diagnostics``.
+
+A non-finite command is dropped and counted (the previous command is held). A diverging
+simulation (non-finite state, speeds far beyond the limits) stops with an error status
+and exit code 3; the launcher then closes the bag.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from geometry_msgs.msg import PoseStamped
+from std_msgs.msg import Float64MultiArray
+
+from redlink import scenario as sc
+from redlink_nodes import conversions as cv
+from redlink_nodes.base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+DIAGNOSTICS_EVERY = 1000  # periods
+
+
+class ManipulatorSim(ShutdownMixin, RedlinkNode):
+    def __init__(self, **kwargs):
+        super().__init__("manipulator_sim", sections=("scenario", "mechanism", "trajectory", "resolver", "sim"),
+                         use_sim_time=False, **kwargs)
+        cfg = self.cfg
+        self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
+        self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
+        self.plant = self.build("plant", lambda: sc.build_plant(cfg, self.mechanism))
+        q0, qd0 = self.build("start", lambda: sc.initial_state(cfg, self.mechanism, self.trajectory))
+        self.plant.reset(q0, qd0)
+        self.n = self.mechanism.n
+        self.dt = cfg["sim.dt"]
+        self.total = sc.step_count(cfg, self.trajectory)
+        self.lockstep = cfg["sim.mode"] == "lockstep"
+        self.names = cv.joint_names(self.n)
+        self.k = 0
+        self.started = False
+        self.awaiting = False
+        self.last_tau = np.zeros(self.n)
+        self.applied = np.zeros(self.n)
+        self.fresh_command = False
+        self.latencies: list[float] = []
+        self.published_at = 0.0
+        self.wait_since = time.monotonic()
+        self.lock = threading.Lock()
+        self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS)
+        self.state_pub = self.create_publisher(JointState, "/joint_states", PIPELINE_QOS)
+        self.pose_pub = self.create_publisher(PoseStamped, "/ee_pose", PIPELINE_QOS)
+        self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, PIPELINE_QOS)
+        self.start_timer = self.create_timer(0.01, self._try_start)
+        self.watchdog = self.create_timer(0.25, self._watch)
+        self.get_logger().info(f"{self.mechanism.name}: {self.total} periods of {self.dt} s, {cfg['sim.mode']}")
+
+    # -------------------------------------------------------------- start
+    def _try_start(self) -> None:
+        if self.started:
+            return
+        ready = (self.state_pub.get_subscription_count() >= self.cfg["sim.wait_for_subscribers"]
+                 and self.count_publishers("/effort_command") >= 1)
+        if not ready:
+            if time.monotonic() - self.wait_since > 60.0:
+                self._stop("error", "no controller or listeners appeared within 60 s", code=3)
+            return
+        self.started = True
+        self.start_timer.cancel()
+        self.t_start = time.monotonic()
+        if self.lockstep:
+            self._publish_state()
+        else:
+            threading.Thread(target=self._realtime_loop, daemon=True).start()
+
+    # -------------------------------------------------------- publication
+    def _publish_state(self) -> None:
+        s = self.plant.state
+        stamp = sc.stamp_ns(self.k, self.dt)
+        self.clock_pub.publish(Clock(clock=cv.to_time(stamp)))
+        self.state_pub.publish(cv.joint_state_to_msg(stamp, self.names, s.q, s.qd, self.applied))
+        x, y, phi = self.mechanism.forward_kinematics(s.q)
+        self.pose_pub.publish(cv.pose_to_msg(stamp, x, y, phi))
+        self.published_at = time.monotonic()
+        self.awaiting = True
+        self.wait_since = self.published_at
+        if self.k % DIAGNOSTICS_EVERY == 0:
+            self.publish_diagnostics(stamp, "ok", "running", step=self.k, **self._timing())
+
+    def _advance(self, tau: np.ndarray) -> bool:
+        """Integrate one period with ``tau``; False when the run is over."""
+        new = self.plant.step(tau)
+        self.applied = new.tau_applied
+        self.k += 1
+        if new.diverged:
+            self._stop("error", f"simulation diverged at t = {new.t:.6g} s: {new.reason}", code=3)
+            return False
+        if self.k >= self.total:
+            self._stop("ok", "finished")
+            return False
+        return True
+
+    # ----------------------------------------------------------- lockstep
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        tau = cv.msg_to_effort(msg, self.n)
+        now = time.monotonic()
+        with self.lock:
+            if tau is None:
+                self.count("dropped_commands")
+                tau = self.last_tau  # hold the last valid command
+            else:
+                self.last_tau = tau
+            self.fresh_command = True
+            if self.published_at:
+                self.latencies.append(now - self.published_at)
+        if self.lockstep and self.awaiting and not self.done:
+            self.awaiting = False
+            self.count("commands")
+            if self._advance(tau):
+                self._publish_state()
+
+    def _watch(self) -> None:
+        if self.lockstep and self.started and self.awaiting and not self.done:
+            if time.monotonic() - self.wait_since > self.cfg["sim.command_timeout"]:
+                self._stop("error", f"no command for step {self.k} within sim.command_timeout = "
+                           f"{self.cfg['sim.command_timeout']} s: the pipeline stalled", code=3)
+
+    # ----------------------------------------------------------- realtime
+    def _realtime_loop(self) -> None:
+        period = self.dt
+        deadline = time.monotonic()
+        while not self.done:
+            with self.lock:
+                self._publish_state()
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                self.count("overruns")
+            with self.lock:
+                if self.fresh_command:
+                    self.count("commands_in_time")
+                else:
+                    self.count("missed_periods")
+                self.fresh_command = False
+                tau = self.last_tau
+                if not self._advance(tau):
+                    break
+
+    # ------------------------------------------------------------ the end
+    def _timing(self) -> dict:
+        out = {}
+        if self.latencies:
+            lat = np.array(self.latencies[-100000:]) * 1e3
+            out = {"latency_median_ms": f"{np.median(lat):.3f}", "latency_p99_ms": f"{np.percentile(lat, 99):.3f}"}
+        if self.started:
+            wall = time.monotonic() - self.t_start
+            if wall > 0:
+                out["real_time_factor"] = f"{self.k * self.dt / wall:.3f}"
+        return out
+
+    def _stop(self, level: str, message: str, code: int = 0) -> None:
+        if self.done:
+            return
+        stamp = sc.stamp_ns(self.k, self.dt)
+        s = self.plant.state
+        self.publish_diagnostics(stamp, level, message, step=self.k, final_q=np.round(s.q, 9).tolist(),
+                                 **self._timing())
+        for pub in (self.state_pub, self.diagnostics_pub, self.pose_pub):
+            pub.wait_for_all_acked()  # let every subscriber (the recorder) get the last messages
+        self.get_logger().info(message) if level == "ok" else self.get_logger().error(message)
+        self.exit_code = code
+        self.done = True
+
+
+def main(args=None) -> int:
+    return spin_node(ManipulatorSim, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
