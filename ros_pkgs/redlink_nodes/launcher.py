@@ -39,8 +39,18 @@ from redlink.config import to_ros_parameters_yaml
 from .ros_env import ros_environment
 
 #: Topics of a redlink run (all recorded).
-TOPICS = ["/cp_target", "/joint_setpoint", "/resolver_state", "/effort_command", "/controller_state",
-          "/joint_states", "/ee_pose", "/clock", "/diagnostics"]
+TOPIC_TYPES = {
+    "/cp_target": "redlink_msgs/msg/CartesianTarget",
+    "/joint_setpoint": "trajectory_msgs/msg/JointTrajectory",
+    "/resolver_state": "redlink_msgs/msg/ResolverState",
+    "/effort_command": "std_msgs/msg/Float64MultiArray",
+    "/controller_state": "redlink_msgs/msg/ControllerState",
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/ee_pose": "geometry_msgs/msg/PoseStamped",
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+TOPICS = list(TOPIC_TYPES)
 
 #: node name -> module with main(); the order is the start order.
 NODE_MODULES = {
@@ -175,6 +185,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
         if record:
             start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args",
                                "-p", f"output:={bag}", "-p", "topics:=[" + ",".join(TOPICS) + "]",
+                               "-p", "types:=[" + ",".join(f"{t}={m}" for t, m in TOPIC_TYPES.items()) + "]",
                                "-p", f"finish_on:={SIM_STATUS}", "-p", "use_sim_time:=false"])
             deadline = time.monotonic() + 30.0
             while not bag.exists():
@@ -194,7 +205,10 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
                 ok = code == 0
                 message = "finished" if ok else f"manipulator_sim exited with code {code}: {_tail(logs['manipulator_sim'], 3)}"
                 break
-            dead = [(n, p.returncode) for n, p in procs.items() if n != "manipulator_sim" and p.poll() is not None]
+            # The recorder may close the bag by itself (after the simulator's last word) while
+            # the simulator still waits for its last messages to be acknowledged.
+            dead = [(n, p.returncode) for n, p in procs.items() if n != "manipulator_sim" and p.poll() is not None
+                    and not (n == "recorder" and p.returncode == 0)]
             if dead:
                 n, code = dead[0]
                 message = f"{n} died (exit code {code}):\n{_tail(logs[n])}"
@@ -252,7 +266,9 @@ def _launch_single(cfg, bag, params_file, env, record, log) -> LaunchResult:
     executor = EventsExecutor(context=context)
     try:
         if record:
-            recorder = Recorder(output=str(bag), topics=TOPICS, context=context)
+            from rclpy.parameter import Parameter
+            recorder = Recorder(output=str(bag), topics=TOPICS, context=context, parameter_overrides=[
+                Parameter("types", Parameter.Type.STRING_ARRAY, [f"{t}={m}" for t, m in TOPIC_TYPES.items()])])
             executor.add_node(recorder)
         for name in _nodes_for(cfg):
             module, cls = classes[name]

@@ -234,6 +234,36 @@ class Recorder(Node):
                 description="seconds between flushes of the pending MCAP chunk "
                             "(0 = only at close)", read_only=True))
 
+        self.declare_parameter(
+            "types", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+                description="'topic=type' pairs (e.g. /joint_states=sensor_msgs/msg/JointState) subscribed "
+                            "at once, reliable and transient-local, without waiting for a publisher: "
+                            "nothing a pipeline publishes before the recorder discovers it is lost",
+                read_only=True))
+        self.declare_parameter(
+            "finish_on", "", ParameterDescriptor(
+                description="name of a /diagnostics status (e.g. redlink/manipulator_sim): when it "
+                            "reports 'finished' or an error, the recorder drains and stops by itself",
+                read_only=True))
+        self.declare_parameter(
+            "quiet_period", 0.3, ParameterDescriptor(
+                description="after finish_on fired: stop once no message arrived for this long (s)",
+                read_only=True))
+        #: True once the status named by ``finish_on`` said the run is over.
+        self.finish_requested = False
+        self.quiet_period = float(self.get_parameter("quiet_period").value)
+        finish_on = self.get_parameter("finish_on").value
+        if finish_on:
+            from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+            def on_diagnostics(msg: DiagnosticArray) -> None:
+                for st in msg.status:
+                    if st.name == finish_on and (st.message == "finished" or st.level >= DiagnosticStatus.ERROR):
+                        self.finish_requested = True
+            self.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics,
+                                     QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                                durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
         out = self.get_parameter("output").value or time.strftime("redlink_%Y%m%d_%H%M%S")
         self.output = Path(out).expanduser().resolve()
         self._wanted = [self._resolve(t) for t in self._string_list("topics")]
@@ -259,6 +289,11 @@ class Recorder(Node):
 
         what = ", ".join(self._wanted) if self._wanted else "every topic"
         self.get_logger().info(f"recording {what} to {self.output}")
+        for pair in self._string_list("types"):
+            topic, sep, msgtype = pair.partition("=")
+            if not sep or not msgtype:
+                raise ValueError(f"parameter types: {pair!r} is not 'topic=package/msg/Type'")
+            self._subscribe(self._resolve(topic.strip()), msgtype.strip(), known=True)
         self._discover()
         self._discovery_timer = self.create_timer(discovery_period, self._discover)
         self._flush_timer = (self.create_timer(flush_period, self.flush)
@@ -373,9 +408,14 @@ class Recorder(Node):
         hashes = {h for h in (_type_hash_str(i.topic_type_hash) for i in infos) if h}
         return [i.qos_profile for i in infos], (hashes.pop() if len(hashes) == 1 else "")
 
-    def _subscribe(self, topic: str, msgtype: str) -> None:
-        msg_class = import_message_type(msgtype)
+    def _subscribe(self, topic: str, msgtype: str, known: bool = False) -> None:
         offered, wire_hash = self._publisher_qos(topic)
+        if not offered and not known:
+            self.get_logger().debug(f"{topic}: no publisher yet, subscribing later")
+            # Only subscribers so far: wait for a publisher, whose QoS decides ours (a
+            # transient-local publisher's history is only delivered to a transient-local reader).
+            return
+        msg_class = import_message_type(msgtype)
         try:
             definition = message_definition(msgtype, fallback_typestore=self.typestore)
         except BagError as exc:
@@ -395,7 +435,7 @@ class Recorder(Node):
         durability = DurabilityPolicy.VOLATILE
         if offered and all(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered):
             reliability = ReliabilityPolicy.BEST_EFFORT
-        if offered and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered):
+        if (offered and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)) or known:
             durability = DurabilityPolicy.TRANSIENT_LOCAL
 
         with self._lock:
@@ -520,10 +560,13 @@ def main(args: list[str] | None = None) -> int:
     try:
         recorder = Recorder()
         executor.add_node(recorder)
-        while not stop.requested and rclpy.ok():
+        while not stop.requested and rclpy.ok() and not recorder.finish_requested:
             executor.spin_once(timeout_sec=0.1)
         if rclpy.ok():
-            drain(executor, recorder)
+            if recorder.finish_requested and not stop.requested:
+                drain(executor, recorder, idle=recorder.quiet_period, timeout=15.0)
+            else:
+                drain(executor, recorder)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # e.g. the output directory exists already

@@ -32,9 +32,14 @@ from std_msgs.msg import Float64MultiArray
 from redlink import scenario as sc
 from redlink_nodes import conversions as cv
 from redlink_nodes.base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+from rclpy.qos import DurabilityPolicy
+
+# Transient-local like every redlink topic, so the recorder's one QoS matches all of them.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DIAGNOSTICS_EVERY = 1000  # periods
 
 
@@ -93,8 +98,9 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
     def _publish_state(self) -> None:
         s = self.plant.state
         stamp = sc.stamp_ns(self.k, self.dt)
-        self.clock_pub.publish(Clock(clock=cv.to_time(stamp)))
+        # The state first: it is what the controller waits for (the critical path).
         self.state_pub.publish(cv.joint_state_to_msg(stamp, self.names, s.q, s.qd, self.applied))
+        self.clock_pub.publish(Clock(clock=cv.to_time(stamp)))
         x, y, phi = self.mechanism.forward_kinematics(s.q)
         self.pose_pub.publish(cv.pose_to_msg(stamp, x, y, phi))
         self.published_at = time.monotonic()
@@ -183,8 +189,9 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         s = self.plant.state
         self.publish_diagnostics(stamp, level, message, step=self.k, final_q=np.round(s.q, 9).tolist(),
                                  **self._timing())
-        for pub in (self.state_pub, self.diagnostics_pub, self.pose_pub):
-            pub.wait_for_all_acked()  # let every subscriber (the recorder) get the last messages
+        for pub in (self.diagnostics_pub, self.state_pub, self.pose_pub):
+            # Let every subscriber (the recorder) have the last messages before this process ends.
+            pub.wait_for_all_acked(Duration(seconds=5.0))
         self.get_logger().info(message) if level == "ok" else self.get_logger().error(message)
         self.exit_code = code
         self.done = True

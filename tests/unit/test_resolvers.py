@@ -164,3 +164,25 @@ def test_bad_resolver_parameters():
         make_resolver("gradient_projection", m, make_objective("manipulability"), gain=-1)
     with pytest.raises(ParameterError, match="resolver.objective"):
         make_resolver("optimum", m, make_objective("transmission_manipulability"))
+
+
+@pytest.mark.parametrize("name", ["manipulability", "posture_manipulability"])
+@pytest.mark.parametrize("arm", ["2R", "3R", "4R", "5R"])
+def test_fused_small_chain_cost_equals_the_general_path(name, arm):
+    from redlink.redundancy.optimum import _small_serial_cost
+    m = make_mechanism(arm, q_min=[-2.5] * {"2R": 2, "3R": 3, "4R": 4, "5R": 5}[arm])
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        x, y = rng.uniform(-0.5, 0.5, 2)
+        p = rng.uniform(-math.pi, math.pi, m.n - 2)
+        fused = _small_serial_cost(p.tolist(), x, y, m.lengths.tolist(), 1, m.q_min.tolist(),
+                                   m.q_max.tolist(), name == "posture_manipulability")
+        r = m.ik_from_redundant(x, y, p, q_ref=np.zeros(m.n))
+        if not r.ok:
+            assert fused >= 1e3
+            continue
+        q = np.remainder(r.q + math.pi, 2 * math.pi) - math.pi
+        if np.any(q < m.q_min) or np.any(q > m.q_max):
+            assert fused >= 1e3
+        else:
+            assert fused == pytest.approx(-make_objective(name).value(m, q), rel=1e-9, abs=1e-12)

@@ -36,6 +36,67 @@ MODES = ("continuation", "global")
 _PENALTY = 1.0e3
 
 
+def _small_serial_cost(params, dx, dy, L, elbow, qmin, qmax, posture):
+    """−w (or −w_p) of the configuration IK(x, params) of a small serial chain, or a penalty.
+
+    The same computation as SerialChain.ik_small + the objective's value, fused into one
+    plain-float function: the simplex calls it ~50–80 times per CP point, and for n <= 8
+    numpy's per-call overhead would dominate. Tested against the general path.
+    """
+    wx, wy = dx, dy
+    for li, p in zip(L[2:], params):
+        wx -= li * math.cos(p)
+        wy -= li * math.sin(p)
+    l0, l1 = L[0], L[1]
+    d2 = wx * wx + wy * wy
+    dist = math.sqrt(d2)
+    rmax, rmin = l0 + l1, abs(l0 - l1)
+    tol = 1e-12 * max(1.0, rmax)
+    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:
+        excess = max(dist - rmax, rmin - dist, 1e-15)
+        return _PENALTY * (1.0 + (excess if math.isfinite(excess) else 1e6))
+    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
+    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
+    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
+    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
+    t0 = math.atan2(wy, wx) - elbow * beta
+    t1 = elbow * (math.pi - gamma)
+    phis = [t0, t0 + t1] + list(params)
+    # Joint limits on the wrapped relative angles.
+    over = 0.0
+    prev = 0.0
+    two_pi = 2.0 * math.pi
+    for phi, lo, hi in zip(phis, qmin, qmax):
+        qi = (phi - prev + math.pi) % two_pi - math.pi
+        prev = phi
+        if qi > hi:
+            over += qi - hi
+        elif qi < lo:
+            over += lo - qi
+    if over > 0.0:
+        return _PENALTY * (1.0 + over)
+    # r_j = p_n − p_j by reverse accumulation, then the Gram determinants.
+    n = len(L)
+    rx = ry = 0.0
+    sxx = syy = sxy = vx = vy = 0.0
+    for j in range(n - 1, -1, -1):
+        rx += L[j] * math.cos(phis[j])
+        ry += L[j] * math.sin(phis[j])
+        sxx += rx * rx
+        syy += ry * ry
+        sxy += rx * ry
+        vx += rx
+        vy += ry
+    if posture:
+        if n < 3:
+            return 0.0
+        cxx = sxx - vx * vx / n
+        cyy = syy - vy * vy / n
+        cxy = sxy - vx * vy / n
+        return -math.sqrt(max(n * (cxx * cyy - cxy * cxy), 0.0))
+    return -math.sqrt(max(sxx * syy - sxy * sxy, 0.0))
+
+
 @RESOLVERS.register("optimum")
 class OptimumConfigurationResolver(RedundancyResolver):
     """Downhill-simplex optimum configuration (see module docstring).
@@ -81,6 +142,8 @@ class OptimumConfigurationResolver(RedundancyResolver):
         mech = self.mechanism
         self._small = isinstance(mech, SerialChain) and mech.n <= 8 and \
             self.objective.name in ("manipulability", "posture_manipulability")
+        self._lengths = mech.lengths.tolist() if isinstance(mech, SerialChain) else None
+        self._base = mech.base.tolist() if isinstance(mech, SerialChain) else None
         self._qmin = mech.q_min.tolist()
         self._qmax = mech.q_max.tolist()
         super().reset(q0)
@@ -135,8 +198,16 @@ class OptimumConfigurationResolver(RedundancyResolver):
         def full(free):
             return np.append(free, fixed) if fixed is not None else np.asarray(free, dtype=float)
 
-        def cost(free):
-            return self._cost(x, y, full(free))
+        if self._small:
+            tail = [] if fixed is None else [fixed]
+            args = (x - self._base[0], y - self._base[1], self._lengths, self.elbow, self._qmin, self._qmax,
+                    self.objective.name == "posture_manipulability")
+
+            def cost(free):
+                return _small_serial_cost(free.tolist() + tail, *args)
+        else:
+            def cost(free):
+                return self._cost(x, y, full(free))
 
         iterations = 0
         if k_free == 0:
@@ -180,11 +251,15 @@ class OptimumConfigurationResolver(RedundancyResolver):
             # Where the optimum is not unique (a ridge of equal Φ, as w_p of the 4R arm in the
             # middle of trajectory B) plain warm starts drift along the ridge at high speed;
             # a small proximity term to the previous optimum picks the nearest point of the ridge.
-            pred, lam, base = hist[-1].copy(), self.continuity_weight, cost
+            pred, lam, base = hist[-1].tolist(), self.continuity_weight, cost
+            two_pi = 2.0 * math.pi
 
             def cost(free):
-                d = wrap_angle(free - pred)
-                return base(free) + lam * float(d @ d)
+                d2 = 0.0
+                for a, b in zip(free.tolist(), pred):
+                    d = (a - b + math.pi) % two_pi - math.pi
+                    d2 += d * d
+                return base(free) + lam * d2
         return self._nelder_mead(cost, p, step)
 
     def _nelder_mead(self, cost, x0, step):

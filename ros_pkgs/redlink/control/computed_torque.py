@@ -1,0 +1,168 @@
+"""Computed-torque control (feedback linearisation) of a planar chain.
+
+.. math::
+    \\tau = \\hat M(q)\\,v + \\hat h(q, \\dot q),\\qquad
+    v = \\ddot q_d + K_d(\\dot q_d - \\dot q) + K_p(q_d - q)
+
+With an exact model and no saturation, the plant ``M qdd + h = tau`` gives ``qdd = v``,
+so every joint error ``e = q_d - q`` obeys ``e'' + K_d e' + K_p e = 0``. The defaults
+``K_p = omega_n^2``, ``K_d = 2 omega_n`` make it critically damped:
+``e(t) = (e_0 + (e'_0 + omega_n e_0) t) exp(-omega_n t)``.
+
+The controller holds its own model (``model_chain``), which may differ from the plant's
+true chain, e.g. ``chain.replace(tip_mass=...)`` for an unknown payload; then the
+error is driven by ``M_hat^{-1}`` times the model mismatch and stays bounded but
+non-zero. ``tau`` is clipped at the model's ``tau_max`` and the clipped joints are
+reported.
+
+Reference: S. M. Asif (../shared/seeds/001), "Computed torque control strategy";
+Spong, Hutchinson, Vidyasagar, *Robot Modeling and Control*, 2nd ed., §9.3 (inverse
+dynamics control).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..dynamics.serial_dynamics import checked_vector, make_dynamics
+from ..mechanisms.serial_chain import SerialChain
+from ..validation import ParameterError, finite_array
+
+__all__ = ["ComputedTorqueController", "ControlOutput", "DEFAULT_OMEGA_N"]
+
+#: Natural frequency (rad/s) used when neither omega_n nor kp/kd is given.
+DEFAULT_OMEGA_N = 10.0
+
+
+@dataclass(frozen=True, eq=False)
+class ControlOutput:
+    """One control update (arrays of shape (n,)).
+
+    Attributes
+    ----------
+    tau : torque to apply after saturation at ``tau_max`` (N·m).
+    tau_unsaturated : ``M_hat v + h_hat`` before clipping (N·m).
+    error : ``q_des - q`` (rad).
+    error_rate : ``qd_des - qd`` (rad/s).
+    saturated : bool mask of the clipped joints.
+    v : commanded acceleration (rad/s²).
+    """
+
+    tau: np.ndarray
+    tau_unsaturated: np.ndarray
+    error: np.ndarray
+    error_rate: np.ndarray
+    saturated: np.ndarray
+    v: np.ndarray
+
+    @property
+    def saturated_joints(self) -> list[int]:
+        """Indices of the clipped joints."""
+        return np.flatnonzero(self.saturated).tolist()
+
+
+class ComputedTorqueController:
+    """``tau = M_hat(q) v + h_hat(q, qd)`` with PD outer loop ``v`` (module docstring).
+
+    Parameters
+    ----------
+    model_chain : SerialChain
+        The controller's model of the arm (may differ from the plant's).
+    omega_n : float or (n,), optional
+        Natural frequency (rad/s) >= 0: ``kp = omega_n²``, ``kd = 2 omega_n``.
+    kp : float or (n,), optional
+        Position gains (1/s²) >= 0; override ``omega_n²``. Without ``omega_n`` and
+        ``kd``: ``kd = 2 sqrt(kp)``.
+    kd : float or (n,), optional
+        Rate gains (1/s) >= 0; override ``2 omega_n``. Without ``omega_n`` and ``kp``:
+        ``kp = (kd / 2)²``.
+    backend : str
+        Dynamics backend for ``M_hat``, ``h_hat`` (:func:`~redlink.dynamics.make_dynamics`).
+
+    With no gains at all, ``omega_n = DEFAULT_OMEGA_N`` (10 rad/s). (The scenario
+    config has ``controller.omega_n`` plus optional per-joint ``kp``/``kd`` overrides.)
+
+    Examples
+    --------
+    >>> from redlink.mechanisms import make_mechanism
+    >>> ctl = ComputedTorqueController(make_mechanism("two_link_report", mu=0.5), omega_n=4.0)
+    >>> ctl.kp.tolist(), ctl.kd.tolist()
+    ([16.0, 16.0], [8.0, 8.0])
+    """
+
+    def __init__(self, model_chain: SerialChain, omega_n=None, kp=None, kd=None, backend: str = "auto"):
+        self.model = make_dynamics(model_chain, backend)
+        self.chain = model_chain
+        self.n = model_chain.n
+        self._tau_max = model_chain.tau_max
+        self.set_gains(omega_n=omega_n, kp=kp, kd=kd)
+
+    # ----------------------------------------------------------------- gains
+    def _gain(self, name: str, value, unit: str) -> np.ndarray:
+        arr = np.full(self.n, value, dtype=object) if np.ndim(value) == 0 else value
+        return finite_array(f"controller.{name}", arr, size=self.n, low=0.0, unit=unit)
+
+    def set_gains(self, omega_n=None, kp=None, kd=None) -> None:
+        """Replace the gains (same rules as the constructor); takes effect at the next ``compute``.
+
+        On a bad value nothing changes and :class:`~redlink.validation.ParameterError`
+        names the parameter.
+        """
+        if omega_n is None and kp is None and kd is None:
+            omega_n = DEFAULT_OMEGA_N
+        new_kp = None if kp is None else self._gain("kp", kp, "1/s²")
+        new_kd = None if kd is None else self._gain("kd", kd, "1/s")
+        if omega_n is not None:
+            # kp, kd given explicitly override the values omega_n implies, joint by joint array.
+            wn = self._gain("omega_n", omega_n, "rad/s")
+            new_kp = wn * wn if new_kp is None else new_kp
+            new_kd = 2.0 * wn if new_kd is None else new_kd
+        elif new_kd is None:
+            new_kd = 2.0 * np.sqrt(new_kp)       # critically damped for the given kp
+        elif new_kp is None:
+            new_kp = 0.25 * new_kd * new_kd      # critically damped for the given kd
+        self._kp, self._kd = new_kp, new_kd
+
+    @property
+    def kp(self) -> np.ndarray:
+        """Position gains (1/s²), copy."""
+        return self._kp.copy()
+
+    @property
+    def kd(self) -> np.ndarray:
+        """Rate gains (1/s), copy."""
+        return self._kd.copy()
+
+    def reset(self) -> None:
+        """The controller has no internal state; present for the common interface."""
+
+    # --------------------------------------------------------------- control
+    def compute(self, q, qd, q_des, qd_des=None, qdd_des=None) -> ControlOutput:
+        """Torque for the measured ``(q, qd)`` and the demand ``(q_des, qd_des, qdd_des)``.
+
+        Parameters
+        ----------
+        q, qd : (n,) measured joint angles (rad) and rates (rad/s).
+        q_des, qd_des, qdd_des : (n,) demand (rad, rad/s, rad/s²); rates default to 0.
+            Angles are compared as they are (no wrapping: joints may turn past ±π).
+
+        Returns
+        -------
+        ControlOutput
+        """
+        n = self.n
+        q = checked_vector("q", q, n, "rad")
+        qd = checked_vector("qd", qd, n, "rad/s")
+        q_des = checked_vector("q_des", q_des, n, "rad")
+        qd_des = np.zeros(n) if qd_des is None else checked_vector("qd_des", qd_des, n, "rad/s")
+        qdd_des = np.zeros(n) if qdd_des is None else checked_vector("qdd_des", qdd_des, n, "rad/s²")
+        e = q_des - q
+        ed = qd_des - qd
+        v = qdd_des + self._kd * ed + self._kp * e
+        # M_hat v + h_hat in one inverse-dynamics call (RNEA / O(n^2)), no M formed.
+        tau_u = self.model.inverse_dynamics(q, qd, v)
+        sat = np.abs(tau_u) > self._tau_max
+        tau = np.clip(tau_u, -self._tau_max, self._tau_max) if sat.any() else tau_u.copy()
+        return ControlOutput(tau, tau_u, e, ed, sat, v)
