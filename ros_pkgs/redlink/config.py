@@ -324,3 +324,19 @@ def to_ros_parameters_yaml(cfg: Mapping[str, Any]) -> str:
             node = node.setdefault(part, {})
         node[parts[-1]] = value
     return yaml.safe_dump({"/**": {"ros__parameters": tree}}, sort_keys=False)
+
+
+def parameters_markdown() -> str:
+    """The parameter table of docs/interfaces.md (a test keeps the two identical)."""
+    lines = ["| parameter | type | default | unit | allowed | run-time change | description |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for s in SCHEMA:
+        default = s.default if not isinstance(s.default, float) else f"{s.default:g}"
+        allowed = s.allowed().replace("|", "/")
+        lines.append(f"| `{s.name}` | {s.kind} | `{default}` | {s.unit} | {allowed} | "
+                     f"{'yes' if s.dynamic else 'no'} | {s.description} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":  # python -m redlink.config > table.md
+    print(parameters_markdown(), end="")

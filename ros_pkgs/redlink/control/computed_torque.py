@@ -28,7 +28,7 @@ import numpy as np
 
 from ..dynamics.serial_dynamics import checked_vector, make_dynamics
 from ..mechanisms.serial_chain import SerialChain
-from ..validation import ParameterError, finite_array
+from ..validation import finite_array
 
 __all__ = ["ComputedTorqueController", "ControlOutput", "DEFAULT_OMEGA_N"]
 

@@ -62,7 +62,7 @@ from .integrators import rk4_step
 
 __all__ = [
     "DynamicsModel", "PinocchioDynamics", "DYNAMICS_BACKENDS", "make_dynamics", "resolve_backend",
-    "pinocchio_available", "build_pinocchio_model",
+    "pinocchio_available", "build_pinocchio_model", "checked_vector",
     "mass_matrix", "bias_forces", "coriolis_forces", "gravity_forces", "forward_dynamics",
     "inverse_dynamics", "kinetic_energy", "potential_energy", "total_energy",
 ]
@@ -111,9 +111,9 @@ class DynamicsModel:
     ----------
     chain : SerialChain
         The arm (lengths, masses, com, inertias about the COM, tip mass, gravity along
-        -y). Every link must have ``I_k > 0`` or ``m_k c_k > 0``; then the kinetic energy
-        is positive for every non-zero ``qd`` (a stationary link k forces link k+1's own
-        mass to rotate or translate) and ``M(q)`` is positive definite everywhere.
+        -y). Every link must have ``I_k > 0`` or ``m_k c_k > 0``. Then zero kinetic energy
+        forces, link by link from the base, every link rate to be zero, so ``M(q)`` is
+        positive definite at every ``q``.
 
     Notes
     -----
