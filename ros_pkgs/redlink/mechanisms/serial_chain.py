@@ -234,12 +234,12 @@ class SerialChain:
 
     def _rotated_lever_arms(self, q: np.ndarray) -> np.ndarray:
         # One (2, n) reverse cumulative sum is cheaper than two 1-D ones.
-        phi = np.cumsum(q)
+        phi = q.cumsum()
         E = np.empty((2, phi.shape[0]))
         np.multiply(self.lengths, np.sin(phi), out=E[0])
         np.negative(E[0], out=E[0])
         np.multiply(self.lengths, np.cos(phi), out=E[1])
-        return np.cumsum(E[:, ::-1], axis=1)[:, ::-1]
+        return E[:, ::-1].cumsum(axis=1)[:, ::-1]
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Position Jacobian J (2, n): ``xd = J qd`` (m/rad)."""
@@ -257,8 +257,8 @@ class SerialChain:
 
         .. math:: \\dot J \\dot q = -\\sum_i L_i \\dot\\phi_i^2 (\\cos\\phi_i, \\sin\\phi_i)
         """
-        phi = np.cumsum(q)
-        w2 = np.cumsum(qd) ** 2 * self.lengths
+        phi = q.cumsum()
+        w2 = qd.cumsum() ** 2 * self.lengths
         return -np.array([w2 @ np.cos(phi), w2 @ np.sin(phi)])
 
     # ------------------------------------------------------ inverse kinematics
@@ -380,7 +380,7 @@ class SerialChain:
         return self.ik_from_redundant(x, y, [phi], elbow)
 
     def within_limits(self, q: np.ndarray) -> bool:
-        return bool(np.all(q >= self.q_min) and np.all(q <= self.q_max))
+        return bool((q >= self.q_min).all() and (q <= self.q_max).all())
 
     def describe(self) -> dict:
         """Plain-data description (for bags, logs and YAML)."""

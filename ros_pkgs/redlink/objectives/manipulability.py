@@ -33,8 +33,9 @@ from .base import OBJECTIVES, Objective, make_objective
 from .indices import condition_number, manipulability_from_jacobian
 
 
-def _serial_gram(chain: SerialChain, q: np.ndarray):
-    rx, ry = chain._lever_arms(q)
+def _serial_gram(chain: SerialChain, q: np.ndarray, jacobian: np.ndarray | None = None):
+    J = chain.jacobian(q) if jacobian is None else jacobian
+    rx, ry = J[1], -J[0]  # J[:, j] = R90 r_j
     sxx = rx @ rx
     syy = ry @ ry
     sxy = rx @ ry
@@ -43,11 +44,12 @@ def _serial_gram(chain: SerialChain, q: np.ndarray):
 
 def _dS(rx, ry, sxx, syy, sxy):
     """∂Sxx, ∂Syy, ∂Sxy with respect to every q_k (each (n,)), plus prefix sums."""
-    px = np.cumsum(rx)
-    py = np.cumsum(ry)
-    qxx = sxx - np.cumsum(rx * rx)
-    qyy = syy - np.cumsum(ry * ry)
-    qxy = sxy - np.cumsum(rx * ry)
+    # All five prefix sums in one pass.
+    prefix = np.vstack((rx, ry, rx * rx, ry * ry, rx * ry)).cumsum(axis=1)
+    px, py = prefix[0], prefix[1]
+    qxx = sxx - prefix[2]
+    qyy = syy - prefix[3]
+    qxy = sxy - prefix[4]
     ax, ay = -ry, rx
     dsxx = 2.0 * ax * px - 2.0 * qxy
     dsyy = 2.0 * ay * py + 2.0 * qxy
@@ -75,10 +77,10 @@ class Manipulability(Objective):
             return math.sqrt(max(sxx * syy - sxy * sxy, 0.0))
         return manipulability_from_jacobian(mechanism.jacobian(q))
 
-    def gradient(self, mechanism, q):
+    def gradient(self, mechanism, q, jacobian=None):
         if not isinstance(mechanism, SerialChain):
             return super().gradient(mechanism, q)
-        rx, ry, sxx, syy, sxy = _serial_gram(mechanism, q)
+        rx, ry, sxx, syy, sxy = _serial_gram(mechanism, q, jacobian)
         det = sxx * syy - sxy * sxy
         if det <= 1e-300:
             return np.zeros_like(rx)
@@ -114,11 +116,11 @@ class PostureManipulability(Objective):
             return math.sqrt(max(n * (cxx * cyy - cxy * cxy), 0.0))
         return manipulability_from_jacobian(mechanism.jacobian_posture(q))
 
-    def gradient(self, mechanism, q):
+    def gradient(self, mechanism, q, jacobian=None):
         if not isinstance(mechanism, SerialChain):
             return super().gradient(mechanism, q)
         n = mechanism.n
-        rx, ry, sxx, syy, sxy = _serial_gram(mechanism, q)
+        rx, ry, sxx, syy, sxy = _serial_gram(mechanism, q, jacobian)
         dsxx, dsyy, dsxy, px, py = _dS(rx, ry, sxx, syy, sxy)
         vx, vy = px[-1], py[-1]
         cxx = sxx - vx * vx / n

@@ -25,7 +25,10 @@ from enum import IntEnum
 
 import numpy as np
 
-from ..objectives import Objective, kinematic_indices
+from ..mechanisms.serial_chain import SerialChain
+from ..objectives import KinematicIndices, Objective, kinematic_indices, manipulability_from_jacobian
+from ..objectives.manipulability import Manipulability as _Manipulability
+from ..objectives.manipulability import PostureManipulability as _PostureManipulability
 from ..registry import Registry
 from ..trajectory import CartesianSample
 from ..validation import ParameterError, finite_array, finite_float
@@ -83,6 +86,15 @@ def pseudo_inverse(J: np.ndarray, damping: float = 0.0) -> np.ndarray:
     if damping:
         G = G + (damping * damping) * np.eye(G.shape[0])
     return np.linalg.solve(G, J).T
+
+
+def _solve_small(G: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """G⁻¹ rhs for the 2×2 (or 3×3) Gram matrix of a planar task, written out for 2×2."""
+    if G.shape[0] == 2:
+        a, b, c, d = G[0, 0], G[0, 1], G[1, 0], G[1, 1]
+        inv = np.array([[d, -b], [-c, a]]) / (a * d - b * c)
+        return inv @ rhs
+    return np.linalg.solve(G, rhs)
 
 
 def jdot_qd(mechanism, q: np.ndarray, qd: np.ndarray, posture: bool = False) -> np.ndarray:
@@ -152,17 +164,18 @@ class RedundancyResolver:
         q, qd, iterations, status, text, params = self._solve(target, dt)
         if q is None:
             return self._hold(target, status, text, iterations, start)
-        idx = kinematic_indices(self.mechanism, q)
+        J = self.mechanism.jacobian(q)
+        idx = self._indices(q, J)
         if self.tau_threshold > 0.0 and math.isfinite(idx.tau) and idx.tau < self.tau_threshold:
             return self._hold(target, ResolverStatus.LOW_TRANSMISSION,
                               f"transmission index {idx.tau:.4g} would fall below resolver.tau_threshold = "
                               f"{self.tau_threshold:g}; keeping the last setpoint", iterations, start)
-        qd, qdd = self._task_consistent_rates(q, qd, target, dt)
+        qd, qdd = self._task_consistent_rates(q, J, qd, target, dt)
         # Joint-speed limits: scale the whole velocity so its direction (the task) is kept.
         speed_ratio = float(np.max(np.abs(qd) / self.mechanism.qd_max))
         if speed_ratio > 1.0:
             qd = qd / speed_ratio
-        at_limit = not self.mechanism.within_limits(q) or speed_ratio > 1.0
+        at_limit = speed_ratio > 1.0 or not self.mechanism.within_limits(q)
         if status == ResolverStatus.OK:
             if at_limit:
                 status, text = ResolverStatus.AT_LIMIT, "a joint is at its position or speed limit"
@@ -171,33 +184,75 @@ class RedundancyResolver:
                     f"condition number {idx.condition_number:.3g} above resolver.condition_limit = {self.condition_limit:g}")
         self.q, self.qd = q, qd
         self._last_index = target.index
-        value = float(self.objective.value(self.mechanism, q))
+        kind = type(self.objective)
+        if kind is _Manipulability:
+            value = idx.w
+        elif kind is _PostureManipulability and math.isfinite(idx.w_p):
+            value = idx.w_p
+        else:
+            value = float(self.objective.value(self.mechanism, q))
         return ResolverStep(q=q, qd=qd, qdd=qdd, objective=self.objective.name, objective_value=value,
                             w=idx.w, w_p=idx.w_p, tau=idx.tau, condition_number=idx.condition_number,
                             redundant_parameters=params, iterations=int(iterations),
                             solve_time=time.perf_counter() - start, status=status, status_text=text,
                             index=target.index, t=target.t)
 
-    def _task_consistent_rates(self, q, qd_native, target, dt):
+    def _indices(self, q, J) -> KinematicIndices:
+        """w, w_p, τ and cond(J) from the position Jacobian already at hand.
+
+        For a serial arm J_p = [J; 1ᵀ], so det(J_p J_pᵀ) = n det(G − u uᵀ/n) with
+        G = J Jᵀ and u = J 1 (Schur complement): no second Jacobian is needed.
+        """
+        mech = self.mechanism
+        G = J @ J.T
+        a, b, d = G[0, 0], G[0, 1], G[1, 1]
+        w = math.sqrt(max(a * d - b * b, 0.0))
+        disc = math.sqrt(max((a - d) ** 2 + 4.0 * b * b, 0.0))
+        lmax, lmin = 0.5 * (a + d + disc), 0.5 * (a + d - disc)
+        cond = math.inf if lmin <= 1e-300 * max(lmax, 1.0) else math.sqrt(lmax / lmin)
+        if isinstance(mech, SerialChain):
+            n = mech.n
+            if n < 3:
+                w_p = 0.0
+            else:
+                ux, uy = J.sum(axis=1)
+                det = n * ((a - ux * ux / n) * (d - uy * uy / n) - (b - ux * uy / n) ** 2)
+                w_p = math.sqrt(max(det, 0.0))
+        elif hasattr(mech, "jacobian_posture"):
+            w_p = manipulability_from_jacobian(mech.jacobian_posture(q))
+        else:
+            w_p = float("nan")
+        tau = float(mech.transmission_index(q)) if hasattr(mech, "transmission_index") else float("nan")
+        return KinematicIndices(w, w_p, tau, cond)
+
+    def _task_consistent_rates(self, q, J, qd_native, target, dt):
         posture = self.uses_posture(target)
-        J = self.mechanism.jacobian_posture(q) if posture else self.mechanism.jacobian(q)
-        xd = np.append(target.xd, target.phid) if posture else target.xd
-        xdd = np.append(target.xdd, target.phidd) if posture else target.xdd
+        if posture:
+            J = np.vstack((J, np.ones(q.shape[0])))
+            xd = np.append(target.xd, target.phid)
+            xdd = np.append(target.xdd, target.phidd)
+        else:
+            xd, xdd = target.xd, target.xdd
+        G = J @ J.T
+        lam2 = self._damping_squared(G)
+        if lam2:
+            G = G + lam2 * np.eye(G.shape[0])
         if self.q is None:
             qd_null = np.zeros_like(q)
         elif qd_native is not None:
             qd_null = qd_native
         else:
             qd_null = (q - self.q) / dt
-        Jp = self._rates_inverse(J)
-        qd = Jp @ xd + qd_null - Jp @ (J @ qd_null)
+        # q̇ = J⁺ẋ + (I − J⁺J) q̇_null = q̇_null + Jᵀ G⁻¹ (ẋ − J q̇_null), never forming J⁺.
+        qd = qd_null + J.T @ _solve_small(G, xd - J @ qd_null)
         qdd_null = np.zeros_like(q) if self.q is None else (qd - self.qd) / dt
-        qdd = Jp @ (xdd - jdot_qd(self.mechanism, q, qd, posture)) + qdd_null - Jp @ (J @ qdd_null)
+        rhs = xdd - jdot_qd(self.mechanism, q, qd, posture) - J @ qdd_null
+        qdd = qdd_null + J.T @ _solve_small(G, rhs)
         return qd, qdd
 
-    def _rates_inverse(self, J: np.ndarray) -> np.ndarray:
-        """The inverse used for the rate setpoints; resolvers that damp near singularities override it."""
-        return pseudo_inverse(J)
+    def _damping_squared(self, G: np.ndarray) -> float:
+        """λ² of the damped least-squares inverse used for the rates (0: exact pseudo-inverse)."""
+        return 0.0
 
     def _hold(self, target, status, text, iterations, start) -> ResolverStep:
         n = self.mechanism.n

@@ -24,7 +24,12 @@ import math
 import numpy as np
 
 from ..validation import finite_float
-from .base import RESOLVERS, RedundancyResolver, ResolverStatus, pseudo_inverse
+from ..mechanisms.serial_chain import SerialChain
+from ..objectives.manipulability import Manipulability, PostureManipulability
+from .base import RESOLVERS, RedundancyResolver, ResolverStatus, _solve_small
+
+#: Objectives whose analytic gradient can reuse the Jacobian already computed.
+_JACOBIAN_GRADIENTS = (Manipulability, PostureManipulability)
 
 
 @RESOLVERS.register("gradient_projection")
@@ -50,31 +55,40 @@ class GradientProjectionResolver(RedundancyResolver):
         super().__init__(mechanism, objective, **kwargs)
 
     def _task(self, q, target):
+        """Task Jacobian and pose error at q: (J, err) with J (2, n) or (3, n) for a posture task."""
         mech = self.mechanism
-        if self.uses_posture(target):
-            J = mech.jacobian_posture(q)
-            pose = mech.forward_kinematics(q)
-            err = np.array([target.x[0] - pose[0], target.x[1] - pose[1],
-                            math.remainder(target.phi - pose[2], 2 * math.pi)])
+        J = mech.jacobian(q)
+        if isinstance(mech, SerialChain):
+            # For a serial arm the end effector is read off the Jacobian's first column.
+            x, y, phi = mech.base[0] + J[1, 0], mech.base[1] - J[0, 0], None
         else:
-            J = mech.jacobian(q)
-            pose = mech.forward_kinematics(q)
-            err = target.x - pose[:2]
+            x, y = mech.forward_kinematics(q)[:2]
+        if self.uses_posture(target):
+            phi = float(q.sum()) if isinstance(mech, SerialChain) else mech.forward_kinematics(q)[2]
+            J = np.vstack((J, np.ones(q.shape[0])))
+            err = np.array([target.x[0] - x, target.x[1] - y, math.remainder(target.phi - phi, 2 * math.pi)])
+        else:
+            err = np.array([target.x[0] - x, target.x[1] - y])
         return J, err
 
-    def _inverse(self, J):
-        G = J @ J.T
-        if self.singular_epsilon > 0.0:
-            lam_min = float(np.linalg.eigvalsh(G)[0]) if G.shape[0] > 2 else \
-                0.5 * (G[0, 0] + G[1, 1] - math.hypot(G[0, 0] - G[1, 1], 2 * G[0, 1]))
-            smin = math.sqrt(max(lam_min, 0.0))
-            if smin < self.singular_epsilon:
-                lam2 = (1.0 - (smin / self.singular_epsilon) ** 2) * self.damping ** 2
-                return pseudo_inverse(J, math.sqrt(lam2)), True
-        return pseudo_inverse(J), False
+    def _damping_squared(self, G):
+        if self.singular_epsilon <= 0.0:
+            return 0.0
+        if G.shape[0] == 2:
+            lam_min = 0.5 * (G[0, 0] + G[1, 1] - math.hypot(G[0, 0] - G[1, 1], 2.0 * G[0, 1]))
+        else:
+            lam_min = float(np.linalg.eigvalsh(G)[0])
+        smin = math.sqrt(max(lam_min, 0.0))
+        if smin >= self.singular_epsilon:
+            return 0.0
+        return (1.0 - (smin / self.singular_epsilon) ** 2) * self.damping ** 2
 
-    def _rates_inverse(self, J):
-        return self._inverse(J)[0]
+    def _apply_inverse(self, J, G, v):
+        """J⁺ v = Jᵀ (J Jᵀ + λ² I)⁻¹ v."""
+        lam2 = self._damping_squared(G)
+        if lam2:
+            G = G + lam2 * np.eye(G.shape[0])
+        return J.T @ _solve_small(G, v), bool(lam2)
 
     def _solve(self, target, dt):
         mech = self.mechanism
@@ -82,36 +96,41 @@ class GradientProjectionResolver(RedundancyResolver):
             return None, None, 0, ResolverStatus.UNREACHABLE, (
                 "gradient projection needs a start configuration: call reset(q0) "
                 "(the runner and the node seed it with the optimum configuration at the path start)"), np.zeros(0)
-        q = self.q.copy()
+        q = self.q
         # Pass 1: Newton correction of the pose error plus the self-motion k dt N ∇Φ, both
-        # with J⁺ at the previous setpoint; later passes: Newton corrections only, which
+        # with J at the previous setpoint; later passes: Newton corrections only, which
         # remove the second-order drift the self-motion causes.
         J, err = self._task(q, target)
-        Jp, damped = self._inverse(J)
-        g = self.objective.gradient(mech, q) if self.gain > 0.0 else None
-        step = Jp @ err
-        if g is not None:
-            step = step + (self.gain * dt) * (g - Jp @ (J @ g))
+        G = J @ J.T
+        lam2 = self._damping_squared(G)
+        damped = bool(lam2)
+        if damped:
+            G = G + lam2 * np.eye(G.shape[0])
+        if self.gain > 0.0:
+            obj = self.objective
+            g = obj.gradient(mech, q, jacobian=J[:2]) if type(obj) in _JACOBIAN_GRADIENTS else obj.gradient(mech, q)
+            # One solve for both right-hand sides: the pose error and the gradient's task part.
+            y = _solve_small(G, np.column_stack((err, J @ g)))
+            step = J.T @ (y[:, 0] - (self.gain * dt) * y[:, 1]) + (self.gain * dt) * g
+        else:
+            g = None
+            step = J.T @ _solve_small(G, err)
         q = q + step
         for _ in range(self.newton_iterations - 1):
             J, err = self._task(q, target)
-            Jp, damped = self._inverse(J)
-            q = q + Jp @ err
-        J, err = self._task(q, target)
-        Jp, damped = self._inverse(J)
-        xd = np.append(target.xd, target.phid) if J.shape[0] == 3 else target.xd
-        qd = Jp @ xd
-        if g is not None:
-            qd = qd + self.gain * (g - Jp @ (J @ g))
-        status, text = (ResolverStatus.NEAR_SINGULAR, "damped least squares near a singularity") if damped \
-            else (ResolverStatus.OK, "ok")
-        if np.linalg.norm(err) > 1e-3 * max(getattr(mech, "reach", 1.0), 1e-9):
+            correction, damped = self._apply_inverse(J, J @ J.T, err)
+            q = q + correction
+        reach = getattr(mech, "reach", 1.0)
+        if float(np.sqrt(err @ err)) > 1e-3 * max(reach, 1e-9):
             return None, None, self.newton_iterations, ResolverStatus.UNREACHABLE, (
-                f"pose error {np.linalg.norm(err):.3g} after the Newton steps: the target "
+                f"pose error {float(np.sqrt(err @ err)):.3g} after the Newton steps: the target "
                 f"({target.x[0]:.6g}, {target.x[1]:.6g}) m is out of reach here; keeping the last setpoint"), \
                 self.redundant_parameters(self.q)
-        params = self.redundant_parameters(q)
-        return q, qd, self.newton_iterations, status, text, params
+        status, text = (ResolverStatus.NEAR_SINGULAR, "damped least squares near a singularity") if damped \
+            else (ResolverStatus.OK, "ok")
+        # The base class turns the null-space intent k∇Φ into q̇ = J⁺ẋ + (I − J⁺J) k∇Φ at the final q.
+        qd_null = self.gain * g if g is not None else np.zeros_like(q)
+        return q, qd_null, self.newton_iterations, status, text, self.redundant_parameters(q)
 
     def describe(self):
         return {**super().describe(), "gain": self.gain, "damping": self.damping,

@@ -35,8 +35,10 @@ class CartesianSample:
     final: bool = False
 
     def is_finite(self) -> bool:
-        vals = (self.x, self.xd, self.xdd, self.phi, self.phid, self.phidd)
-        return all(np.all(np.isfinite(v)) for v in vals)
+        # A single sum is non-finite as soon as any term is NaN or ±inf (inf − inf is NaN).
+        total = (float(self.x.sum()) + float(self.xd.sum()) + float(self.xdd.sum())
+                 + self.phi + self.phid + self.phidd)
+        return math.isfinite(total)
 
 
 @dataclass(frozen=True)

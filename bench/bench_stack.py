@@ -1,0 +1,98 @@
+"""Benchmark (not a test): the ROS 2 stack's speed, measured in one run.
+
+* lockstep at 1 kHz, 4R arm: real-time factor multi-process and single-process, for the
+  gradient-projection and the optimum-configuration resolvers, next to ``redlink.runner``
+  (the same loop in one process without ROS) as the reference;
+* real time at 1 kHz, 4R arm: share of control periods that got a fresh command in
+  time, latency from ``/joint_states`` to the answering ``/effort_command`` (median, p99),
+  CPU seconds per node;
+* a 20-link arm in lockstep, multi-process.
+
+The real-time factor is the simulated time over the wall time of the control loop, as the
+simulator measures it (start-up and shutdown excluded; the launcher's total is printed
+too). Every run is recorded, like any `redlink run`.
+
+Run::
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_stack.py [--duration 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import tempfile
+import time
+
+from redlink.analysis.run_summary import bag_run_summary
+from redlink.config import load_scenario
+from redlink.runner import run
+from redlink_nodes.launcher import launch
+
+
+def stack_run(cfg, single, bags):
+    result = launch(cfg, bags_dir=bags, single_process=single, log=lambda s: None)
+    s = bag_run_summary(result.bag)
+    values = s.get("sim_values", {})
+    return result, s, values
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
+    args = parser.parse_args(argv)
+    short = {"trajectory.duration": args.duration, "trajectory.hold": 0.0}
+    bags = pathlib.Path(tempfile.mkdtemp(prefix="redlink-bench-"))
+    rows = []
+    for method in ("gradient_projection", "optimum"):
+        cfg = load_scenario("lecture_4r_B", dict(short, **{"resolver.method": method}))
+        t0 = time.perf_counter()
+        run(cfg)
+        runner_wall = time.perf_counter() - t0
+        runner_rtf = args.duration / runner_wall
+        for single in (False, True):
+            result, s, values = stack_run(cfg, single, bags)
+            rtf = float(values.get("real_time_factor", "nan"))
+            rows.append((f"4R lockstep, {method}", "single" if single else "multi", rtf,
+                         result.real_time_factor, runner_rtf, rtf / runner_rtf, values, result))
+    cfg = load_scenario("lecture_4r_B", dict(short, **{"resolver.method": "gradient_projection",
+                                                       "sim.mode": "realtime"}))
+    rt_result, rt_summary, rt_values = stack_run(cfg, False, bags)
+    cfg20 = load_scenario("lecture_4r_B", dict(short, **{
+        "mechanism.preset": "uniform", "mechanism.n": 20, "resolver.method": "gradient_projection",
+        "resolver.objective": "manipulability", "resolver.gain": 5.0}))
+    t0 = time.perf_counter()
+    run(cfg20)
+    runner20 = args.duration / (time.perf_counter() - t0)
+    result, s, values = stack_run(cfg20, False, bags)
+    rows.append(("20-link lockstep, gradient_projection", "multi", float(values.get("real_time_factor", "nan")),
+                 result.real_time_factor, runner20, float(values.get("real_time_factor", "nan")) / runner20,
+                 values, result))
+
+    print(f"{args.duration:g} s simulated per run, dt = 1 ms; bags in {bags}")
+    print("| run | processes | real-time factor (loop) | real-time factor (with start-up) | redlink.runner RTF | "
+          "stack / runner | latency median / p99 (ms) | CPU s per node |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for what, procs, rtf, total, rrtf, ratio, values, result in rows:
+        lat = f"{values.get('latency_median_ms', '–')} / {values.get('latency_p99_ms', '–')}"
+        cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(result, "cpu_seconds", {}).items()) or "–"
+        print(f"| {what} | {procs} | {rtf:.2f} | {total:.2f} | {rrtf:.2f} | {ratio:.2f} | {lat} | {cpu} |")
+    periods = int(rt_values.get("step", 0))
+    in_time = int(rt_values.get("commands_in_time", 0))
+    missed = int(rt_values.get("missed_periods", 0))
+    cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(rt_result, "cpu_seconds", {}).items()) or "–"
+    share = 100.0 * in_time / max(in_time + missed, 1)
+    print()
+    print("| real time, 4R, gradient_projection | value |")
+    print("| --- | --- |")
+    print(f"| control periods | {periods} |")
+    print(f"| periods with a fresh command in time | {in_time} ({share:.2f} %) |")
+    print(f"| missed periods (zero-order hold) | {missed} |")
+    print(f"| overruns of the simulator's own deadline | {rt_values.get('overruns', 0)} |")
+    print(f"| latency /joint_states -> /effort_command, median / p99 (ms) | "
+          f"{rt_values.get('latency_median_ms', '–')} / {rt_values.get('latency_p99_ms', '–')} |")
+    print(f"| CPU seconds per node | {cpu} |")
+
+
+if __name__ == "__main__":
+    main()

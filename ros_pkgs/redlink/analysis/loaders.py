@@ -1,0 +1,603 @@
+"""One run, whatever it came from: a recorded bag or a :class:`redlink.runner.RunResult`.
+
+:class:`RunData` holds the time series every metric and plot works on, so
+:mod:`redlink.analysis.metrics` never needs to know whether the numbers came from the
+ROS stack (a bag) or from the one-process runner.
+
+* :func:`load_bag` reads a rosbag2 + MCAP directory (or a bare ``.mcap`` file) with
+  :func:`redlink.analysis.bag.read_bag` (``recover=True``: a bag cut by a crash gives its
+  data up to the cut) and the ``scenario.yaml`` the launcher writes beside the bag
+  (mechanism, torque limits, simulator mode). Topics and what each gives:
+
+  ============================  ==========================================================
+  ``/controller_state``         control-step series: t (header stamp), q, q̇ (feedback),
+                                q_d, q̇_d, q̈_d (reference*), τ (output), saturated flags
+  ``/joint_states``             fallback for q, q̇, τ (effort) when there is no controller
+                                state
+  ``/joint_setpoint``           the setpoint stream as the resolver (or the demand
+                                generator) published it: t, q_d, q̇_d
+  ``/cp_target`` + ``/ee_pose`` Cartesian target and actual end effector, matched at equal
+                                header stamps
+  ``/resolver_state``           w, w_p, τ (transmission index), objective value, condition
+                                number, solve time, iterations, status
+  ``/diagnostics``              the simulator's last status: values such as
+                                ``commands_in_time`` and ``missed_periods`` (real-time runs)
+  ============================  ==========================================================
+
+* :func:`from_run_result` converts a runner result.
+* :func:`load` accepts either.
+* :func:`write_run_bag` writes a :class:`RunData` as a bag with the topics and message
+  types of a real run (rosbags' own serializer, no rclpy): test bags with known
+  answers, benchmark bags, fixtures.
+
+Nothing here imports rclpy or a ROS message package.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .bag import BagError, BagTruncatedWarning, message_definition, read_bag, read_bag_mcap
+
+__all__ = ["RunData", "LoadError", "load", "load_bag", "from_run_result", "write_run_bag",
+           "ANALYSIS_TOPICS", "SIM_STATUS"]
+
+NS = 1_000_000_000
+SIM_STATUS = "redlink/manipulator_sim"
+
+#: Topics :func:`load_bag` reads (``/joint_states`` only as a fallback).
+ANALYSIS_TOPICS = ("/controller_state", "/joint_setpoint", "/cp_target", "/ee_pose",
+                   "/resolver_state", "/diagnostics")
+
+#: rosbag2 type of every topic :func:`write_run_bag` writes (those of a real run).
+RUN_TOPIC_TYPES = {
+    "/cp_target": "redlink_msgs/msg/CartesianTarget",
+    "/joint_setpoint": "trajectory_msgs/msg/JointTrajectory",
+    "/resolver_state": "redlink_msgs/msg/ResolverState",
+    "/effort_command": "std_msgs/msg/Float64MultiArray",
+    "/controller_state": "redlink_msgs/msg/ControllerState",
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/ee_pose": "geometry_msgs/msg/PoseStamped",
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+
+
+class LoadError(Exception):
+    """Nothing could be analysed; the message names the source and what is wrong."""
+
+
+@dataclass
+class RunData:
+    """The time series of one run (SI units; arrays have one row per sample).
+
+    Control-step series (one row per control period, ``t`` in s from the run start):
+    ``q, qd`` the measured joint state (rad, rad/s), ``q_des, qd_des, qdd_des`` the
+    reference the controller tracked, ``tau`` (N·m) the commanded torque after
+    saturation, ``saturated`` (bool) where it was clipped.
+
+    Setpoint stream (``t_sp, q_sp, qd_sp``): the joint setpoints as produced (the
+    ``/joint_setpoint`` topic; for the runner the same as ``q_des``/``qd_des``).
+
+    Cartesian (``t_x, x, x_des``, (M, 2) m): actual and desired end-effector positions at
+    matched instants.
+
+    Resolver (``t_res`` and one value per resolver step): ``w``, ``w_p`` (m²),
+    ``tau_index`` (the transmission index τ, dimensionless), ``objective_value`` (Φ),
+    ``condition_number``, ``solve_time`` (s), ``iterations``, ``status`` (ResolverStatus
+    codes). NaN where a quantity is not defined for the mechanism.
+
+    ``sim_values`` are the simulator's final ``/diagnostics`` values (strings as sent).
+    ``notes`` say what was recovered or assumed; ``problems`` what is wrong with the
+    input (they make ``redlink analyze`` exit non-zero); ``missing`` the topics a
+    complete analysis would need but the bag lacks.
+    """
+
+    source: str
+    kind: str                     # "bag" or "runner"
+    name: str = ""
+    n: int = 0
+    cfg: dict | None = None
+    mechanism: Any = None
+    t: np.ndarray | None = None
+    q: np.ndarray | None = None
+    qd: np.ndarray | None = None
+    q_des: np.ndarray | None = None
+    qd_des: np.ndarray | None = None
+    qdd_des: np.ndarray | None = None
+    tau: np.ndarray | None = None
+    saturated: np.ndarray | None = None
+    t_sp: np.ndarray | None = None
+    q_sp: np.ndarray | None = None
+    qd_sp: np.ndarray | None = None
+    t_x: np.ndarray | None = None
+    x: np.ndarray | None = None
+    x_des: np.ndarray | None = None
+    t_res: np.ndarray | None = None
+    w: np.ndarray | None = None
+    w_p: np.ndarray | None = None
+    tau_index: np.ndarray | None = None
+    objective_value: np.ndarray | None = None
+    objective_name: str = ""
+    condition_number: np.ndarray | None = None
+    solve_time: np.ndarray | None = None
+    iterations: np.ndarray | None = None
+    status: np.ndarray | None = None
+    sim_status: str = ""
+    sim_values: dict = field(default_factory=dict)
+    sim_mode: str = ""
+    tau_max: np.ndarray | None = None
+    truncated: bool = False
+    notes: list = field(default_factory=list)
+    problems: list = field(default_factory=list)
+    missing: list = field(default_factory=list)
+
+    @property
+    def has_control(self) -> bool:
+        return self.t is not None and self.t.size > 0
+
+    @property
+    def has_cartesian(self) -> bool:
+        return self.t_x is not None and self.t_x.size > 0
+
+    @property
+    def has_setpoints(self) -> bool:
+        return self.t_sp is not None and self.t_sp.size > 1
+
+    @property
+    def has_resolver(self) -> bool:
+        return self.t_res is not None and self.t_res.size > 0
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def _stamp(msg) -> int:
+    return int(msg.header.stamp.sec) * NS + int(msg.header.stamp.nanosec)
+
+
+def _arr(values, n: int | None = None) -> np.ndarray:
+    a = np.asarray(values, dtype=float).reshape(-1)
+    if n is not None and a.size != n:
+        return np.full(n, np.nan)
+    return a
+
+
+def _unique_sorted(stamps: list[int], rows: list) -> tuple[np.ndarray, list]:
+    """Sort by stamp; of several messages with one stamp keep the last received."""
+    if not stamps:
+        return np.zeros(0, dtype=np.int64), []
+    last: dict[int, Any] = {}
+    for s, r in zip(stamps, rows):
+        last[s] = r
+    keys = sorted(last)
+    return np.array(keys, dtype=np.int64), [last[k] for k in keys]
+
+
+def _cfg_from_yaml(path: Path) -> dict | None:
+    from ..config import parse_ros_parameters_yaml, validate
+
+    try:
+        values = parse_ros_parameters_yaml(path.read_text(encoding="utf-8"))
+        return validate(values, strict=False)
+    except Exception:
+        return None
+
+
+def _mechanism_of(cfg: dict | None):
+    if cfg is None:
+        return None
+    from .. import scenario as sc
+    try:
+        return sc.build_mechanism(cfg)
+    except Exception:
+        return None
+
+
+def _forward_xy(mech, q: np.ndarray) -> np.ndarray:
+    out = np.full((q.shape[0], 2), np.nan)
+    for k, qk in enumerate(q):
+        if np.all(np.isfinite(qk)):
+            try:
+                out[k] = mech.forward_kinematics(qk)[:2]
+            except Exception:
+                pass
+    return out
+
+
+# ----------------------------------------------------------------------------- bags
+
+def _read(path: Path, topics) -> tuple[dict, list[str], bool]:
+    """Messages, notes (recovery warnings) and whether the bag was truncated."""
+    notes: list[str] = []
+    truncated = False
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", BagTruncatedWarning)
+        try:
+            if path.is_file():
+                data = read_bag_mcap(path, topics, recover=True)
+            else:
+                data = read_bag(path, topics, recover=True)
+        except BagError as exc:
+            raise LoadError(str(exc)) from None
+        except Exception as exc:  # corrupted data inside an otherwise complete file
+            try:
+                data = read_bag_mcap(path, topics, recover=True)
+                notes.append(f"the rosbags reader failed ({type(exc).__name__}: {exc}); "
+                             f"read with the mcap reader instead")
+            except Exception as exc2:
+                raise LoadError(f"bag {path}: corrupted, cannot be read "
+                                f"({type(exc).__name__}: {exc}; mcap reader: "
+                                f"{type(exc2).__name__}: {exc2})") from None
+    for w in caught:
+        if issubclass(w.category, BagTruncatedWarning):
+            truncated = True
+            notes.append(str(w.message))
+    return data, notes, truncated
+
+
+def load_bag(path: str | os.PathLike[str]) -> RunData:
+    """Read a recorded run (see the module docstring for what each topic gives).
+
+    Raises
+    ------
+    LoadError
+        The bag does not exist, is not a bag, is unreadable, or holds none of the
+        topics of a redlink run. A truncated bag is *not* an error: its data up to the
+        cut are returned with ``truncated`` set and a note saying what was skipped.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise LoadError(f"bag {path}: no such file or directory")
+    data, notes, truncated = _read(path, ANALYSIS_TOPICS)
+    run = RunData(source=str(path), kind="bag", name=path.name, truncated=truncated, notes=list(notes))
+    if truncated:
+        run.problems.append(f"bag {path} is truncated (the recording did not close cleanly); "
+                            f"analysed up to the cut")
+    scen = (path if path.is_dir() else path.parent) / "scenario.yaml"
+    run.cfg = _cfg_from_yaml(scen) if scen.is_file() else None
+    if run.cfg is None:
+        run.notes.append(f"no readable {scen.name} beside the bag: mechanism, torque limits and "
+                         f"simulator mode unknown (no stick figures, no time at the torque limit "
+                         f"from limits)")
+    else:
+        run.name = run.cfg.get("scenario.name") or run.name
+        run.mechanism = _mechanism_of(run.cfg)
+        run.sim_mode = run.cfg.get("sim.mode", "")
+        if run.mechanism is not None:
+            tm = np.asarray(getattr(run.mechanism, "tau_max", []), dtype=float)
+            run.tau_max = tm if tm.size else None
+    joint_space = bool(run.cfg and run.cfg.get("trajectory.kind") == "demand_filter")
+
+    # --- controller state (the control-step series)
+    ctl = data.get("/controller_state", [])
+    if ctl:
+        stamps, msgs = _unique_sorted([_stamp(m) for _, m in ctl], [m for _, m in ctl])
+        n = len(msgs[0].reference) or len(msgs[0].feedback)
+        run.n = n
+        run.t = stamps / NS
+        run.q_des = np.array([_arr(m.reference, n) for m in msgs])
+        run.qd_des = np.array([_arr(m.reference_velocity, n) for m in msgs])
+        run.qdd_des = np.array([_arr(m.reference_acceleration, n) for m in msgs])
+        run.q = np.array([_arr(m.feedback, n) for m in msgs])
+        run.qd = np.array([_arr(m.feedback_velocity, n) for m in msgs])
+        run.tau = np.array([_arr(m.output, n) for m in msgs])
+        if all(len(m.saturated) == n for m in msgs):
+            run.saturated = np.array([np.asarray(m.saturated, dtype=bool) for m in msgs])
+    else:
+        run.missing.append("/controller_state")
+        js = read_bag_quiet(path, "/joint_states")
+        if js:
+            stamps, msgs = _unique_sorted([_stamp(m) for _, m in js], [m for _, m in js])
+            n = len(msgs[0].position)
+            run.n = n
+            run.t = stamps / NS
+            run.q = np.array([_arr(m.position, n) for m in msgs])
+            run.qd = np.array([_arr(m.velocity, n) for m in msgs])
+            eff = [m.effort for m in msgs]
+            if all(len(e) == n for e in eff):
+                run.tau = np.array([_arr(e, n) for e in eff])
+            run.notes.append("no /controller_state: joint state and applied torque from /joint_states; "
+                             "no joint tracking error")
+
+    # --- setpoint stream
+    sp = data.get("/joint_setpoint", [])
+    rows, stamps = [], []
+    for _, m in sp:
+        if len(m.points) != 1:
+            continue
+        p = m.points[0]
+        nq = len(p.positions)
+        if not nq:
+            continue
+        qd = _arr(p.velocities, nq) if len(p.velocities) else np.full(nq, np.nan)
+        rows.append((_arr(p.positions), qd))
+        stamps.append(_stamp(m))
+    if rows:
+        st, rows = _unique_sorted(stamps, rows)
+        run.t_sp = st / NS
+        run.q_sp = np.array([r[0] for r in rows])
+        run.qd_sp = np.array([r[1] for r in rows])
+        if not run.n:
+            run.n = run.q_sp.shape[1]
+        if np.isnan(run.qd_sp).all():   # no velocities published: differences of positions
+            run.qd_sp = np.gradient(run.q_sp, run.t_sp, axis=0) if run.t_sp.size > 1 else run.qd_sp
+            run.notes.append("/joint_setpoint carries no velocities: setpoint velocity from "
+                             "differences of the positions")
+    else:
+        run.missing.append("/joint_setpoint")
+        if run.q_des is not None:
+            run.t_sp, run.q_sp, run.qd_sp = run.t, run.q_des, run.qd_des
+            run.notes.append("no /joint_setpoint: velocity discontinuities from the controller's reference")
+
+    # --- Cartesian: target and actual end effector at equal stamps
+    poses = {_stamp(m): (m.pose.position.x, m.pose.position.y) for _, m in data.get("/ee_pose", [])}
+    targets = {_stamp(m): (m.x, m.y) for _, m in data.get("/cp_target", [])}
+    if not poses:
+        run.missing.append("/ee_pose")
+    if not targets and not joint_space:
+        run.missing.append("/cp_target")
+    if not poses and run.mechanism is not None and run.q is not None:
+        poses = {int(round(t * NS)): tuple(xy) for t, xy in zip(run.t, _forward_xy(run.mechanism, run.q))}
+        run.notes.append("no /ee_pose: actual end effector from the forward kinematics of the joint state")
+    if not targets and run.mechanism is not None and run.q_sp is not None:
+        targets = {int(round(t * NS)): tuple(xy) for t, xy in zip(run.t_sp, _forward_xy(run.mechanism, run.q_sp))}
+        if joint_space:
+            run.notes.append("joint-space run: desired end effector from the forward kinematics of the "
+                             "joint setpoints")
+        else:
+            run.notes.append("no /cp_target: desired end effector from the forward kinematics of the "
+                             "joint setpoints")
+    common = sorted(set(poses) & set(targets))
+    if common:
+        run.t_x = np.array(common, dtype=float) / NS
+        run.x = np.array([poses[s] for s in common], dtype=float)
+        run.x_des = np.array([targets[s] for s in common], dtype=float)
+    elif poses and targets:
+        run.problems.append("/ee_pose and /cp_target share no header stamp: no Cartesian tracking error")
+
+    # --- resolver
+    res = data.get("/resolver_state", [])
+    if res:
+        st, msgs = _unique_sorted([_stamp(m) for _, m in res], [m for _, m in res])
+        run.t_res = st / NS
+        run.w = np.array([m.w for m in msgs], dtype=float)
+        run.w_p = np.array([m.w_p for m in msgs], dtype=float)
+        run.tau_index = np.array([m.tau for m in msgs], dtype=float)
+        run.objective_value = np.array([m.objective_value for m in msgs], dtype=float)
+        run.objective_name = str(msgs[-1].objective)
+        run.condition_number = np.array([m.condition_number for m in msgs], dtype=float)
+        run.solve_time = np.array([m.solve_time for m in msgs], dtype=float)
+        run.iterations = np.array([m.iterations for m in msgs], dtype=float)
+        run.status = np.array([m.status for m in msgs], dtype=int)
+    elif not joint_space:
+        run.missing.append("/resolver_state")
+
+    # --- the simulator's final word
+    final = None
+    for _, m in data.get("/diagnostics", []):
+        for st in m.status:
+            if st.name == SIM_STATUS:
+                final = st
+    if final is not None:
+        run.sim_status = str(final.message)
+        run.sim_values = {str(kv.key): str(kv.value) for kv in final.values}
+        if not run.sim_mode and ("commands_in_time" in run.sim_values or "missed_periods" in run.sim_values):
+            run.sim_mode = "realtime"
+    else:
+        run.notes.append("no final simulator status on /diagnostics")
+
+    if run.t is None and run.t_sp is None and run.t_x is None and run.t_res is None:
+        present = sorted(t for t, v in data.items() if v)
+        raise LoadError(f"bag {path}: none of the topics of a redlink run "
+                        f"({', '.join(ANALYSIS_TOPICS)}, /joint_states) has messages"
+                        + (f"; it holds {', '.join(present)}" if present else "; it holds no messages"))
+    if run.missing:
+        run.problems.append(f"bag {path} lacks {', '.join(run.missing)}: the metrics that need "
+                            f"{'it' if len(run.missing) == 1 else 'them'} are skipped")
+    return run
+
+
+def read_bag_quiet(path: Path, topic: str) -> list:
+    """One topic of a bag, [] when absent or unreadable (warnings already reported)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BagTruncatedWarning)
+        try:
+            if path.is_file():
+                return read_bag_mcap(path, [topic], recover=True).get(topic, [])
+            return read_bag(path, [topic], recover=True).get(topic, [])
+        except Exception:
+            return []
+
+
+# ----------------------------------------------------------------------------- runner
+
+def from_run_result(result, source: str | None = None) -> RunData:
+    """A :class:`redlink.runner.RunResult` as :class:`RunData` (the same fields a bag gives)."""
+    cfg = dict(result.cfg)
+    mech = result.mechanism
+    name = cfg.get("scenario.name", "")
+    run = RunData(source=source or f"runner:{name}", kind="runner", name=name, n=int(mech.n), cfg=cfg,
+                  mechanism=mech)
+    run.t = np.asarray(result.t, dtype=float)
+    run.q, run.qd = np.asarray(result.q), np.asarray(result.qd)
+    run.q_des, run.qd_des, run.qdd_des = (np.asarray(result.q_des), np.asarray(result.qd_des),
+                                          np.asarray(result.qdd_des))
+    run.tau = np.asarray(result.tau)
+    tm = np.asarray(getattr(mech, "tau_max", []), dtype=float)
+    run.tau_max = tm if tm.size else None
+    if run.tau_max is not None and np.isfinite(run.tau_max).any():
+        run.saturated = np.abs(run.tau) >= run.tau_max * (1.0 - 1e-12)
+    run.t_sp, run.q_sp, run.qd_sp = run.t, run.q_des, run.qd_des
+    run.t_x, run.x, run.x_des = run.t, np.asarray(result.x), np.asarray(result.x_des)
+    joint_space = cfg.get("trajectory.kind") == "demand_filter"
+    if not joint_space:
+        run.t_res = run.t
+        run.w, run.w_p, run.tau_index = (np.asarray(result.w), np.asarray(result.w_p),
+                                         np.asarray(result.tau_index))
+        run.objective_value = np.asarray(result.objective_value)
+        run.objective_name = cfg.get("resolver.objective", "")
+        run.condition_number = np.asarray(result.condition_number)
+        run.solve_time = np.asarray(result.solve_time)
+        run.iterations = np.asarray(result.iterations, dtype=float)
+        run.status = np.asarray(result.status, dtype=int)
+    run.sim_mode = "runner"
+    run.sim_status = "finished" if result.ok else f"diverged: {result.reason}"
+    if not result.ok:
+        run.problems.append(f"the run stopped early: {result.reason}")
+    return run
+
+
+def load(source) -> RunData:
+    """A bag path or a RunResult (or a RunData, returned as is) → :class:`RunData`."""
+    if isinstance(source, RunData):
+        return source
+    if hasattr(source, "cfg") and hasattr(source, "q_des"):
+        return from_run_result(source)
+    return load_bag(source)
+
+
+# ----------------------------------------------------------------------------- writer
+
+def write_run_bag(data: RunData, path: str | os.PathLike[str], *,
+                  topics: Iterable[str] | None = None, cfg: dict | None = None,
+                  sim_values: dict | None = None, sim_message: str = "finished",
+                  joint_space: bool | None = None) -> Path:
+    """Write ``data`` as a rosbag2 + MCAP bag with the topics and types of a real run.
+
+    Messages are built and serialized by rosbags (``installed_typestore``), never by
+    rclpy; definitions come from the installed ``.msg`` files (as the recorder does). The
+    log time of every message is its header stamp. ``topics`` limits what is written
+    (default: every topic the data allow); ``cfg`` (default ``data.cfg``) is written
+    beside the bag as ``scenario.yaml``; ``sim_values`` go into the simulator's final
+    ``/diagnostics`` status (e.g. ``{"commands_in_time": 990, "missed_periods": 10}``).
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from .bag import installed_typestore
+
+    path = Path(path)
+    store = installed_typestore()
+    T = store.types
+    Time = T["builtin_interfaces/msg/Time"]
+    Duration = T["builtin_interfaces/msg/Duration"]
+    Header = T["std_msgs/msg/Header"]
+    cfg = data.cfg if cfg is None else cfg
+    if joint_space is None:
+        joint_space = bool(cfg and cfg.get("trajectory.kind") == "demand_filter") or not data.has_resolver
+    wanted = set(RUN_TOPIC_TYPES if topics is None else topics)
+    n = data.n
+    names = [f"joint_{i}" for i in range(n)]
+
+    def header(stamp_ns: int, frame: str = "base"):
+        return Header(stamp=Time(sec=int(stamp_ns // NS), nanosec=int(stamp_ns % NS)), frame_id=frame)
+
+    def ns(t: float) -> int:
+        return int(round(float(t) * NS))
+
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    conns = {}
+
+    def conn(topic):
+        if topic not in conns:
+            msgtype = RUN_TOPIC_TYPES[topic]
+            d = message_definition(msgtype, fallback_typestore=store)
+            conns[topic] = writer.add_connection(topic, msgtype, msgdef=d.text, rihs01=d.rihs01)
+        return conns[topic]
+
+    out: list[tuple[int, str, Any]] = []
+    empty = np.zeros(0)
+    if data.has_control:
+        zeros = np.zeros(n)
+        for k, t in enumerate(data.t):
+            s = ns(t)
+            q = data.q[k] if data.q is not None else zeros
+            qd = data.qd[k] if data.qd is not None else zeros
+            q_des = data.q_des[k] if data.q_des is not None else q
+            qd_des = data.qd_des[k] if data.qd_des is not None else zeros
+            qdd_des = data.qdd_des[k] if data.qdd_des is not None else zeros
+            tau = data.tau[k] if data.tau is not None else zeros
+            sat = data.saturated[k] if data.saturated is not None else np.zeros(n, dtype=bool)
+            if "/joint_states" in wanted:
+                out.append((s, "/joint_states", T["sensor_msgs/msg/JointState"](
+                    header=header(s, ""), name=names, position=np.asarray(q, float),
+                    velocity=np.asarray(qd, float), effort=np.asarray(tau, float))))
+            if "/clock" in wanted:
+                out.append((s, "/clock", T["rosgraph_msgs/msg/Clock"](clock=Time(sec=s // NS, nanosec=s % NS))))
+            if "/controller_state" in wanted:
+                out.append((s + 3, "/controller_state", T["redlink_msgs/msg/ControllerState"](
+                    header=header(s, ""), joint_names=names, reference=np.asarray(q_des, float),
+                    reference_velocity=np.asarray(qd_des, float), reference_acceleration=np.asarray(qdd_des, float),
+                    feedback=np.asarray(q, float), feedback_velocity=np.asarray(qd, float),
+                    error=np.asarray(q_des - q, float), error_velocity=np.asarray(qd_des - qd, float),
+                    output=np.asarray(tau, float), saturated=np.asarray(sat, dtype=bool), index=k)))
+            if "/effort_command" in wanted:
+                layout = T["std_msgs/msg/MultiArrayLayout"](
+                    dim=[T["std_msgs/msg/MultiArrayDimension"](label="joint", size=n, stride=n)], data_offset=0)
+                out.append((s + 3, "/effort_command", T["std_msgs/msg/Float64MultiArray"](
+                    layout=layout, data=np.asarray(tau, float))))
+    if data.has_setpoints and "/joint_setpoint" in wanted:
+        for k, t in enumerate(data.t_sp):
+            s = ns(t)
+            qd = data.qd_sp[k] if data.qd_sp is not None else empty
+            point = T["trajectory_msgs/msg/JointTrajectoryPoint"](
+                positions=np.asarray(data.q_sp[k], float), velocities=np.asarray(qd, float),
+                accelerations=(np.asarray(data.qdd_des[k], float) if data.qdd_des is not None
+                               and data.t is data.t_sp else empty),
+                effort=empty, time_from_start=Duration(sec=0, nanosec=0))
+            out.append((s + 2, "/joint_setpoint", T["trajectory_msgs/msg/JointTrajectory"](
+                header=header(s, f"step:{k}"), joint_names=names, points=[point])))
+    if data.has_cartesian:
+        for k, t in enumerate(data.t_x):
+            s = ns(t)
+            if "/ee_pose" in wanted and np.all(np.isfinite(data.x[k])):
+                P = T["geometry_msgs/msg/Point"](x=float(data.x[k, 0]), y=float(data.x[k, 1]), z=0.0)
+                Q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+                out.append((s, "/ee_pose", T["geometry_msgs/msg/PoseStamped"](
+                    header=header(s), pose=T["geometry_msgs/msg/Pose"](position=P, orientation=Q))))
+            if "/cp_target" in wanted and not joint_space:
+                out.append((s + 1, "/cp_target", T["redlink_msgs/msg/CartesianTarget"](
+                    header=header(s), x=float(data.x_des[k, 0]), y=float(data.x_des[k, 1]), phi=0.0,
+                    x_dot=0.0, y_dot=0.0, phi_dot=0.0, x_ddot=0.0, y_ddot=0.0, phi_ddot=0.0,
+                    phi_specified=False, index=k, final=k == len(data.t_x) - 1)))
+    if data.has_resolver and "/resolver_state" in wanted:
+        S = T["redlink_msgs/msg/ResolverState"]
+
+        def val(a, k, default=float("nan")):
+            return float(a[k]) if a is not None else default
+
+        for k, t in enumerate(data.t_res):
+            s = ns(t)
+            out.append((s + 2, "/resolver_state", S(
+                header=header(s), objective=data.objective_name or "", objective_value=val(data.objective_value, k),
+                w=val(data.w, k), w_p=val(data.w_p, k), tau=val(data.tau_index, k),
+                condition_number=val(data.condition_number, k), redundant_parameters=empty,
+                iterations=int(val(data.iterations, k, 0.0)), solve_time=val(data.solve_time, k, 0.0),
+                status=int(data.status[k]) if data.status is not None else 0, status_text="", index=k)))
+    if "/diagnostics" in wanted:
+        end = ns(data.t[-1]) if data.has_control else 0
+        values = dict(data.sim_values)
+        values.update(sim_values or {})
+        St = T["diagnostic_msgs/msg/DiagnosticStatus"]
+        KV = T["diagnostic_msgs/msg/KeyValue"]
+        status = St(level=0, name=SIM_STATUS, message=sim_message, hardware_id="redlink",
+                    values=[KV(key=str(k), value=str(v)) for k, v in values.items()])
+        out.append((end + 5, "/diagnostics", T["diagnostic_msgs/msg/DiagnosticArray"](
+            header=header(end, ""), status=[status])))
+    out.sort(key=lambda item: item[0])
+    try:
+        for log_ns, topic, msg in out:
+            writer.write(conn(topic), log_ns, store.serialize_cdr(msg, RUN_TOPIC_TYPES[topic]))
+    finally:
+        writer.close()
+    if cfg:
+        from ..config import to_ros_parameters_yaml
+        (path / "scenario.yaml").write_text(to_ros_parameters_yaml(cfg))
+    return path
