@@ -186,3 +186,15 @@ def test_fused_small_chain_cost_equals_the_general_path(name, arm):
             assert fused >= 1e3
         else:
             assert fused == pytest.approx(-make_objective(name).value(m, q), rel=1e-9, abs=1e-12)
+
+
+def test_objective_can_change_while_running():
+    m = make_mechanism("4R")
+    res = make_resolver("optimum", m, make_objective("posture_manipulability"))
+    first = res.step(target(0.2, 0.1), DT)
+    assert first.objective == "posture_manipulability" and first.objective_value == pytest.approx(first.w_p)
+    res.set_objective(make_objective("manipulability"))
+    second = res.step(target(0.2, 0.1001, index=1), DT)
+    assert second.objective == "manipulability" and second.objective_value == pytest.approx(second.w)
+    with pytest.raises(ParameterError, match="resolver.objective"):
+        res.set_objective(make_objective("transmission_manipulability"))

@@ -102,6 +102,25 @@ def solve_2r(dx: float, dy: float, l0: float, l1: float, elbow: int = 1,
     return IKResult(True, np.array([theta0, theta1]), "", dist, rmin, rmax)
 
 
+def wrist_angles_2r(dx: float, dy: float, l0: float, l1: float, elbow: int = 1):
+    """:func:`solve_2r` in plain floats for the hot loops: ``(θ0, θ1, 0.0)``, or
+    ``(None, None, excess)`` with the distance (m) by which the point lies outside the
+    annulus ``|l0 − l1| <= d <= l0 + l1`` (a NaN target gives a large excess)."""
+    d2 = dx * dx + dy * dy
+    dist = math.sqrt(d2)
+    rmax, rmin = l0 + l1, abs(l0 - l1)
+    tol = 1e-12 * max(1.0, rmax)
+    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:  # also catches NaN
+        excess = max(dist - rmax, rmin - dist, 1e-15)
+        return None, None, excess if math.isfinite(excess) else 1e6
+    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
+    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
+    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
+    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
+    e = 1 if elbow >= 0 else -1
+    return math.atan2(dy, dx) - e * beta, e * (math.pi - gamma), 0.0
+
+
 @dataclass(frozen=True, eq=False)
 class SerialChain:
     """A planar serial chain of n revolute joints (n >= 2).
@@ -332,21 +351,9 @@ class SerialChain:
         for li, p in zip(L[2:], params):
             wx -= li * math.cos(p)
             wy -= li * math.sin(p)
-        l0, l1 = L[0], L[1]
-        d2 = wx * wx + wy * wy
-        dist = math.sqrt(d2)
-        rmax, rmin = l0 + l1, abs(l0 - l1)
-        tol = 1e-12 * max(1.0, rmax)
-        if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:  # also catches NaN
-            excess = max(dist - rmax, rmin - dist, 1e-15)
-            return None, excess if math.isfinite(excess) else 1e6
-        cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
-        cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
-        beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
-        gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
-        e = 1 if elbow >= 0 else -1
-        t0 = math.atan2(wy, wx) - e * beta
-        t1 = e * (math.pi - gamma)
+        t0, t1, excess = wrist_angles_2r(wx, wy, L[0], L[1], elbow)
+        if t0 is None:
+            return None, excess
         q = [t0, t1]
         prev = t0 + t1
         for p in params:

@@ -147,6 +147,10 @@ class RedundancyResolver:
             raise ParameterError("resolver.objective", objective.name,
                                  f"an objective defined for mechanism {getattr(self.mechanism, 'name', '?')!r}")
         self.objective = objective
+        self._objective_changed()
+
+    def _objective_changed(self) -> None:
+        """Hook for resolvers that specialise on the objective."""
 
     def uses_posture(self, target: CartesianSample) -> bool:
         """Whether the posture φ is part of this step's task (needs n >= 3 and a serial arm)."""

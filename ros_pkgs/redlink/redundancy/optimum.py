@@ -28,7 +28,8 @@ import math
 import numpy as np
 from scipy.optimize import minimize
 
-from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle
+from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle, wrist_angles_2r
+from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import choice, finite_float, positive_float
 from .base import RESOLVERS, RedundancyResolver, ResolverStatus
 
@@ -47,20 +48,9 @@ def _small_serial_cost(params, dx, dy, L, elbow, qmin, qmax, posture):
     for li, p in zip(L[2:], params):
         wx -= li * math.cos(p)
         wy -= li * math.sin(p)
-    l0, l1 = L[0], L[1]
-    d2 = wx * wx + wy * wy
-    dist = math.sqrt(d2)
-    rmax, rmin = l0 + l1, abs(l0 - l1)
-    tol = 1e-12 * max(1.0, rmax)
-    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:
-        excess = max(dist - rmax, rmin - dist, 1e-15)
-        return _PENALTY * (1.0 + (excess if math.isfinite(excess) else 1e6))
-    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
-    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
-    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
-    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
-    t0 = math.atan2(wy, wx) - elbow * beta
-    t1 = elbow * (math.pi - gamma)
+    t0, t1, excess = wrist_angles_2r(wx, wy, L[0], L[1], elbow)
+    if t0 is None:
+        return _PENALTY * (1.0 + excess)
     phis = [t0, t0 + t1] + list(params)
     # Joint limits on the wrapped relative angles.
     over = 0.0
@@ -138,10 +128,15 @@ class OptimumConfigurationResolver(RedundancyResolver):
         self.continuity_weight = finite_float("resolver.continuity_weight", continuity_weight, low=0.0)
         super().__init__(mechanism, objective, **kwargs)
 
-    def reset(self, q0=None):
+    def _objective_changed(self):
+        # The fused plain-float cost covers w and w_p of small serial arms (see _small_serial_cost).
         mech = self.mechanism
         self._small = isinstance(mech, SerialChain) and mech.n <= 8 and \
-            self.objective.name in ("manipulability", "posture_manipulability")
+            type(self.objective) in (Manipulability, PostureManipulability)
+
+    def reset(self, q0=None):
+        mech = self.mechanism
+        self._objective_changed()
         self._lengths = mech.lengths.tolist() if isinstance(mech, SerialChain) else None
         self._base = mech.base.tolist() if isinstance(mech, SerialChain) else None
         self._qmin = mech.q_min.tolist()
@@ -159,20 +154,6 @@ class OptimumConfigurationResolver(RedundancyResolver):
 
     def _cost(self, x, y, params):
         """−Φ(IK(x, p)), or a positive penalty growing with the violation."""
-        mech = self.mechanism
-        if self._small:
-            q, excess = mech.ik_small(x, y, params.tolist(), self.elbow)
-            if q is None:
-                return _PENALTY * (1.0 + excess)
-            over = 0.0
-            for qi, lo, hi in zip(q, self._qmin, self._qmax):
-                if qi > hi:
-                    over += qi - hi
-                elif qi < lo:
-                    over += lo - qi
-            if over > 0.0:
-                return _PENALTY * (1.0 + over)
-            return -float(self.objective.value(mech, q))
         r = self._ik(x, y, params)
         if not r.ok:
             excess = 1.0
