@@ -4,6 +4,14 @@
     redlink simulate [SCENARIO] [--set KEY=VALUE ...]      # redlink.runner, no ROS
     redlink record [TOPIC ...] [-o BAG]                    # record a running system
     redlink scenarios                                      # list the shipped scenarios
+    redlink analyze BAG [--json [F]] [--csv [F]] [--plots DIR] [--report F.html]
+    redlink compare BAG BAG ... [--json [F]] [--csv [F]] [--plots DIR] [--report F.html]
+    redlink experiment NAME [--no-ros] [--out DIR] [--json]   # max-manipulability, cp-control, ...
+    redlink play BAG [--rate R] [--topics T ...] [--loop]     # replay a bag onto live topics
+
+Exit codes of analyze/compare: 0 every metric computed; 1 analysed with something wrong
+with the input (truncated bag, missing topics: the message says what was skipped);
+2 nothing could be analysed (no such bag, not a bag, corrupted, no usable topic).
 """
 
 from __future__ import annotations
@@ -85,7 +93,8 @@ def cmd_record(args) -> int:
         argv += ["-p", f"output:={args.output}"]
     if topics:
         argv += ["-p", "topics:=[" + ",".join(topics) + "]"]
-    return subprocess.call(argv, env=os.environ.copy())
+    # Become the recorder: Ctrl-C / SIGTERM then reach it directly and it closes the bag.
+    os.execv(sys.executable, argv)
 
 
 def cmd_scenarios(args) -> int:
@@ -96,7 +105,181 @@ def cmd_scenarios(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------ analysis
+def _emit(text: str, dest) -> None:
+    """Print to stdout (dest '-') or write to a file."""
+    if dest in (None, "-"):
+        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+    else:
+        import pathlib
+        pathlib.Path(dest).parent.mkdir(parents=True, exist_ok=True)
+        pathlib.Path(dest).write_text(text)
+        print(f"redlink: wrote {dest}", file=sys.stderr)
+
+
+def _metric_options(args) -> dict:
+    return dict(tolerance=args.tolerance, accel_bound=args.accel_bound, jump_window=args.jump_window)
+
+
+def _load_sources(args, verb: str):
+    """RunData of every bag (or of the runner with --scenario); errors as messages."""
+    from redlink.analysis.loaders import LoadError, from_run_result, load_bag
+
+    datas, failed = [], []
+    if getattr(args, "scenario", None):
+        from redlink.runner import run
+        cfg = _load(args)
+        datas.append(from_run_result(run(cfg)))
+    for bag in args.bags:
+        try:
+            datas.append(load_bag(bag))
+        except LoadError as err:
+            print(f"redlink {verb}: {err}", file=sys.stderr)
+            failed.append(bag)
+    return datas, failed
+
+
+def _finish(verb, metrics, failed) -> int:
+    for m in metrics:
+        for p in m.problems:
+            print(f"redlink {verb}: {p}", file=sys.stderr)
+    if not metrics:
+        return 2
+    return 1 if failed or any(m.problems for m in metrics) else 0
+
+
+def cmd_analyze(args) -> int:
+    from redlink.analysis.metrics import compute_metrics
+    from redlink.analysis.report import format_table, to_csv, to_json_text, write_html
+
+    if not args.bags and not args.scenario:
+        print("redlink analyze: give a bag (or --scenario NAME to analyse a runner run)", file=sys.stderr)
+        return 2
+    if len(args.bags) + bool(args.scenario) > 1:
+        print("redlink analyze: one run at a time; use `redlink compare` for several", file=sys.stderr)
+        return 2
+    datas, failed = _load_sources(args, "analyze")
+    if not datas:
+        return 2
+    data = datas[0]
+    m = compute_metrics(data, **_metric_options(args))
+    import contextlib
+    import pathlib
+    import tempfile
+    with contextlib.ExitStack() as stack:
+        figures = []
+        if args.plots or args.report:
+            from redlink.analysis.plots import run_figures
+            outdir = pathlib.Path(args.plots) if args.plots else pathlib.Path(
+                stack.enter_context(tempfile.TemporaryDirectory(prefix="redlink_fig_")))
+            figures = run_figures(data, m, outdir)
+            if args.plots:
+                print(f"redlink: {len(figures)} figure(s) in {outdir}", file=sys.stderr)
+        _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html)
+    return _finish("analyze", [m], failed)
+
+
+def _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html) -> None:
+    if args.json == "-":
+        _emit(to_json_text(m), "-")
+    elif args.csv == "-":
+        _emit(to_csv(m), "-")
+    else:
+        print(format_table(m))
+    if args.json not in (None, "-"):
+        _emit(to_json_text(m), args.json)
+    if args.csv not in (None, "-"):
+        _emit(to_csv(m), args.csv)
+    if args.report:
+        write_html(m, figures, args.report)
+        print(f"redlink: report {args.report}", file=sys.stderr)
+
+
+def cmd_compare(args) -> int:
+    from redlink.analysis.metrics import compute_metrics
+    from redlink.analysis.report import format_compare, to_csv, to_json_text, write_html, _labels
+
+    if len(args.bags) + bool(args.scenario) < 2:
+        print("redlink compare: give at least two runs (bags, or bags and --scenario NAME)", file=sys.stderr)
+        return 2
+    datas, failed = _load_sources(args, "compare")
+    if not datas:
+        return 2
+    ms = [compute_metrics(d, **_metric_options(args)) for d in datas]
+    import contextlib
+    import pathlib
+    import tempfile
+    with contextlib.ExitStack() as stack:
+        figures = []
+        if args.plots or args.report:
+            from redlink.analysis.plots import compare_figures
+            outdir = pathlib.Path(args.plots) if args.plots else pathlib.Path(
+                stack.enter_context(tempfile.TemporaryDirectory(prefix="redlink_fig_")))
+            figures = compare_figures(datas, ms, outdir, _labels(ms))
+        _print_outputs(args, ms, figures, format_compare, to_csv, to_json_text, write_html)
+    return _finish("compare", ms, failed)
+
+
+def _analysis_parser(p, many: bool) -> None:
+    from redlink.analysis.metrics import DEFAULT_ACCEL_BOUND, DEFAULT_JUMP_WINDOW, DEFAULT_TOLERANCE
+    p.add_argument("bags", nargs="*", help="bag directories (or .mcap files)" if many else "a bag directory (or .mcap file)")
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE",
+                   help="the metrics as JSON: on stdout instead of the table, or into FILE")
+    p.add_argument("--csv", nargs="?", const="-", metavar="FILE",
+                   help="the metrics as CSV: on stdout instead of the table, or into FILE")
+    p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
+    p.add_argument("--report", metavar="FILE.html", help="one self-contained HTML page (table + figures)")
+    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
+                   help=f"path tolerance of the time ratio (m, default {DEFAULT_TOLERANCE:g})")
+    p.add_argument("--accel-bound", type=float, default=DEFAULT_ACCEL_BOUND,
+                   help=f"acceleration bound of the velocity-discontinuity test (rad/s^2, default "
+                        f"{DEFAULT_ACCEL_BOUND:g})")
+    p.add_argument("--jump-window", type=float, default=DEFAULT_JUMP_WINDOW,
+                   help=f"window after a discontinuity for the positioning error (s, default {DEFAULT_JUMP_WINDOW:g})")
+    p.add_argument("--scenario", help="also/instead analyse this scenario run through redlink.runner (no ROS)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter of --scenario")
+
+
+# --------------------------------------------------------------- experiments
+def _ros_runner(cfg, bags_dir):
+    """Run one scenario through the real stack (multi-process) and return its bag."""
+    from .launcher import launch
+    result = launch(cfg, bags_dir=bags_dir, log=lambda s: print("redlink: " + s, file=sys.stderr),
+                    name=cfg["scenario.name"])
+    if not result.ok:
+        raise RuntimeError(f"ROS run of {cfg['scenario.name']} failed: {result.message}")
+    return result.bag
+
+
+def cmd_experiment(args) -> int:
+    from redlink.analysis.experiments import EXPERIMENTS, run_experiment
+    if args.name not in EXPERIMENTS:
+        print(f"redlink experiment: unknown experiment {args.name!r}; one of {', '.join(EXPERIMENTS)}",
+              file=sys.stderr)
+        return 2
+    try:
+        result = run_experiment(args.name, args.out, ros_runner=None if args.no_ros else _ros_runner,
+                                progress=not args.quiet)
+    except RuntimeError as err:
+        print(f"redlink experiment: {err}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(result.json_text())
+    else:
+        print(result.text())
+    return 0
+
+
+def cmd_play(args) -> int:
+    from .player import main as player_main
+    return player_main(args.args)
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["play"]:     # everything after `play` belongs to the player (its own --help)
+        from .player import main as player_main
+        return player_main(argv[1:])
     parser = argparse.ArgumentParser(prog="redlink", description="Optimum motion control of redundant planar arms.")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run a scenario through the ROS 2 stack and record a bag")
@@ -117,6 +300,24 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_record)
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
     p.set_defaults(func=cmd_scenarios)
+    p = sub.add_parser("analyze", help="metrics, figures and a report of a recorded run (no ROS needed)")
+    _analysis_parser(p, many=False)
+    p.set_defaults(func=cmd_analyze)
+    p = sub.add_parser("compare", help="the metrics of several runs side by side")
+    _analysis_parser(p, many=True)
+    p.set_defaults(func=cmd_compare)
+    p = sub.add_parser("experiment", help="run one of the seed documents' studies and write its table and figures")
+    p.add_argument("name", help="max-manipulability, cp-control, tip-mass or closed-loop-dexterity")
+    p.add_argument("--no-ros", action="store_true",
+                   help="everything through redlink.runner/core in this process (no ROS stack runs)")
+    p.add_argument("--out", help="output folder (default experiments/<name>/)")
+    p.add_argument("--json", action="store_true", help="print the table as JSON on stdout instead of the text table")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_experiment)
+    p = sub.add_parser("play", add_help=False, help="replay a recorded bag onto live topics (rclpy)",
+                       description="see `redlink play --help`")
+    p.add_argument("args", nargs=argparse.REMAINDER)
+    p.set_defaults(func=cmd_play)
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -425,14 +425,15 @@ def from_run_result(result, source: str | None = None) -> RunData:
     name = cfg.get("scenario.name", "")
     run = RunData(source=source or f"runner:{name}", kind="runner", name=name, n=int(mech.n), cfg=cfg,
                   mechanism=mech)
-    run.t = np.asarray(result.t, dtype=float)
+    # times on the nanosecond grid, as a bag's stamps (k·dt in float64 is not)
+    run.t = np.round(np.asarray(result.t, dtype=float) * NS) / NS
     run.q, run.qd = np.asarray(result.q), np.asarray(result.qd)
     run.q_des, run.qd_des, run.qdd_des = (np.asarray(result.q_des), np.asarray(result.qd_des),
                                           np.asarray(result.qdd_des))
     run.tau = np.asarray(result.tau)
     tm = np.asarray(getattr(mech, "tau_max", []), dtype=float)
     run.tau_max = tm if tm.size else None
-    if run.tau_max is not None and np.isfinite(run.tau_max).any():
+    if run.tau_max is not None and run.tau_max.size == run.n:
         run.saturated = np.abs(run.tau) >= run.tau_max * (1.0 - 1e-12)
     run.t_sp, run.q_sp, run.qd_sp = run.t, run.q_des, run.qd_des
     run.t_x, run.x, run.x_des = run.t, np.asarray(result.x), np.asarray(result.x_des)

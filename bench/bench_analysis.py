@@ -1,0 +1,91 @@
+"""How long the analysis takes (prints figures; asserts nothing).
+
+1. ``redlink analyze`` on a one-minute 1 kHz run of the lecture's 5R arm (trajectory C,
+   gradient projection, 60 000 control steps). The bag is made from the runner's data
+   written with rosbags (:func:`redlink.analysis.loaders.write_run_bag`: the topics and
+   message types of a real run, 9 topics, ~480 000 messages) and kept in
+   ``bags/bench/`` (git-ignored) for the next time.
+2. ``redlink experiment cp-control --no-ros`` (the whole table: 4 arms × 5 trajectories ×
+   3 methods).
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_analysis.py [--skip-cp] [--rebuild]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BAG = ROOT / "bags" / "bench" / "bench_5r_C_60s"
+
+
+def make_bag(path: Path) -> dict:
+    from redlink.analysis.loaders import from_run_result, write_run_bag
+    from redlink.config import load_scenario
+    from redlink.runner import run
+
+    cfg = load_scenario("lecture_5r_C_gradient", {"trajectory.duration": 59.5, "trajectory.hold": 0.5,
+                                                  "scenario.name": "bench_5r_C_60s"})
+    t0 = time.perf_counter()
+    result = run(cfg)
+    t_run = time.perf_counter() - t0
+    data = from_run_result(result)
+    if path.exists():
+        shutil.rmtree(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    write_run_bag(data, path, sim_values={"commands": result.steps})
+    t_write = time.perf_counter() - t0
+    return {"steps": result.steps, "runner_s": t_run, "write_s": t_write}
+
+
+def timed(argv: list[str]) -> tuple[float, subprocess.CompletedProcess]:
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", *argv], capture_output=True, text=True, env=env)
+    return time.perf_counter() - t0, out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--skip-cp", action="store_true", help="do not time cp-control")
+    parser.add_argument("--rebuild", action="store_true", help="make the bench bag again")
+    args = parser.parse_args()
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    if args.rebuild or not (BAG / "metadata.yaml").exists():
+        info = make_bag(BAG)
+        print(f"bag: {info['steps']} steps; runner {info['runner_s']:.1f} s, bag written in {info['write_s']:.1f} s")
+    size = sum(f.stat().st_size for f in BAG.glob("*.mcap")) / 1e6
+    print(f"bag: {BAG} ({size:.0f} MB)")
+
+    from redlink.analysis.loaders import load_bag
+    from redlink.analysis.metrics import compute_metrics
+    t0 = time.perf_counter()
+    data = load_bag(BAG)
+    t_load = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    m = compute_metrics(data)
+    t_metrics = time.perf_counter() - t0
+    print(f"in process: load_bag {t_load:.2f} s, compute_metrics {t_metrics:.3f} s "
+          f"({m.values['control_steps']} control steps)")
+    wall, out = timed(["analyze", str(BAG), "--json"])
+    print(f"redlink analyze (whole command, new process): {wall:.2f} s, exit {out.returncode}")
+    with tempfile.TemporaryDirectory() as tmp:
+        wall, out = timed(["analyze", str(BAG), "--plots", tmp, "--report", str(Path(tmp) / "r.html")])
+        print(f"redlink analyze --plots --report: {wall:.2f} s, exit {out.returncode}")
+    if not args.skip_cp:
+        with tempfile.TemporaryDirectory() as tmp:
+            wall, out = timed(["experiment", "cp-control", "--no-ros", "--quiet", "--out", tmp])
+            print(f"redlink experiment cp-control --no-ros: {wall:.1f} s, exit {out.returncode}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
