@@ -22,7 +22,7 @@ import sys
 
 import yaml
 
-DEFAULT_SCENARIO = "lecture_4r_B"
+DEFAULT_SCENARIO = "lecture_4r_B_posture"  # the lecture's improved method (§4.5): smooth joints
 
 
 def _overrides(pairs):
