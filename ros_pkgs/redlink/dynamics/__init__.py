@@ -6,17 +6,23 @@
   ``bias_forces``, ``forward_dynamics``, ... use the numpy reference.
 * ``rk4_step``, ``semi_implicit_euler_step`` (registry :data:`INTEGRATORS`) and the
   adaptive ``integrate_reference``.
-* :class:`Plant`: the true arm, stepped by ``step(tau, dt)``.
+* :class:`ClosedChainDynamics`: a two-leg closed chain (four-bar, five-bar, 6-DOF) in
+  its actuated coordinates; ``make_dynamics`` (exported here) accepts either kind.
+* :class:`Plant`: the true arm, stepped by ``step(tau, dt)``; joint failures
+  (:mod:`redlink.dynamics.failures`: locked / limp joints, :class:`FaultTolerantController`).
 """
 
 from .serial_dynamics import (DYNAMICS_BACKENDS, DynamicsModel, PinocchioDynamics, bias_forces,
                               build_pinocchio_model, checked_vector, coriolis_forces, forward_dynamics,
-                              gravity_forces, inverse_dynamics, kinetic_energy, make_dynamics, mass_matrix,
+                              gravity_forces, inverse_dynamics, kinetic_energy, mass_matrix,
                               pinocchio_available, potential_energy, resolve_backend, total_energy)
 from .two_link import (TwoLinkDynamics, report_absolute_matrix, report_adjugate, report_bias_forces,
                        report_chain, report_delta_inverse, report_determinant, report_mass_matrix)
 from .integrators import (INTEGRATORS, integrate_fixed, integrate_reference, mechanical_ode, rk4_step,
                           semi_implicit_euler_step)
+from .closed_chain_dynamics import DEFAULT_SINGULAR_TAU, ClosedChainDynamics, make_dynamics
+from .failures import (JOINT_MODES, FaultTolerantController, JointModes, failure_masks, lock_impact,
+                       locked_forward_dynamics)
 from .plant import DIVERGENCE_SPEED_FACTOR, Plant, PlantState
 
 __all__ = [
@@ -28,4 +34,7 @@ __all__ = [
     "report_absolute_matrix", "report_adjugate", "report_delta_inverse",
     "INTEGRATORS", "rk4_step", "semi_implicit_euler_step", "integrate_fixed", "mechanical_ode",
     "integrate_reference", "Plant", "PlantState", "DIVERGENCE_SPEED_FACTOR",
+    "ClosedChainDynamics", "DEFAULT_SINGULAR_TAU",
+    "JOINT_MODES", "JointModes", "FaultTolerantController", "failure_masks", "lock_impact",
+    "locked_forward_dynamics",
 ]

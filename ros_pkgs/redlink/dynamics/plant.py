@@ -10,15 +10,26 @@ Divergence never produces NaN: after each sub-step the state is checked (finite,
 last good state, sets :attr:`Plant.diverged` with a reason in words and stops
 advancing until :meth:`Plant.reset`.
 
-Joint failures (a later extension) fit in :meth:`Plant._joint_torque` (a limp joint
-gets zero torque) and in the integration of the state (a locked joint's ``qd``, ``qdd``
-held at zero, i.e. the reduced chain), without changing the public API.
+Joint failures (:mod:`redlink.dynamics.failures`): :meth:`Plant.set_joint_mode` puts a
+joint in "healthy", "locked" or "limp" at any time (before :meth:`Plant.reset` or during a
+run; modes persist across ``reset``). A failed joint's actuator applies no torque
+(``tau_applied = 0``); a limp joint moves freely, a locked one is held (its ``qd``,
+``qdd`` zero, the others integrate the reduced chain ``M_rr q̈_r = τ_r − h_r``); locking a
+moving joint keeps the free joints' momenta (an impact).
+
+Closed chains (:class:`~redlink.mechanisms.closed_chain.ClosedChain`) are simulated in
+their actuated coordinates by
+:class:`~redlink.dynamics.closed_chain_dynamics.ClosedChainDynamics`: the state is q, so
+the loop closes exactly at every step; the plant also stops (``diverged``) with the reason
+when the mechanism leaves the assemblable region or reaches a singular configuration
+(transmission index below the model's ``singular_tau``).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from dataclasses import replace as dataclass_replace
 from functools import cached_property
 from typing import Callable
 
@@ -26,13 +37,20 @@ import numpy as np
 
 from ..mechanisms.serial_chain import SerialChain
 from ..validation import ParameterError, finite_array, finite_float, positive_float
+from .closed_chain_dynamics import make_dynamics
+from .failures import JointModes, lock_impact, locked_forward_dynamics
 from .integrators import INTEGRATORS
-from .serial_dynamics import checked_vector, make_dynamics
+from .serial_dynamics import checked_vector
 
-__all__ = ["Plant", "PlantState", "DIVERGENCE_SPEED_FACTOR"]
+__all__ = ["Plant", "PlantState", "DIVERGENCE_SPEED_FACTOR", "CLOSED_CHAIN_STEP_ANGLE"]
 
 #: A joint speed above this multiple of qd_max counts as numerical divergence.
 DIVERGENCE_SPEED_FACTOR = 100.0
+
+#: For a closed chain, a joint speed that would move a joint by more than this angle (rad)
+#: in one integration step counts as divergence: near a singular configuration the
+#: actuated-coordinate dynamics are stiff and a blown-up step can land on an assemblable q.
+CLOSED_CHAIN_STEP_ANGLE = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,6 +70,7 @@ class PlantState:
     qdd : joint accelerations (rad/s²) at ``(q, qd)`` under ``tau_applied`` (and the
         damping); evaluated on first access (one forward-dynamics call), so a step that
         nobody asks ``qdd`` of does not pay for it.
+    joint_modes : mode of each joint ("healthy", "locked", "limp") over the last step.
     """
 
     t: float
@@ -64,6 +83,7 @@ class PlantState:
     diverged: bool = False
     reason: str = ""
     accel: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = field(default=None, repr=False)
+    joint_modes: tuple = ()
 
     @cached_property
     def qdd(self) -> np.ndarray:
@@ -86,8 +106,9 @@ class Plant:
 
     Parameters
     ----------
-    chain : SerialChain
-        The *true* arm (a controller may hold a different model).
+    chain : SerialChain or ClosedChain
+        The *true* arm (a controller may hold a different model); a closed chain is
+        simulated in its actuated coordinates.
     integrator : str
         A name in :data:`~redlink.dynamics.integrators.INTEGRATORS` ("rk4",
         "semi_implicit_euler").
@@ -127,8 +148,12 @@ class Plant:
                                               else damping, size=n, low=0.0, unit="N·m·s/rad")
         damping.setflags(write=False)
         self._damped = bool(np.any(damping > 0.0))
-        # The backends' fused RK4 assumes a state-independent torque over the step.
-        self._fused = integrator == "rk4" and not self._damped and hasattr(self.model, "_rk4")
+        # The backends' fused RK4 assumes a state-independent torque over the step and the
+        # full (not reduced) chain: it is not used while a joint is locked.
+        self._fusable = integrator == "rk4" and not self._damped and hasattr(self.model, "_rk4")
+        self._fused = self._fusable
+        self._modes = JointModes(n)
+        self._state_problem = getattr(self.model, "state_problem", None)  # closed chains
         self._tau_max = chain.tau_max
         self._limited = bool(np.any(np.isfinite(chain.tau_max)))
         self._no_sat = _frozen(np.zeros(n, dtype=bool))
@@ -138,16 +163,102 @@ class Plant:
 
     # ------------------------------------------------------------------ state
     def reset(self, q0=None, qd0=None, t0: float = 0.0) -> PlantState:
-        """Set the state (default zeros) and clear the divergence flag."""
+        """Set the state (default zeros) and clear the divergence flag.
+
+        For a closed chain the default ``q0`` is its best-transmission configuration
+        (``chain.det_u_argmax``) and a ``q0`` where the loop does not close (or is
+        singular) raises :class:`~redlink.validation.ParameterError`. Joint modes are kept;
+        a locked joint's ``qd0`` is set to zero.
+        """
         n = self.n
+        if q0 is None and self._state_problem is not None:
+            q0 = self._default_closed_q0()
         q = np.zeros(n) if q0 is None else finite_array("q0", q0, size=n, unit="rad")
         qd = np.zeros(n) if qd0 is None else finite_array("qd0", qd0, size=n, unit="rad/s")
         t = finite_float("t0", t0, unit="s")
+        if self._state_problem is not None:
+            problem = self._state_problem(q)
+            if problem:
+                raise ParameterError("q0", q, f"a configuration where the loop closes, away from "
+                                     f"singularities ({problem})")
+        if self._modes.any_locked:
+            qd = qd.copy()
+            qd[self._modes.locked] = 0.0  # a locked joint cannot move
         zero = _frozen(np.zeros(n))
         self._diverged = False
         self._reason = ""
-        self._state = PlantState(t, _frozen(q), _frozen(qd), zero, zero, self._no_sat, 0, False, "", self._accel)
+        self._state = PlantState(t, _frozen(q), _frozen(qd), zero, zero, self._no_sat, 0, False, "", self._accel,
+                                 self._modes.modes)
         return self._state
+
+    def _default_closed_q0(self):
+        # q = 0 rarely closes a loop: start a closed chain at its best-transmission configuration.
+        return np.array(self.chain.det_u_argmax, dtype=float)
+
+    # --------------------------------------------------------------- failures
+    def set_joint_mode(self, joint, mode: str) -> PlantState:
+        """Put ``joint`` (0 … n−1) in ``mode``: "healthy", "locked" or "limp", from now on.
+
+        Locking a moving joint stops it with an impact that keeps the other joints'
+        generalised momenta (:func:`~redlink.dynamics.failures.lock_impact`); the state's
+        ``qd`` changes accordingly. Raises :class:`~redlink.validation.ParameterError`
+        naming the joint and what is allowed when the index is out of range, the mode is
+        unknown or the joint is already in that mode. Returns the (updated) state.
+        """
+        old = self._modes.set(joint, mode)
+        j = int(joint)
+        s = self._state
+        qd = s.qd
+        if mode == "locked" and s.qd[j] != 0.0:
+            lock = np.zeros(self.n, dtype=bool)
+            lock[j] = True
+            lock |= self._modes.locked
+            try:
+                qd = lock_impact(self.model, s.q, s.qd, lock)
+            except Exception:
+                self._modes.set(joint, old)
+                raise
+        self._fused = self._fusable and not self._modes.any_locked
+        applied = s.tau_applied
+        if self._modes.any_failed and np.any(applied[self._modes.failed]):
+            applied = applied.copy()
+            applied[self._modes.failed] = 0.0
+        self._state = dataclass_replace(s, qd=_frozen(np.array(qd)), tau_applied=_frozen(np.array(applied)),
+                                        joint_modes=self._modes.modes)
+        return self._state
+
+    def set_failed_joints(self, locked=None, limp=None) -> PlantState:
+        """Set every joint's mode at once (masks or index lists; the others healthy)."""
+        new = JointModes(self.n)
+        new.set_masks(locked, limp)
+        for j, (cur, want) in enumerate(zip(self._modes.modes, new.modes)):
+            if cur != want:
+                self.set_joint_mode(j, want)
+        return self._state
+
+    @property
+    def joint_modes(self) -> tuple:
+        """Mode of each joint: "healthy", "locked" or "limp"."""
+        return self._modes.modes
+
+    @property
+    def locked_mask(self) -> np.ndarray:
+        return self._modes.locked
+
+    @property
+    def limp_mask(self) -> np.ndarray:
+        return self._modes.limp
+
+    @property
+    def failed_mask(self) -> np.ndarray:
+        return self._modes.failed
+
+    def loop_residual(self) -> np.ndarray:
+        """For a closed chain, the loop-closure residual (2,) (m) at the current state
+        (zero to rounding: the state is the actuated coordinates)."""
+        if self._state_problem is None:
+            raise ParameterError("chain", type(self.chain).__name__, "a closed chain (a serial arm has no loop)")
+        return self.model.loop_residual(self._state.q)
 
     @property
     def state(self) -> PlantState:
@@ -168,13 +279,16 @@ class Plant:
 
     # ------------------------------------------------------------------- step
     def _joint_torque(self, tau_applied: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        # Torque at the joints: motor torque minus viscous damping (limp masks go here).
+        # Torque at the joints: motor torque (zero for failed joints, see step) minus damping.
         return tau_applied - self.damping * qd if self._damped else tau_applied
 
     def _accel(self, q, qd, tau_applied):
+        if self._modes.any_locked:
+            return locked_forward_dynamics(self.model, q, qd, self._joint_torque(tau_applied, qd),
+                                           self._modes.locked)
         return self.model.forward_dynamics(q, qd, self._joint_torque(tau_applied, qd))
 
-    def _check(self, q, qd, t) -> str:
+    def _check(self, q, qd, t, h=None) -> str:
         """Empty if the state is good, else the reason in words."""
         # One dot product catches NaN, inf and overflow in any element.
         if not math.isfinite(q @ q + qd @ qd):
@@ -186,6 +300,17 @@ class Plant:
                 i = int(over[0])
                 return (f"joint {i} speed |qd| = {abs(qd[i]):.6g} rad/s exceeds "
                         f"{DIVERGENCE_SPEED_FACTOR:g} × qd_max = {self._qd_limit[i]:.6g} rad/s at t = {t:.6g} s")
+        if self._state_problem is not None:
+            problem = self._state_problem(q)
+            if problem:
+                return f"{problem} at t = {t:.6g} s"
+            if h is not None:
+                fast = float(np.max(np.abs(qd))) * h
+                if fast > CLOSED_CHAIN_STEP_ANGLE:
+                    i = int(np.argmax(np.abs(qd)))
+                    return (f"joint {i} speed |qd| = {abs(qd[i]):.6g} rad/s would move it by {fast:.3g} rad in one "
+                            f"integration step of {h:.3g} s (more than {CLOSED_CHAIN_STEP_ANGLE:g} rad): the "
+                            f"integration lost accuracy near a singular configuration at t = {t:.6g} s")
         return ""
 
     def _integrate(self, q, qd, applied, t0, dt):
@@ -200,9 +325,15 @@ class Plant:
                     q_new, qd_new = self._step_fn(lambda x, v: self._accel(x, v, applied), q, qd, h)
             except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError,
                     OverflowError) as exc:
+                if self._state_problem is not None and hasattr(exc, "reason"):
+                    # a closed chain: an integrator stage left the region where the loop closes
+                    return q, qd, t, (f"integration failed at t = {t:.6g} s: an integrator stage from q = "
+                                      f"{np.round(q, 6).tolist()} left the region where the loop closes "
+                                      f"regularly ({exc.reason}); the mechanism is at or near a singular "
+                                      f"configuration")
                 return q, qd, t, f"integration failed at t = {t:.6g} s: {exc}"
             t_new = t0 + (k + 1) * h
-            reason = self._check(q_new, qd_new, t_new)
+            reason = self._check(q_new, qd_new, t_new, h)
             if reason:
                 return q, qd, t, reason
             q, qd, t = q_new, qd_new, t_new
@@ -228,6 +359,15 @@ class Plant:
             if over.any():
                 sat = _frozen(over)
                 applied = _frozen(np.clip(tau, -self._tau_max, self._tau_max))
+        if self._modes.any_failed:
+            failed = self._modes.failed
+            applied = applied.copy()
+            applied[failed] = 0.0          # a failed actuator delivers no torque
+            applied = _frozen(applied)
+            if sat is not self._no_sat and sat[failed].any():
+                sat = sat.copy()
+                sat[failed] = False
+                sat = _frozen(sat)
         if self._fused:  # backends with a fused RK4 raise no numpy floating-point warnings
             q, qd, t, reason = self._integrate(s.q, s.qd, applied, s.t, dt)
         else:
@@ -240,5 +380,5 @@ class Plant:
         else:
             steps += 1
         self._state = PlantState(t, _frozen(q), _frozen(qd), applied, tau_cmd, sat, steps, self._diverged,
-                                 self._reason, self._accel)
+                                 self._reason, self._accel, self._modes.modes)
         return self._state

@@ -14,6 +14,11 @@ setpoints are made consistent with the task (lecture §2: θ̇ = J⁺ṙ + (I �
 
 so ``J q̇ = ẋ`` and ``J q̈ + J̇ q̇ = ẍ`` hold exactly away from singularities; only the
 null-space (self-motion) part comes from differences.
+
+Failed joints (:mod:`redlink.redundancy.failures`): after ``set_failed_joints(locked,
+limp)`` the failed joints' columns are removed from J (``J W``, W = diag(healthy)), so
+their rates are zero and the task is carried by the others; with fewer healthy joints than
+task coordinates the step holds with status TOO_FEW_JOINTS.
 """
 
 from __future__ import annotations
@@ -120,9 +125,14 @@ class RedundancyResolver:
     """
 
     method = "resolver"
+    #: True when ``_solve`` itself works on the healthy columns (``_mask``); otherwise the
+    #: base class resolves with gradient projection while a joint is failed.
+    native_failed_joints = False
 
     def __init__(self, mechanism, objective: Objective, condition_limit: float = 1e3,
                  tau_threshold: float = 0.0):
+        self._failed = None      # FailedJoints or None (redundancy/failures.py)
+        self._fallback = None    # gradient projection used while joints are failed
         self.mechanism = mechanism
         self.objective = objective
         if not objective.supports(mechanism):
@@ -152,6 +162,68 @@ class RedundancyResolver:
     def _objective_changed(self) -> None:
         """Hook for resolvers that specialise on the objective."""
 
+    # -------------------------------------------------------- failed joints
+    def set_failed_joints(self, locked=None, limp=None, q=None) -> None:
+        """Declare failed joints (masks of n booleans or lists of indices; None: none).
+
+        From the next step their Jacobian columns are removed and their setpoint rates are
+        zero (a limp joint is planned as locked at its current angle); see
+        :mod:`redlink.redundancy.failures`. ``q`` (n,) (rad), e.g. the measured state,
+        sets the failed joints' angles in the setpoint (where the plant locked them).
+        Calling it with no failed joint clears the failures; a resolver without native
+        support then resumes its own method from the current setpoint. Raises
+        :class:`ParameterError` for bad masks.
+        """
+        from .failures import FailedJoints  # noqa: PLC0415  (failures imports the subclasses)
+
+        new = FailedJoints.from_masks(self.mechanism.n, locked, limp)
+        was = self._failed
+        self._failed = new
+        if new is not None and q is not None:
+            self.update_failed_positions(q)
+        if new is None and was is not None and not self.native_failed_joints and self.q is not None:
+            qd = self.qd
+            self.reset(self.q)  # restart the native method (warm starts) from the current setpoint
+            self.qd = qd
+
+    @property
+    def failed_joints(self):
+        """The :class:`~redlink.redundancy.failures.FailedJoints`, or None when all are healthy."""
+        return self._failed
+
+    def update_failed_positions(self, q) -> None:
+        """Copy the failed joints' angles from ``q`` (n,) (rad, e.g. measured) into the setpoint.
+
+        A limp joint drifts: calling this every step lets the healthy joints absorb it.
+        No-op without failed joints or before the first setpoint.
+        """
+        if self._failed is None or self.q is None:
+            return
+        q = finite_array("q", q, size=self.mechanism.n, unit="rad")
+        failed = self._failed.failed
+        new = self.q.copy()
+        new[failed] = q[failed]
+        self.q = new
+
+    def _mask(self, J: np.ndarray) -> np.ndarray:
+        """``J W``: the failed joints' columns zeroed (J itself when every joint is healthy)."""
+        return J if self._failed is None else J * self._failed.weights
+
+    def _fallback_step(self, target, dt):
+        from .failures import fallback_resolver  # noqa: PLC0415
+
+        fb = self._fallback
+        if fb is None:
+            fb = self._fallback = fallback_resolver(self)
+        fb.objective = self.objective
+        fb._failed = self._failed
+        fb.q, fb.qd, fb._last_index = self.q, self.qd, self._last_index
+        out = fb.step(target, dt)
+        self.q, self.qd, self._last_index = fb.q, fb.qd, fb._last_index
+        out.status_text = (f"{out.status_text} ({self.method} resolver with {self._failed.text()}: "
+                           f"gradient projection on the remaining joints)")
+        return out
+
     def uses_posture(self, target: CartesianSample) -> bool:
         """Whether the posture φ is part of this step's task (needs n >= 3 and a serial arm)."""
         return bool(target.phi_specified and self.has_posture and self.mechanism.n >= 3)
@@ -165,10 +237,17 @@ class RedundancyResolver:
                               "target has non-finite values; keeping the last setpoint", 0, start)
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ParameterError("dt", dt, "a finite time step > 0 (s)")
+        if self._failed is not None:
+            posture = self.uses_posture(target)
+            if self._failed.healthy_count < (3 if posture else 2):
+                return self._hold(target, ResolverStatus.TOO_FEW_JOINTS, self._failed.too_few_text(posture),
+                                  0, start)
+            if not self.native_failed_joints:
+                return self._fallback_step(target, dt)
         q, qd, iterations, status, text, params = self._solve(target, dt)
         if q is None:
             return self._hold(target, status, text, iterations, start)
-        J = self.mechanism.jacobian(q)
+        J = self._mask(self.mechanism.jacobian(q))
         idx = self._indices(q, J)
         if self.tau_threshold > 0.0 and math.isfinite(idx.tau) and idx.tau < self.tau_threshold:
             return self._hold(target, ResolverStatus.LOW_TRANSMISSION,
@@ -215,7 +294,7 @@ class RedundancyResolver:
         lmax, lmin = 0.5 * (a + d + disc), 0.5 * (a + d - disc)
         cond = math.inf if lmin <= 1e-300 * max(lmax, 1.0) else math.sqrt(lmax / lmin)
         if isinstance(mech, SerialChain):
-            n = mech.n
+            n = mech.n if self._failed is None else self._failed.healthy_count  # J has W applied
             if n < 3:
                 w_p = 0.0
             else:
@@ -232,7 +311,7 @@ class RedundancyResolver:
     def _task_consistent_rates(self, q, J, qd_native, target, dt):
         posture = self.uses_posture(target)
         if posture:
-            J = np.vstack((J, np.ones(q.shape[0])))
+            J = self._mask(np.vstack((J, np.ones(q.shape[0]))))
             xd = np.append(target.xd, target.phid)
             xdd = np.append(target.xdd, target.phidd)
         else:
@@ -247,9 +326,13 @@ class RedundancyResolver:
             qd_null = qd_native
         else:
             qd_null = (q - self.q) / dt
+        if self._failed is not None:  # failed joints: no self-motion either (W q̇_null)
+            qd_null = qd_null * self._failed.weights
         # q̇ = J⁺ẋ + (I − J⁺J) q̇_null = q̇_null + Jᵀ G⁻¹ (ẋ − J q̇_null), never forming J⁺.
         qd = qd_null + J.T @ _solve_small(G, xd - J @ qd_null)
         qdd_null = np.zeros_like(q) if self.q is None else (qd - self.qd) / dt
+        if self._failed is not None:
+            qdd_null = qdd_null * self._failed.weights
         rhs = xdd - jdot_qd(self.mechanism, q, qd, posture) - J @ qdd_null
         qdd = qdd_null + J.T @ _solve_small(G, rhs)
         return qd, qdd
@@ -294,5 +377,8 @@ class RedundancyResolver:
         raise NotImplementedError
 
     def describe(self) -> dict:
-        return {"method": self.method, "objective": self.objective.describe(),
-                "condition_limit": self.condition_limit, "tau_threshold": self.tau_threshold}
+        out = {"method": self.method, "objective": self.objective.describe(),
+               "condition_limit": self.condition_limit, "tau_threshold": self.tau_threshold}
+        if self._failed is not None:
+            out["failed_joints"] = self._failed.describe()
+        return out

@@ -15,6 +15,11 @@ path (Liégeois 1977). Each step:
 
 The null-space term is applied as ``g − J⁺(J g)``, never forming the n×n projector, so a
 step is O(n) for a planar chain.
+
+Failed joints (:meth:`~redlink.redundancy.base.RedundancyResolver.set_failed_joints`):
+J is replaced by ``J W`` (failed columns zeroed) and ∇Φ by ``W ∇Φ`` in every pass, so the
+task and the self-motion use the remaining joints only and the failed joints keep their
+angles (:mod:`redlink.redundancy.failures`).
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ class GradientProjectionResolver(RedundancyResolver):
     """
 
     method = "gradient_projection"
+    native_failed_joints = True
 
     def __init__(self, mechanism, objective, gain: float = 1.0, damping: float = 0.01,
                  singular_epsilon: float = 0.01, newton_iterations: int = 2, **kwargs):
@@ -100,7 +106,8 @@ class GradientProjectionResolver(RedundancyResolver):
         # Pass 1: Newton correction of the pose error plus the self-motion k dt N ∇Φ, both
         # with J at the previous setpoint; later passes: Newton corrections only, which
         # remove the second-order drift the self-motion causes.
-        J, err = self._task(q, target)
+        J_full, err = self._task(q, target)
+        J = self._mask(J_full)
         G = J @ J.T
         lam2 = self._damping_squared(G)
         damped = bool(lam2)
@@ -108,7 +115,10 @@ class GradientProjectionResolver(RedundancyResolver):
             G = G + lam2 * np.eye(G.shape[0])
         if self.gain > 0.0:
             obj = self.objective
-            g = obj.gradient(mech, q, jacobian=J[:2]) if type(obj) in _JACOBIAN_GRADIENTS else obj.gradient(mech, q)
+            g = obj.gradient(mech, q, jacobian=J_full[:2]) if type(obj) in _JACOBIAN_GRADIENTS \
+                else obj.gradient(mech, q)
+            if self._failed is not None:
+                g = g * self._failed.weights
             # One solve for both right-hand sides: the pose error and the gradient's task part.
             y = _solve_small(G, np.column_stack((err, J @ g)))
             step = J.T @ (y[:, 0] - (self.gain * dt) * y[:, 1]) + (self.gain * dt) * g
@@ -118,6 +128,7 @@ class GradientProjectionResolver(RedundancyResolver):
         q = q + step
         for _ in range(self.newton_iterations - 1):
             J, err = self._task(q, target)
+            J = self._mask(J)
             correction, damped = self._apply_inverse(J, J @ J.T, err)
             q = q + correction
         reach = getattr(mech, "reach", 1.0)
