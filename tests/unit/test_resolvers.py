@@ -198,3 +198,14 @@ def test_objective_can_change_while_running():
     assert second.objective == "manipulability" and second.objective_value == pytest.approx(second.w)
     with pytest.raises(ParameterError, match="resolver.objective"):
         res.set_objective(make_objective("transmission_manipulability"))
+
+
+def test_closed_chain_pushed_to_its_singular_configuration_never_raises_or_returns_nan():
+    # Maximising w alone drives the 6-DOF closed chain to its singular configuration
+    # (lecture §5); the resolver must hold with a status there, not raise.
+    m = make_mechanism("closed_6dof")
+    traj = trajectory_from_config({"kind": "line", "start": [-0.05, 0.22], "end": [0.08, 0.32], "duration": 1.0})
+    res = make_resolver("optimum", m, make_objective("manipulability"))
+    for s in list(traj.samples(0.1))[:4]:
+        step = res.step(s, 0.1)
+        assert np.all(np.isfinite(step.q)) and np.all(np.isfinite(step.qd)) and np.all(np.isfinite(step.qdd))

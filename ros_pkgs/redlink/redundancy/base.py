@@ -97,9 +97,16 @@ def _solve_small(G: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """G⁻¹ rhs for the 2×2 (or 3×3) Gram matrix of a planar task, written out for 2×2."""
     if G.shape[0] == 2:
         a, b, c, d = G[0, 0], G[0, 1], G[1, 0], G[1, 1]
-        inv = np.array([[d, -b], [-c, a]]) / (a * d - b * c)
-        return inv @ rhs
-    return np.linalg.solve(G, rhs)
+        det = a * d - b * c
+        if abs(det) > 1e-24 * max(a * d, 1e-300):
+            return (np.array([[d, -b], [-c, a]]) / det) @ rhs
+    try:
+        if G.shape[0] != 2:
+            return np.linalg.solve(G, rhs)
+    except np.linalg.LinAlgError:
+        pass
+    # Exactly singular (a stretched arm): the minimum-norm least-squares answer, never NaN.
+    return np.linalg.pinv(G) @ rhs
 
 
 def jdot_qd(mechanism, q: np.ndarray, qd: np.ndarray, posture: bool = False) -> np.ndarray:
@@ -230,13 +237,32 @@ class RedundancyResolver:
 
     # ------------------------------------------------------------------- step
     def step(self, target: CartesianSample, dt: float) -> ResolverStep:
-        """Resolve one CP target; ``dt`` (s) is the time since the previous target."""
+        """Resolve one CP target; ``dt`` (s) is the time since the previous target.
+
+        Never raises for a per-step condition and never returns NaN: a configuration the
+        mechanism cannot assemble or a numerical failure at a singularity keeps the last
+        feasible setpoint with a status saying why.
+        """
         start = time.perf_counter()  # solve time is a measurement only; the core keeps no clock
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ParameterError("dt", dt, "a finite time step > 0 (s)")
+        try:
+            with np.errstate(divide="raise", invalid="raise", over="raise"):
+                out = self._step(target, dt, start)
+        except (ParameterError, FloatingPointError, np.linalg.LinAlgError) as err:
+            return self._hold(target, ResolverStatus.NEAR_SINGULAR,
+                              f"no setpoint at this target ({type(err).__name__}: {err}); keeping the last one",
+                              0, start)
+        if out.has_setpoint and not (np.isfinite(out.q).all() and np.isfinite(out.qd).all()
+                                     and np.isfinite(out.qdd).all()):
+            return self._hold(target, ResolverStatus.NEAR_SINGULAR,
+                              "non-finite rates near a singular configuration; keeping the last setpoint", 0, start)
+        return out
+
+    def _step(self, target: CartesianSample, dt: float, start: float) -> ResolverStep:
         if not target.is_finite():
             return self._hold(target, ResolverStatus.INVALID_TARGET,
                               "target has non-finite values; keeping the last setpoint", 0, start)
-        if not (dt > 0.0 and math.isfinite(dt)):
-            raise ParameterError("dt", dt, "a finite time step > 0 (s)")
         if self._failed is not None:
             posture = self.uses_posture(target)
             if self._failed.healthy_count < (3 if posture else 2):
