@@ -49,7 +49,9 @@ class UnknownNameError(ParameterError, KeyError):
 
 
 def _short(value: Any) -> str:
-    text = repr(value.tolist() if isinstance(value, np.ndarray) else value)
+    if isinstance(value, (list, tuple)) and value and all(isinstance(v, np.generic) for v in value):
+        value = [v.item() for v in value]
+    text = repr(value.tolist() if isinstance(value, (np.ndarray, np.generic)) else value)
     return text if len(text) <= 80 else text[:77] + "..."
 
 

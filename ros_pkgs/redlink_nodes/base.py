@@ -139,6 +139,32 @@ def _sigterm_as_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+#: Wall time a stopping node waits for its last messages to be acknowledged (s).
+FLUSH_TIMEOUT = 5.0
+
+
+def flush_publishers(node: Node, timeout: float = FLUSH_TIMEOUT) -> bool:
+    """Wait until every subscriber (the recorder) acknowledged every message of ``node``'s
+    publishers, at most ``timeout`` s in all; True when all were acknowledged.
+
+    A reliable message lost on the way is only repaired after the writer's next heartbeat
+    (seconds with Fast DDS defaults), so a node that exits right away can take the repair,
+    and every message queued behind the lost one, with it.
+    """
+    import time
+
+    from rclpy.duration import Duration
+    deadline = time.monotonic() + timeout
+    ok = True
+    for pub in list(node.publishers):
+        left = deadline - time.monotonic()
+        try:
+            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(max(left, 0.0) * 1e9))) and ok
+        except Exception:  # the publisher or the context is already gone
+            ok = False
+    return ok
+
+
 def spin_node(make_node: Callable[[], Node], args=None) -> int:
     """The ros2/demos main(): init, build, spin on an EventsExecutor, clean shutdown.
 
@@ -146,17 +172,26 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
     ``exit_code`` attribute (the simulator sets 3 when it diverged or stalled).
     """
     from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args)
+    # rclpy's own handlers would shut the context down at the first signal, before the
+    # node could flush its last messages. While the node is built, SIGINT and SIGTERM raise
+    # KeyboardInterrupt; once it spins they only ask the loop to stop (never raising inside
+    # a callback), and the node then flushes its publishers and exits.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
-    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    stop: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _sigterm_as_interrupt)
     try:
         node = make_node()
         executor = EventsExecutor()
+        for sig in (signal.SIGINT, signal.SIGTERM):  # after the EventsExecutor, which installs its own
+            signal.signal(sig, lambda signum, frame: stop.append(signum))
         executor.add_node(node)
         node.executor_ref = executor
-        while rclpy.ok() and not getattr(node, "done", False):
+        while rclpy.ok() and not getattr(node, "done", False) and not stop:
             executor.spin_once(timeout_sec=0.1)
         code = int(getattr(node, "exit_code", 0))
     except ConfigError as err:
@@ -169,6 +204,7 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
                 node.on_shutdown()
             except Exception as err:  # a failing shutdown hook must not hide the exit code
                 print(f"shutdown hook failed: {err}", file=sys.stderr)
+            flush_publishers(node)
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -13,6 +13,8 @@ one torque per joint, N·m) and one ``/controller_state``.
 
 from __future__ import annotations
 
+from rclpy.qos import HistoryPolicy, QoSProfile
+
 from redlink import scenario as sc
 from redlink_msgs.msg import ControllerState
 from sensor_msgs.msg import JointState
@@ -42,7 +44,12 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
         self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, PIPELINE_QOS)
-        self.create_subscription(JointState, "/joint_states", self._on_state, PIPELINE_QOS)
+        # Realtime: only the newest state is worth an answer; a deep queue would turn a busy
+        # moment into a growing delay between the state and the torque that answers it.
+        state_qos = PIPELINE_QOS if self.lockstep else QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=PIPELINE_QOS.reliability,
+            durability=PIPELINE_QOS.durability)
+        self.create_subscription(JointState, "/joint_states", self._on_state, state_qos)
         self.get_logger().info(f"computed torque, Kp = {self.controller.kp.tolist()}, Kd = {self.controller.kd.tolist()}")
 
     def apply_parameters(self, cfg, changes):
@@ -75,15 +82,24 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
                 self.pending_state = st  # answered as soon as its setpoint arrives
                 return
         else:
-            sp = self.latest_setpoint
+            # Zero-order hold: the newest setpoint stamped at or before t_k (the generator
+            # runs ahead of the clock, so the newest one received may be for the future).
+            sp = self._newest_setpoint_until(stamp)
             if sp is None:
                 self.count("no_setpoint_yet")
                 return
         self._control(st, sp)
 
+    def _newest_setpoint_until(self, stamp: int):
+        best = None
+        for s, sp in self.setpoints.items():
+            if s <= stamp and (best is None or s > best[0]):
+                best = sp
+        return best
+
     def _control(self, state, setpoint) -> None:
         stamp, q, qd = state
-        _, q_des, qd_des, qdd_des = setpoint
+        sp_stamp, q_des, qd_des, qdd_des = setpoint
         out = self.controller.compute(q, qd, q_des, qd_des, qdd_des)
         self.effort_pub.publish(cv.effort_to_msg(out.tau))
         k = int(round(stamp / (self.dt * cv.NS)))
@@ -91,7 +107,8 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.count("commands")
         if out.saturated.any():
             self.count("saturated_periods")
-        for old in [s for s in self.setpoints if s < stamp]:
+        # Keep the setpoint just used (realtime holds it until a newer one is due).
+        for old in [s for s in self.setpoints if s < sp_stamp]:
             del self.setpoints[old]
         if k % DIAGNOSTICS_EVERY == 0:
             self.publish_diagnostics(stamp, "ok", "tracking", index=k)

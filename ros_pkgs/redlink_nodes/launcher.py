@@ -9,10 +9,11 @@ Every run writes ``bags/<UTC time>_<scenario>/``: the rosbag2 + MCAP directory, 
 beside the bag files ``scenario.yaml`` (every parameter, ``ros__parameters`` form, so
 ``--params-file`` reruns it), ``version.json`` (code version) and ``logs/``.
 
-The run ends when the simulator finishes (or fails); the recorder drains and closes by
-itself once the simulator's final ``/diagnostics`` arrived, then the other nodes get
-SIGINT. A node that dies stops the run: the launcher says which one and why (its exit
-code and the last lines of its log) and keeps the bag. SIGINT/SIGTERM to the launcher
+The run ends when the simulator finishes (or fails); then the other nodes get SIGINT and
+each waits until its last messages are acknowledged (by the recorder too), and only then
+the recorder gets SIGINT, drains and closes the bag. A node that dies stops the run: the
+launcher says which one and why (its exit code and the last lines of its log) and keeps
+the bag. SIGINT/SIGTERM to the launcher
 stop everything cleanly and also keep the bag.
 """
 
@@ -121,10 +122,32 @@ class _Stop(Exception):
     pass
 
 
+def check_scenario(cfg: dict) -> None:
+    """Build the core objects the nodes build from ``cfg`` (all but the start configuration's
+    global search), so that an invalid name, size or value (``mechanism.preset: 7R``) is
+    reported before any process starts; raises :class:`redlink.validation.ParameterError`."""
+    mechanism = sc.build_mechanism(cfg)
+    sc.build_trajectory(cfg)
+    sc.build_controller(cfg, mechanism)
+    sc.build_plant(cfg, mechanism)
+    if not sc.is_joint_space(cfg):
+        sc.build_resolver(cfg, mechanism)
+
+
 def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: bool = False,
            domain_id: int | None = None, record: bool = True, log: Callable[[str], None] = print,
            name: str | None = None) -> LaunchResult:
-    """Run a validated scenario through the stack; returns where the bag is and how it went."""
+    """Run a validated scenario through the stack; returns where the bag is and how it went.
+
+    A parameter the core objects reject stops the run before anything starts, like a node's
+    start-up failure: one line on stderr naming the parameter, then ``SystemExit(2)``.
+    """
+    from redlink.validation import ParameterError
+    try:
+        check_scenario(cfg)
+    except ParameterError as err:
+        print(f"redlink: invalid parameter: {err}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
     bags_dir = pathlib.Path(bags_dir).resolve()
     bags_dir.mkdir(parents=True, exist_ok=True)
     name = name or run_name(cfg)
@@ -175,9 +198,12 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
         except ProcessLookupError:
             pass
 
+    stopping = []
+
     def on_signal(signum, frame):
         interrupted.append(signum)
-        raise _Stop
+        if not stopping:  # a second signal must not abort the clean stop below
+            raise _Stop
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     ok, message = False, ""
@@ -186,7 +212,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
             start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args",
                                "-p", f"output:={bag}", "-p", "topics:=[" + ",".join(TOPICS) + "]",
                                "-p", "types:=[" + ",".join(f"{t}={m}" for t, m in TOPIC_TYPES.items()) + "]",
-                               "-p", f"finish_on:={SIM_STATUS}", "-p", "use_sim_time:=false"])
+                               "-p", "use_sim_time:=false"])
             deadline = time.monotonic() + 30.0
             while not bag.exists():
                 if procs["recorder"].poll() is not None:
@@ -214,27 +240,26 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
                 message = f"{n} died (exit code {code}):\n{_tail(logs[n])}"
                 break
             time.sleep(0.02)
-        if record:
-            try:  # the recorder drains and closes by itself after the simulator's last word
-                procs["recorder"].wait(timeout=30.0 if ok else 3.0)
-            except subprocess.TimeoutExpired:
-                signal_group(procs["recorder"], signal.SIGINT)
     except _Stop:
         message = f"interrupted by signal {interrupted[0]}; the bag is kept"
     except RuntimeError as err:
         message = str(err)
     finally:
-        # Recorder first gets SIGINT (it closes the bag), then everybody else.
-        order = (["recorder"] if "recorder" in procs else []) + [n for n in procs if n != "recorder"]
-        for n in order:
-            if procs[n].poll() is None:
-                signal_group(procs[n], signal.SIGINT)
-        for n in order:
-            try:
-                procs[n].wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                signal_group(procs[n], signal.SIGKILL)
-                procs[n].wait()
+        stopping.append(True)
+        # The nodes first: each exits once its last messages are acknowledged (a reliable
+        # message lost on the way is only repaired at the writer's next heartbeat, and the
+        # ones behind it wait for it). The recorder last: it drains and closes the bag.
+        nodes = [n for n in procs if n != "recorder"]
+        for group in (nodes, ["recorder"] if "recorder" in procs else []):
+            for n in group:
+                if procs[n].poll() is None:
+                    signal_group(procs[n], signal.SIGINT)
+            for n in group:
+                try:
+                    procs[n].wait(timeout=15.0)
+                except subprocess.TimeoutExpired:
+                    signal_group(procs[n], signal.SIGKILL)
+                    procs[n].wait()
         for s, h in old.items():
             signal.signal(s, h)
     codes = {n: p.returncode for n, p in procs.items()}

@@ -37,9 +37,10 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 
 from rclpy.qos import DurabilityPolicy
 
-# Transient-local like every redlink topic, so the recorder's one QoS matches all of them.
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Transient-local like every redlink topic, so the recorder's one QoS matches all of them;
+# as deep as the pipeline's, or a recorder lagging by more than the depth loses clock ticks.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PIPELINE_QOS.depth,
+                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DIAGNOSTICS_EVERY = 1000  # periods
 
 
@@ -92,6 +93,9 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         if self.lockstep:
             self._publish_state()
         else:
+            # Reported even when zero (a counter only appears in /diagnostics once counted).
+            for key in ("commands_in_time", "missed_periods", "overruns"):
+                self.counters.setdefault(key, 0)
             threading.Thread(target=self._realtime_loop, daemon=True).start()
 
     # -------------------------------------------------------- publication
@@ -181,6 +185,14 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             if wall > 0:
                 out["real_time_factor"] = f"{self.k * self.dt / wall:.3f}"
         return out
+
+    def on_shutdown(self) -> None:
+        """Stopped from outside (SIGINT/SIGTERM) before the end: the last status says so."""
+        if not self.done:
+            with self.lock:
+                self.publish_diagnostics(sc.stamp_ns(self.k, self.dt), "warn",
+                                         f"stopped at step {self.k} of {self.total} before the end",
+                                         step=self.k, **self._timing())
 
     def _stop(self, level: str, message: str, code: int = 0) -> None:
         if self.done:

@@ -36,8 +36,16 @@ def _lecture_arm(label: str):
     def build(first_length: float = 0.25, **overrides) -> SerialChain:
         scale = finite_float("mechanism.first_length", first_length, low=0.0, low_open=True, unit="m")
         lengths = ratios * scale
+        given = overrides.get("lengths")
+        if given is not None:
+            if np.size(given) != ratios.size:
+                raise ParameterError("mechanism.lengths", [float(v) for v in np.ravel(given)],
+                                     f"{ratios.size} link lengths for the {label} preset (or use preset 'serial')")
+            lengths = given
         # Light aluminium links by default: mass proportional to length (2 kg/m).
-        params = dict(lengths=lengths, masses=2.0 * lengths, name=label)
+        params = dict(lengths=lengths, name=label)
+        if np.all(np.asarray(lengths, dtype=float) > 0):
+            params["masses"] = 2.0 * np.asarray(lengths, dtype=float)
         params.update({k: v for k, v in overrides.items() if v is not None})
         return SerialChain(**params)
 

@@ -26,11 +26,13 @@ def generate_launch_description():
     sim = Node(package="redlink", executable="manipulator_sim", name="manipulator_sim",
                parameters=[scenario, {"sim.wait_for_subscribers": 3}], output="screen")
     recorder = Node(package="redlink", executable="recorder", name="recorder", output="screen",
-                    parameters=[{"output": bag, "topics": TOPICS, "finish_on": "redlink/manipulator_sim"}])
+                    parameters=[{"output": bag, "topics": TOPICS}])
     return LaunchDescription([
         DeclareLaunchArgument("scenario", description="scenario YAML in ros__parameters form"),
         DeclareLaunchArgument("bag", default_value="redlink_bag", description="bag directory to create"),
         recorder, *nodes, sim,
-        # The run is over when the recorder has closed the bag after the simulator finished.
-        RegisterEventHandler(OnProcessExit(target_action=recorder, on_exit=[EmitEvent(event=Shutdown())])),
+        # The run is over when the simulator finishes; Shutdown sends SIGINT to every node, and
+        # each flushes its last messages (up to 5 s) before exiting. `redlink run` is stricter:
+        # it stops the recorder only after the other nodes have exited.
+        RegisterEventHandler(OnProcessExit(target_action=sim, on_exit=[EmitEvent(event=Shutdown())])),
     ])

@@ -1,0 +1,615 @@
+"""The whole stack through ``redlink run``: real processes, real DDS, real bags.
+
+Every run goes through the command line (``python -m redlink_nodes.cli run``) with a
+leased ``ROS_DOMAIN_ID`` (LOCALHOST discovery, logs inside the run's folder) and is read
+back with both bag readers (rosbags and mcap). Runs shared by several tests (the two
+shipped scenarios, shortened to 0.5 s + 0.1 s hold) are made once per module and cached.
+
+Nothing here asserts a wall-clock time; waits are on conditions, with timeouts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from redlink import scenario as sc
+from redlink.analysis.bag import BagError, read_bag, read_bag_mcap
+from redlink.analysis.run_summary import bag_run_summary
+from redlink.config import load_scenario
+from redlink_nodes.ros_env import lease_domain_id, ros_environment
+
+SHORT = {"trajectory.duration": 0.5, "trajectory.hold": 0.1}
+RUN_TIMEOUT = 180.0          # s of wall time for one short run (they take 3-10 s here)
+SIM = "redlink/manipulator_sim"
+
+CP_TOPICS = ["/cp_target", "/resolver_state"]
+JOINT_TOPICS = ["/joint_setpoint", "/effort_command", "/controller_state", "/joint_states", "/ee_pose", "/clock"]
+#: Topics whose payload is not a function of the scenario: /diagnostics (several
+#: publishers, wall-clock timing values); /resolver_state is compared without solve_time.
+NOT_DETERMINISTIC = {"/diagnostics"}
+#: Float fields documented as NaN where undefined (redlink_msgs/ResolverState.msg):
+#: the transmission index tau of a serial chain and, where undefined, w_p.
+NAN_ALLOWED = {("/resolver_state", "tau"), ("/resolver_state", "w_p")}
+
+
+# ------------------------------------------------------------------- helpers
+def cli_args(scenario: str, sets: dict, bags: Path, domain_id: int, single: bool = False) -> list[str]:
+    args = ["-m", "redlink_nodes.cli", "run", scenario]
+    for key, value in sets.items():
+        args += ["--set", f"{key}={value}"]
+    args += ["--bags", str(bags), "--domain-id", str(domain_id)]
+    return args + (["--single-process"] if single else [])
+
+
+def find_bag(bags: Path) -> Path:
+    found = [p for p in bags.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    assert len(found) == 1, f"expected one run folder in {bags}, found {found}"
+    return found[0]
+
+
+def mcap_file(bag: Path) -> Path:
+    files = sorted(bag.glob("*.mcap"))
+    assert len(files) == 1, f"expected one .mcap in {bag}, found {files}"
+    return files[0]
+
+
+def raw_by_topic(bag: Path) -> dict[str, list[bytes]]:
+    """The serialized CDR payloads per topic, in the order the recorder wrote them."""
+    from mcap.reader import make_reader
+    out: dict[str, list[bytes]] = {}
+    with mcap_file(bag).open("rb") as fh:
+        reader = make_reader(fh)
+        for ch in reader.get_summary().channels.values():
+            out.setdefault(ch.topic, [])
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            out[channel.topic].append(bytes(message.data))
+    return out
+
+
+def _fields(msg) -> list[str]:
+    if dataclasses.is_dataclass(msg):   # rosbags: constants are upper-case fields, plus __msgtype__
+        return [f.name for f in dataclasses.fields(msg) if not f.name.isupper() and not f.name.startswith("__")]
+    return list(type(msg).__slots__)    # mcap_ros2 dynamic classes
+
+
+def plain(value):
+    """A reader-independent, bit-exact form of a decoded message (floats as their 8 bytes)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return struct.pack("<d", float(value))
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bytes, bytearray)):
+        return [int(b) for b in value]
+    if isinstance(value, np.ndarray):
+        return [plain(v) for v in value.tolist()]
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    return {name: plain(getattr(value, name)) for name in _fields(value)}
+
+
+def float_leaves(value, path: str = ""):
+    """(field path, float) for every floating-point number in a decoded message."""
+    if isinstance(value, (bool, np.bool_, int, np.integer, str, bytes, bytearray)):
+        return
+    if isinstance(value, (float, np.floating)):
+        yield path, float(value)
+    elif isinstance(value, np.ndarray):
+        if value.dtype.kind == "f":
+            for i, v in enumerate(value.tolist()):
+                yield f"{path}[{i}]", v
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            yield from float_leaves(v, f"{path}[{i}]")
+    else:
+        for name in _fields(value):
+            yield from float_leaves(getattr(value, name), f"{path}.{name}" if path else name)
+
+
+def stamp_ns(msg) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def final_sim_status(data):
+    final = None
+    for _, m in data.get("/diagnostics", []):
+        for st in m.status:
+            if st.name == SIM:
+                final = st
+    return final
+
+
+def without_solve_time(msgs) -> list:
+    out = []
+    for _, m in msgs:
+        p = plain(m)
+        p.pop("solve_time")
+        out.append(p)
+    return out
+
+
+def children(pid: int) -> list[int]:
+    """Direct children of ``pid`` from /proc (no psutil needed)."""
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids += [int(x) for x in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return kids
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def gone(pid: int) -> bool:
+    """True when ``pid`` no longer runs (absent, or a zombie awaiting its reaper)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+
+
+@dataclasses.dataclass
+class Run:
+    """One finished ``redlink run`` and lazily read views of its bag."""
+
+    scenario: str
+    sets: dict
+    returncode: int
+    stdout: str
+    stderr: str
+    bags: Path
+
+    @functools.cached_property
+    def cfg(self) -> dict:
+        return load_scenario(self.scenario, self.sets)
+
+    @property
+    def steps(self) -> int:
+        return sc.step_count(self.cfg, sc.build_trajectory(self.cfg))
+
+    @functools.cached_property
+    def bag(self) -> Path:
+        return find_bag(self.bags)
+
+    @functools.cached_property
+    def data(self):
+        return read_bag(self.bag)
+
+    @functools.cached_property
+    def data_mcap(self):
+        return read_bag_mcap(self.bag)
+
+    @functools.cached_property
+    def raw(self):
+        return raw_by_topic(self.bag)
+
+    def counts(self) -> dict[str, int]:
+        return {t: len(v) for t, v in self.data.items()}
+
+    def explain(self) -> str:
+        logs = ""
+        try:
+            for f in sorted((self.bag / "logs").glob("*.log")):
+                logs += f"\n--- {f.name} ---\n" + "\n".join(f.read_text(errors="replace").splitlines()[-15:])
+        except (AssertionError, OSError):
+            pass
+        return f"exit code {self.returncode}\n--- stdout ---\n{self.stdout}\n--- stderr ---\n{self.stderr}{logs}"
+
+
+def run_cli(folder: Path, scenario: str, sets: dict, single: bool = False, timeout: float = RUN_TIMEOUT) -> Run:
+    """``redlink run`` to completion in ``folder`` with a domain id leased for the run."""
+    folder.mkdir(parents=True, exist_ok=True)
+    bags = folder / "bags"
+    with lease_domain_id(os.getpid() + len(str(folder)) + int(time.monotonic_ns() // 1000) % 89) as lease:
+        env = ros_environment(folder, domain_id=lease.domain_id)
+        proc = subprocess.Popen([sys.executable, *cli_args(scenario, sets, bags, lease.domain_id, single)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                                cwd=str(folder), stdin=subprocess.DEVNULL, start_new_session=True)
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGINT)   # the launcher stops its nodes itself
+            try:
+                out, err = proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                out, err = proc.communicate()
+            pytest.fail(f"redlink run {scenario} did not finish within {timeout} s\n{out}\n{err}")
+    return Run(scenario, dict(sets), proc.returncode, out, err, bags)
+
+
+class Runs:
+    """Module-wide cache: each distinct run is made once and shared by the tests."""
+
+    def __init__(self, base: Path):
+        self.base = base
+        self.cache: dict = {}
+
+    def get(self, scenario: str, *, single: bool = False, copy: str = "a", extra: dict | None = None) -> Run:
+        sets = dict(SHORT, **(extra or {}))
+        key = (scenario, single, copy, tuple(sorted(sets.items())))
+        if key not in self.cache:
+            name = f"{scenario}_{'single' if single else 'multi'}_{copy}_{len(self.cache)}"
+            self.cache[key] = run_cli(self.base / name, scenario, sets, single=single)
+        return self.cache[key]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> Runs:
+    return Runs(tmp_path_factory.mktemp("stack"))
+
+
+@pytest.fixture(scope="module")
+def oracle():
+    """redlink.runner results for the shortened scenarios (the one-process oracle)."""
+    from redlink.runner import run
+    return functools.lru_cache(maxsize=None)(lambda scenario: run(load_scenario(scenario, SHORT)))
+
+
+def same_cdr(x: bytes, y: bytes) -> bool:
+    """Byte-identical CDR payloads, up to the trailing alignment padding: a message that
+    crossed the wire is padded with zeros to a multiple of 4 bytes, one delivered inside
+    the process (``--single-process``) is not (e.g. 112 against 109 bytes for /cp_target)."""
+    if x == y:
+        return True
+    short, long_ = sorted((x, y), key=len)
+    extra = long_[len(short):]
+    return long_.startswith(short) and len(extra) < 4 and not any(extra) and len(long_) % 4 == 0
+
+
+def assert_same_payloads(a: Run, b: Run) -> None:
+    """Identical payloads on every topic, bit for bit (see :func:`same_cdr`), except
+    /diagnostics (not compared) and /resolver_state's solve_time (a wall-clock measurement)."""
+    assert set(a.raw) == set(b.raw)
+    for topic in sorted(set(a.raw) - NOT_DETERMINISTIC):
+        assert len(a.raw[topic]) == len(b.raw[topic]), f"{topic}: {len(a.raw[topic])} vs {len(b.raw[topic])} messages"
+        if topic == "/resolver_state":
+            ra, rb = without_solve_time(a.data[topic]), without_solve_time(b.data[topic])
+            bad = [i for i, (x, y) in enumerate(zip(ra, rb)) if x != y]
+            assert not bad, f"{topic}: message {bad[0]} differs (besides solve_time):\n{ra[bad[0]]}\n{rb[bad[0]]}"
+            continue
+        bad = [i for i, (x, y) in enumerate(zip(a.raw[topic], b.raw[topic])) if not same_cdr(x, y)]
+        assert not bad, (f"{topic}: {len(bad)} of {len(a.raw[topic])} payloads differ, first at message {bad[0]}:\n"
+                         f"{a.data[topic][bad[0]][1]}\n{b.data[topic][bad[0]][1]}")
+
+
+# ----------------------------------------------------------- 1. end to end
+@pytest.mark.parametrize("scenario", ["lecture_4r_B", "report_two_link"])
+def test_end_to_end_multi_process(runs, scenario):
+    r = runs.get(scenario)
+    assert r.returncode == 0, r.explain()
+    assert "finished" in r.stdout, r.explain()
+    bag = r.bag
+    for name in ("metadata.yaml", "scenario.yaml", "version.json"):
+        assert (bag / name).is_file(), f"{name} missing in {bag}: {sorted(p.name for p in bag.iterdir())}"
+    mcap_file(bag)
+    assert "redlink" in json.loads((bag / "version.json").read_text())
+    # scenario.yaml is a --params-file that reproduces the run.
+    again = load_scenario(bag / "scenario.yaml")
+    assert again["scenario.name"] == scenario
+    assert again["trajectory.duration"] == 0.5 and again["trajectory.hold"] == 0.1
+
+    steps = r.steps
+    assert steps == round((0.5 + 0.1) / r.cfg["sim.dt"]) == 600
+    counts = r.counts()
+    joint_space = sc.is_joint_space(r.cfg)
+    pipeline = JOINT_TOPICS + ([] if joint_space else CP_TOPICS)
+    for topic in pipeline:
+        assert counts.get(topic) == steps, f"{topic}: {counts.get(topic)} messages, expected {steps}; {counts}"
+    if joint_space:
+        # The recorder declares every redlink topic up front, so these may be listed with 0 messages.
+        for topic in CP_TOPICS:
+            assert counts.get(topic, 0) == 0, f"{topic} has messages in a joint-space run: {counts}"
+    assert counts.get("/diagnostics", 0) >= 1
+
+    # metadata.yaml agrees with what the readers see.
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    meta_counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert {t: c for t, c in meta_counts.items() if c} == {t: c for t, c in counts.items() if c}
+
+    # Time: step k is stamped k*dt exactly, on every pipeline topic that has a header.
+    dt_ns = sc.stamp_ns(1, r.cfg["sim.dt"])
+    for topic in pipeline:
+        if topic in ("/effort_command", "/clock"):
+            continue
+        stamps = [stamp_ns(m) for _, m in r.data[topic]]
+        assert stamps == [k * dt_ns for k in range(steps)], f"{topic}: stamps are not k*dt in order"
+    assert [m.clock.sec * 10**9 + m.clock.nanosec for _, m in r.data["/clock"]] == [k * dt_ns for k in range(steps)]
+
+    # No NaN anywhere, except the fields documented as NaN where undefined.
+    nan = [(t, i, path) for t, msgs in r.data.items() for i, (_, m) in enumerate(msgs)
+           for path, v in float_leaves(m) if math.isnan(v) and (t, path) not in NAN_ALLOWED]
+    assert not nan, f"NaN in {len(nan)} fields, e.g. {nan[:5]}"
+    for topic in JOINT_TOPICS:
+        assert all(math.isfinite(v) for _, m in r.data[topic] for _, v in float_leaves(m)), f"non-finite in {topic}"
+
+    final = final_sim_status(r.data)
+    assert final is not None and final.message == "finished" and final.level == 0, final
+
+    # Tracking error. lecture_4r_B: Cartesian error /ee_pose vs /cp_target at equal stamps.
+    # redlink.runner gives max 0.0187 m, rms 0.0074 m for this shortened (0.5 s, hence
+    # aggressive) path; the bounds leave ~30 % for the stack (which must match the runner
+    # exactly, see the runner test). report_two_link: with an exact model the joint error
+    # obeys e'' + 2 wn e' + wn^2 e = 0 from e(0) = 0, e'(0) = theta_d0/tau (the demand starts
+    # at 10 rad/s, the arm at rest), so e(t) = (theta_d0/tau) t exp(-wn t) peaks at
+    # theta_d0/(tau wn e) = 1/(0.1*10*e) = 0.368 rad on joint 0 (the runner: 0.366 rad).
+    summary = bag_run_summary(bag)
+    if joint_space:
+        err = np.array([np.asarray(m.error) for _, m in r.data["/controller_state"]])
+        peak = 1.0 / (0.1 * 10.0 * math.e)
+        assert 0.9 * peak < np.abs(err[:, 0]).max() <= peak * 1.001, np.abs(err).max(axis=0)
+        assert np.abs(err[:, 1]).max() <= 0.5 * peak * 1.001, np.abs(err).max(axis=0)
+        assert np.abs(err[-1]).max() < 0.02     # e(0.6 s) = 10*0.6*exp(-6) = 0.015 rad
+    else:
+        assert summary["tracking_error_max_m"] < 0.025, summary
+        assert summary["tracking_error_rms_m"] < 0.010, summary
+    assert summary["non_finite_values"] == 0
+
+    # Both readers: same topics, counts, timestamps and payload values.
+    a, b = r.data, r.data_mcap
+    assert {t: len(v) for t, v in a.items()} == {t: len(v) for t, v in b.items()}
+    for topic in a:
+        assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]], f"{topic}: log times differ between readers"
+        pa, pb = [plain(m) for _, m in a[topic]], [plain(m) for _, m in b[topic]]
+        bad = [i for i, (x, y) in enumerate(zip(pa, pb)) if x != y]
+        assert not bad, f"{topic}: readers disagree on message {bad[0]}:\n{a[topic][bad[0]][1]}\n{b[topic][bad[0]][1]}"
+
+
+# ------------------------------------------------------------ 2. determinism
+@pytest.mark.parametrize("scenario", ["lecture_4r_B", "report_two_link"])
+def test_two_multi_process_runs_are_identical(runs, scenario):
+    a, b = runs.get(scenario, copy="a"), runs.get(scenario, copy="b")
+    assert a.returncode == 0, a.explain()
+    assert b.returncode == 0, b.explain()
+    assert_same_payloads(a, b)
+    if not sc.is_joint_space(a.cfg):   # solve_time is a real measurement, not a constant
+        assert all(m.solve_time > 0 for _, m in a.data["/resolver_state"])
+
+
+# ------------------------------------------------- 3. single vs multi process
+@pytest.mark.parametrize("scenario", ["lecture_4r_B", "report_two_link"])
+def test_single_process_equals_multi_process(runs, scenario):
+    multi, single = runs.get(scenario), runs.get(scenario, single=True)
+    assert single.returncode == 0, single.explain()
+    assert "one process" in single.stdout
+    assert multi.returncode == 0, multi.explain()
+    assert_same_payloads(multi, single)
+
+
+# ---------------------------------------------------- 4. stack vs the runner
+@pytest.mark.parametrize("scenario", ["lecture_4r_B", "report_two_link"])
+def test_stack_equals_runner(runs, oracle, scenario):
+    """Same objects, same order, same float64 values on the wire: the stack must reproduce
+    redlink.runner to 1e-12 (relative, 1e-12 absolute floor); in practice it is exact."""
+    r = runs.get(scenario)
+    assert r.returncode == 0, r.explain()
+    ref = oracle(scenario)
+    assert ref.ok and ref.steps == r.steps
+    d = r.data
+    q = np.array([m.position for _, m in d["/joint_states"]])
+    qd = np.array([m.velocity for _, m in d["/joint_states"]])
+    tau = np.array([m.data for _, m in d["/effort_command"]])
+    out = np.array([m.output for _, m in d["/controller_state"]])
+    effort = np.array([m.effort for _, m in d["/joint_states"]])
+    sp = [m.points[0] for _, m in d["/joint_setpoint"]]
+    tol = dict(rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(q, ref.q, **tol, err_msg="/joint_states position vs runner q")
+    np.testing.assert_allclose(qd, ref.qd, **tol, err_msg="/joint_states velocity vs runner qd")
+    np.testing.assert_allclose(tau, ref.tau, **tol, err_msg="/effort_command vs runner tau")
+    np.testing.assert_allclose(out, ref.tau, **tol, err_msg="/controller_state output vs runner tau")
+    # effort in /joint_states is the torque applied over the previous period.
+    np.testing.assert_allclose(effort[1:], ref.tau[:-1], **tol)
+    assert not effort[0].any()
+    np.testing.assert_allclose(np.array([p.positions for p in sp]), ref.q_des, **tol)
+    np.testing.assert_allclose(np.array([p.velocities for p in sp]), ref.qd_des, **tol)
+    np.testing.assert_allclose(np.array([p.accelerations for p in sp]), ref.qdd_des, **tol)
+    if not sc.is_joint_space(r.cfg):
+        rs = [m for _, m in d["/resolver_state"]]
+        assert [m.status for m in rs] == ref.status.tolist()
+        assert [m.iterations for m in rs] == ref.iterations.tolist()
+        for name, series in (("w", ref.w), ("w_p", ref.w_p), ("objective_value", ref.objective_value),
+                             ("condition_number", ref.condition_number)):
+            np.testing.assert_allclose([getattr(m, name) for m in rs], series, **tol, err_msg=name)
+        poses = np.array([(m.pose.position.x, m.pose.position.y) for _, m in d["/ee_pose"]])
+        np.testing.assert_allclose(poses, ref.x, **tol)
+    exact = (np.array_equal(q, ref.q) and np.array_equal(qd, ref.qd) and np.array_equal(tau, ref.tau))
+    print(f"{scenario}: stack == runner bit for bit: {exact}; max |dq| = {np.abs(q - ref.q).max():.3g}, "
+          f"max |dtau| = {np.abs(tau - ref.tau).max():.3g}")
+
+
+# --------------------------------------------------------- 5. parameter errors
+NODE_MODULES = ["redlink_nodes.redundancy_resolver", "redlink_nodes.computed_torque_controller",
+                "redlink_nodes.trajectory_generator", "redlink_sim.manipulator_sim"]
+BAD_PARAMS = {
+    # case: (ros args, modules that must reject it, words the message must contain)
+    "negative_length": (["-p", "mechanism.lengths:=[0.1,-0.2,0.1,0.1]"], NODE_MODULES,
+                        ["mechanism.lengths[1]", "-0.2", "> 0"]),
+    "wrong_size_array": (["-p", "mechanism.masses:=[0.5,0.25,0.125]"], NODE_MODULES,
+                         ["mechanism.masses", "[0.5, 0.25, 0.125]", "4 values"]),
+    "unknown_preset": (["-p", "mechanism.preset:=7R"], NODE_MODULES,
+                       ["mechanism.preset", "'7R'", "one of", "4R", "two_link_report"]),
+    # Only the nodes that build the objective check its name: the resolver, and the
+    # simulator (its start configuration maximises the objective). The controller and the
+    # generator declare resolver.* (one params file for all) but never use it.
+    "unknown_objective": (["-p", "resolver.objective:=no_such_objective"],
+                          ["redlink_nodes.redundancy_resolver", "redlink_sim.manipulator_sim"],
+                          ["resolver.objective", "'no_such_objective'", "one of", "posture_manipulability"]),
+}
+
+
+def _check_rejected(procs, wait_until, ros_args, modules, words):
+    started = [(m, procs.start_python(["-m", m, "--ros-args", *ros_args], name=m.rsplit(".", 1)[-1]))
+               for m in modules]   # concurrently: each only builds its objects and exits
+    for module, p in started:
+        wait_until(lambda: not p.alive(), timeout=60, message=lambda: f"{module} to exit\n{p.output()}")
+        code = p.wait()
+        err = [line for line in p.stderr().splitlines() if line.strip()]
+        assert code == 2, f"{module}: exit code {code}\n{p.output()}"
+        assert len(err) == 1, f"{module}: expected one line on stderr, got {err}"
+        line = err[0]
+        assert "invalid parameter" in line, line
+        for w in words:
+            assert w in line, f"{module}: {w!r} not in {line!r}"
+
+
+@pytest.mark.parametrize("case", list(BAD_PARAMS))
+def test_node_rejects_invalid_parameter(procs, wait_until, case):
+    ros_args, modules, words = BAD_PARAMS[case]
+    _check_rejected(procs, wait_until, ros_args, modules, words)
+
+
+def test_wrong_number_of_lengths_names_lengths(procs, wait_until):
+    _check_rejected(procs, wait_until, ["-p", "mechanism.lengths:=[0.1,0.2,0.1]"],
+                    ["redlink_nodes.trajectory_generator"], ["mechanism.lengths", "[0.1, 0.2, 0.1]", "4"])
+
+
+def test_run_rejects_unknown_preset(procs, wait_until, run_dir, domain_id):
+    bags = run_dir / "bags"
+    p = procs.start_python(cli_args("lecture_4r_B", {"mechanism.preset": "7R"}, bags, domain_id), name="redlink")
+    code = p.wait(timeout=60)
+    assert code == 2, p.output()
+    err = [line for line in p.stderr().splitlines() if line.strip()]
+    assert len(err) == 1 and "mechanism.preset = '7R'" in err[0] and "one of" in err[0], err
+    assert not bags.exists() or not find_bag_or_none(bags), "a run folder was created for an invalid scenario"
+
+
+def find_bag_or_none(bags: Path):
+    found = [p for p in bags.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    return found[0] if found else None
+
+
+# ---------------------------------------------- 6./7. interrupts and deaths
+LONG = {"trajectory.duration": 20.0, "trajectory.hold": 0.1}   # 20 s simulated: never ends by itself here
+
+
+def flushed_count(bags: Path, topic: str) -> int:
+    """Messages of ``topic`` already on disk in the bag being recorded (the recorder
+    flushes a chunk every second); read sequentially like a cut file."""
+    files = list(bags.glob("*/*.mcap")) if bags.exists() else []
+    if not files:
+        return 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            return len(read_bag_mcap(files[0].parent, [topic], recover=True).get(topic, []))
+        except BagError:
+            return 0
+
+
+def _start_long_run(procs, run_dir, domain_id, wait_until, topic: str, scenario="report_two_link"):
+    bags = run_dir / "bags"
+    launcher = procs.start_python(cli_args(scenario, LONG, bags, domain_id), name="redlink")
+
+    def recording():
+        if not launcher.alive():
+            pytest.fail(f"redlink run ended early\n{launcher.output()}")
+        return flushed_count(bags, topic) > 0
+    wait_until(recording, timeout=90, interval=0.25, message=f"the bag to have {topic} messages on disk")
+    kids = children(launcher.pid)
+    names = {pid: cmdline(pid) for pid in kids}
+    assert len(kids) == 4, f"expected recorder + 3 nodes under the launcher, got {names}"
+    return launcher, bags, names
+
+
+def _assert_bag_complete(bags: Path) -> dict:
+    bag = find_bag(bags)
+    assert (bag / "metadata.yaml").is_file(), sorted(p.name for p in bag.iterdir())
+    a, b = read_bag(bag), read_bag_mcap(bag)      # both without recover: the bag closed cleanly
+    ca, cb = {t: len(v) for t, v in a.items()}, {t: len(v) for t, v in b.items()}
+    assert ca == cb
+    assert ca["/joint_states"] > 0, ca
+    return a
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_interrupt_keeps_the_bag(procs, run_dir, domain_id, wait_until, sig):
+    launcher, bags, names = _start_long_run(procs, run_dir, domain_id, wait_until, "/joint_states")
+    launcher.signal_group(sig)
+    code = launcher.wait(timeout=60)
+    assert code == 1, f"an interrupted run is not a success: exit code {code}\n{launcher.output()}"
+    assert f"interrupted by signal {int(sig)}" in launcher.stdout(), launcher.output()
+    for pid, name in names.items():
+        wait_until(lambda: gone(pid), timeout=10, message=f"child {pid} ({name}) to be gone")
+    data = _assert_bag_complete(bags)
+    assert len(data["/joint_states"]) < 20_000    # it was stopped half way
+    final = final_sim_status(data)
+    assert final is not None and final.message.startswith("stopped at step"), final
+
+
+def test_dead_controller_stops_the_run(procs, run_dir, domain_id, wait_until):
+    launcher, bags, names = _start_long_run(procs, run_dir, domain_id, wait_until, "/effort_command")
+    [controller] = [pid for pid, c in names.items() if "redlink_nodes.computed_torque_controller" in c]
+    os.kill(controller, signal.SIGKILL)
+    code = launcher.wait(timeout=60)
+    out = launcher.stdout()
+    assert code != 0, launcher.output()
+    assert "computed_torque_controller died" in out and "-9" in out, launcher.output()
+    for pid, name in names.items():
+        wait_until(lambda: gone(pid), timeout=10, message=f"child {pid} ({name}) to be gone")
+    data = _assert_bag_complete(bags)
+    n = len(data["/joint_states"])
+    assert 0 < n < 20_000
+    # Lockstep: the simulator never stepped past the last command the controller sent
+    # (what the controller had not delivered when it was killed is lost with it).
+    assert 0 < len(data["/effort_command"]) <= n
+
+
+# ------------------------------------------------------------- 8. divergence
+def test_diverging_simulation_stops_with_an_error(runs):
+    # RK4 at dt = 0.05 s with wn = 2000 rad/s (wn*dt = 100): redlink.runner reports
+    # "state became NaN" after 3 steps; the stack must stop the same way.
+    from redlink.runner import run
+    extra = {"sim.dt": 0.05, "controller.omega_n": 2000.0}
+    ref = run(load_scenario("report_two_link", dict(SHORT, **extra)))
+    assert not ref.ok
+    r = runs.get("report_two_link", extra=extra)
+    assert r.returncode != 0, r.explain()
+    assert "manipulator_sim exited with code 3" in r.stdout, r.explain()
+    final = final_sim_status(r.data)
+    assert final is not None and final.level == 2, final     # DiagnosticStatus.ERROR
+    assert "diverged" in final.message, final.message
+    counts = {t: len(v) for t, v in r.data.items()}
+    assert counts == {t: len(v) for t, v in r.data_mcap.items()}
+    assert counts["/joint_states"] == ref.steps, (counts, ref.steps)    # states 0..k-1 before the blow-up
+    assert all(math.isfinite(v) for _, m in r.data["/joint_states"] for _, v in float_leaves(m))
+
+
+# ------------------------------------------------------------ 10. real time
+def test_realtime_mode_reports_timing(runs):
+    # report_two_link: at 1 kHz the 4R optimum resolver cannot keep up on 2 cores (see the notes).
+    r = runs.get("report_two_link", extra={"sim.mode": "realtime"})
+    assert r.returncode == 0, r.explain()
+    counts = r.counts()
+    assert counts["/joint_states"] == r.steps, counts
+    final = final_sim_status(r.data)
+    assert final is not None and final.message == "finished", final
+    values = {kv.key: kv.value for kv in final.values}
+    in_time, missed = int(values["commands_in_time"]), int(values["missed_periods"])
+    assert in_time >= 0 and missed >= 0
+    assert in_time + missed == r.steps, values     # every period is counted once
+    assert "latency_median_ms" in values and "real_time_factor" in values, values
