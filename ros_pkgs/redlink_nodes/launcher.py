@@ -71,6 +71,8 @@ class LaunchResult:
     exit_codes: dict = field(default_factory=dict)
     wall_time: float = 0.0
     simulated_time: float = 0.0
+    #: CPU time (user + system, s) of each node process, read from /proc while it ran.
+    cpu_seconds: dict = field(default_factory=dict)
 
     @property
     def real_time_factor(self) -> float:
@@ -108,6 +110,15 @@ def _with_wiring(cfg: dict, record: bool) -> dict:
     # /joint_states listeners: controller and generator (and the recorder).
     cfg["sim.wait_for_subscribers"] = 2 + (1 if record else 0)
     return cfg
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """utime + stime of a live process (s) from /proc/<pid>/stat, None once it is gone."""
+    try:
+        fields = pathlib.Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _tail(path: pathlib.Path, lines: int = 6) -> str:
@@ -182,6 +193,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
 # ---------------------------------------------------------------- multi
 def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult:
     procs: dict[str, subprocess.Popen] = {}
+    cpu_seconds: dict[str, float] = {}
     logs: dict[str, pathlib.Path] = {}
     interrupted = []
 
@@ -226,6 +238,10 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
         log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})")
         sim = procs["manipulator_sim"]
         while True:
+            for n, p in procs.items():
+                cpu = _cpu_seconds(p.pid)
+                if cpu is not None:
+                    cpu_seconds[n] = cpu
             if sim.poll() is not None:
                 code = sim.returncode
                 ok = code == 0
@@ -263,7 +279,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
         for s, h in old.items():
             signal.signal(s, h)
     codes = {n: p.returncode for n, p in procs.items()}
-    return LaunchResult(bag=bag, ok=ok, message=message, exit_codes=codes)
+    return LaunchResult(bag=bag, ok=ok, message=message, exit_codes=codes, cpu_seconds=cpu_seconds)
 
 
 # --------------------------------------------------------------- single
