@@ -148,6 +148,7 @@ class RedundancyResolver:
         self.condition_limit = finite_float("resolver.condition_limit", condition_limit, low=1.0)
         self.tau_threshold = finite_float("resolver.tau_threshold", tau_threshold, low=0.0, high=1.0)
         self.has_posture = hasattr(mechanism, "jacobian_posture")
+        self._speed_limited = bool(np.isfinite(mechanism.qd_max).any())
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -247,9 +248,8 @@ class RedundancyResolver:
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ParameterError("dt", dt, "a finite time step > 0 (s)")
         try:
-            with np.errstate(divide="raise", invalid="raise", over="raise"):
-                out = self._step(target, dt, start)
-        except (ParameterError, FloatingPointError, np.linalg.LinAlgError) as err:
+            out = self._step(target, dt, start)
+        except (ParameterError, FloatingPointError, ZeroDivisionError, np.linalg.LinAlgError) as err:
             return self._hold(target, ResolverStatus.NEAR_SINGULAR,
                               f"no setpoint at this target ({type(err).__name__}: {err}); keeping the last one",
                               0, start)
@@ -281,7 +281,7 @@ class RedundancyResolver:
                               f"{self.tau_threshold:g}; keeping the last setpoint", iterations, start)
         qd, qdd = self._task_consistent_rates(q, J, qd, target, dt)
         # Joint-speed limits: scale the whole velocity so its direction (the task) is kept.
-        speed_ratio = float(np.max(np.abs(qd) / self.mechanism.qd_max))
+        speed_ratio = float(np.max(np.abs(qd) / self.mechanism.qd_max)) if self._speed_limited else 0.0
         if speed_ratio > 1.0:
             qd = qd / speed_ratio
         at_limit = speed_ratio > 1.0 or not self.mechanism.within_limits(q)
