@@ -107,8 +107,9 @@ def _nodes_for(cfg: dict) -> list[str]:
 
 def _with_wiring(cfg: dict, record: bool) -> dict:
     cfg = dict(cfg)
-    # /joint_states listeners: controller and generator (and the recorder).
-    cfg["sim.wait_for_subscribers"] = 2 + (1 if record else 0)
+    # /joint_states listeners: the controller (and the recorder). The generator paces itself
+    # on /clock, which is transient-local: it gets the ticks it missed whenever it matches.
+    cfg["sim.wait_for_subscribers"] = 1 + (1 if record else 0)
     return cfg
 
 

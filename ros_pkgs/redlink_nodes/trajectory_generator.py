@@ -4,15 +4,17 @@ For the report's joint-space demand (``trajectory.kind: demand_filter``) it publ
 the joint setpoints on ``/joint_setpoint`` directly (there is no redundancy to resolve).
 
 Targets do not depend on the arm's state, so the generator runs ahead of the simulated
-clock by up to ``trajectory.lookahead`` samples (it learns the clock from the stamps of
-``/joint_states``): the pipeline stays full and the only round trip per control period
+clock by up to ``trajectory.lookahead`` samples (it learns the clock from ``/clock``,
+read as raw bytes: only the stamp is needed, so nothing is deserialized): the pipeline stays full and the only round trip per control period
 is simulator ↔ controller. Target k carries the stamp k·dt exactly.
 """
 
 from __future__ import annotations
 
 from redlink import scenario as sc
-from sensor_msgs.msg import JointState
+import struct
+
+from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
 from redlink_msgs.msg import CartesianTarget
@@ -42,14 +44,16 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
         else:
             self.pub = self.create_publisher(CartesianTarget, "/cp_target", PIPELINE_QOS)
         self.next_index = 0
-        self.sub = self.create_subscription(JointState, "/joint_states", self._on_state, PIPELINE_QOS)
+        self.sub = self.create_subscription(Clock, "/clock", self._on_clock, PIPELINE_QOS, raw=True)
         # The first window goes out as soon as the node is up; the rest follows the clock.
         self._publish_until(self.lookahead)
         self.get_logger().info(f"{self.total} targets, dt = {self.dt} s, lookahead {self.lookahead}")
 
-    def _on_state(self, msg: JointState) -> None:
-        stamp = cv.from_time(msg.header.stamp)
-        k = int(round(stamp / (self.dt * cv.NS)))
+    def _on_clock(self, data: bytes) -> None:
+        # CDR: a 4-byte encapsulation header, then builtin_interfaces/Time (int32 sec, uint32 nanosec).
+        little = data[1] == 1
+        sec, nanosec = struct.unpack("<iI" if little else ">iI", data[4:12])
+        k = int(round((sec * cv.NS + nanosec) / (self.dt * cv.NS)))
         self._publish_until(k + self.lookahead)
 
     def _publish_until(self, last: int) -> None:

@@ -24,7 +24,7 @@ def generate_launch_description():
     nodes = [Node(package="redlink", executable=exe, name=exe, parameters=[scenario], output="screen")
              for exe in ("redundancy_resolver", "computed_torque_controller", "trajectory_generator")]
     sim = Node(package="redlink", executable="manipulator_sim", name="manipulator_sim",
-               parameters=[scenario, {"sim.wait_for_subscribers": 3}], output="screen")
+               parameters=[scenario, {"sim.wait_for_subscribers": 2}], output="screen")
     recorder = Node(package="redlink", executable="recorder", name="recorder", output="screen",
                     parameters=[{"output": bag, "topics": TOPICS}])
     return LaunchDescription([
