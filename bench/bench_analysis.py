@@ -5,10 +5,14 @@
    written with rosbags (:func:`redlink.analysis.loaders.write_run_bag`: the topics and
    message types of a real run, 9 topics, ~480 000 messages) and kept in
    ``bags/bench/`` (git-ignored) for the next time.
+
+   ``load_bag`` decodes the topics column-wise (:mod:`redlink.analysis.fastcdr`);
+   ``--compare`` also times the message-by-message path (``load_bag(..., fast=False)``,
+   what ``redlink analyze`` did before) and checks that both give the same data.
 2. ``redlink experiment cp-control --no-ros`` (the whole table: 4 arms × 5 trajectories ×
    3 methods).
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_analysis.py [--skip-cp] [--rebuild]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_analysis.py [--skip-cp] [--rebuild] [--compare]
 """
 
 from __future__ import annotations
@@ -57,6 +61,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-cp", action="store_true", help="do not time cp-control")
     parser.add_argument("--rebuild", action="store_true", help="make the bench bag again")
+    parser.add_argument("--compare", action="store_true",
+                        help="also time load_bag(fast=False) (message by message) and compare")
     args = parser.parse_args()
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     if args.rebuild or not (BAG / "metadata.yaml").exists():
@@ -75,6 +81,25 @@ def main() -> int:
     t_metrics = time.perf_counter() - t0
     print(f"in process: load_bag {t_load:.2f} s, compute_metrics {t_metrics:.3f} s "
           f"({m.values['control_steps']} control steps)")
+    if args.compare:
+        import dataclasses
+
+        import numpy as np
+
+        t0 = time.perf_counter()
+        slow = load_bag(BAG, fast=False)
+        t_slow = time.perf_counter() - t0
+
+        def same(name, a, b):
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype
+                        and a.shape == b.shape and a.tobytes() == b.tobytes())
+            return type(a) is type(b) if name == "mechanism" else a == b
+
+        diff = [f.name for f in dataclasses.fields(data)
+                if not same(f.name, getattr(data, f.name), getattr(slow, f.name))]
+        print(f"in process: load_bag(fast=False) (message by message) {t_slow:.2f} s; "
+              + (f"DIFFERENT: {', '.join(diff)}" if diff else "same RunData, bit for bit"))
     wall, out = timed(["analyze", str(BAG), "--json"])
     print(f"redlink analyze (whole command, new process): {wall:.2f} s, exit {out.returncode}")
     with tempfile.TemporaryDirectory() as tmp:

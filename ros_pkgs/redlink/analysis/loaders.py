@@ -7,7 +7,13 @@ ROS stack (a bag) or from the one-process runner.
 * :func:`load_bag` reads a rosbag2 + MCAP directory (or a bare ``.mcap`` file) with
   :func:`redlink.analysis.bag.read_bag` (``recover=True``: a bag cut by a crash gives its
   data up to the cut) and the ``scenario.yaml`` the launcher writes beside the bag
-  (mechanism, torque limits, simulator mode). Topics and what each gives:
+  (mechanism, torque limits, simulator mode). A complete bag directory is decoded
+  column-wise from the raw CDR bytes (:mod:`redlink.analysis.fastcdr`, :data:`COLUMN_SPEC`:
+  the fields below of the known message types straight into numpy arrays, ~10x faster);
+  the result is the same :class:`RunData`, bit for bit, as decoding every message with
+  rosbags (``load_bag(path, fast=False)``), which is what truncated bags, bare ``.mcap``
+  files, other message types and whatever else the column path cannot vouch for get.
+  Topics and what each gives:
 
   ============================  ==========================================================
   ``/controller_state``         control-step series: t (header stamp), q, q̇ (feedback),
@@ -242,8 +248,14 @@ def _read(path: Path, topics) -> tuple[dict, list[str], bool]:
     return data, notes, truncated
 
 
-def load_bag(path: str | os.PathLike[str]) -> RunData:
+def load_bag(path: str | os.PathLike[str], *, fast: bool = True) -> RunData:
     """Read a recorded run (see the module docstring for what each topic gives).
+
+    ``fast`` (default): decode the topics column-wise from the raw CDR bytes
+    (:mod:`redlink.analysis.fastcdr`), which gives the same :class:`RunData` as the
+    message path, bit for bit, in a fraction of the time; bags it cannot vouch for
+    (truncated, a bare ``.mcap`` file, unknown message types, anything unusual) are
+    read message by message as with ``fast=False``.
 
     Raises
     ------
@@ -255,7 +267,15 @@ def load_bag(path: str | os.PathLike[str]) -> RunData:
     path = Path(path)
     if not path.exists():
         raise LoadError(f"bag {path}: no such file or directory")
-    data, notes, truncated = _read(path, ANALYSIS_TOPICS)
+    if fast:
+        run = _load_bag_columns(path)
+        if run is not None:
+            return run
+    return _load_bag_messages(path)
+
+
+def _new_run(path: Path, notes: list[str], truncated: bool) -> tuple[RunData, bool]:
+    """RunData with what the bag's ``scenario.yaml`` tells; and whether the run is joint-space."""
     run = RunData(source=str(path), kind="bag", name=path.name, truncated=truncated, notes=list(notes))
     if truncated:
         run.problems.append(f"bag {path} is truncated (the recording did not close cleanly); "
@@ -274,7 +294,35 @@ def load_bag(path: str | os.PathLike[str]) -> RunData:
             tm = np.asarray(getattr(run.mechanism, "tau_max", []), dtype=float)
             run.tau_max = tm if tm.size else None
     joint_space = bool(run.cfg and run.cfg.get("trajectory.kind") == "demand_filter")
+    return run, joint_space
 
+
+def _sim_final(run: RunData, diagnostics: list) -> None:
+    """The simulator's final word: the last status of SIM_STATUS on /diagnostics."""
+    final = None
+    for _, m in diagnostics:
+        for st in m.status:
+            if st.name == SIM_STATUS:
+                final = st
+    if final is not None:
+        run.sim_status = str(final.message)
+        run.sim_values = {str(kv.key): str(kv.value) for kv in final.values}
+        if not run.sim_mode and ("commands_in_time" in run.sim_values or "missed_periods" in run.sim_values):
+            run.sim_mode = "realtime"
+    else:
+        run.notes.append("no final simulator status on /diagnostics")
+
+
+def _missing_problem(run: RunData, path: Path) -> None:
+    if run.missing:
+        run.problems.append(f"bag {path} lacks {', '.join(run.missing)}: the metrics that need "
+                            f"{'it' if len(run.missing) == 1 else 'them'} are skipped")
+
+
+def _load_bag_messages(path: Path) -> RunData:
+    """:func:`load_bag` through decoded messages (rosbags' AnyReader, or mcap when recovering)."""
+    data, notes, truncated = _read(path, ANALYSIS_TOPICS)
+    run, joint_space = _new_run(path, notes, truncated)
     # --- controller state (the control-step series)
     ctl = data.get("/controller_state", [])
     if ctl:
@@ -380,29 +428,221 @@ def load_bag(path: str | os.PathLike[str]) -> RunData:
         run.missing.append("/resolver_state")
 
     # --- the simulator's final word
-    final = None
-    for _, m in data.get("/diagnostics", []):
-        for st in m.status:
-            if st.name == SIM_STATUS:
-                final = st
-    if final is not None:
-        run.sim_status = str(final.message)
-        run.sim_values = {str(kv.key): str(kv.value) for kv in final.values}
-        if not run.sim_mode and ("commands_in_time" in run.sim_values or "missed_periods" in run.sim_values):
-            run.sim_mode = "realtime"
-    else:
-        run.notes.append("no final simulator status on /diagnostics")
+    _sim_final(run, data.get("/diagnostics", []))
 
     if run.t is None and run.t_sp is None and run.t_x is None and run.t_res is None:
         present = sorted(t for t, v in data.items() if v)
         raise LoadError(f"bag {path}: none of the topics of a redlink run "
                         f"({', '.join(ANALYSIS_TOPICS)}, /joint_states) has messages"
                         + (f"; it holds {', '.join(present)}" if present else "; it holds no messages"))
-    if run.missing:
-        run.problems.append(f"bag {path} lacks {', '.join(run.missing)}: the metrics that need "
-                            f"{'it' if len(run.missing) == 1 else 'them'} are skipped")
+    _missing_problem(run, path)
     return run
 
+
+
+
+# ----------------------------------------------------------------------------- bags, column-wise
+
+_F8S = "float64[]"
+_STAMP = {"header.stamp.sec": "int32", "header.stamp.nanosec": "uint32"}
+
+#: What the column path decodes of each topic: (message type, {field: kind}); None: the
+#: messages themselves (rosbags objects, few of them).
+COLUMN_SPEC = {
+    "/controller_state": ("redlink_msgs/msg/ControllerState", {
+        **_STAMP, "reference": _F8S, "reference_velocity": _F8S, "reference_acceleration": _F8S,
+        "feedback": _F8S, "feedback_velocity": _F8S, "output": _F8S, "saturated": "bool[]"}),
+    "/joint_setpoint": ("trajectory_msgs/msg/JointTrajectory", {
+        **_STAMP, "points": "[]", "points.0.positions": _F8S, "points.0.velocities": _F8S}),
+    "/cp_target": ("redlink_msgs/msg/CartesianTarget", {**_STAMP, "x": "float64", "y": "float64"}),
+    "/ee_pose": ("geometry_msgs/msg/PoseStamped", {
+        **_STAMP, "pose.position.x": "float64", "pose.position.y": "float64"}),
+    "/resolver_state": ("redlink_msgs/msg/ResolverState", {
+        **_STAMP, "objective": "string", "objective_value": "float64", "w": "float64",
+        "w_p": "float64", "tau": "float64", "condition_number": "float64",
+        "solve_time": "float64", "iterations": "uint32", "status": "uint8"}),
+    "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", None),
+}
+
+
+def _stamps(topic) -> np.ndarray:
+    c = topic.columns
+    return (c["header.stamp.sec"].values.astype(np.int64) * NS
+            + c["header.stamp.nanosec"].values.astype(np.int64))
+
+
+def _last_per_stamp(stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_unique_sorted` on arrays: sorted distinct stamps and, for each, the index
+    of the last message received with it."""
+    order = np.argsort(stamps, kind="stable")
+    s = stamps[order]
+    last = np.ones(s.size, dtype=bool)
+    last[:-1] = s[1:] != s[:-1]
+    return s[last], order[last]
+
+
+def _row_of(col, n_messages: int) -> np.ndarray:
+    """For each message, its row in ``col`` (-1: the message does not have the field)."""
+    if col.rows is None:
+        return np.arange(n_messages)
+    out = np.full(n_messages, -1, dtype=np.int64)
+    out[col.rows] = np.arange(col.rows.size)
+    return out
+
+
+def _fixed_rows(col, rows: np.ndarray, n: int) -> np.ndarray:
+    """``np.array([_arr(seq, n) for seq in col[rows]])``: NaN rows where the length is not n."""
+    out = np.full((rows.size, n), np.nan)
+    ok = col.counts[rows] == n
+    if ok.any():
+        out[ok] = col.values[rows[ok], :n]
+    return out
+
+
+def _pairs(stamps: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """{stamp: (x, y)} as sorted stamps and their (x, y), the last received winning."""
+    st, idx = _last_per_stamp(stamps)
+    return st, xy[idx]
+
+
+def _pairs_of_dict(d: dict) -> tuple[np.ndarray, np.ndarray]:
+    keys = sorted(d)
+    return (np.array(keys, dtype=np.int64),
+            np.array([d[k] for k in keys], dtype=float).reshape(len(keys), 2))
+
+
+def _load_bag_columns(path: Path) -> RunData | None:
+    """:func:`load_bag` from column-wise decoded topics; None when the message path must do it.
+
+    Every step computes what :func:`_load_bag_messages` computes from the messages, on
+    arrays; whatever it does not cover (no /controller_state, setpoints of differing
+    lengths, ...) is left to the message path.
+    """
+    from .fastcdr import read_columns
+
+    topics = read_columns(path, COLUMN_SPEC)
+    if topics is None:
+        return None
+
+    def get(name):
+        t = topics.get(name)
+        return t if t is not None and t.size else None
+
+    ctl = get("/controller_state")
+    if ctl is None:       # the /joint_states fallback reads another topic: message path
+        return None
+    run, joint_space = _new_run(path, [], False)
+
+    # --- controller state
+    c = ctl.columns
+    stamps, idx = _last_per_stamp(_stamps(ctl))
+    first = idx[0]
+    n = int(c["reference"].counts[first]) or int(c["feedback"].counts[first])
+    run.n = n
+    run.t = stamps / NS
+    run.q_des = _fixed_rows(c["reference"], idx, n)
+    run.qd_des = _fixed_rows(c["reference_velocity"], idx, n)
+    run.qdd_des = _fixed_rows(c["reference_acceleration"], idx, n)
+    run.q = _fixed_rows(c["feedback"], idx, n)
+    run.qd = _fixed_rows(c["feedback_velocity"], idx, n)
+    run.tau = _fixed_rows(c["output"], idx, n)
+    sat = c["saturated"]
+    if bool((sat.counts[idx] == n).all()):
+        run.saturated = np.ascontiguousarray(sat.values[idx, :n])
+
+    # --- setpoint stream
+    sp = get("/joint_setpoint")
+    if sp is not None:
+        c = sp.columns
+        pos, vel = c["points.0.positions"], c["points.0.velocities"]
+        prow, vrow = _row_of(pos, sp.size), _row_of(vel, sp.size)
+        nq = np.where(prow >= 0, pos.counts[np.maximum(prow, 0)] if pos.counts.size else 0, 0)
+        valid = np.flatnonzero((c["points"].counts == 1) & (nq > 0))
+    else:
+        valid = np.zeros(0, dtype=np.int64)
+    if valid.size:
+        st, keep = _last_per_stamp(_stamps(sp)[valid])
+        msg = valid[keep]
+        widths = nq[msg]
+        if widths.min() != widths.max():
+            return None                    # ragged setpoints: as the message path has it
+        w = int(widths[0])
+        run.t_sp = st / NS
+        run.q_sp = np.ascontiguousarray(pos.values[prow[msg], :w])
+        run.qd_sp = np.full((msg.size, w), np.nan)
+        has_v = vrow[msg] >= 0
+        ok = np.zeros(msg.size, dtype=bool)
+        ok[has_v] = vel.counts[vrow[msg][has_v]] == w
+        if ok.any():
+            run.qd_sp[ok] = vel.values[vrow[msg][ok], :w]
+        if not run.n:
+            run.n = run.q_sp.shape[1]
+        if np.isnan(run.qd_sp).all():   # no velocities published: differences of positions
+            run.qd_sp = np.gradient(run.q_sp, run.t_sp, axis=0) if run.t_sp.size > 1 else run.qd_sp
+            run.notes.append("/joint_setpoint carries no velocities: setpoint velocity from "
+                             "differences of the positions")
+    else:
+        run.missing.append("/joint_setpoint")
+        if run.q_des is not None:
+            run.t_sp, run.q_sp, run.qd_sp = run.t, run.q_des, run.qd_des
+            run.notes.append("no /joint_setpoint: velocity discontinuities from the controller's reference")
+
+    # --- Cartesian: target and actual end effector at equal stamps
+    ee, cp = get("/ee_pose"), get("/cp_target")
+    poses = targets = None
+    if ee is not None:
+        poses = _pairs(_stamps(ee), np.column_stack([ee.columns["pose.position.x"].values,
+                                                     ee.columns["pose.position.y"].values]))
+    if cp is not None:
+        targets = _pairs(_stamps(cp), np.column_stack([cp.columns["x"].values, cp.columns["y"].values]))
+    if poses is None:
+        run.missing.append("/ee_pose")
+    if targets is None and not joint_space:
+        run.missing.append("/cp_target")
+    if poses is None and run.mechanism is not None and run.q is not None:
+        poses = _pairs_of_dict({int(round(t * NS)): tuple(xy)
+                                for t, xy in zip(run.t, _forward_xy(run.mechanism, run.q))})
+        run.notes.append("no /ee_pose: actual end effector from the forward kinematics of the joint state")
+    if targets is None and run.mechanism is not None and run.q_sp is not None:
+        targets = _pairs_of_dict({int(round(t * NS)): tuple(xy)
+                                  for t, xy in zip(run.t_sp, _forward_xy(run.mechanism, run.q_sp))})
+        if joint_space:
+            run.notes.append("joint-space run: desired end effector from the forward kinematics of the "
+                             "joint setpoints")
+        else:
+            run.notes.append("no /cp_target: desired end effector from the forward kinematics of the "
+                             "joint setpoints")
+    if poses is not None and targets is not None and poses[0].size and targets[0].size:
+        common, ip, it = np.intersect1d(poses[0], targets[0], assume_unique=True, return_indices=True)
+        if common.size:
+            run.t_x = common.astype(float) / NS
+            run.x = np.ascontiguousarray(poses[1][ip])
+            run.x_des = np.ascontiguousarray(targets[1][it])
+        else:
+            run.problems.append("/ee_pose and /cp_target share no header stamp: no Cartesian tracking error")
+
+    # --- resolver
+    res = get("/resolver_state")
+    if res is not None:
+        c = res.columns
+        st, idx = _last_per_stamp(_stamps(res))
+        run.t_res = st / NS
+        run.w = c["w"].values[idx].astype(float)
+        run.w_p = c["w_p"].values[idx].astype(float)
+        run.tau_index = c["tau"].values[idx].astype(float)
+        run.objective_value = c["objective_value"].values[idx].astype(float)
+        run.objective_name = c["objective"].text(int(idx[-1]))
+        run.condition_number = c["condition_number"].values[idx].astype(float)
+        run.solve_time = c["solve_time"].values[idx].astype(float)
+        run.iterations = c["iterations"].values[idx].astype(float)
+        run.status = c["status"].values[idx].astype(int)
+    elif not joint_space:
+        run.missing.append("/resolver_state")
+
+    diag = topics.get("/diagnostics")
+    _sim_final(run, diag.messages if diag is not None else [])
+    _missing_problem(run, path)
+    return run
 
 def read_bag_quiet(path: Path, topic: str) -> list:
     """One topic of a bag, [] when absent or unreadable (warnings already reported)."""

@@ -1,0 +1,695 @@
+"""Column-wise CDR decoding of whole topics of a rosbag2 + MCAP bag (no per-message objects).
+
+:func:`redlink.analysis.bag.read_bag` turns every message into a rosbags dataclass; for
+a one-minute 1 kHz run that is ~300 000 objects and most of ``redlink analyze``'s time.
+This module reads the same bytes and decodes, per topic, only the fields asked for,
+straight into numpy arrays (one entry per message), with numpy operations over all the
+messages of a topic at once:
+
+* **Raw messages.** The bag is opened with rosbags' ``AnyReader`` (so its checks, its
+  connections and the type definitions it registers from the bag are the ones the
+  message path uses). The serialized messages are then located through the MCAP
+  message indexes (``(log_time, offset)`` arrays, read with :func:`numpy.frombuffer`)
+  instead of walking every record; every indexed record is checked (opcode, channel,
+  length, log time, chunk CRC, per-channel counts against the file's statistics). If
+  anything does not fit (no index, no statistics, message-compressed bag, ...), the raw
+  messages come from ``AnyReader.messages()`` instead. Either way they are in the order
+  ``AnyReader`` yields them.
+* **Decoding.** The messages of a topic are packed into one buffer, each at an offset
+  that is a multiple of 8, so every CDR primitive (aligned to its size relative to the
+  start of the payload after the 4-byte encapsulation header) sits at an aligned
+  address of the buffer and a field of all messages is one fancy index into a typed
+  view. The layout is walked for all messages at once from the message definition
+  embedded in the bag: a vector of read positions (one per message) advances over
+  strings (uint32 length including the NUL, bytes), sequences (uint32 count, elements;
+  struct elements one index at a time over the messages that have it), nested structs
+  and fixed arrays, so messages of different sizes and layouts need no special case.
+  The walk applies rosbags' own rules (an empty primitive sequence is not padded) and
+  its checks (string length and terminator, UTF-8, sequence counts, bounds, at most 3
+  trailing bytes), so whatever decodes here decodes there to the same values, bit for
+  bit.
+
+:func:`read_columns` returns ``None`` whenever it cannot vouch for the result (not a
+complete rosbag2 directory, unknown or mismatched type, a field missing or of another
+type, big-endian data, any check failed): the caller then takes the message path, which
+also produces its usual errors and notes.
+
+Pure numpy + rosbags; no rclpy, no ROS message package.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["Column", "Topic", "Spans", "read_columns", "decode_messages", "pack"]
+
+#: CDR size of each primitive (rosbags' names).
+SIZES = {"bool": 1, "byte": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2,
+         "int32": 4, "uint32": 4, "int64": 8, "uint64": 8, "float32": 4, "float64": 8}
+#: numpy dtype of each primitive as rosbags decodes arrays of it (little-endian).
+DTYPES = {"bool": np.dtype(np.bool_), "byte": np.dtype(np.uint8), "char": np.dtype(np.uint8),
+          "int8": np.dtype("<i1"), "uint8": np.dtype("<u1"), "int16": np.dtype("<i2"),
+          "uint16": np.dtype("<u2"), "int32": np.dtype("<i4"), "uint32": np.dtype("<u4"),
+          "int64": np.dtype("<i8"), "uint64": np.dtype("<u8"), "float32": np.dtype("<f4"),
+          "float64": np.dtype("<f8")}
+_PADS = [b"\0" * k for k in range(8)]
+_NODE_BASE, _NODE_NAME, _NODE_ARRAY, _NODE_SEQUENCE = 1, 2, 3, 4
+
+
+class _Bail(Exception):
+    """The fast path cannot vouch for the result: use the message path."""
+
+
+# ----------------------------------------------------------------------------- results
+
+@dataclass
+class Column:
+    """One field of every message of a topic (or of those that have it).
+
+    ``kind``: ``"float64"`` (a primitive), ``"float64[]"`` (a primitive sequence),
+    ``"float64[3]"`` (a fixed array), ``"string"``, ``"[]"`` / ``"string[]"`` (the
+    element count of a struct / string sequence). ``rows``: indices of the messages that
+    have the field (``None``: all; fields inside a struct sequence exist only where the
+    sequence is long enough). ``values``: (M,) for primitives and counts, (M, width) for
+    sequences (padded with NaN / 0 / False beyond ``counts``) and fixed arrays.
+    Strings keep their byte ranges; :meth:`text` decodes one.
+    """
+
+    kind: str
+    rows: np.ndarray | None
+    values: np.ndarray | None = None
+    counts: np.ndarray | None = None
+    _buf: Any = field(default=None, repr=False)
+    _starts: np.ndarray | None = field(default=None, repr=False)
+    _lengths: np.ndarray | None = field(default=None, repr=False)
+
+    def text(self, i: int) -> str:
+        """The string of entry ``i`` (as rosbags decodes it)."""
+        a, n = int(self._starts[i]), int(self._lengths[i])
+        return bytes(self._buf[a: a + n]).decode()
+
+
+@dataclass
+class Topic:
+    """The decoded messages of one topic, in the order rosbags' reader yields them."""
+
+    msgtype: str
+    log_times: np.ndarray                          #: (N,) int64, bag (log) time in ns
+    columns: dict[str, Column] = field(default_factory=dict)
+    messages: list | None = None                   #: [(t_ns, msg)] where objects were asked for
+
+    @property
+    def size(self) -> int:
+        return int(self.log_times.size)
+
+
+# ----------------------------------------------------------------------------- packing
+
+@dataclass
+class Packed:
+    """Messages packed into one buffer, each starting at a multiple of 8."""
+
+    buf: Any                #: bytes or a uint8 array
+    u8: np.ndarray
+    base: np.ndarray        #: (N,) offset of each payload (after the 4-byte header): 4 mod 8
+    size: np.ndarray        #: (N,) payload length
+    _views: dict = field(default_factory=dict, repr=False)
+
+    def view(self, dtype: np.dtype) -> tuple[np.ndarray, int]:
+        """A typed view of the buffer and the byte offset it starts at.
+
+        Items of size 8 are at 4 mod 8 in the buffer (payload start 4 mod 8, offset in
+        the payload 0 mod 8); smaller ones at multiples of their size.
+        """
+        got = self._views.get(dtype)
+        if got is None:
+            shift = 4 if dtype.itemsize == 8 else 0
+            got = (np.frombuffer(self.buf, dtype=dtype, offset=shift,
+                                 count=(len(self.buf) - shift) // dtype.itemsize), shift)
+            self._views[dtype] = got
+        return got
+
+    def gather(self, dtype: np.dtype, at: np.ndarray) -> np.ndarray:
+        """Values of ``dtype`` at the (aligned) buffer offsets ``at`` (any shape)."""
+        v, shift = self.view(dtype)
+        return v[(at - shift) // dtype.itemsize]
+
+
+@dataclass
+class Spans:
+    """Serialized messages as byte ranges of one buffer (no per-message objects)."""
+
+    src: Any                #: bytes-like
+    starts: np.ndarray      #: (N,) int64 offset of each message (its CDR header) in ``src``
+    lengths: np.ndarray     #: (N,) int64
+
+    def __len__(self) -> int:
+        return int(self.starts.size)
+
+    def items(self) -> list[bytes]:
+        m = memoryview(self.src)
+        return [bytes(m[a: a + n]) for a, n in zip(self.starts.tolist(), self.lengths.tolist())]
+
+
+def pack(raws) -> Packed:
+    """Pack serialized CDR messages (with their 4-byte header) into one buffer.
+
+    ``raws``: a list of bytes-like objects, or :class:`Spans`. Raises ``_Bail`` unless
+    every message is little-endian CDR (header ``00 01``).
+    """
+    if isinstance(raws, Spans):
+        packed = _pack_spans(raws)
+    else:
+        packed = _pack_list(raws)
+    n = packed.base.size
+    if n and packed.size.min() < 0:
+        raise _Bail("message shorter than its CDR header")
+    if n and not ((packed.u8[packed.base - 4] == 0).all() and (packed.u8[packed.base - 3] == 1).all()):
+        raise _Bail("not little-endian CDR")
+    return packed
+
+
+def _pack_list(raws: list) -> Packed:
+    lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=len(raws))
+    padded = (lengths + 7) & ~7
+    starts = np.zeros(lengths.size, dtype=np.int64)
+    if lengths.size > 1:
+        np.cumsum(padded[:-1], out=starts[1:])
+    pads = (padded - lengths).tolist()
+    parts: list = []
+    append = parts.append
+    for raw, p in zip(raws, pads):
+        append(raw)
+        if p:
+            append(_PADS[p])
+    append(b"\0" * 8)                  # slack: a 4- or 8-byte read at the very end
+    buf = b"".join(parts)
+    return Packed(buf, np.frombuffer(buf, dtype=np.uint8), starts + 4, lengths - 4)
+
+
+def _pack_spans(spans: Spans) -> Packed:
+    """Copy the messages 8 bytes at a time, one gather per (start mod 8, length in words).
+
+    The messages of a group are laid out one after the other (the buffer is in group
+    order, ``base`` says where each message is), so each group is one ``np.take``.
+    """
+    src, starts, lengths = spans.src, spans.starts, spans.lengths
+    n, nsrc = starts.size, len(src)
+    words = (lengths + 7) // 8
+    # the last word of a message may run past its end, not past the buffer
+    if n and int((starts + 8 * words).max()) > nsrc:
+        return _pack_list(spans.items())
+    residue = starts % 8
+    key = residue * (int(words.max()) + 1 if n else 1) + words
+    order = np.argsort(key, kind="stable")
+    # 8-byte items of alignment 1 ("V8"): a take from an unaligned uint64 view is ~20x slower
+    dest = np.zeros(int(words.sum()) + 1 if n else 1, dtype="V8")       # + slack word
+    dest_at = np.zeros(n, dtype=np.int64)
+    at = 0
+    bounds = np.flatnonzero(np.diff(key[order])) + 1 if n else []
+    for group in np.split(order, bounds) if n else []:
+        r, w = int(residue[group[0]]), int(words[group[0]])
+        k = group.size
+        dest_at[group] = at + w * np.arange(k, dtype=np.int64)
+        if w:
+            view = np.frombuffer(src, dtype="V8", offset=r, count=(nsrc - r) // 8)
+            index = ((starts[group] - r) // 8)[:, None] + np.arange(w, dtype=np.int64)
+            np.take(view, index, out=dest[at: at + k * w].reshape(k, w), mode="clip")
+        at += k * w
+    u8 = dest.view(np.uint8)
+    return Packed(u8, u8, dest_at * 8 + 4, lengths - 4)
+
+
+# ----------------------------------------------------------------------------- the walk
+
+def _align(pos: np.ndarray, a: int) -> np.ndarray:
+    return pos if a == 1 else (pos + (a - 1)) & -a
+
+
+class _Walker:
+    """Walks one message type over all packed messages at once, recording wanted fields."""
+
+    def __init__(self, packed: Packed, fielddefs: Mapping[str, Any], wanted: Mapping[str, str],
+                 max_sequence_length: int):
+        self.p = packed
+        self.fielddefs = fielddefs
+        self.wanted = wanted
+        self.max_seq = max_sequence_length
+        self.u4 = packed.view(np.dtype("<u4"))[0]
+        self.found: dict[str, tuple] = {}
+        self.strings: list[tuple[np.ndarray, np.ndarray]] = []
+        self.top = np.arange(packed.size.size, dtype=np.int64)
+        self._rows: tuple = (self.top, packed.size, packed.base)
+
+    def _size_base(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Payload sizes and buffer offsets of ``rows`` (cached for the last rows asked)."""
+        if rows is not self._rows[0]:
+            self._rows = (rows, self.p.size[rows], self.p.base[rows])
+        return self._rows[1], self._rows[2]
+
+    # -- checks and reads
+    def _check(self, ok: np.ndarray, what: str) -> None:
+        if not bool(np.all(ok)):
+            raise _Bail(what)
+
+    def _u32(self, at: np.ndarray) -> np.ndarray:
+        return self.u4[at // 4].astype(np.int64)
+
+    def _record(self, path: str, kind: str, rows: np.ndarray, **data) -> None:
+        want = self.wanted.get(path)
+        if want is None:
+            return
+        if want != kind:
+            raise _Bail(f"{path} is {kind}, expected {want}")
+        if path in self.found:
+            raise _Bail(f"{path} twice")
+        self.found[path] = (kind, rows, data)
+
+    # -- fields
+    def walk(self, typename: str, rows: np.ndarray, pos: np.ndarray, prefix: str) -> np.ndarray:
+        fd = self.fielddefs.get(typename)
+        if fd is None:
+            raise _Bail(f"no definition of {typename}")
+        for fname, desc in fd[1]:
+            pos = self.field(desc, rows, pos, prefix + fname)
+        return pos
+
+    def field(self, desc, rows: np.ndarray, pos: np.ndarray, path: str) -> np.ndarray:
+        node, arg = int(desc[0]), desc[1]
+        if node == _NODE_NAME:
+            return self.walk(arg, rows, pos, path + ".")
+        size, base = self._size_base(rows)
+        if node == _NODE_BASE:
+            t = arg[0]
+            if t == "string":
+                return self.string(rows, pos, path)
+            s = SIZES.get(t)
+            if s is None:
+                raise _Bail(f"unsupported type {t}")
+            pos = _align(pos, s)
+            end = pos + s
+            self._check(end <= size, "message too short")
+            self._record(path, t, rows, at=base + pos)
+            return end
+        if node == _NODE_ARRAY:
+            sub, n = arg
+            if int(sub[0]) == _NODE_BASE and sub[1][0] != "string":
+                t = sub[1][0]
+                s = SIZES.get(t)
+                if s is None:
+                    raise _Bail(f"unsupported type {t}")
+                pos = _align(pos, s)
+                end = pos + n * s
+                self._check(end <= size, "message too short")
+                self._record(path, f"{t}[{n}]", rows, at=base + pos, n=n)
+                return end
+            for k in range(n):
+                pos = self.field(sub, rows, pos, f"{path}.{k}")
+            return pos
+        if node != _NODE_SEQUENCE:
+            raise _Bail(f"unsupported node {node}")
+        sub = arg[0]
+        pos = _align(pos, 4)
+        self._check(pos + 4 <= size, "message too short")
+        count = self._u32(base + pos)
+        pos = pos + 4
+        if int(sub[0]) == _NODE_BASE:
+            t = sub[1][0]
+            minimum = 5 if t == "string" else SIZES.get(t)
+            if minimum is None:
+                raise _Bail(f"unsupported type {t}")
+        else:
+            minimum = 1
+        self._check((pos + count * minimum <= size) & (count <= self.max_seq),
+                    "invalid sequence length")
+        if int(sub[0]) == _NODE_BASE and sub[1][0] != "string":
+            s = SIZES[sub[1][0]]
+            if s > 4:          # rosbags pads before the elements only if there are any
+                pos = np.where(count > 0, _align(pos, s), pos)
+            end = pos + count * s
+            self._check(end <= size, "message too short")
+            self._record(path, f"{sub[1][0]}[]", rows, at=base + pos, count=count)
+            return end
+        self._record(path, "string[]" if int(sub[0]) == _NODE_BASE else "[]", rows, count=count)
+        kmax = int(count.max()) if count.size else 0
+        pos = pos.copy()
+        for k in range(kmax):
+            sel = count > k
+            if bool(sel.all()):
+                pos = self.field(sub, rows, pos, f"{path}.{k}")
+            else:
+                pos[sel] = self.field(sub, rows[sel], pos[sel], f"{path}.{k}")
+        return pos
+
+    def string(self, rows: np.ndarray, pos: np.ndarray, path: str) -> np.ndarray:
+        size, base = self._size_base(rows)
+        pos = _align(pos, 4)
+        self._check(pos + 4 <= size, "message too short")
+        length = self._u32(base + pos)
+        end = pos + 4 + length
+        self._check((length >= 1) & (end <= size), "invalid string length")
+        self._check(self.p.u8[base + end - 1] == 0, "missing string terminator")
+        starts, lens = base + pos + 4, length - 1
+        self.strings.append((starts, lens))
+        self._record(path, "string", rows, starts=starts, lengths=lens)
+        return end
+
+    # -- after the walk
+    def check_strings(self) -> None:
+        """Every string must decode as UTF-8 (rosbags decodes them all).
+
+        All-ASCII strings are valid; those with a byte >= 0x80 are decoded one by one.
+        A string field of one length in every message is one 2-D gather.
+        """
+        suspects: list[tuple[np.ndarray, np.ndarray]] = []
+        u8 = self.p.u8
+        for starts, lens in self.strings:
+            if not lens.size:
+                continue
+            lo, hi = int(lens.min()), int(lens.max())
+            if hi == 0:
+                continue
+            if lo == hi:
+                high = (u8[starts[:, None] + np.arange(hi, dtype=np.int64)] >= 0x80).any(axis=1)
+            else:
+                ends = np.cumsum(lens)
+                total = int(ends[-1])
+                at = np.arange(total, dtype=np.int64) + np.repeat(starts - (ends - lens), lens)
+                flags = u8[at] >= 0x80
+                high = np.zeros(lens.size, dtype=bool)
+                high[np.repeat(np.arange(lens.size), lens)[flags]] = True
+            if high.any():
+                suspects.append((starts[high], lens[high]))
+        buf = self.p.buf
+        for starts, lens in suspects:
+            for a, n in zip(starts.tolist(), lens.tolist()):
+                try:
+                    bytes(buf[a: a + n]).decode()
+                except UnicodeDecodeError:
+                    raise _Bail("string is not UTF-8") from None
+
+    def column(self, path: str) -> Column:
+        kind, rows, data = self.found[path]
+        out_rows = None if rows is self.top else rows
+        if kind == "string":
+            return Column(kind, out_rows, _buf=self.p.buf, _starts=data["starts"],
+                          _lengths=data["lengths"])
+        if kind in ("[]", "string[]"):
+            return Column(kind, out_rows, values=data["count"], counts=data["count"])
+        if "count" in data:                               # primitive sequence
+            dtype = DTYPES[kind[:-2]]
+            count = data["count"]
+            width = int(count.max()) if count.size else 0
+            lane = np.arange(width, dtype=np.int64) * dtype.itemsize
+            if bool((count == width).all()):
+                values = self.p.gather(dtype, data["at"][:, None] + lane)
+            else:
+                inside = lane[None, :] < (count[:, None] * dtype.itemsize)
+                at = np.where(inside, data["at"][:, None] + lane, 4 if dtype.itemsize == 8 else 0)
+                values = self.p.gather(dtype, at)
+                values[~inside] = np.nan if dtype.kind == "f" else 0
+            return Column(kind, out_rows, values=values, counts=count)
+        if "n" in data:                                   # fixed array
+            dtype = DTYPES[kind.split("[")[0]]
+            lane = np.arange(data["n"], dtype=np.int64) * dtype.itemsize
+            return Column(kind, out_rows, values=self.p.gather(dtype, data["at"][:, None] + lane))
+        return Column(kind, out_rows, values=self.p.gather(DTYPES[kind], data["at"]))
+
+
+def decode_messages(raws: list, msgtype: str, fielddefs: Mapping[str, Any],
+                    wanted: Mapping[str, str], max_sequence_length: int = 2**32 - 1
+                    ) -> dict[str, Column]:
+    """Decode the fields ``wanted`` (``{path: kind}``) of serialized messages of ``msgtype``.
+
+    ``fielddefs``: a rosbags typestore's ``fielddefs`` (every type ``msgtype`` uses).
+    Paths are dotted field names; an element of a sequence or array is its index
+    (``points.0.positions``). Raises ``ValueError`` when the messages cannot be decoded
+    exactly as rosbags would, or a wanted field is missing or of another kind.
+    """
+    try:
+        packed = pack(raws)
+        n = len(raws)
+        walker = _Walker(packed, fielddefs, wanted, max_sequence_length)
+        pos = walker.walk(msgtype, walker.top, np.zeros(n, dtype=np.int64), "")
+        # rosbags: at most 3 bytes may follow the last field
+        walker._check(packed.size - pos <= 3, "CDR message size mismatch")
+        walker.check_strings()
+        cols = {}
+        for p, kind in wanted.items():
+            if p in walker.found:
+                cols[p] = walker.column(p)
+            elif _path_exists(msgtype, fielddefs, p, kind):
+                # inside a struct sequence no message is long enough to reach
+                cols[p] = _empty_column(kind)
+            else:
+                raise _Bail(f"{msgtype} has no field {p} of kind {kind}")
+        return cols
+    except _Bail as exc:
+        raise ValueError(str(exc)) from None
+
+
+def _empty_column(kind: str) -> Column:
+    rows = np.zeros(0, dtype=np.int64)
+    if kind == "string":
+        return Column(kind, rows, _buf=b"", _starts=rows, _lengths=rows)
+    base = kind.split("[")[0]
+    dtype = DTYPES.get(base, np.dtype(np.int64))
+    if kind.endswith("[]") and kind not in ("[]", "string[]"):
+        return Column(kind, rows, values=np.zeros((0, 0), dtype=dtype), counts=rows)
+    if kind in ("[]", "string[]"):
+        return Column(kind, rows, values=rows, counts=rows)
+    return Column(kind, rows, values=np.zeros(0, dtype=dtype))
+
+
+def _path_exists(msgtype: str, fielddefs: Mapping[str, Any], path: str, kind: str) -> bool:
+    """Does ``path`` name a field of ``kind`` in ``msgtype`` (statically)?"""
+    parts = path.split(".")
+    desc: Any = (_NODE_NAME, msgtype)
+    for part in parts:
+        node = int(desc[0])
+        if node == _NODE_NAME:
+            fd = fielddefs.get(desc[1])
+            if fd is None:
+                return False
+            desc = dict(fd[1]).get(part)
+            if desc is None:
+                return False
+        elif node in (_NODE_SEQUENCE, _NODE_ARRAY) and part.isdigit():
+            desc = desc[1][0]
+        else:
+            return False
+    node = int(desc[0])
+    if node == _NODE_BASE:
+        return kind == desc[1][0] or (kind == "string" and desc[1][0] == "string")
+    if node == _NODE_SEQUENCE:
+        sub = desc[1][0]
+        if int(sub[0]) == _NODE_BASE:
+            return kind == ("string[]" if sub[1][0] == "string" else f"{sub[1][0]}[]")
+        return kind == "[]"
+    if node == _NODE_ARRAY:
+        sub, n = desc[1]
+        return int(sub[0]) == _NODE_BASE and kind == f"{sub[1][0]}[{n}]"
+    return False
+
+
+# ----------------------------------------------------------------------------- raw messages
+
+def _raw_from_indexes(reader, conns) -> dict[str, tuple[np.ndarray, list]] | None:
+    """Raw messages per topic through the MCAP message indexes; None if not applicable.
+
+    Mirrors ``DirectoryReader.messages`` + ``McapReader.messages`` of rosbags: storages
+    (files) one after the other; in a file, by log time, ties by chunk then by position
+    in the chunk; a chunk's messages outside its [start, end] time are left out.
+    """
+    try:
+        from rosbags.rosbag2.reader import DirectoryReader
+        from rosbags.rosbag2.storage_mcap import McapReader, decompress
+        from mcap.reader import make_reader
+    except ImportError:
+        return None
+    if len(reader.readers) != 1:
+        return None
+    directory = getattr(reader.readers[0], "storage", None)
+    if not isinstance(directory, DirectoryReader) or directory.metadata.compression_mode:
+        return None
+    topics = {c.topic for c in conns}
+    parts: dict[str, list] = {t: [] for t in topics}
+    for si, storage in enumerate(directory.storages):
+        if not isinstance(storage, McapReader) or not storage.chunks:
+            return None
+        # the connection matching of DirectoryReader.messages
+        connmap = {}
+        for x in storage.connections:
+            conn = next((y for y in conns if y.topic == x.topic and y.msgtype == x.msgtype
+                         and y.ext == x.ext and (not x.digest or not y.digest or y.digest == x.digest)),
+                        None)
+            if conn is not None:
+                connmap[x.id] = conn
+        if not connmap:
+            continue
+        path = Path(storage.path)
+        with path.open("rb") as fh:
+            summary = make_reader(fh).get_summary()
+        if summary is None or summary.statistics is None:
+            return None
+        expected = summary.statistics.channel_message_counts
+        data = path.read_bytes()
+        mv = memoryview(data)
+        bufs: list = []            # decompressed chunk records, in chunk order
+        entries: list = []         # (channel, chunk#, log_time[], offset[]) per index record
+        found = {cid: 0 for cid in connmap}
+        for chunk in storage.chunks:
+            if not any(chunk.channel_count.get(cid, 0) for cid in connmap):
+                continue
+            head = chunk.chunk_start_offset + 9
+            (crc,) = struct.unpack_from("<I", data, head + 24)
+            start = head + 40 + len(chunk.compression)
+            records = decompress(mv[start: start + chunk.compressed_size], chunk.compression,
+                                 chunk.uncompressed_size, crc)
+            ci = len(bufs)
+            bufs.append((chunk, records))
+            for cid in connmap:
+                off = chunk.message_index_offsets.get(cid)
+                if off is None:
+                    continue
+                if data[off] != 0x07:
+                    return None
+                (length, chan, nbytes) = struct.unpack_from("<QHI", data, off + 1)
+                if chan != cid or nbytes % 16 or 2 + 4 + nbytes > length:
+                    return None
+                pairs = np.frombuffer(data, dtype="<u8", count=nbytes // 8, offset=off + 15).reshape(-1, 2)
+                found[cid] += pairs.shape[0]
+                entries.append((cid, ci, pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)))
+        for cid, n in found.items():
+            if n != expected.get(cid, 0):
+                return None
+        if not entries:
+            continue
+        # one buffer for the file's chunk records; offsets of each chunk in it
+        if all(isinstance(r, memoryview) for _, r in bufs):
+            src = data
+            chunk_base = [chunk.chunk_start_offset + 9 + 40 + len(chunk.compression) for chunk, _ in bufs]
+        else:
+            src = b"".join([*(bytes(r) for _, r in bufs), b"\0" * 8])   # + slack for 8-byte reads
+            chunk_base = np.cumsum([0] + [len(r) for _, r in bufs[:-1]]).tolist()
+        u8 = np.frombuffer(src, dtype=np.uint8)
+        for cid, ci, times, offs in entries:
+            chunk, records = bufs[ci]
+            nrec = len(records)
+            if offs.size and (offs.min() < 0 or offs.max() + 31 > nrec or np.unique(offs).size != offs.size):
+                return None
+            at = offs + chunk_base[ci]
+            if not (u8[at] == 0x05).all():
+                return None
+            head = u8[at[:, None] + np.arange(1, 31)]          # length, channel, sequence, log, publish
+            rec_len = head[:, 0:8].copy().view("<u8")[:, 0].astype(np.int64)
+            chan = head[:, 8:10].copy().view("<u2")[:, 0]
+            log = head[:, 14:22].copy().view("<u8")[:, 0].astype(np.int64)
+            if not ((chan == cid).all() and (rec_len >= 22).all() and (offs + 9 + rec_len <= nrec).all()
+                    and (log == times).all()):
+                return None
+            keep = (log >= chunk.message_start_time) & (log <= chunk.message_end_time)
+            topic = connmap[cid].topic
+            parts[topic].append((np.full(int(keep.sum()), si), log[keep],
+                                 np.full(int(keep.sum()), chunk.chunk_start_offset), offs[keep],
+                                 at[keep] + 31, rec_len[keep] - 22, src))
+    out: dict[str, tuple[np.ndarray, list]] = {}
+    for topic, plist in parts.items():
+        if not plist:
+            out[topic] = (np.zeros(0, dtype=np.int64), [])
+            continue
+        si = np.concatenate([p[0] for p in plist])
+        log = np.concatenate([p[1] for p in plist])
+        cofs = np.concatenate([p[2] for p in plist])
+        offs = np.concatenate([p[3] for p in plist])
+        order = np.lexsort((offs, cofs, log, si))
+        a = np.concatenate([p[4] for p in plist])[order]
+        n = np.concatenate([p[5] for p in plist])[order]
+        if all(p[6] is plist[0][6] for p in plist):
+            out[topic] = (log[order], Spans(plist[0][6], a, n))
+        else:                                               # several files
+            srcs = [memoryview(p[6]) for p in plist]
+            which = np.concatenate([np.full(p[4].size, k) for k, p in enumerate(plist)])[order]
+            out[topic] = (log[order], [srcs[w][x: x + k] for w, x, k
+                                       in zip(which.tolist(), a.tolist(), n.tolist())])
+    return out
+
+
+def _raw_from_reader(reader, conns) -> dict[str, tuple[np.ndarray, list]]:
+    times: dict[str, list] = {c.topic: [] for c in conns}
+    raws: dict[str, list] = {c.topic: [] for c in conns}
+    for conn, t_ns, raw in reader.messages(connections=conns):
+        times[conn.topic].append(t_ns)
+        raws[conn.topic].append(raw)
+    return {t: (np.array(times[t], dtype=np.int64), raws[t]) for t in times}
+
+
+# ----------------------------------------------------------------------------- entry point
+
+def read_columns(path: str | Path, spec: Mapping[str, tuple[str, Mapping[str, str] | None]],
+                 *, use_indexes: bool = True) -> dict[str, Topic] | None:
+    """Decode topics of a complete rosbag2 + MCAP bag column-wise.
+
+    Parameters
+    ----------
+    path
+        The bag directory (``metadata.yaml`` and complete ``.mcap`` files; anything else,
+        e.g. a truncated recording or a bare ``.mcap`` file, gives ``None``).
+    spec
+        ``{topic: (msgtype, {field path: kind})}``; a ``None`` field map asks for the
+        messages as rosbags objects instead (for small topics such as ``/diagnostics``).
+    use_indexes
+        Locate the messages through the MCAP message indexes (default) or iterate
+        ``AnyReader.messages()``.
+
+    Returns
+    -------
+    dict or None
+        ``{topic: Topic}`` for every topic of ``spec`` present in the bag (possibly with
+        no messages), or ``None`` if the bag cannot be read this way (then read it with
+        :func:`redlink.analysis.bag.read_bag`).
+    """
+    from .bag import _bag_files, _mcap_problem
+
+    path = Path(path)
+    try:
+        if not path.is_dir():
+            return None
+        _meta, files = _bag_files(path, need_metadata=True)
+        if any(_mcap_problem(f) for f in files):
+            return None
+        from rosbags.highlevel import AnyReader
+
+        with AnyReader([path]) as reader:
+            conns = [c for c in reader.connections if c.topic in spec]
+            types: dict[str, set] = {}
+            for c in conns:
+                types.setdefault(c.topic, set()).add(c.msgtype)
+            for topic, ts in types.items():
+                if ts != {spec[topic][0]}:
+                    return None
+            raw = _raw_from_indexes(reader, conns) if use_indexes else None
+            if raw is None:
+                raw = _raw_from_reader(reader, conns)
+            store = reader.typestore
+            out: dict[str, Topic] = {}
+            for topic in types:
+                msgtype, wanted = spec[topic]
+                log_times, raws = raw.get(topic, (np.zeros(0, dtype=np.int64), []))
+                if wanted is None:
+                    items = raws.items() if isinstance(raws, Spans) else raws
+                    msgs = [(int(t), reader.deserialize(bytes(r), msgtype))
+                            for t, r in zip(log_times.tolist(), items)]
+                    out[topic] = Topic(msgtype, log_times, messages=msgs)
+                else:
+                    cols = decode_messages(raws, msgtype, store.fielddefs, wanted,
+                                           getattr(store, "max_sequence_length", 2**32 - 1))
+                    out[topic] = Topic(msgtype, log_times, columns=cols)
+            return out
+    except Exception:
+        return None
