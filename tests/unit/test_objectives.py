@@ -103,3 +103,32 @@ def test_transmission_objective_refuses_a_serial_arm():
     assert not obj.supports(make_mechanism("4R"))
     with pytest.raises(ParameterError):
         make_objective("transmission_manipulability", exponent=-1)
+
+
+@pytest.mark.parametrize("posture", [False, True])
+@pytest.mark.parametrize("n", [2, 3, 4, 10, 100])
+def test_serial_gradient_variants_agree(n, posture):
+    # The resolvers' fused step uses the plain-float and the reversed (work-array) forms of
+    # the analytic gradient; all three equal each other and finite differences.
+    from redlink.objectives.manipulability import (SerialGradientWork, serial_gradient, serial_gradient_lists,
+                                                   serial_gradient_reversed)
+    m = make_mechanism("uniform", n=n)
+    obj = make_objective("posture_manipulability" if posture else "manipulability")
+    work = SerialGradientWork(n, posture)
+    rng = np.random.default_rng(7 + n)
+    for scale in (1.0, 1.0, 1e-3):  # 1e-3: nearly stretched, close to singular
+        q = rng.uniform(-2, 2, n) * scale
+        J = m.jacobian(q)
+        g = serial_gradient(J, posture)
+        np.testing.assert_array_equal(g, obj.gradient(m, q))
+        lists = serial_gradient_lists(J[1].tolist(), (-J[0]).tolist(), posture)
+        out = np.empty(n)
+        serial_gradient_reversed(J[:, ::-1], posture, out, work)
+        tol = 1e-12 * max(1.0, np.abs(g).max())
+        np.testing.assert_allclose(lists, g, rtol=0, atol=tol)
+        np.testing.assert_allclose(out[::-1], g, rtol=0, atol=tol)
+        if posture and n < 3:
+            assert not g.any()  # w_p = 0 for a 2R arm
+        elif scale == 1.0:
+            fd = finite_difference_gradient(lambda x: obj.value(m, x), q)
+            np.testing.assert_allclose(g, fd, atol=1e-7 * max(1.0, np.abs(fd).max()))

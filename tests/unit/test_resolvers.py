@@ -209,3 +209,185 @@ def test_closed_chain_pushed_to_its_singular_configuration_never_raises_or_retur
     for s in list(traj.samples(0.1))[:4]:
         step = res.step(s, 0.1)
         assert np.all(np.isfinite(step.q)) and np.all(np.isfinite(step.qd)) and np.all(np.isfinite(step.qdd))
+
+
+# ------------------------------------------------- fused gradient-projection step
+# GradientProjectionResolver.step has a fused path for serial chains (plain floats for
+# n <= float_max_n, numpy above); ``fast_path = False`` forces the general path
+# (_solve + the base class). They must give the same ResolverStep.
+
+STEP_FIELDS = ("q", "qd", "qdd", "w", "w_p", "condition_number", "objective_value")
+
+
+def _pair(m, objective, implementation="auto", **params):
+    """(fused, general) resolvers; the fused one fails the test if it takes the general path."""
+    fused = make_resolver("gradient_projection", m, make_objective(objective), **params)
+    general = make_resolver("gradient_projection", m, make_objective(objective), **params)
+    general.fast_path = False
+    if implementation == "floats":
+        fused.float_max_n = 10 ** 6
+    elif implementation == "numpy":
+        fused.float_max_n = 0
+
+    def general_path_taken(*args):
+        raise AssertionError("the fused step fell back to the general path")
+    fused._solve = general_path_taken
+    return fused, general
+
+
+def _wavy_path(m, q0, steps, posture, amplitude=1.0):
+    """Smooth CP targets around the start pose (x, ẋ, ẍ consistent; φ too with the posture)."""
+    x0 = m.forward_kinematics(q0)
+    for k in range(steps):
+        t = k * DT
+        a = amplitude
+        yield CartesianSample(
+            t=t, x=x0[:2] + a * np.array([-0.05 * math.sin(2 * t), 0.03 * (1 - math.cos(3 * t))]),
+            xd=a * np.array([-0.1 * math.cos(2 * t), 0.09 * math.sin(3 * t)]),
+            xdd=a * np.array([0.2 * math.sin(2 * t), 0.27 * math.cos(3 * t)]),
+            phi=x0[2] + 0.2 * math.sin(t), phid=0.2 * math.cos(t), phidd=-0.2 * math.sin(t),
+            phi_specified=posture, index=k)
+
+
+def _assert_same_steps(fused, general, samples, dt=DT, rtol=1e-12, qdd_rtol=1e-11):
+    """Compare every ResolverStep field along the path, relative to the field's size on it."""
+    got, want = [], []
+    for s in samples:
+        a, b = fused.step(s, dt), general.step(s, dt)
+        assert (a.status, a.status_text) == (b.status, b.status_text), s.index
+        assert (a.iterations, a.index, a.t, a.objective, a.has_setpoint) == \
+            (b.iterations, b.index, b.t, b.objective, b.has_setpoint)
+        assert math.isnan(a.tau) and math.isnan(b.tau)
+        np.testing.assert_allclose(a.redundant_parameters, b.redundant_parameters, rtol=0, atol=1e-12)
+        got.append(a)
+        want.append(b)
+    for f in STEP_FIELDS:
+        x = np.array([np.asarray(getattr(st, f), float) for st in got])
+        y = np.array([np.asarray(getattr(st, f), float) for st in want])
+        # q̈ = (q̇ − q̇_prev)/dt + …: the rounding of q̇ (~1e-13) comes back 1/dt times larger.
+        scale = float(np.abs(y).max())
+        np.testing.assert_allclose(x, y, rtol=0, atol=(qdd_rtol if f == "qdd" else rtol) * scale, err_msg=f)
+    return [st.status for st in want]
+
+
+@pytest.mark.parametrize("damped", [False, True], ids=["undamped", "damped"])
+@pytest.mark.parametrize("posture", [False, True], ids=["position", "posture"])
+@pytest.mark.parametrize("n", [3, 4, 10, 100])
+def test_fused_step_equals_the_general_path(n, posture, damped):
+    m = make_mechanism("uniform", n=n, reach=0.5)
+    q0 = np.full(n, 0.5 * math.pi / n) + 0.02
+    # singular_epsilon above every singular value of this arm: damping in every step.
+    params = dict(gain=2.0, damping=0.05, singular_epsilon=1.0) if damped else dict(gain=2.0)
+    for implementation in ("floats", "numpy"):
+        for objective in ("manipulability", "posture_manipulability"):
+            fused, general = _pair(m, objective, implementation, **params)
+            fused.reset(q0)
+            general.reset(q0)
+            statuses = _assert_same_steps(fused, general, _wavy_path(m, q0, 150, posture))
+            expected = ResolverStatus.NEAR_SINGULAR if damped else ResolverStatus.OK
+            assert set(statuses) == {expected}
+
+
+@pytest.mark.parametrize("n", [3, 4, 10, 100])
+def test_fused_step_equals_the_general_path_out_of_a_singularity(n):
+    # Nearly stretched start, pulled inwards: damped least squares first, then exact.
+    m = make_mechanism("uniform", n=n, reach=0.5)
+    q0 = np.full(n, 0.04 / n)
+    q0[0] = 0.1
+    x0 = m.forward_kinematics(q0)[:2]
+    samples = [CartesianSample(t=k * DT, x=x0 - np.array([0.5 * (k * DT) ** 2, 0.0]),
+                               xd=np.array([-1.0 * k * DT, 0.0]), xdd=np.array([-1.0, 0.0]), index=k)
+               for k in range(250)]
+    # Both paths round J Jᵀ (and ∇w, from the same sums) to ~1e-16 λ_max; det(J Jᵀ), λ_min
+    # (so w, cond) and the solves magnify that by up to cond(J)² ≈ 6e4 here: the tolerances
+    # are 1e-3 cond(J)² times the ones away from singularities.
+    cond0 = np.linalg.cond(m.jacobian(q0))
+    factor = max(1.0, 1e-3 * cond0 ** 2)
+    for implementation in ("floats", "numpy"):
+        fused, general = _pair(m, "manipulability", implementation, gain=2.0, singular_epsilon=0.03)
+        fused.reset(q0)
+        general.reset(q0)
+        statuses = _assert_same_steps(fused, general, samples, rtol=1e-12 * factor, qdd_rtol=1e-11 * factor)
+        assert statuses[0] == ResolverStatus.NEAR_SINGULAR and statuses[-1] == ResolverStatus.OK
+
+
+@pytest.mark.parametrize("implementation", ["floats", "numpy"])
+@pytest.mark.parametrize("case", ["limits", "speed_limits", "condition_limit", "no_gain", "one_newton_pass",
+                                  "three_newton_passes", "other_objective"])
+def test_fused_step_equals_the_general_path_in_every_status(case, implementation):
+    n = 5
+    mech = dict(limits={"q_min": [-0.5] * n, "q_max": [0.5] * n},
+                speed_limits={"qd_max": [0.05, 0.5, 0.5, 0.5, 0.05]}).get(case, {})
+    m = make_mechanism("uniform", n=n, reach=0.5, **mech)
+    params = dict(no_gain={"gain": 0.0}, one_newton_pass={"newton_iterations": 1},
+                  three_newton_passes={"newton_iterations": 3},
+                  condition_limit={"condition_limit": 3.0}).get(case, {})
+    params.setdefault("gain", 2.0)
+    objective = "joint_limit_margin" if case == "other_objective" else "posture_manipulability"
+    fused, general = _pair(m, objective, implementation, **params)
+    q0 = np.full(n, 0.5 * math.pi / n) + 0.02
+    q0[0] = 0.55 if case == "limits" else q0[0]  # beyond q_max: AT_LIMIT until it comes back
+    for posture in (False, True):
+        fused.reset(q0)
+        general.reset(q0)
+        statuses = _assert_same_steps(fused, general, _wavy_path(m, q0, 120, posture, amplitude=3.0))
+        want = {"limits": ResolverStatus.AT_LIMIT, "speed_limits": ResolverStatus.AT_LIMIT,
+                "condition_limit": ResolverStatus.NEAR_SINGULAR}.get(case, ResolverStatus.OK)
+        assert want in statuses
+
+
+@pytest.mark.parametrize("n", [4, 50])
+def test_fused_step_leaves_holds_and_failures_to_the_general_path(n):
+    m = make_mechanism("uniform", n=n, reach=0.5)
+    q0 = np.full(n, 0.5 * math.pi / n) + 0.02
+    fused = make_resolver("gradient_projection", m, make_objective("manipulability"), gain=2.0)
+    general = make_resolver("gradient_projection", m, make_objective("manipulability"), gain=2.0)
+    general.fast_path = False
+    x0 = m.forward_kinematics(q0)[:2]
+    for res in (fused, general):
+        res.reset(q0)
+    steps = [target(*x0, index=0), target(5.0, 0.0, index=1), target(float("nan"), 0.0, index=2),
+             target(*x0, xd=(0.01, 0.0), index=3)]
+    for s in steps:
+        a, b = fused.step(s, DT), general.step(s, DT)
+        assert (a.status, a.status_text, a.has_setpoint) == (b.status, b.status_text, b.has_setpoint)
+        for f in STEP_FIELDS:
+            np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-13, err_msg=f)
+    assert [fused.step(s, DT).status for s in steps[1:3]] == [ResolverStatus.UNREACHABLE,
+                                                             ResolverStatus.INVALID_TARGET]
+    with pytest.raises(ParameterError, match="dt"):
+        fused.step(steps[0], 0.0)
+    # Failed joints: the general path (with masks) for both.
+    for res in (fused, general):
+        res.set_failed_joints(locked=[1])
+    for s in _wavy_path(m, fused.q, 20, False):
+        a, b = fused.step(s, DT), general.step(s, DT)
+        assert a.status == b.status and a.qd[1] == 0.0
+        np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(a.qd, b.qd, rtol=0, atol=1e-12)
+
+
+def test_fused_step_survives_copies_and_outside_changes_of_the_setpoint():
+    import copy
+    import pickle
+    m = make_mechanism("uniform", n=30, reach=0.5)
+    q0 = np.full(30, 0.5 * math.pi / 30) + 0.02
+    res = make_resolver("gradient_projection", m, make_objective("manipulability"), gain=2.0)
+    res.reset(q0)
+    samples = list(_wavy_path(m, q0, 40, False))
+    for s in samples[:10]:
+        res.step(s, DT)
+    twins = [copy.deepcopy(res), pickle.loads(pickle.dumps(res)), copy.copy(res)]
+    for s in samples[10:]:
+        want = res.step(s, DT)
+        for twin in twins:  # interleaved steps of resolvers that started as one
+            np.testing.assert_array_equal(twin.step(s, DT).q, want.q)
+    # The setpoint changed from outside (a step's array edited in place, reset): no stale cache.
+    general = make_resolver("gradient_projection", m, make_objective("manipulability"), gain=2.0)
+    general.fast_path = False
+    general.reset(res.q.copy())
+    general.qd = res.qd.copy()
+    res.q[3] += 0.01
+    general.q[3] += 0.01
+    for s in samples[:3]:
+        np.testing.assert_allclose(res.step(s, DT).q, general.step(s, DT).q, rtol=0, atol=1e-13)

@@ -247,14 +247,17 @@ class RedundancyResolver:
         start = time.perf_counter()  # solve time is a measurement only; the core keeps no clock
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ParameterError("dt", dt, "a finite time step > 0 (s)")
+        previous = (self.q, self.qd)
         try:
             out = self._step(target, dt, start)
         except (ParameterError, FloatingPointError, ZeroDivisionError, np.linalg.LinAlgError) as err:
+            self.q, self.qd = previous
             return self._hold(target, ResolverStatus.NEAR_SINGULAR,
                               f"no setpoint at this target ({type(err).__name__}: {err}); keeping the last one",
                               0, start)
         if out.has_setpoint and not (np.isfinite(out.q).all() and np.isfinite(out.qd).all()
                                      and np.isfinite(out.qdd).all()):
+            self.q, self.qd = previous  # the step stored its result: undo it before holding
             return self._hold(target, ResolverStatus.NEAR_SINGULAR,
                               "non-finite rates near a singular configuration; keeping the last setpoint", 0, start)
         return out
