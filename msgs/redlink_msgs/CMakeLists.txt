@@ -18,6 +18,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CartesianTarget.msg"
   "msg/ResolverState.msg"
   "msg/ControllerState.msg"
+  "msg/JointModes.msg"
   "srv/FailJoint.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

@@ -9,6 +9,17 @@ is checked against. At step k (t_k = k·dt):
 3. the controller computes τ_k from the plant state (q_k, q̇_k) and the setpoint;
 4. the plant integrates τ_k (held over the step) to (q_{k+1}, q̇_{k+1}).
 
+Before 1., the failures ``sim.failures`` schedules for step k are applied to the plant
+(a lock is an impact: q̇ changes), the controller (zero torque to failed joints) and the
+resolver (``set_failed_joints`` with the measured q_k: the task is redistributed over the
+remaining joints); while a joint is limp the resolver gets the measured angles every step
+(``update_failed_positions``). The stack does the same at the same steps (the simulator
+publishes ``/joint_modes``; the resolver and the controller wait for it at a scheduled
+step, and for ``/joint_states`` k while a joint is limp).
+
+Closed chains have no posture: ``phi`` is NaN for them, and ``extras["loop_residual_max_m"]``
+is the largest loop-closure residual over the run.
+
 >>> from redlink.config import load_scenario
 >>> result = run(load_scenario("lecture_4r_B", {"trajectory.duration": 0.2, "trajectory.hold": 0.0}))
 >>> result.steps, bool(result.ok)
@@ -35,6 +46,8 @@ class RunResult:
     qdd_des the setpoint; tau (N·m) the applied torque; x_des, x (m) the target and actual
     end-effector positions; phi (rad) the actual posture; w, w_p, tau_index,
     objective_value, condition_number, solve_time (s), iterations, status per resolver step.
+    ``extras``: ``failures`` (the applied schedule: step, t, joint, mode), ``joint_modes``
+    (the modes at the end), ``loop_residual_max_m`` (closed chains, else NaN).
     """
 
     cfg: dict
@@ -85,7 +98,10 @@ def run(cfg: Mapping[str, Any], progress: Callable[[int, int], None] | None = No
     dt = cfg["sim.dt"]
     steps = sc.step_count(cfg, traj)
     q0, qd0 = sc.initial_state(cfg, mech, traj)
+    schedule = list(sc.build_failure_schedule(cfg, mech, steps))
+    applied = []
     plant.reset(q0, qd0)
+    loop_residual = sc.loop_closure_error(plant)
     if resolver is not None:
         resolver.reset(q0)
     n = mech.n
@@ -101,7 +117,19 @@ def run(cfg: Mapping[str, Any], progress: Callable[[int, int], None] | None = No
     setpoint = (q0, np.zeros(n), np.zeros(n))
     for k in range(steps):
         tk = sc.stamp_ns(k, dt) / sc.NS_PER_S
+        changed = False
+        while schedule and schedule[0].step == k:
+            f = schedule.pop(0)
+            plant.set_joint_mode(f.joint, f.mode)
+            controller.set_joint_mode(f.joint, f.mode)
+            applied.append({"step": k, "t": tk, "joint": f.joint, "mode": f.mode})
+            changed = True
         state = plant.state
+        if resolver is not None:
+            if changed:
+                resolver.set_failed_joints(plant.locked_mask, plant.limp_mask, q=state.q)
+            elif plant.limp_mask.any():
+                resolver.update_failed_positions(state.q)
         if joint_space:
             js = traj.sample(tk, index=k)
             setpoint = (js.q, js.qd, js.qdd)
@@ -118,8 +146,8 @@ def run(cfg: Mapping[str, Any], progress: Callable[[int, int], None] | None = No
         ctl = controller.compute(state.q, state.qd, *setpoint)
         out["q"][k], out["qd"][k] = state.q, state.qd
         out["q_des"][k], out["qd_des"][k], out["qdd_des"][k] = setpoint
-        pose = mech.forward_kinematics(state.q)
-        x[k], scal["phi"][k] = pose[:2], pose[2]
+        px, py, scal["phi"][k] = sc.end_effector_pose(mech, state.q)
+        x[k] = px, py
         new = plant.step(ctl.tau)
         out["tau"][k] = new.tau_applied
         if new.diverged:
@@ -131,17 +159,19 @@ def run(cfg: Mapping[str, Any], progress: Callable[[int, int], None] | None = No
             scal = {kk: v[:keep] for kk, v in scal.items()}
             iterations, status = iterations[:keep], status[:keep]
             break
+        loop_residual = max(loop_residual, sc.loop_closure_error(plant))
         if progress is not None:
             progress(k + 1, steps)
+    extras = {"failures": applied, "joint_modes": list(plant.joint_modes), "loop_residual_max_m": loop_residual}
     return RunResult(cfg=cfg, mechanism=mech, t=t, x_des=x_des, x=x, iterations=iterations, status=status,
-                     ok=ok, reason=reason, **out, **scal)
+                     ok=ok, reason=reason, extras=extras, **out, **scal)
 
 
 def summary(result: RunResult) -> dict:
     """Headline numbers of a run (also printed by ``redlink run``)."""
     err = result.tracking_error()
     st = result.status
-    return {
+    out = {
         "scenario": result.cfg.get("scenario.name", ""),
         "steps": result.steps,
         "simulated_time_s": float(result.steps * result.cfg["sim.dt"]),
@@ -154,3 +184,8 @@ def summary(result: RunResult) -> dict:
         "w_p_min": float(np.nanmin(result.w_p)) if np.isfinite(result.w_p).any() else math.nan,
         "status_counts": {ResolverStatus(s).name: int((st == s).sum()) for s in np.unique(st)},
     }
+    if math.isfinite(result.extras.get("loop_residual_max_m", math.nan)):
+        out["loop_residual_max_m"] = result.extras["loop_residual_max_m"]
+    if result.extras.get("failures"):
+        out["failures"] = [f"step {f['step']}: joint {f['joint']} {f['mode']}" for f in result.extras["failures"]]
+    return out

@@ -2,19 +2,27 @@
 
 The ROS nodes and :mod:`redlink.runner` call these same functions, so the stack and the
 one-process runner are built from identical objects (and give identical numbers).
+
+Closed chains (``five_bar``, ``closed_6dof``, ``four_bar``) are simulated and controlled in
+their actuated coordinates (:mod:`redlink.dynamics.closed_chain_dynamics`); their forward
+kinematics has no posture, so :func:`end_effector_pose` gives φ = NaN for them.
+Actuator failures scheduled by ``sim.failures`` are parsed once here
+(:func:`build_failure_schedule`) into control steps, so every node applies a failure at
+the same step k and lockstep runs stay deterministic.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
 
 from .control import ComputedTorqueController, FirstOrderDemandFilter
-from .dynamics import Plant
-from .mechanisms import SerialChain, make_mechanism
+from .dynamics import JOINT_MODES, FaultTolerantController, JointModes, Plant
+from .mechanisms import ClosedChain, SerialChain, make_mechanism
 from .mechanisms.presets import LECTURE_RATIOS
 from .objectives import Objective, make_objective
 from .redundancy import OptimumConfigurationResolver, RedundancyResolver, make_resolver
@@ -50,6 +58,8 @@ def build_mechanism(cfg: Mapping[str, Any]):
     elif preset == "uniform":
         overrides["n"] = int(cfg["mechanism.n"])
         overrides["reach"] = cfg["mechanism.reach"]
+    elif cfg["mechanism.gravity"] > 0.0:
+        overrides["gravity"] = cfg["mechanism.gravity"]  # closed chains: no base or tip mass, but gravity
     try:
         return make_mechanism(preset, **overrides)
     except ParameterError as err:
@@ -136,28 +146,41 @@ class JointDemand:
                            np.asarray(qdd, dtype=float), index, final)
 
 
-def build_controller(cfg: Mapping[str, Any], mechanism: SerialChain) -> ComputedTorqueController:
-    """Computed-torque controller with the scenario's gains; its model may differ (tip mass)."""
+def is_closed_chain(mechanism) -> bool:
+    """True for a closed-loop mechanism (five-bar, 6-DOF closed chain, four-bar)."""
+    return isinstance(mechanism, ClosedChain)
+
+
+def build_controller(cfg: Mapping[str, Any], mechanism) -> FaultTolerantController:
+    """Computed-torque controller with the scenario's gains; its model may differ (tip mass).
+
+    It is wrapped in a :class:`~redlink.dynamics.FaultTolerantController`, which is the
+    plain controller (bit for bit) while every joint is healthy and sends zero torque to
+    failed joints once told of them. A closed chain is controlled in its actuated
+    coordinates (its model is the closed-chain dynamics); it has no tip mass to change.
+    """
     model = mechanism
     if cfg["controller.model_tip_mass"] >= 0.0:
+        if is_closed_chain(mechanism):
+            raise ParameterError("controller.model_tip_mass", cfg["controller.model_tip_mass"],
+                                 f"a negative value for the closed chain {mechanism.name!r} (it has no tip mass)")
         model = mechanism.replace(tip_mass=cfg["controller.model_tip_mass"])
     kp = _nonempty(cfg, "controller.kp")
     kd = _nonempty(cfg, "controller.kd")
     for key, v in (("controller.kp", kp), ("controller.kd", kd)):
         if v is not None and len(v) != mechanism.n:
             raise ParameterError(key, v, f"{mechanism.n} gains, one per joint (or empty)")
-    return ComputedTorqueController(model, omega_n=cfg["controller.omega_n"], kp=kp, kd=kd,
-                                    backend=_backend(cfg))
+    return FaultTolerantController(ComputedTorqueController(model, omega_n=cfg["controller.omega_n"], kp=kp,
+                                                            kd=kd, backend=_backend(cfg)))
 
 
 def _backend(cfg):
     return cfg["sim.backend"]
 
 
-def build_plant(cfg: Mapping[str, Any], mechanism: SerialChain) -> Plant:
-    if not isinstance(mechanism, SerialChain):
-        raise ParameterError("mechanism.preset", cfg["mechanism.preset"],
-                             "a serial arm for the dynamic simulation (closed-chain dynamics are not simulated yet)")
+def build_plant(cfg: Mapping[str, Any], mechanism) -> Plant:
+    """The simulated arm: a serial chain, or a closed chain in its actuated coordinates
+    (the loop closes exactly at every step: the passive angles follow from q)."""
     return Plant(mechanism, integrator=cfg["sim.integrator"], dt=cfg["sim.dt"], substeps=cfg["sim.substeps"],
                  damping=cfg["sim.damping"], backend=_backend(cfg))
 
@@ -186,7 +209,13 @@ def initial_state(cfg: Mapping[str, Any], mechanism, trajectory) -> tuple[np.nda
         raise ParameterError("sim.qd0", qd0, f"{n} joint velocities (or empty)")
     qd0 = np.zeros(n) if qd0 is None else np.asarray(qd0, dtype=float)
     if q0 is not None:
-        return np.asarray(q0, dtype=float), qd0
+        q0 = np.asarray(q0, dtype=float)
+        if is_closed_chain(mechanism):
+            closure = mechanism.assemble(q0)
+            if not closure.ok:
+                raise ParameterError("sim.q0", q0.tolist(), f"actuated joint angles at which the legs of "
+                                     f"{mechanism.name} close ({closure.reason})")
+        return q0, qd0
     if isinstance(trajectory, JointDemand):
         return np.asarray(trajectory.sample(0.0).q, dtype=float) * np.ones(n), qd0
     seeker = OptimumConfigurationResolver(mechanism, build_objective(cfg), mode="global",
@@ -195,3 +224,85 @@ def initial_state(cfg: Mapping[str, Any], mechanism, trajectory) -> tuple[np.nda
     if not first.has_setpoint:
         raise ParameterError("trajectory", trajectory.describe(), f"a path whose start is reachable: {first.status_text}")
     return first.q, qd0
+
+
+# ---------------------------------------------------------------- end effector
+def end_effector_pose(mechanism, q) -> tuple[float, float, float]:
+    """(x, y, φ) of the end effector (m, m, rad); φ is NaN for a closed chain (no posture:
+    its forward kinematics gives the pin P only)."""
+    pose = mechanism.forward_kinematics(q)
+    return float(pose[0]), float(pose[1]), (float(pose[2]) if len(pose) > 2 else math.nan)
+
+
+def loop_closure_error(plant: Plant) -> float:
+    """Largest component of the loop-closure residual (m) at the plant's state; NaN for a
+    serial arm. Zero to rounding: the state is the actuated coordinates, the passive angles
+    are solved from them at every step, never integrated."""
+    if not is_closed_chain(plant.chain):
+        return math.nan
+    return float(np.max(np.abs(plant.loop_residual())))
+
+
+# ------------------------------------------------------------ failure schedule
+@dataclass(frozen=True)
+class ScheduledFailure:
+    """Joint ``joint`` goes into ``mode`` at control step ``step`` (the first with
+    ``step·dt >= t``); ``entry`` is the ``sim.failures`` text and ``index`` its position."""
+
+    step: int
+    t: float
+    joint: int
+    mode: str
+    entry: str
+    index: int
+
+    def describe(self) -> str:
+        return f"joint {self.joint} {self.mode} by sim.failures[{self.index}] = {self.entry!r}"
+
+
+_FAILURE_ENTRY = re.compile(r"^\s*([+-]?\d+)\s*:\s*([A-Za-z_]+)\s*@\s*(\S+)\s*$")
+
+
+def build_failure_schedule(cfg: Mapping[str, Any], mechanism, steps: int) -> tuple[ScheduledFailure, ...]:
+    """``sim.failures`` as control steps, sorted by step (entries of one step in their order).
+
+    An entry is ``"JOINT:MODE@TIME"``: joint index 0 … n−1, mode ``locked``, ``limp`` or
+    ``healthy`` (restore), time (s) within the run, ``[0, steps·dt)``. It applies at the
+    first step k with ``k·dt >= TIME`` (computed in integer nanoseconds, so every node
+    gets the same k). The sequence must be consistent: a joint cannot fail in the mode it
+    is already in, nor be restored when healthy. Raises :class:`ParameterError` naming the
+    entry (``sim.failures[i]``), its value and what is allowed.
+    """
+    entries = list(cfg.get("sim.failures") or [])
+    n = mechanism.n
+    dt_ns = stamp_ns(1, cfg["sim.dt"])
+    end = steps * cfg["sim.dt"]
+    form = f"'JOINT:MODE@TIME', e.g. '2:locked@2.0' (joint 0 … {n - 1}, MODE locked, limp or healthy, TIME in s)"
+    parsed = []
+    for i, entry in enumerate(entries):
+        name = f"sim.failures[{i}]"
+        m = _FAILURE_ENTRY.match(str(entry))
+        if m is None:
+            raise ParameterError(name, entry, form)
+        joint, mode, t_text = int(m.group(1)), m.group(2), m.group(3)
+        if not 0 <= joint < n:
+            raise ParameterError(name, entry, f"a joint index in 0 … {n - 1} (the {mechanism.name} has {n} "
+                                 f"actuated joints; got {joint})")
+        if mode not in JOINT_MODES:
+            raise ParameterError(name, entry, f"a mode locked, limp or healthy (got {mode!r})")
+        try:
+            t = float(t_text)
+        except ValueError:
+            t = math.nan
+        if not (math.isfinite(t) and 0.0 <= t < end):
+            raise ParameterError(name, entry, f"a time in [0, {end:g}) s, within the run (got {t_text!r})")
+        step = -(-int(round(t * NS_PER_S)) // dt_ns)  # ceil in integer ns: the first k with k·dt >= t
+        parsed.append(ScheduledFailure(step, t, joint, mode, str(entry), i))
+    parsed.sort(key=lambda f: (f.step, f.index))
+    modes = JointModes(n)
+    for f in parsed:
+        try:
+            modes.set(f.joint, f.mode)
+        except ParameterError as err:
+            raise ParameterError(f"sim.failures[{f.index}]", f.entry, err.allowed) from None
+    return tuple(parsed)

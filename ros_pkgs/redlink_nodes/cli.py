@@ -307,7 +307,7 @@ def main(argv=None) -> int:
     _analysis_parser(p, many=True)
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("experiment", help="run one of the seed documents' studies and write its table and figures")
-    p.add_argument("name", help="max-manipulability, cp-control, tip-mass or closed-loop-dexterity")
+    p.add_argument("name", help="max-manipulability, cp-control, tip-mass, closed-loop-dexterity or actuator-failure")
     p.add_argument("--no-ros", action="store_true",
                    help="everything through redlink.runner/core in this process (no ROS stack runs)")
     p.add_argument("--out", help="output folder (default experiments/<name>/)")

@@ -9,6 +9,15 @@ one torque per joint, N·m) and one ``/controller_state``.
 * realtime: the newest setpoint not later than t_k (zero-order hold).
 
 ``controller.omega_n``, ``controller.kp`` and ``controller.kd`` may be changed while it runs.
+
+Actuator failures (``/joint_modes``): the controller is a
+:class:`~redlink.dynamics.FaultTolerantController` (the plain computed torque while every
+joint is healthy); from the step of a change on it sends zero torque to the failed joints
+and the torque that is exact for the failed arm to the others. In lockstep the answer to a
+state at or after a scheduled change (``sim.failures``) waits for the change's message, so
+it is applied at exactly its step (:mod:`redlink_nodes.joint_modes`); in real time and for
+changes requested at run time, from the first state answered after the message arrived.
+A closed chain is controlled in its actuated coordinates.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import conversions as cv
 from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+from .joint_modes import ModeFollower
 
 DIAGNOSTICS_EVERY = 1000  # control periods
 
@@ -34,6 +44,9 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.controller = self.build("controller", lambda: sc.build_controller(cfg, self.mechanism))
+        trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
+        steps = sc.step_count(cfg, trajectory)
+        schedule = self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism, steps))
         self.n = self.mechanism.n
         self.dt = cfg["sim.dt"]
         self.lockstep = cfg["sim.mode"] == "lockstep"
@@ -41,6 +54,7 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.setpoints: dict[int, tuple] = {}
         self.latest_setpoint = None
         self.pending_state = None
+        self.modes = ModeFollower(self, self.n, self.dt, schedule, self._try_pending)
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
         self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, PIPELINE_QOS)
@@ -66,9 +80,25 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.setpoints[stamp] = sp
         if self.latest_setpoint is None or stamp >= self.latest_setpoint[0]:
             self.latest_setpoint = sp
-        if self.pending_state is not None and self.pending_state[0] == stamp:
-            state, self.pending_state = self.pending_state, None
-            self._control(state, sp)
+        self._try_pending()
+
+    def _try_pending(self) -> None:
+        """Lockstep: answer the waiting state once its setpoint and its modes are here."""
+        if self.pending_state is None:
+            return
+        stamp = self.pending_state[0]
+        sp = self.setpoints.get(stamp)
+        if sp is None or not self.modes.ready(stamp):
+            return
+        state, self.pending_state = self.pending_state, None
+        self._control(state, sp)
+
+    def _apply_modes(self, stamp: int) -> None:
+        for _, locked, limp, _q, reason in self.modes.due(stamp):
+            self.controller.set_failed_joints(locked, limp)
+            self.count("mode_changes")
+            self.publish_diagnostics(stamp, "warn", f"joint modes changed: {reason}; zero torque to the failed "
+                                     f"joint(s)", modes=",".join(self.controller.joint_modes))
 
     def _on_state(self, msg: JointState) -> None:
         st = cv.msg_to_joint_state(msg, self.n)
@@ -77,17 +107,15 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
             return
         stamp = st[0]
         if self.lockstep:
-            sp = self.setpoints.get(stamp)
-            if sp is None:
-                self.pending_state = st  # answered as soon as its setpoint arrives
-                return
-        else:
-            # Zero-order hold: the newest setpoint stamped at or before t_k (the generator
-            # runs ahead of the clock, so the newest one received may be for the future).
-            sp = self._newest_setpoint_until(stamp)
-            if sp is None:
-                self.count("no_setpoint_yet")
-                return
+            self.pending_state = st  # answered as soon as its setpoint (and a scheduled change) arrived
+            self._try_pending()
+            return
+        # Zero-order hold: the newest setpoint stamped at or before t_k (the generator
+        # runs ahead of the clock, so the newest one received may be for the future).
+        sp = self._newest_setpoint_until(stamp)
+        if sp is None:
+            self.count("no_setpoint_yet")
+            return
         self._control(st, sp)
 
     def _newest_setpoint_until(self, stamp: int):
@@ -100,6 +128,7 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
     def _control(self, state, setpoint) -> None:
         stamp, q, qd = state
         sp_stamp, q_des, qd_des, qdd_des = setpoint
+        self._apply_modes(stamp)
         out = self.controller.compute(q, qd, q_des, qd_des, qdd_des)
         self.effort_pub.publish(cv.effort_to_msg(out.tau))
         k = int(round(stamp / (self.dt * cv.NS)))

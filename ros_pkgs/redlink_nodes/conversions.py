@@ -13,11 +13,12 @@ import numpy as np
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from redlink_msgs.msg import CartesianTarget, ControllerState, ResolverState
+from redlink_msgs.msg import CartesianTarget, ControllerState, JointModes, ResolverState
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from redlink.dynamics import JOINT_MODES
 from redlink.redundancy import ResolverStep
 from redlink.trajectory import CartesianSample
 
@@ -177,14 +178,49 @@ def msg_to_joint_state(m: JointState, n: int):
 
 
 def pose_to_msg(stamp_ns: int, x: float, y: float, phi: float, frame_id: str = "base") -> PoseStamped:
-    """End-effector pose; the posture φ is a rotation about z."""
+    """End-effector pose; the posture φ is a rotation about z. Where φ is undefined (NaN:
+    a closed chain, whose end effector is a pin) the orientation is the identity, i.e.
+    φ = 0, so that no consumer of the quaternion sees NaN."""
     m = PoseStamped()
     m.header.stamp = to_time(stamp_ns)
     m.header.frame_id = frame_id
     m.pose.position.x, m.pose.position.y = float(x), float(y)
+    if not math.isfinite(phi):
+        phi = 0.0
     m.pose.orientation.z = math.sin(phi / 2.0)
     m.pose.orientation.w = math.cos(phi / 2.0)
     return m
+
+
+# ------------------------------------------------------------ joint modes
+#: JOINT_MODES ("healthy", "locked", "limp") in the order of the JointModes constants.
+MODE_CODES = {"healthy": JointModes.HEALTHY, "locked": JointModes.LOCKED, "limp": JointModes.LIMP}
+assert tuple(MODE_CODES) == JOINT_MODES
+
+
+def joint_modes_to_msg(stamp_ns: int, names, modes, q, index: int, reason: str) -> JointModes:
+    """The modes (strings of :data:`redlink.dynamics.JOINT_MODES`) from step ``index`` on,
+    with the joint angles at that step (rad)."""
+    m = JointModes()
+    m.header.stamp = to_time(stamp_ns)
+    m.joint_names = list(names)
+    m.modes = [int(MODE_CODES[s]) for s in modes]
+    m.position = [float(v) for v in q]
+    m.index = int(index)
+    m.reason = reason
+    return m
+
+
+def msg_to_joint_modes(m: JointModes, n: int):
+    """(stamp_ns, locked mask, limp mask, q) or None when malformed or not finite."""
+    modes = list(m.modes)
+    if len(modes) != n or len(m.position) != n or any(c not in MODE_CODES.values() for c in modes):
+        return None
+    q = np.array(m.position, dtype=float)
+    if not all_finite(q):
+        return None
+    codes = np.array(modes)
+    return from_time(m.header.stamp), codes == JointModes.LOCKED, codes == JointModes.LIMP, q
 
 
 # ------------------------------------------------------------ diagnostics

@@ -36,6 +36,7 @@ import yaml
 from redlink import __version__
 from redlink import scenario as sc
 from redlink.config import to_ros_parameters_yaml
+from redlink.validation import ParameterError
 
 from .ros_env import ros_environment
 
@@ -50,6 +51,7 @@ TOPIC_TYPES = {
     "/ee_pose": "geometry_msgs/msg/PoseStamped",
     "/clock": "rosgraph_msgs/msg/Clock",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/joint_modes": "redlink_msgs/msg/JointModes",
 }
 TOPICS = list(TOPIC_TYPES)
 
@@ -136,14 +138,22 @@ class _Stop(Exception):
 
 def check_scenario(cfg: dict) -> None:
     """Build the core objects the nodes build from ``cfg`` (all but the start configuration's
-    global search), so that an invalid name, size or value (``mechanism.preset: 7R``) is
+    global search), so that an invalid name, size or value (``mechanism.preset: 7R``, a
+    ``sim.failures`` entry, a ``sim.q0`` where a closed chain's legs cannot close) is
     reported before any process starts; raises :class:`redlink.validation.ParameterError`."""
     mechanism = sc.build_mechanism(cfg)
-    sc.build_trajectory(cfg)
+    trajectory = sc.build_trajectory(cfg)
     sc.build_controller(cfg, mechanism)
-    sc.build_plant(cfg, mechanism)
+    plant = sc.build_plant(cfg, mechanism)
     if not sc.is_joint_space(cfg):
         sc.build_resolver(cfg, mechanism)
+    sc.build_failure_schedule(cfg, mechanism, sc.step_count(cfg, trajectory))
+    if cfg["sim.q0"]:   # given: no search, only the checks (length, loop closure)
+        q0, qd0 = sc.initial_state(cfg, mechanism, trajectory)
+        try:
+            plant.reset(q0, qd0)
+        except ParameterError as err:
+            raise ParameterError("sim.q0", list(cfg["sim.q0"]), err.allowed) from None
 
 
 def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: bool = False,
@@ -293,7 +303,8 @@ def _launch_single(cfg, bag, params_file, env, record, log) -> LaunchResult:
     from .base import ConfigError
     from .recorder import Recorder
 
-    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "OPENBLAS_NUM_THREADS", "AMENT_PREFIX_PATH")
+    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "OPENBLAS_NUM_THREADS", "AMENT_PREFIX_PATH",
+            "FASTRTPS_DEFAULT_PROFILES_FILE")
     saved = {k: os.environ.get(k) for k in keys}
     os.environ.update({k: env[k] for k in keys})
     context = rclpy.Context()

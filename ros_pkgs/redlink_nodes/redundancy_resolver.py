@@ -6,12 +6,26 @@ for every target. An unreachable or non-finite target keeps the last feasible se
 which is published again with zero velocity, and the state says why; NaN never leaves
 the node. ``resolver.objective`` (and its exponent/terms), ``resolver.gain`` and
 ``resolver.tau_threshold`` may be changed while it runs.
+
+Actuator failures (``/joint_modes``, :mod:`redlink_nodes.joint_modes`): the resolver
+removes the failed joints from the task (``set_failed_joints`` with the angles at the
+change: a locked joint is held where the plant locked it) and redistributes it over the
+remaining joints; the first ``/resolver_state`` after the change and a ``/diagnostics``
+status say it re-planned. With too few joints left the core holds the last setpoint with
+zero velocity (status TOO_FEW_JOINTS). Targets at or after a scheduled change
+(``sim.failures``) wait for its ``/joint_modes`` message, and while a joint is limp each
+target k waits for ``/joint_states`` k (the limp joint's measured angle, which the healthy
+joints then absorb), exactly as :mod:`redlink.runner` does; elsewhere targets are
+resolved as soon as they arrive (ahead of the simulated clock).
 """
 
 from __future__ import annotations
 
+from collections import deque
+
 from redlink import scenario as sc
 from redlink_msgs.msg import CartesianTarget, ResolverState
+from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from redlink.redundancy import ResolverStatus
@@ -20,6 +34,7 @@ import numpy as np
 
 from . import conversions as cv
 from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+from .joint_modes import ModeFollower
 
 DIAGNOSTICS_EVERY = 500  # targets
 
@@ -33,14 +48,24 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
         self.resolver = self.build("resolver", lambda: sc.build_resolver(cfg, self.mechanism))
         q0, _ = self.build("start", lambda: sc.initial_state(cfg, self.mechanism, self.trajectory))
+        steps = sc.step_count(cfg, self.trajectory)
+        schedule = self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism, steps))
         self.resolver.reset(q0)
         self.dt = cfg["sim.dt"]
-        self.names = cv.joint_names(self.mechanism.n)
+        self.n = self.mechanism.n
+        self.names = cv.joint_names(self.n)
         self.setpoint_pub = self.create_publisher(JointTrajectory, "/joint_setpoint", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ResolverState, "/resolver_state", PIPELINE_QOS)
+        self.pending: deque = deque()       # targets waiting for a mode change or a measured state
+        self.states: dict[int, np.ndarray] = {}
+        self.state_sub = None
+        self.modes = ModeFollower(self, self.n, self.dt, schedule, self._drain)
+        if any(f.mode == "limp" for f in schedule):
+            self._follow_states()            # before the run starts: no state is missed
         self.sub = self.create_subscription(CartesianTarget, "/cp_target", self._on_target, PIPELINE_QOS)
         self.last_status = ResolverStatus.OK
-        self.get_logger().info(f"{self.resolver.method} resolver, objective {self.resolver.objective.name}")
+        self.get_logger().info(f"{self.resolver.method} resolver, objective {self.resolver.objective.name}"
+                               + (f", {len(schedule)} scheduled failure(s)" if schedule else ""))
 
     def apply_parameters(self, cfg, changes):
         if any(k.startswith("resolver.objective") for k in changes):
@@ -50,8 +75,50 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         if "resolver.tau_threshold" in changes:
             self.resolver.tau_threshold = changes["resolver.tau_threshold"]
 
+    # ---------------------------------------------------------- inputs
+    def _follow_states(self) -> None:
+        """Subscribe to /joint_states (transient-local: the recent history comes too)."""
+        if self.state_sub is None:
+            self.state_sub = self.create_subscription(JointState, "/joint_states", self._on_state, PIPELINE_QOS)
+
+    def _on_state(self, msg: JointState) -> None:
+        st = cv.msg_to_joint_state(msg, self.n)
+        if st is None:
+            self.count("dropped_states")
+            return
+        self.states[st[0]] = st[1]
+        self._drain()
+
     def _on_target(self, msg: CartesianTarget) -> None:
-        stamp = cv.from_time(msg.header.stamp)
+        self.pending.append(msg)
+        self._drain()
+
+    def _drain(self) -> None:
+        """Resolve the waiting targets in order, as far as modes and states allow."""
+        while self.pending:
+            msg = self.pending[0]
+            stamp = cv.from_time(msg.header.stamp)
+            if not self.modes.ready(stamp):
+                return                       # a scheduled failure at or before this target: wait for it
+            replanned = []
+            for _, locked, limp, q, reason in self.modes.due(stamp):
+                self.resolver.set_failed_joints(locked, limp, q=q)
+                replanned.append(reason)
+                if limp.any():
+                    self._follow_states()
+            failed = self.resolver.failed_joints
+            if failed is not None and failed.limp.any() and not replanned:
+                q = self.states.get(stamp)
+                if q is None:
+                    return                   # the limp joint's measured angle at this step is not here yet
+                self.resolver.update_failed_positions(q)
+            for s in [s for s in self.states if s <= stamp]:
+                del self.states[s]
+            self.pending.popleft()
+            self._resolve(msg, stamp, replanned)
+
+    # ------------------------------------------------------------ solve
+    def _resolve(self, msg: CartesianTarget, stamp: int, replanned: list) -> None:
         sample = cv.msg_to_target(msg)
         if sample is None:
             self.count("dropped_non_finite")
@@ -62,14 +129,30 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.count("targets")
         if step.status != ResolverStatus.OK:
             self.count(f"status_{step.status.name.lower()}")
+        if replanned:
+            self.count("replans")
+            text = self._replan_text(replanned)
+            step.status_text = text if step.status == ResolverStatus.OK else f"{text}; {step.status_text}"
         if step.has_setpoint:
             self.setpoint_pub.publish(cv.setpoint_to_msg(step.q, step.qd, step.qdd, stamp, self.names, msg.index))
         self.state_pub.publish(cv.resolver_state_to_msg(step, stamp))
         changed = step.status != self.last_status
         self.last_status = step.status
-        if changed or msg.final or msg.index % DIAGNOSTICS_EVERY == 0:
+        if replanned:
+            self.publish_diagnostics(stamp, "warn", step.status_text, index=msg.index, status=step.status.name,
+                                     replanned_at_index=msg.index)
+            self.get_logger().warning(step.status_text)
+        elif changed or msg.final or msg.index % DIAGNOSTICS_EVERY == 0:
             level = "ok" if step.status in (ResolverStatus.OK, ResolverStatus.AT_LIMIT) else "warn"
             self.publish_diagnostics(stamp, level, step.status_text, index=msg.index, status=step.status.name)
+
+    def _replan_text(self, reasons: list) -> str:
+        failed = self.resolver.failed_joints
+        after = "; ".join(reasons)
+        if failed is None:
+            return f"re-planned after {after}: every joint healthy, the resolver's own method again"
+        healthy = ", ".join(str(i) for i in np.flatnonzero(failed.healthy))
+        return f"re-planned after {after}: {failed.text()}, the task goes to joint(s) {healthy or 'none'}"
 
 
 def main(args=None) -> int:

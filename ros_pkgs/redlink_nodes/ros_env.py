@@ -13,6 +13,11 @@ keep runs isolated and reproducible are collected in one place:
 - ``OPENBLAS_NUM_THREADS=1``: numpy on 2 cores is faster and far more predictable.
 - ``AMENT_PREFIX_PATH`` includes ``sys.prefix`` (the venv is the ROS prefix).
 - ``PYTHONUNBUFFERED=1``: child output arrives line by line.
+- ``FASTRTPS_DEFAULT_PROFILES_FILE`` = ``redlink_nodes/fastdds_profile.xml`` (unless the
+  caller names one): participants announce themselves every 250 ms and reliable writers
+  send a heartbeat every 50 ms instead of Fast DDS's 3 s, so processes started together
+  discover each other and repair a dropped message while the writer still holds it (with
+  the defaults the recorder sometimes lost the first hundreds of messages of a topic).
 
 ``_ROS_WHEELS_BOOTSTRAP_COMPLETE`` is never set (rclpy then fails to load); it is
 removed from the returned environment if the caller's environment has it, so that a
@@ -36,6 +41,8 @@ DOMAIN_ID_MAX = 101
 _AUTO_MIN = 1
 
 _BOOTSTRAP_FLAG = "_ROS_WHEELS_BOOTSTRAP_COMPLETE"
+#: Fast DDS profile of every redlink process (see the file's comment).
+FASTDDS_PROFILE = Path(__file__).resolve().parent / "fastdds_profile.xml"
 _LOCK_DIR = Path(tempfile.gettempdir()) / "redlink-ros-domains"
 
 
@@ -167,6 +174,7 @@ def ros_environment(run_dir: str | os.PathLike[str],
         "AMENT_PREFIX_PATH": os.pathsep.join(prefixes),
         "PYTHONUNBUFFERED": "1",
     })
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     # Only rmw_fastrtps_cpp ships in the wheels; anything else makes rcl exit with 102.
     if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
         env.pop("RMW_IMPLEMENTATION")
@@ -184,7 +192,7 @@ def apply_to_current_process(run_dir: str | os.PathLike[str],
     """
     env = ros_environment(run_dir, domain_id)
     keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR",
-            "OPENBLAS_NUM_THREADS", "AMENT_PREFIX_PATH", "PYTHONUNBUFFERED")
+            "OPENBLAS_NUM_THREADS", "AMENT_PREFIX_PATH", "PYTHONUNBUFFERED", "FASTRTPS_DEFAULT_PROFILES_FILE")
     changed = {k: env[k] for k in keys}
     os.environ.update(changed)
     return changed

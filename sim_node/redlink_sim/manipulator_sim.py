@@ -16,6 +16,20 @@ period) and ``/ee_pose`` at every control period; it applies ``/effort_command``
 A non-finite command is dropped and counted (the previous command is held). A diverging
 simulation (non-finite state, speeds far beyond the limits) stops with an error status
 and exit code 3; the launcher then closes the bag.
+
+Closed chains (five-bar, 6-DOF closed chain) are integrated in their actuated coordinates;
+``/ee_pose`` carries the pin P with the identity orientation (a closed chain has no
+posture: φ = 0 in the message, NaN in :mod:`redlink.runner`), and the largest loop-closure
+residual of the run goes into every ``/diagnostics`` status (``loop_residual_max_m``).
+
+Actuator failures: ``sim.failures`` (scheduled, e.g. ``"2:locked@2.0"``) and the service
+``~/fail_joint`` (``redlink_msgs/srv/FailJoint``: joint, mode "locked" | "limp" |
+"healthy") change joint modes at a step boundary: the change is applied to the plant
+before the state of that step is published (a lock is an impact: the state's velocities
+change), and ``/joint_modes`` (``redlink_msgs/JointModes``, transient-local) announces it,
+stamped with that step, before ``/joint_states``. A service request applies from the next
+step; a bad one (no such joint, unknown mode, already in that mode, the run is over) gets
+``success = false`` with a message naming the joint and what is allowed, and the run goes on.
 """
 
 from __future__ import annotations
@@ -24,12 +38,16 @@ import threading
 import time
 
 import numpy as np
+from redlink_msgs.msg import JointModes
+from redlink_msgs.srv import FailJoint
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Float64MultiArray
 
 from redlink import scenario as sc
+from redlink.dynamics import JointModes as CoreJointModes
+from redlink.validation import ParameterError
 from redlink_nodes import conversions as cv
 from redlink_nodes.base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 from rclpy.duration import Duration
@@ -53,10 +71,16 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
         self.plant = self.build("plant", lambda: sc.build_plant(cfg, self.mechanism))
         q0, qd0 = self.build("start", lambda: sc.initial_state(cfg, self.mechanism, self.trajectory))
-        self.plant.reset(q0, qd0)
+        self.build("start", lambda: self.plant.reset(q0, qd0))
         self.n = self.mechanism.n
         self.dt = cfg["sim.dt"]
         self.total = sc.step_count(cfg, self.trajectory)
+        self.schedule = list(self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism,
+                                                                                     self.total)))
+        self.requests: list[tuple[int, str, str]] = []   # service requests for the next step
+        self.last_published = -1
+        self.closed_chain = sc.is_closed_chain(self.mechanism)
+        self.loop_residual = 0.0
         self.lockstep = cfg["sim.mode"] == "lockstep"
         self.names = cv.joint_names(self.n)
         self.k = 0
@@ -72,6 +96,8 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS)
         self.state_pub = self.create_publisher(JointState, "/joint_states", PIPELINE_QOS)
         self.pose_pub = self.create_publisher(PoseStamped, "/ee_pose", PIPELINE_QOS)
+        self.modes_pub = self.create_publisher(JointModes, "/joint_modes", PIPELINE_QOS)
+        self.create_service(FailJoint, "~/fail_joint", self._on_fail_joint)
         self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, PIPELINE_QOS)
         self.start_timer = self.create_timer(0.01, self._try_start)
         self.watchdog = self.create_timer(0.25, self._watch)
@@ -100,13 +126,18 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
 
     # -------------------------------------------------------- publication
     def _publish_state(self) -> None:
-        s = self.plant.state
         stamp = sc.stamp_ns(self.k, self.dt)
+        if (self.schedule and self.schedule[0].step == self.k) or self.requests:
+            self._change_modes(stamp)
+        s = self.plant.state
+        self.last_published = self.k
         # The state first: it is what the controller waits for (the critical path).
         self.state_pub.publish(cv.joint_state_to_msg(stamp, self.names, s.q, s.qd, self.applied))
         self.clock_pub.publish(Clock(clock=cv.to_time(stamp)))
-        x, y, phi = self.mechanism.forward_kinematics(s.q)
+        x, y, phi = sc.end_effector_pose(self.mechanism, s.q)
         self.pose_pub.publish(cv.pose_to_msg(stamp, x, y, phi))
+        if self.closed_chain:
+            self.loop_residual = max(self.loop_residual, sc.loop_closure_error(self.plant))
         self.published_at = time.monotonic()
         self.awaiting = True
         self.wait_since = self.published_at
@@ -125,6 +156,58 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             self._stop("ok", "finished")
             return False
         return True
+
+    # ------------------------------------------------------------ failures
+    def _change_modes(self, stamp: int) -> None:
+        """Apply the scheduled changes of step k, then the service requests, and announce them."""
+        reasons = []
+        while self.schedule and self.schedule[0].step == self.k:
+            f = self.schedule.pop(0)
+            self.plant.set_joint_mode(f.joint, f.mode)
+            reasons.append(f.describe())
+        for joint, mode, who in self.requests:
+            try:
+                self.plant.set_joint_mode(joint, mode)
+            except ParameterError as err:  # a scheduled change of the same step came first
+                self.count("rejected_mode_changes")
+                self.get_logger().warning(f"{who}: not applied: {err}")
+                continue
+            reasons.append(f"joint {joint} {mode} by {who}")
+        self.requests = []
+        if not reasons:
+            return
+        self.count("mode_changes", len(reasons))
+        reason = "; ".join(reasons)
+        s = self.plant.state
+        self.modes_pub.publish(cv.joint_modes_to_msg(stamp, self.names, self.plant.joint_modes, s.q, self.k, reason))
+        self.publish_diagnostics(stamp, "warn", f"joint modes changed at step {self.k}: {reason}", step=self.k,
+                                 joint_modes=",".join(self.plant.joint_modes))
+        self.get_logger().warning(f"step {self.k}: {reason}")
+
+    def _on_fail_joint(self, request, response):
+        """``~/fail_joint``: validate against the modes the next step will have, queue it."""
+        with self.lock:
+            step = self.last_published + 1
+            if self.done:
+                response.success, response.message = False, (f"joint {request.joint}: not changed, the run is over "
+                                                             f"(step {self.k} of {self.total})")
+                return response
+            future = CoreJointModes(self.n)
+            future.set_masks(self.plant.locked_mask, self.plant.limp_mask)
+            try:
+                for joint, mode, _ in self.requests:
+                    future.set(joint, mode)
+                old = future.set(int(request.joint), request.mode)
+            except ParameterError as err:
+                self.count("rejected_mode_requests")
+                response.success, response.message = False, f"joint {request.joint}: not changed: {err}"
+                return response
+            self.requests.append((int(request.joint), request.mode, "service ~/fail_joint"))
+            response.success = True
+            response.message = (f"joint {request.joint}: {old} -> {request.mode} from step {step} "
+                                f"(t = {step * self.dt:.6g} s)")
+        self.get_logger().info(response.message)
+        return response
 
     # ----------------------------------------------------------- lockstep
     def _on_command(self, msg: Float64MultiArray) -> None:
@@ -184,6 +267,10 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             wall = time.monotonic() - self.t_start
             if wall > 0:
                 out["real_time_factor"] = f"{self.k * self.dt / wall:.3f}"
+        if self.closed_chain:
+            out["loop_residual_max_m"] = f"{self.loop_residual:.3g}"
+        if self.counters.get("mode_changes"):
+            out["joint_modes"] = ",".join(self.plant.joint_modes)
         return out
 
     def on_shutdown(self) -> None:

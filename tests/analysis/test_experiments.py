@@ -134,3 +134,21 @@ def test_maximizing_w_heads_for_the_singularity_tau2w_keeps_away(tmp_path):
     assert w_only["tau_min"] < 1e-3          # at the singular configuration (w diverges)
     assert tau2w["tau_min"] > 0.5
     assert tau2w["w_max"] < w_only["w_max"]
+
+
+# ------------------------------------------------------------ actuator failure
+
+def test_actuator_failure_experiment_writes_its_table(tmp_path):
+    """A small version (3R, 0.5 s): keys named after the arm, one row per case, the CSV and
+    the error figure; with the distal joint locked the remaining two joints keep the path
+    within 1 cm (measured 5.6 mm on this path, 8 times as fast as the lecture's), never held."""
+    res = ex.run_experiment("actuator-failure", tmp_path / "af", progress=False, arms=("3R",), duration=0.5,
+                            many_links=0)
+    assert set(res.table) == {"parameters", "3R", "_meta"}
+    assert len(res.table["3R"]["cases"]) == 3 * 3       # 3 joints x (locked, limp b = 0, limp b = 0.005)
+    rows = [r for r in res.rows if r["arm"] == "3R"]
+    assert rows[0]["case"] == "healthy" and len(rows) == 10
+    locked2 = next(r for r in rows if r["case"] == "joint 2" and r["mode"] == "locked")
+    assert locked2["after_max_m"] < 1e-2 and locked2["held_steps_after"] == 0
+    assert (tmp_path / "af" / "table.csv").exists() and (tmp_path / "af" / "actuator_failure_error.png").exists()
+    assert json.loads((tmp_path / "af" / "table.json").read_text())["3R"]["healthy"]["ok"] is True

@@ -207,6 +207,9 @@ def test_interfaces_import_and_constants():
     assert (target.x, target.phi_specified, target.index, target.final) == (1.0, True, 3, True)
     fields = ControllerState.get_fields_and_field_types()
     assert fields["output"] == "sequence<double>" and fields["saturated"] == "sequence<boolean>"
+    from redlink_msgs.msg import JointModes
+    assert (JointModes.HEALTHY, JointModes.LOCKED, JointModes.LIMP) == (0, 1, 2)
+    assert JointModes.get_fields_and_field_types()["modes"] == "sequence<uint8>"
     assert FailJoint.Request.get_fields_and_field_types() == {"joint": "int32", "mode": "string"}
     assert FailJoint.Response.get_fields_and_field_types() == {"success": "boolean",
                                                                "message": "string"}
@@ -227,6 +230,7 @@ EXPECTED_UNITS = {
         "reference_acceleration": "(rad/s^2)", "feedback": "(rad)",
         "feedback_velocity": "(rad/s)", "error": "(rad)", "error_velocity": "(rad/s)",
         "output": "(N*m)", "index": "dimensionless"},
+    "msg/JointModes": {"position": "(rad)", "index": "dimensionless"},
     "srv/FailJoint": {"joint": "0-based"},
 }
 

@@ -111,3 +111,64 @@ def test_runner_is_deterministic():
     a, b = run(cfg), run(cfg)
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.tau, b.tau)
+
+
+# ------------------------------------------------- closed chains, failure schedules
+@pytest.mark.parametrize("name", ["five_bar_path", "closed_6dof_path"])
+def test_runner_simulates_the_closed_chain_scenarios(name):
+    """The closed chains in their actuated coordinates: the pin follows the path (measured
+    7e-8 m over the full 4 s), the loop closes to rounding, φ is NaN (no posture), τ stays
+    above the scenario's threshold."""
+    cfg = load_scenario(name, SHORT)
+    result = run(cfg)
+    assert result.ok and result.steps == 350
+    assert summary(result)["tracking_error_max_m"] < 1e-4
+    assert result.extras["loop_residual_max_m"] < 1e-12
+    assert np.all(np.isnan(result.phi)) and np.all(np.isfinite(result.x))
+    assert np.nanmin(result.tau_index) >= cfg["resolver.tau_threshold"] > 0
+    assert set(result.status.tolist()) == {0}
+
+
+def test_closed_chain_start_where_the_legs_cannot_close_is_refused():
+    cfg = load_scenario("five_bar_path", {"sim.q0": [math.pi, 0.0]})
+    mech = sc.build_mechanism(cfg)
+    with pytest.raises(ParameterError) as info:
+        sc.initial_state(cfg, mech, sc.build_trajectory(cfg))
+    text = str(info.value)
+    assert text.startswith("sim.q0 = [3.14") and "legs of five_bar close" in text, text
+
+
+@pytest.mark.parametrize("entry, words", [
+    ("2:locked", ["'JOINT:MODE@TIME'", "'2:locked@2.0'"]),
+    ("4:locked@1.0", ["joint index in 0 … 3", "got 4"]),
+    ("1:broken@1.0", ["locked, limp or healthy", "'broken'"]),
+    ("1:locked@9", ["a time in [0, 0.35) s"]),
+    ("1:healthy@0.1", ["joint 1 is already healthy"]),
+])
+def test_bad_failure_entries_name_the_entry(entry, words):
+    cfg = load_scenario("lecture_4r_B", SHORT | {"sim.failures": ["3:limp@0.1", entry]})
+    mech = sc.build_mechanism(cfg)
+    with pytest.raises(ParameterError) as info:
+        sc.build_failure_schedule(cfg, mech, sc.step_count(cfg, sc.build_trajectory(cfg)))
+    text = str(info.value)
+    assert text.startswith(f"sim.failures[1] = {entry!r} is not allowed"), text
+    for w in words:
+        assert w in text, text
+
+
+def test_failure_schedule_steps_and_the_runner_applies_it():
+    """Entries become the first step with k·dt >= t, sorted by step; the runner locks the
+    joint there (its angle then constant, zero torque) and reports it."""
+    cfg = load_scenario("lecture_4r_B", SHORT | {"resolver.method": "gradient_projection",
+                                                 "resolver.objective": "manipulability",
+                                                 "sim.failures": ["3:locked@0.2", "2:limp@0.0105"]})
+    mech = sc.build_mechanism(cfg)
+    schedule = sc.build_failure_schedule(cfg, mech, 350)
+    assert [(f.step, f.joint, f.mode) for f in schedule] == [(11, 2, "limp"), (200, 3, "locked")]
+    result = run(cfg)
+    assert result.ok
+    assert result.extras["failures"] == [{"step": 11, "t": 0.011, "joint": 2, "mode": "limp"},
+                                         {"step": 200, "t": 0.2, "joint": 3, "mode": "locked"}]
+    assert result.extras["joint_modes"] == ["healthy", "healthy", "limp", "locked"]
+    assert np.all(result.q[200:, 3] == result.q[200, 3])
+    assert np.all(result.tau[11:, 2] == 0.0) and np.all(result.tau[200:, 3] == 0.0)

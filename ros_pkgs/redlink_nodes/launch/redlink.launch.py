@@ -15,7 +15,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 TOPICS = ["/cp_target", "/joint_setpoint", "/resolver_state", "/effort_command", "/controller_state",
-          "/joint_states", "/ee_pose", "/clock", "/diagnostics"]
+          "/joint_states", "/ee_pose", "/clock", "/diagnostics", "/joint_modes"]
 
 
 def generate_launch_description():

@@ -1,0 +1,33 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!--
+  Fast DDS defaults for every redlink process: redlink_nodes.ros_env sets
+  FASTRTPS_DEFAULT_PROFILES_FILE to this file unless the caller already names one. ROS QoS
+  (reliability, durability, depth) still comes from the code; only discovery and repair
+  timing are set here.
+
+  With Fast DDS's defaults (a participant announces itself every 3 s after 5 initial
+  announcements 100 ms apart; a reliable writer sends a heartbeat every 3 s) two processes
+  started together sometimes discover each other only ~3 s later, and a message a reader
+  dropped is repaired only at the writer's next heartbeat. A lockstep run publishes more
+  than its 1000 messages of transient-local history in that time: the recorder lost the
+  first 100-800 messages of some topics in about 3 runs in 8 on the 2 shared cores under
+  load. With announcements every 250 ms and heartbeats every 50 ms: none in 26.
+-->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="redlink_default_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseDuration><sec>10</sec><nanosec>0</nanosec></leaseDuration>
+          <leaseAnnouncement><sec>0</sec><nanosec>250000000</nanosec></leaseAnnouncement>
+          <initialAnnouncements><count>10</count><period><sec>0</sec><nanosec>100000000</nanosec></period></initialAnnouncements>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
+  <publisher profile_name="redlink_default_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+    </times>
+  </publisher>
+</profiles>
