@@ -38,21 +38,13 @@ from redlink import scenario as sc
 from redlink.config import to_ros_parameters_yaml
 from redlink.validation import ParameterError
 
+from redlink.analysis.loaders import RUN_TOPIC_TYPES
+
 from .ros_env import ros_environment
 
-#: Topics of a redlink run (all recorded).
-TOPIC_TYPES = {
-    "/cp_target": "redlink_msgs/msg/CartesianTarget",
-    "/joint_setpoint": "trajectory_msgs/msg/JointTrajectory",
-    "/resolver_state": "redlink_msgs/msg/ResolverState",
-    "/effort_command": "std_msgs/msg/Float64MultiArray",
-    "/controller_state": "redlink_msgs/msg/ControllerState",
-    "/joint_states": "sensor_msgs/msg/JointState",
-    "/ee_pose": "geometry_msgs/msg/PoseStamped",
-    "/clock": "rosgraph_msgs/msg/Clock",
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-    "/joint_modes": "redlink_msgs/msg/JointModes",
-}
+#: Topics of a redlink run (all recorded): the pipeline topics the analysis knows, plus
+#: the simulator's joint-mode announcements.
+TOPIC_TYPES = {**RUN_TOPIC_TYPES, "/joint_modes": "redlink_msgs/msg/JointModes"}
 TOPICS = list(TOPIC_TYPES)
 
 #: node name -> module with main(); the order is the start order.
