@@ -22,11 +22,11 @@ import numpy as np
 
 from .control import ComputedTorqueController, FirstOrderDemandFilter
 from .dynamics import JOINT_MODES, FaultTolerantController, JointModes, Plant
-from .mechanisms import ClosedChain, SerialChain, make_mechanism
+from .mechanisms import ClosedChain, make_mechanism
 from .mechanisms.presets import LECTURE_RATIOS
 from .objectives import Objective, make_objective
 from .redundancy import OptimumConfigurationResolver, RedundancyResolver, make_resolver
-from .trajectory import CPTrajectory, trajectory_from_config
+from .trajectory import trajectory_from_config
 from .validation import ParameterError
 
 NS_PER_S = 1_000_000_000

@@ -7,7 +7,6 @@ config, convert incoming messages, call the core, convert and publish. No math h
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 from typing import Any, Callable, Iterable

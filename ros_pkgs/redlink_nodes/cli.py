@@ -86,7 +86,6 @@ def cmd_simulate(args) -> int:
 
 def cmd_record(args) -> int:
     import os
-    import subprocess
     topics = args.topics or []
     argv = [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args"]
     if args.output:

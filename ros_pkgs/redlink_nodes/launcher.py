@@ -31,7 +31,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-import yaml
 
 from redlink import __version__
 from redlink import scenario as sc
@@ -184,7 +183,6 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     if bag.exists():
         shutil.copy(params_file, bag / "scenario.yaml")
         (bag / "version.json").write_text(json.dumps(code_version(), indent=2) + "\n")
-        logs = work / "ros_log"
         target = bag / "logs"
         if target.exists():
             shutil.rmtree(target)

@@ -795,7 +795,6 @@ def closed_loop_dexterity(outdir: Path, *, samples: int = 41, progress: bool = T
                           start=(-0.05, 0.22), end=(0.08, 0.32), **_) -> ExperimentResult:
     """closed_6dof along a line: maximize w versus Φ = τ² w (kinematic, continuation)."""
     from ..config import load_scenario
-    from .. import scenario as sc
     from .plots import pyplot, save, stick_figure_panel
 
     variants = {"closed_6dof/w": ("closed_6dof", "manipulability"),

@@ -41,7 +41,6 @@ Nothing here imports rclpy or a ROS message package.
 
 from __future__ import annotations
 
-import math
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -248,6 +247,25 @@ def _read(path: Path, topics) -> tuple[dict, list[str], bool]:
     return data, notes, truncated
 
 
+
+def _finish_setpoints(run: "RunData") -> None:
+    """Shared by both loading paths once q_sp/qd_sp are read: joint count, velocity fallback."""
+    if not run.n:
+        run.n = run.q_sp.shape[1]
+    if np.isnan(run.qd_sp).all():   # no velocities published: differences of positions
+        run.qd_sp = np.gradient(run.q_sp, run.t_sp, axis=0) if run.t_sp.size > 1 else run.qd_sp
+        run.notes.append("/joint_setpoint carries no velocities: setpoint velocity from "
+                         "differences of the positions")
+
+
+def _setpoints_from_reference(run: "RunData") -> None:
+    """No /joint_setpoint in the bag: use the controller's reference for the discontinuities."""
+    run.missing.append("/joint_setpoint")
+    if run.q_des is not None:
+        run.t_sp, run.q_sp, run.qd_sp = run.t, run.q_des, run.qd_des
+        run.notes.append("no /joint_setpoint: velocity discontinuities from the controller's reference")
+
+
 def load_bag(path: str | os.PathLike[str], *, fast: bool = True) -> RunData:
     """Read a recorded run (see the module docstring for what each topic gives).
 
@@ -372,17 +390,9 @@ def _load_bag_messages(path: Path) -> RunData:
         run.t_sp = st / NS
         run.q_sp = np.array([r[0] for r in rows])
         run.qd_sp = np.array([r[1] for r in rows])
-        if not run.n:
-            run.n = run.q_sp.shape[1]
-        if np.isnan(run.qd_sp).all():   # no velocities published: differences of positions
-            run.qd_sp = np.gradient(run.q_sp, run.t_sp, axis=0) if run.t_sp.size > 1 else run.qd_sp
-            run.notes.append("/joint_setpoint carries no velocities: setpoint velocity from "
-                             "differences of the positions")
+        _finish_setpoints(run)
     else:
-        run.missing.append("/joint_setpoint")
-        if run.q_des is not None:
-            run.t_sp, run.q_sp, run.qd_sp = run.t, run.q_des, run.qd_des
-            run.notes.append("no /joint_setpoint: velocity discontinuities from the controller's reference")
+        _setpoints_from_reference(run)
 
     # --- Cartesian: target and actual end effector at equal stamps
     poses = {_stamp(m): (m.pose.position.x, m.pose.position.y) for _, m in data.get("/ee_pose", [])}
@@ -575,17 +585,9 @@ def _load_bag_columns(path: Path) -> RunData | None:
         ok[has_v] = vel.counts[vrow[msg][has_v]] == w
         if ok.any():
             run.qd_sp[ok] = vel.values[vrow[msg][ok], :w]
-        if not run.n:
-            run.n = run.q_sp.shape[1]
-        if np.isnan(run.qd_sp).all():   # no velocities published: differences of positions
-            run.qd_sp = np.gradient(run.q_sp, run.t_sp, axis=0) if run.t_sp.size > 1 else run.qd_sp
-            run.notes.append("/joint_setpoint carries no velocities: setpoint velocity from "
-                             "differences of the positions")
+        _finish_setpoints(run)
     else:
-        run.missing.append("/joint_setpoint")
-        if run.q_des is not None:
-            run.t_sp, run.q_sp, run.qd_sp = run.t, run.q_des, run.qd_des
-            run.notes.append("no /joint_setpoint: velocity discontinuities from the controller's reference")
+        _setpoints_from_reference(run)
 
     # --- Cartesian: target and actual end effector at equal stamps
     ee, cp = get("/ee_pose"), get("/cp_target")

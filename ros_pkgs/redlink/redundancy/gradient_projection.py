@@ -214,6 +214,23 @@ class GradientProjectionResolver(RedundancyResolver):
                     return out
         return super().step(target, dt)
 
+    def _task_solve(self, posture, target, phi_n, e0, e1, g00, g01, g11, u0, u1, n, eps, damp):
+        """(J Jᵀ + λ²I)⁻¹ applied to the pose error, from the Gram entries of either fused
+        path: ``(S, λ², a0, a1, a2, |err|²)`` with S the factor to reuse, or None when singular."""
+        if posture:
+            e2 = math.remainder(target.phi - phi_n, _TWO_PI)
+            lam2 = self._damping_squared_3(g00, g01, g11, u0, u1, n)
+            S = _schur3(g00, g01, g11, u0, u1, n, lam2)
+            if S is None:
+                return None
+            a0, a1, a2 = _solve3(S, e0, e1, e2)
+            return S, lam2, a0, a1, a2, e0 * e0 + e1 * e1 + e2 * e2
+        S = _inverse2_damped(g00, g01, g11, eps, damp)
+        if S is None:
+            return None
+        lam2, i00, i01, i11 = S
+        return S, lam2, i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0, e0 * e0 + e1 * e1
+
     def _damping_squared_3(self, g00, g01, g11, u0, u1, n):
         """:meth:`_damping_squared` of the posture Gram matrix ``[[G, u], [uᵀ, n]]``."""
         eps = self.singular_epsilon
@@ -311,21 +328,10 @@ class GradientProjectionResolver(RedundancyResolver):
             phi_n, _, _, rx, ry, g00, g01, g11, u0, u1, _ = C
             e0 = tx - (plan.bx + rx[0])
             e1 = ty - (plan.by + ry[0])
-            if posture:
-                e2 = math.remainder(target.phi - phi_n, _TWO_PI)
-                lam2 = self._damping_squared_3(g00, g01, g11, u0, u1, n)
-                S = _schur3(g00, g01, g11, u0, u1, n, lam2)
-                if S is None:
-                    return None
-                a0, a1, a2 = _solve3(S, e0, e1, e2)
-                err2 = e0 * e0 + e1 * e1 + e2 * e2
-            else:
-                S = _inverse2_damped(g00, g01, g11, eps, damp)
-                if S is None:
-                    return None
-                lam2, i00, i01, i11 = S
-                a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
-                err2 = e0 * e0 + e1 * e1
+            solved = self._task_solve(posture, target, phi_n, e0, e1, g00, g01, g11, u0, u1, n, eps, damp)
+            if solved is None:
+                return None
+            S, lam2, a0, a1, a2, err2 = solved
             if it == 0 and g is not None:
                 r0 = -sum(map(mul, ry, g))
                 r1 = sum(map(mul, rx, g))
@@ -333,6 +339,7 @@ class GradientProjectionResolver(RedundancyResolver):
                     z0, z1, z2 = _solve3(S, r0, r1, sum(g))
                     a0, a1, a2 = a0 - kdt * z0, a1 - kdt * z1, a2 - kdt * z2
                 else:
+                    _, i00, i01, i11 = S
                     a0 -= kdt * (i00 * r0 + i01 * r1)
                     a1 -= kdt * (i01 * r0 + i11 * r1)
                 q = [qi + ((a1 * x - a0 * y + a2) + kdt * gi) for qi, x, y, gi in zip(q, rx, ry, g)]
@@ -435,27 +442,17 @@ class GradientProjectionResolver(RedundancyResolver):
                 C = _config_numpy(plan, q)
             phi_n, g00, g01, g11, u0, u1, x, y, _, _, _, _, _, _ = C
             e0, e1 = tx - x, ty - y
-            if posture:
-                e2 = math.remainder(target.phi - phi_n, _TWO_PI)
-                lam2 = self._damping_squared_3(g00, g01, g11, u0, u1, n)
-                S = _schur3(g00, g01, g11, u0, u1, n, lam2)
-                if S is None:
-                    return None
-                a0, a1, a2 = _solve3(S, e0, e1, e2)
-                err2 = e0 * e0 + e1 * e1 + e2 * e2
-            else:
-                S = _inverse2_damped(g00, g01, g11, eps, damp)
-                if S is None:
-                    return None
-                lam2, i00, i01, i11 = S
-                a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
-                err2 = e0 * e0 + e1 * e1
+            solved = self._task_solve(posture, target, phi_n, e0, e1, g00, g01, g11, u0, u1, n, eps, damp)
+            if solved is None:
+                return None
+            S, lam2, a0, a1, a2, err2 = solved
             if it == 0 and with_g:
                 r0, r1, r2 = (plan.B3 @ B[3]).tolist()  # (J ∇Φ, Σ∇Φ)
                 if posture:
                     z0, z1, z2 = _solve3(S, r0, r1, r2)
                     a0, a1, a2 = a0 - kdt * z0, a1 - kdt * z1, a2 - kdt * z2
                 else:
+                    _, i00, i01, i11 = S
                     a0 -= kdt * (i00 * r0 + i01 * r1)
                     a1 -= kdt * (i01 * r0 + i11 * r1)
                 vec4[:] = (a0, a1, a2, kdt)

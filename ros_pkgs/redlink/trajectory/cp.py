@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
 
-from ..validation import ParameterError, choice, finite_float
+from ..validation import choice, finite_float
 from .paths import CirclePath, LinePath, Path, PolylinePath, lecture_path
 from .time_scaling import TIME_SCALINGS, TimeScaling, make_time_scaling
 
