@@ -201,6 +201,10 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "true one (a different value studies model error).", "kg"),
     # --- simulator
     _p("sim.dt", "float", 0.001, "Control and simulation period.", "s", low=1e-6, high=1.0),
+    _p("sim.clock_every", "int", 10, "Publish /clock every N control periods (and at the first and the last). "
+       "Nodes answer messages by their stamps, so a coarser clock only coarsens their now() (logs, "
+       "diagnostics) and saves every node a /clock message per period; the trajectory generator paces "
+       "itself on /clock, so trajectory.lookahead must be at least N.", low=1, high=100000),
     _p("sim.substeps", "int", 1, "Integrator steps per control period.", low=1, high=1000),
     _p("sim.integrator", "str", "rk4", "Fixed-step integrator.", choices=("rk4", "semi_implicit_euler")),
     _p("sim.mode", "str", "lockstep", "lockstep: advance when the command for the step has arrived "
@@ -266,6 +270,12 @@ def validate(values: Mapping[str, Any], *, strict: bool = True) -> dict[str, Any
                 raise UnknownNameError("parameter", name, known)
             continue
         out[name] = spec.check(value)
+    if out["trajectory.lookahead"] < out["sim.clock_every"]:
+        # The generator publishes up to lookahead targets past the newest /clock it saw: with
+        # fewer than one clock period of targets the simulator would wait for one forever.
+        raise ParameterError("trajectory.lookahead", out["trajectory.lookahead"],
+                             f"an integer >= sim.clock_every = {out['sim.clock_every']} (the generator learns "
+                             f"the simulated time only every sim.clock_every periods)")
     return out
 
 

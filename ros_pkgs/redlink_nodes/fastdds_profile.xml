@@ -12,6 +12,12 @@
   than its 1000 messages of transient-local history in that time: the recorder lost the
   first 100-800 messages of some topics in about 3 runs in 8 on the 2 shared cores under
   load. With announcements every 250 ms and heartbeats every 50 ms: none in 26.
+
+  Heartbeat piggyback is off: by default a reliable writer appends a HEARTBEAT to every
+  DATA it sends, and every reader answers each one with an ACKNACK, so each message costs
+  a second packet the other way and a wake-up of the writer's process. The periodic 50 ms
+  heartbeat still repairs losses. Measured on the 4R lockstep run (bench/bench_stack.py,
+  docs/performance.md): CPU over the five processes 12.0 -> 10.3 s for 4 s simulated.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="redlink_default_participant" is_default_profile="true">
@@ -29,5 +35,6 @@
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
     </times>
+    <qos><disable_heartbeat_piggyback>true</disable_heartbeat_piggyback></qos>
   </publisher>
 </profiles>

@@ -1,8 +1,9 @@
 """``manipulator_sim``: the simulated arm, and the owner of time.
 
 It integrates the scenario's true dynamics (redlink.dynamics.Plant) and publishes
-``/clock``, ``/joint_states`` (position, velocity and the effort applied over the last
-period) and ``/ee_pose`` at every control period; it applies ``/effort_command``.
+``/joint_states`` (position, velocity and the effort applied over the last period) and
+``/ee_pose`` at every control period, ``/clock`` every ``sim.clock_every`` periods; it
+applies ``/effort_command``.
 
 * lockstep (default): state k is published, then the simulator waits for the command
   that answers it before integrating to k+1 — as fast as the pipeline allows and
@@ -74,6 +75,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.build("start", lambda: self.plant.reset(q0, qd0))
         self.n = self.mechanism.n
         self.dt = cfg["sim.dt"]
+        self.clock_every = cfg["sim.clock_every"]
         self.total = sc.step_count(cfg, self.trajectory)
         self.schedule = list(self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism,
                                                                                      self.total)))
@@ -133,7 +135,8 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.last_published = self.k
         # The state first: it is what the controller waits for (the critical path).
         self.state_pub.publish(cv.joint_state_to_msg(stamp, self.names, s.q, s.qd, self.applied))
-        self.clock_pub.publish(Clock(clock=cv.to_time(stamp)))
+        if self.k % self.clock_every == 0 or self.k == self.total - 1:
+            self.clock_pub.publish(Clock(clock=cv.to_time(stamp)))
         x, y, phi = sc.end_effector_pose(self.mechanism, s.q)
         self.pose_pub.publish(cv.pose_to_msg(stamp, x, y, phi))
         if self.closed_chain:

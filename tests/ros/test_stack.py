@@ -38,7 +38,7 @@ RUN_TIMEOUT = 180.0          # s of wall time for one short run (they take 3-10 
 SIM = "redlink/manipulator_sim"
 
 CP_TOPICS = ["/cp_target", "/resolver_state"]
-JOINT_TOPICS = ["/joint_setpoint", "/effort_command", "/controller_state", "/joint_states", "/ee_pose", "/clock"]
+JOINT_TOPICS = ["/joint_setpoint", "/effort_command", "/controller_state", "/joint_states", "/ee_pose"]
 #: Topics whose payload is not a function of the scenario: /diagnostics (several
 #: publishers, wall-clock timing values); /resolver_state is compared without solve_time.
 NOT_DETERMINISTIC = {"/diagnostics"}
@@ -321,6 +321,7 @@ def test_end_to_end_multi_process(runs, scenario):
     pipeline = JOINT_TOPICS + ([] if joint_space else CP_TOPICS)
     for topic in pipeline:
         assert counts.get(topic) == steps, f"{topic}: {counts.get(topic)} messages, expected {steps}; {counts}"
+    assert counts.get("/clock") == len(set(range(0, steps, r.cfg["sim.clock_every"])) | {steps - 1}), counts
     if joint_space:
         # The recorder declares every redlink topic up front, so these may be listed with 0 messages.
         for topic in CP_TOPICS:
@@ -335,17 +336,20 @@ def test_end_to_end_multi_process(runs, scenario):
     # Time: step k is stamped k*dt exactly, on every pipeline topic that has a header.
     dt_ns = sc.stamp_ns(1, r.cfg["sim.dt"])
     for topic in pipeline:
-        if topic in ("/effort_command", "/clock"):
+        if topic == "/effort_command":
             continue
         stamps = [stamp_ns(m) for _, m in r.data[topic]]
         assert stamps == [k * dt_ns for k in range(steps)], f"{topic}: stamps are not k*dt in order"
-    assert [m.clock.sec * 10**9 + m.clock.nanosec for _, m in r.data["/clock"]] == [k * dt_ns for k in range(steps)]
+    # /clock every sim.clock_every periods, and at the last one.
+    every = r.cfg["sim.clock_every"]
+    ticks = sorted({k for k in range(0, steps, every)} | {steps - 1})
+    assert [m.clock.sec * 10**9 + m.clock.nanosec for _, m in r.data["/clock"]] == [k * dt_ns for k in ticks]
 
     # No NaN anywhere, except the fields documented as NaN where undefined.
     nan = [(t, i, path) for t, msgs in r.data.items() for i, (_, m) in enumerate(msgs)
            for path, v in float_leaves(m) if math.isnan(v) and (t, path) not in NAN_ALLOWED]
     assert not nan, f"NaN in {len(nan)} fields, e.g. {nan[:5]}"
-    for topic in JOINT_TOPICS:
+    for topic in JOINT_TOPICS + ["/clock"]:
         assert all(math.isfinite(v) for _, m in r.data[topic] for _, v in float_leaves(m)), f"non-finite in {topic}"
 
     final = final_sim_status(r.data)

@@ -48,6 +48,8 @@ def test_yaml_round_trip():
     ({"sim.dt": float("nan")}, "sim.dt"),
     ({"resolver.method": "magic"}, "resolver.method"),
     ({"controler.omega_n": 3.0}, "parameter"),
+    ({"sim.clock_every": 0}, "sim.clock_every"),
+    ({"trajectory.lookahead": 5, "sim.clock_every": 10}, "trajectory.lookahead"),
 ])
 def test_bad_values_name_the_parameter(values, name):
     with pytest.raises(ParameterError) as info:
