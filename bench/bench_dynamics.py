@@ -3,13 +3,16 @@
 For n = 2, 10, 100 joints it times, in the same run and on the same chain,
 
 * our numpy reference model  (``DynamicsModel.rk4_step``),
+* our compiled model         (``CompiledDynamics.rk4_step``: numba ABA, the whole RK4 step
+  in one compiled call; the default backend when numba imports),
 * our Pinocchio-backed model (``PinocchioDynamics.rk4_step``, fused RK4 around C++ ABA),
 * our closed-form two-link model (n = 2 only, ``TwoLinkDynamics.rk4_step``),
 * a whole ``Plant.step`` with its default backend (saturation, checks, snapshot),
 * MuJoCo's ``mj_step`` with ``integrator="RK4"`` on the same chain built as MJCF,
 
 and prints µs per step (median over repeats of ``time.perf_counter`` blocks) and
-ratios ours / MuJoCo. It also runs 100 steps from the same state and torque in MuJoCo
+ratios ours / MuJoCo ("best ours" is the fastest of our backends; the numba kernels are
+compiled or loaded from their cache before timing, and that first-use time is printed). It also runs 100 steps from the same state and torque in MuJoCo
 and in each of our models and prints the largest differences in q and qd.
 
 Run::
@@ -26,7 +29,7 @@ import time
 
 import numpy as np
 
-from redlink.dynamics import Plant, make_dynamics, pinocchio_available, resolve_backend
+from redlink.dynamics import Plant, compiled_available, make_dynamics, pinocchio_available, resolve_backend
 from redlink.mechanisms import make_mechanism
 
 DT = 1e-3
@@ -96,6 +99,8 @@ def run(ns, repeats: int, target_s: float):
         chain = bench_chain(n)
         q0, qd0, tau = initial_state(chain)
         models = {"numpy": make_dynamics(chain, "numpy")}
+        if compiled_available():
+            models["compiled"] = make_dynamics(chain, "compiled")
         if pinocchio_available():
             models["pinocchio"] = make_dynamics(chain, "pinocchio")
         if n == 2:
@@ -160,18 +165,21 @@ def run(ns, repeats: int, target_s: float):
 
 
 def fmt(rows) -> str:
-    lines = ["| n | numpy | pinocchio | two_link | best ours (backend) | Plant.step (default backend) "
-             "| MuJoCo mj_step | best ours / MuJoCo | Plant.step / MuJoCo | max abs dq, dqd vs MuJoCo after 100 steps |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| n | numpy | compiled | pinocchio | two_link | best ours (backend) | Plant.step (default backend) "
+             "| MuJoCo mj_step | best ours / MuJoCo | compiled / MuJoCo | Plant.step / MuJoCo "
+             "| max abs dq, dqd vs MuJoCo after 100 steps |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, chain, t, diffs, plant_backend in rows:
         ours = {k: v for k, v in t.items() if k not in ("plant", "mujoco")}
         best = min(ours, key=ours.get)
         cell = lambda k: f"{t[k]:.1f}" if k in t else "–"  # noqa: E731
+        ratio = lambda k: f"{t[k] / t['mujoco']:.2f}" if k in t else "–"  # noqa: E731
         dq = max(d[0] for d in diffs.values())
         dqd = max(d[1] for d in diffs.values())
-        lines.append(f"| {n} | {cell('numpy')} | {cell('pinocchio')} | {cell('two_link')} | "
+        lines.append(f"| {n} | {cell('numpy')} | {cell('compiled')} | {cell('pinocchio')} | {cell('two_link')} | "
                      f"{t[best]:.1f} ({best}) | {t['plant']:.1f} ({plant_backend}) | {t['mujoco']:.1f} | "
-                     f"{t[best] / t['mujoco']:.2f} | {t['plant'] / t['mujoco']:.2f} | {dq:.1e}, {dqd:.1e} |")
+                     f"{t[best] / t['mujoco']:.2f} | {ratio('compiled')} | {t['plant'] / t['mujoco']:.2f} | "
+                     f"{dq:.1e}, {dqd:.1e} |")
     return "\n".join(lines)
 
 
@@ -187,9 +195,15 @@ def main(argv=None) -> None:
         pin_version = pinocchio.__version__
     except ImportError:
         pin_version = "not installed"
-    print(f"python {platform.python_version()}, numpy {np.__version__}, pinocchio {pin_version}, "
-          f"mujoco {mujoco.__version__}, {platform.machine()}; dt = {DT} s; µs per step, "
-          f"median of {args.repeats} blocks")
+    t0 = time.perf_counter()
+    if compiled_available():  # imports numba and compiles the kernels, or loads them from the cache
+        import numba
+        numba_version = f"{numba.__version__} (kernels ready in {time.perf_counter() - t0:.2f} s)"
+    else:
+        numba_version = "not installed"
+    print(f"python {platform.python_version()}, numpy {np.__version__}, numba {numba_version}, "
+          f"pinocchio {pin_version}, mujoco {mujoco.__version__}, {platform.machine()}; dt = {DT} s; "
+          f"µs per step, median of {args.repeats} blocks")
     print()
     rows = run(args.n, args.repeats, args.block)
     print(fmt(rows))

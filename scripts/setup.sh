@@ -147,4 +147,12 @@ else
     echo "[setup] $("$PY" -m redlink_nodes.ament_index)"
 fi
 
+# ---------------------------------------------------------------- 5. numba kernels
+# The compiled dynamics backend caches its machine code beside its source; compiling it
+# here once (~3 s, then ~0.3 s to load) keeps the nodes of the first run, which would all
+# compile at the same time, from paying it at start-up.
+if ! "$PY" -c "import sys; from redlink.dynamics.compiled import compiled_available; sys.exit(0 if compiled_available() else 1)"; then
+    say "warning: numba kernels did not compile; the dynamics fall back to the other backends"
+fi
+
 say "done in $((SECONDS - T0)) s  (python: .venv/bin/python)"

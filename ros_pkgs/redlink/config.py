@@ -212,7 +212,7 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.q0", "float[]", [], "Initial joint angles (empty: the resolver's configuration at the path start).", "rad"),
     _p("sim.qd0", "float[]", [], "Initial joint velocities (empty: zeros).", "rad/s"),
     _p("sim.damping", "float", 0.0, "Viscous joint damping.", "N·m·s/rad", low=0.0),
-    _p("sim.backend", "str", "auto", "Dynamics backend.", choices=("auto", "numpy", "pinocchio")),
+    _p("sim.backend", "str", "auto", "Dynamics backend.", choices=("auto", "compiled", "numpy", "pinocchio", "two_link")),
     _p("sim.duration", "float", 0.0, "Simulated time; 0: the trajectory's duration.", "s", low=0.0),
     _p("sim.wait_for_subscribers", "int", 1, "Subscribers of /joint_states to wait for before the first step "
        "(the launcher sets it to every node that listens, recorder included).", low=0, high=100),

@@ -96,7 +96,8 @@ def test_numpy_model_matches_pinocchio(n, gravity, tip):
 def test_backends_agree(n, gravity, tip):
     chain = random_chain(n, gravity, tip, seed=7)
     ref = make_dynamics(chain, "numpy")
-    others = [make_dynamics(chain, "pinocchio")] + ([make_dynamics(chain, "two_link")] if n == 2 else [])
+    others = [make_dynamics(chain, "pinocchio"), make_dynamics(chain, "compiled")]
+    others += [make_dynamics(chain, "two_link")] if n == 2 else []
     q, qd, tau, qdd = random_state(n, 11)
     for m in others:
         close(m.mass_matrix(q), ref.mass_matrix(q))
@@ -116,9 +117,12 @@ def test_backends_agree(n, gravity, tip):
 
 
 def test_auto_backend_choice():
-    assert make_dynamics(report_chain(0.5), "auto").backend == "two_link"
-    assert make_dynamics(make_mechanism("4R"), "auto").backend == "pinocchio"
+    # numba is a core dependency: "auto" is the compiled backend (the fallback without numba
+    # is tested in test_compiled_dynamics.py).
+    assert make_dynamics(report_chain(0.5), "auto").backend == "compiled"
+    assert make_dynamics(make_mechanism("4R"), "auto").backend == "compiled"
     assert make_dynamics(make_mechanism("4R"), "numpy").backend == "numpy"
+    assert make_dynamics(make_mechanism("4R"), "pinocchio").backend == "pinocchio"
 
 
 def test_module_functions_use_the_reference():
@@ -204,7 +208,8 @@ def metre_chain(n: int, seed: int = 4) -> SerialChain:
                        gyration=lengths * rng.uniform(0.1, 0.4, n), tip_mass=0.7, gravity=9.81)
 
 
-@pytest.mark.parametrize("backend,n,bound", [("two_link", 2, 5e-9), ("numpy", 3, 5e-9), ("pinocchio", 10, 5e-5)])
+@pytest.mark.parametrize("backend,n,bound", [("two_link", 2, 5e-9), ("numpy", 3, 5e-9), ("pinocchio", 10, 5e-5),
+                                             ("compiled", 10, 5e-5)])
 def test_energy_conserved_rk4(backend, n, bound):
     """Zero torque, gravity, tip mass, 2 s from a random state: RK4 at dt = 1 ms keeps the
     relative energy drift below ``bound`` (measured 5e-10, 7e-10, 6e-6: the falling 10-link
@@ -358,9 +363,9 @@ def test_plant_matches_generic_integration_and_substeps():
     q0, qd0, _, _ = random_state(3, 6)
     tau = np.array([0.1, -0.05, 0.02])
     ref = DynamicsModel(chain)
-    fast = Plant(chain, dt=1e-3)                       # fused pinocchio RK4
+    fast = Plant(chain, dt=1e-3)                       # fused compiled RK4
     fine = Plant(chain, dt=1e-2, substeps=10, backend="numpy")
-    assert fast.model.backend == "pinocchio"
+    assert fast.model.backend == "compiled"
     fast.reset(q0, qd0)
     fine.reset(q0, qd0)
     q, qd = q0, qd0
@@ -403,7 +408,7 @@ def test_plant_saturation():
     assert s.saturated.all()
 
 
-@pytest.mark.parametrize("backend", ["two_link", "numpy", "pinocchio"])
+@pytest.mark.parametrize("backend", ["two_link", "numpy", "pinocchio", "compiled"])
 def test_plant_divergence_flag(backend):
     # Non-finite: an enormous (but finite) torque overflows the state.
     p = Plant(report_chain(0.5), dt=1e-3, backend=backend)

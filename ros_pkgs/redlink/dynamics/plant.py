@@ -120,8 +120,12 @@ class Plant:
         Viscous joint damping b >= 0 (N·m·s/rad).
     backend : str
         Dynamics backend (:func:`~redlink.dynamics.serial_dynamics.make_dynamics`);
-        ``"auto"`` = closed form for n = 2, Pinocchio for n >= 3 when installed, else
-        numpy. All give the same trajectory to rounding.
+        ``"auto"`` = ``"compiled"`` (numba ABA, the whole RK4 step in one compiled call)
+        when numba imports, else closed form for n = 2, Pinocchio for n >= 3 when
+        installed, else numpy. All give the same trajectory to rounding. The fused RK4
+        of a backend is used only for the healthy, undamped case with ``integrator="rk4"``
+        (limp joints included: their torque is zero); locked joints or damping take the
+        generic integrator around ``forward_dynamics`` of the same backend.
 
     Examples
     --------

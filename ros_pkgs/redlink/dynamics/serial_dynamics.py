@@ -38,14 +38,18 @@ References
 
 Backends
 --------
-``"numpy"`` (:class:`DynamicsModel`) is the reference. ``"pinocchio"``
-(:class:`PinocchioDynamics`) builds the same chain as a Pinocchio model (revolute-Z
-joints, link inertias, the tip mass as a body on the last joint) and calls its C++
-ABA/RNEA/CRBA; it is much faster for n >= 3 and is imported lazily, so the core works
+``"numpy"`` (:class:`DynamicsModel`) is the reference. ``"compiled"``
+(:class:`~redlink.dynamics.compiled.CompiledDynamics`) runs Featherstone's ABA, RNEA and
+CRBA specialised to the planar chain in numba-compiled code, with the whole RK4 step in
+one compiled call; it is the fastest for every n measured (2 … 100) and is imported
+lazily (numba). ``"pinocchio"`` (:class:`PinocchioDynamics`) builds the same chain as a
+Pinocchio model (revolute-Z joints, link inertias, the tip mass as a body on the last
+joint) and calls its C++ ABA/RNEA/CRBA; it is imported lazily too, so the core works
 without Pinocchio installed. ``"two_link"`` (:class:`~redlink.dynamics.two_link.TwoLinkDynamics`)
 is the closed form for n = 2 in plain Python floats. :func:`make_dynamics` with
-``backend="auto"`` picks ``two_link`` for n = 2, else ``pinocchio`` when importable,
-else ``numpy`` (see docs/performance.md, "Dynamics step").
+``backend="auto"`` picks ``compiled`` when numba imports, else (the previous default)
+``two_link`` for n = 2, ``pinocchio`` when importable, ``numpy`` (see
+docs/performance.md, "Dynamics step", and bench/bench_dynamics.py).
 """
 
 from __future__ import annotations
@@ -422,12 +426,18 @@ class PinocchioDynamics(DynamicsModel):
 def resolve_backend(backend: str, n: int) -> str:
     """The backend name ``backend="auto"`` stands for at ``n`` joints.
 
-    ``two_link`` (closed form, plain floats) for n = 2; ``pinocchio`` for n >= 3 when it
-    is installed; else ``numpy``. These are the fastest measured per step
-    (docs/performance.md, "Dynamics step"). Other names are returned unchanged.
+    ``compiled`` (numba ABA + fused RK4) when numba imports: the fastest RK4 step for
+    n = 2, 10 and 100 (bench/bench_dynamics.py), and its M, h and inverse dynamics are as
+    fast as the previous default's or faster (the controller uses those). Without numba,
+    the previous choice: ``two_link`` (closed form, plain floats) for n = 2;
+    ``pinocchio`` for n >= 3 when it is installed; else ``numpy``. Other names are
+    returned unchanged.
     """
     if backend != "auto":
         return backend
+    from .compiled import compiled_available  # noqa: PLC0415  (compiled imports this module)
+    if compiled_available():
+        return "compiled"
     if n == 2 and "two_link" in DYNAMICS_BACKENDS:
         return "two_link"
     return "pinocchio" if pinocchio_available() else "numpy"
@@ -439,7 +449,7 @@ def make_dynamics(chain: SerialChain, backend: str = "auto") -> DynamicsModel:
     Parameters
     ----------
     chain : SerialChain
-    backend : {"auto", "numpy", "pinocchio", "two_link"}
+    backend : {"auto", "compiled", "numpy", "pinocchio", "two_link"}
         ``"auto"``: see :func:`resolve_backend`. An unknown name raises
         :class:`~redlink.validation.UnknownNameError` listing the known ones.
     """
