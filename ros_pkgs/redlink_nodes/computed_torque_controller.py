@@ -31,6 +31,7 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from . import conversions as cv
+from . import wire
 from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 from .joint_modes import ModeFollower
 
@@ -57,13 +58,14 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.modes = ModeFollower(self, self.n, self.dt, schedule, self._try_pending)
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
-        self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, PIPELINE_QOS)
+        # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
+        self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, PIPELINE_QOS, raw=True)
         # Realtime: only the newest state is worth an answer; a deep queue would turn a busy
         # moment into a growing delay between the state and the torque that answers it.
         state_qos = PIPELINE_QOS if self.lockstep else QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=PIPELINE_QOS.reliability,
             durability=PIPELINE_QOS.durability)
-        self.create_subscription(JointState, "/joint_states", self._on_state, state_qos)
+        self.create_subscription(JointState, "/joint_states", self._on_state, state_qos, raw=True)
         self.get_logger().info(f"computed torque, Kp = {self.controller.kp.tolist()}, Kd = {self.controller.kd.tolist()}")
 
     def apply_parameters(self, cfg, changes):
@@ -71,12 +73,13 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         kd = cfg["controller.kd"] or None
         self.controller.set_gains(omega_n=cfg["controller.omega_n"], kp=kp, kd=kd)
 
-    def _on_setpoint(self, msg: JointTrajectory) -> None:
-        sp = cv.msg_to_setpoint(msg, self.n)
-        if sp is None:
+    def _on_setpoint(self, data: bytes) -> None:
+        decoded = wire.decode_setpoint(data, self.n)
+        if decoded is None or not wire.finite(*decoded[2:]):
             self.count("dropped_setpoints")
             return
-        stamp = sp[0]
+        stamp, _frame_id, q_des, qd_des, qdd_des = decoded
+        sp = (stamp, q_des, qd_des, qdd_des)
         self.setpoints[stamp] = sp
         if self.latest_setpoint is None or stamp >= self.latest_setpoint[0]:
             self.latest_setpoint = sp
@@ -100,11 +103,12 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
             self.publish_diagnostics(stamp, "warn", f"joint modes changed: {reason}; zero torque to the failed "
                                      f"joint(s)", modes=",".join(self.controller.joint_modes))
 
-    def _on_state(self, msg: JointState) -> None:
-        st = cv.msg_to_joint_state(msg, self.n)
-        if st is None:
+    def _on_state(self, data: bytes) -> None:
+        decoded = wire.decode_joint_state(data, self.n)
+        if decoded is None or not wire.finite(decoded[1], decoded[2]):
             self.count("dropped_states")
             return
+        st = decoded[:3]
         stamp = st[0]
         if self.lockstep:
             self.pending_state = st  # answered as soon as its setpoint (and a scheduled change) arrived
@@ -130,9 +134,9 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         sp_stamp, q_des, qd_des, qdd_des = setpoint
         self._apply_modes(stamp)
         out = self.controller.compute(q, qd, q_des, qd_des, qdd_des)
-        self.effort_pub.publish(cv.effort_to_msg(out.tau))
+        self.effort_pub.publish(wire.encode_effort(out.tau))
         k = int(round(stamp / (self.dt * cv.NS)))
-        self.state_pub.publish(cv.controller_state_to_msg(stamp, self.names, q_des, qd_des, qdd_des, q, qd, out, k))
+        self.state_pub.publish(wire.encode_controller_state(stamp, self.names, q_des, qd_des, qdd_des, q, qd, out, k))
         self.count("commands")
         if out.saturated.any():
             self.count("saturated_periods")

@@ -33,6 +33,7 @@ from redlink.trajectory import CartesianSample
 import numpy as np
 
 from . import conversions as cv
+from . import wire
 from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 from .joint_modes import ModeFollower
 
@@ -62,7 +63,8 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.modes = ModeFollower(self, self.n, self.dt, schedule, self._drain)
         if any(f.mode == "limp" for f in schedule):
             self._follow_states()            # before the run starts: no state is missed
-        self.sub = self.create_subscription(CartesianTarget, "/cp_target", self._on_target, PIPELINE_QOS)
+        # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
+        self.sub = self.create_subscription(CartesianTarget, "/cp_target", self._on_target, PIPELINE_QOS, raw=True)
         self.last_status = ResolverStatus.OK
         self.get_logger().info(f"{self.resolver.method} resolver, objective {self.resolver.objective.name}"
                                + (f", {len(schedule)} scheduled failure(s)" if schedule else ""))
@@ -79,25 +81,30 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
     def _follow_states(self) -> None:
         """Subscribe to /joint_states (transient-local: the recent history comes too)."""
         if self.state_sub is None:
-            self.state_sub = self.create_subscription(JointState, "/joint_states", self._on_state, PIPELINE_QOS)
+            self.state_sub = self.create_subscription(JointState, "/joint_states", self._on_state, PIPELINE_QOS,
+                                                      raw=True)
 
-    def _on_state(self, msg: JointState) -> None:
-        st = cv.msg_to_joint_state(msg, self.n)
-        if st is None:
+    def _on_state(self, data: bytes) -> None:
+        st = wire.decode_joint_state(data, self.n)
+        if st is None or not wire.finite(st[1], st[2]):
             self.count("dropped_states")
             return
         self.states[st[0]] = st[1]
         self._drain()
 
-    def _on_target(self, msg: CartesianTarget) -> None:
-        self.pending.append(msg)
+    def _on_target(self, data: bytes) -> None:
+        target = wire.decode_target(data)
+        if target is None:
+            self.count("dropped_malformed")
+            return
+        self.pending.append(target)
         self._drain()
 
     def _drain(self) -> None:
         """Resolve the waiting targets in order, as far as modes and states allow."""
         while self.pending:
             msg = self.pending[0]
-            stamp = cv.from_time(msg.header.stamp)
+            stamp = msg.stamp_ns
             if not self.modes.ready(stamp):
                 return                       # a scheduled failure at or before this target: wait for it
             replanned = []
@@ -118,8 +125,8 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
             self._resolve(msg, stamp, replanned)
 
     # ------------------------------------------------------------ solve
-    def _resolve(self, msg: CartesianTarget, stamp: int, replanned: list) -> None:
-        sample = cv.msg_to_target(msg)
+    def _resolve(self, msg: wire.TargetData, stamp: int, replanned: list) -> None:
+        sample = wire.target_sample(msg)
         if sample is None:
             self.count("dropped_non_finite")
             # The core reports it as an invalid target and keeps the last setpoint.
@@ -134,8 +141,8 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
             text = self._replan_text(replanned)
             step.status_text = text if step.status == ResolverStatus.OK else f"{text}; {step.status_text}"
         if step.has_setpoint:
-            self.setpoint_pub.publish(cv.setpoint_to_msg(step.q, step.qd, step.qdd, stamp, self.names, msg.index))
-        self.state_pub.publish(cv.resolver_state_to_msg(step, stamp))
+            self.setpoint_pub.publish(wire.encode_setpoint(step.q, step.qd, step.qdd, stamp, self.names, msg.index))
+        self.state_pub.publish(wire.encode_resolver_state(step, stamp))
         changed = step.status != self.last_status
         self.last_status = step.status
         if replanned:

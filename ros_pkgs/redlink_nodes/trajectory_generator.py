@@ -20,6 +20,7 @@ from trajectory_msgs.msg import JointTrajectory
 from redlink_msgs.msg import CartesianTarget
 
 from . import conversions as cv
+from . import wire
 from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 
 
@@ -64,9 +65,9 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
             final = k == self.total - 1
             sample = self.trajectory.sample(stamp / cv.NS, index=k, final=final)
             if self.joint_space:
-                self.pub.publish(cv.setpoint_to_msg(sample.q, sample.qd, sample.qdd, stamp, self.names, k))
+                self.pub.publish(wire.encode_setpoint(sample.q, sample.qd, sample.qdd, stamp, self.names, k))
             else:
-                self.pub.publish(cv.target_to_msg(sample, stamp))
+                self.pub.publish(wire.encode_target(sample, stamp))
             self.count("published")
             self.next_index += 1
             if final:

@@ -50,6 +50,7 @@ from redlink import scenario as sc
 from redlink.dynamics import JointModes as CoreJointModes
 from redlink.validation import ParameterError
 from redlink_nodes import conversions as cv
+from redlink_nodes import wire
 from redlink_nodes.base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
@@ -100,7 +101,8 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.pose_pub = self.create_publisher(PoseStamped, "/ee_pose", PIPELINE_QOS)
         self.modes_pub = self.create_publisher(JointModes, "/joint_modes", PIPELINE_QOS)
         self.create_service(FailJoint, "~/fail_joint", self._on_fail_joint)
-        self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, PIPELINE_QOS)
+        # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
+        self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, PIPELINE_QOS, raw=True)
         self.start_timer = self.create_timer(0.01, self._try_start)
         self.watchdog = self.create_timer(0.25, self._watch)
         self.get_logger().info(f"{self.mechanism.name}: {self.total} periods of {self.dt} s, {cfg['sim.mode']}")
@@ -134,11 +136,11 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         s = self.plant.state
         self.last_published = self.k
         # The state first: it is what the controller waits for (the critical path).
-        self.state_pub.publish(cv.joint_state_to_msg(stamp, self.names, s.q, s.qd, self.applied))
+        self.state_pub.publish(wire.encode_joint_state(stamp, "", self.names, s.q, s.qd, self.applied))
         if self.k % self.clock_every == 0 or self.k == self.total - 1:
-            self.clock_pub.publish(Clock(clock=cv.to_time(stamp)))
+            self.clock_pub.publish(wire.encode_clock(stamp))
         x, y, phi = sc.end_effector_pose(self.mechanism, s.q)
-        self.pose_pub.publish(cv.pose_to_msg(stamp, x, y, phi))
+        self.pose_pub.publish(wire.encode_pose(stamp, x, y, phi))
         if self.closed_chain:
             self.loop_residual = max(self.loop_residual, sc.loop_closure_error(self.plant))
         self.published_at = time.monotonic()
@@ -213,8 +215,10 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         return response
 
     # ----------------------------------------------------------- lockstep
-    def _on_command(self, msg: Float64MultiArray) -> None:
-        tau = cv.msg_to_effort(msg, self.n)
+    def _on_command(self, data: bytes) -> None:
+        tau = wire.decode_effort(data, self.n)
+        if tau is not None and not wire.finite(tau):
+            tau = None
         now = time.monotonic()
         with self.lock:
             if tau is None:

@@ -1,0 +1,824 @@
+"""CDR encoders and decoders for the hot-path messages, without rclpy message objects.
+
+Why
+---
+Profiling the live stack showed ~40 % of each node's main-thread CPU in rclpy's Python
+message classes (per-field setter checks on construction, ``convert_from_py`` /
+``convert_to_py``). rclpy publishes ``bytes`` as they are (``Publisher.publish(bytes)``)
+and hands a ``raw=True`` subscription the CDR bytes, so these functions replace
+"build message → serialize" and "deserialize → read fields" with one precompiled
+:class:`struct.Struct` per layout (cached by the lengths of strings and sequences) and
+:func:`numpy.frombuffer`. Measured here (JointState, 4 joints, CPython 3.11, 2 busy cores):
+encode ≈ 1.3 µs against 13–21 µs for ``conversions.joint_state_to_msg`` +
+``serialize_message``, decode ≈ 2 µs against 20–28 µs for ``deserialize_message`` +
+``msg_to_joint_state`` (``python tests/ros/test_wire.py`` prints the table for every
+type). The bytes are the ones rmw_fastrtps sends for the equivalent message. Importing this module
+imports no ROS module.
+
+Wire format (what rmw_fastrtps puts on the wire for ROS 2, plain CDR / XCDR1)
+------------------------------------------------------------------------------
+* A 4-byte encapsulation header ``00 01 00 00`` (CDR, little-endian), then the body.
+* Every primitive is aligned to its own size *relative to the first body byte*:
+  float64 to 8, int32 / uint32 and every sequence or string length to 4, uint8 / bool
+  (one byte, 0 or 1) to 1. Padding bytes are written as zeros.
+* string: uint32 length counting the NUL, the UTF-8 bytes, a NUL.
+* sequence: uint32 count, then the elements; an empty sequence is the count alone
+  (no padding for elements that are not there). A nested struct is its fields inline.
+* ``std_msgs/Header`` = ``int32 sec, uint32 nanosec, string frame_id``.
+
+Decoders
+--------
+Each ``decode_*`` takes the bytes (``bytes``, ``bytearray`` or ``memoryview``) and returns
+the values, or ``None`` for anything malformed: a wrong encapsulation header, a truncated
+buffer, a string without its terminator or with invalid UTF-8 (strings that are only
+skipped are checked for length and terminator), a bool byte other than 0/1, a sequence
+count that does not fit in the buffer, arrays of the wrong size (``n``). They never
+raise for bad input. Float arrays come back as writable float64 copies, never views of
+the buffer (the arrays of one message may be disjoint views of one such copy).
+
+Trailing bytes after the last field are accepted up to a per-type bound: the bytes that
+``rclpy.serialization.serialize_message`` appends to some messages (its size estimate
+counts alignment padding for the elements of empty float64 sequences, and the extra bytes
+are uninitialised) plus padding to a multiple of 4. Exactly one point is required in a
+JointTrajectory. Non-finite numbers are the caller's concern: see :func:`finite`.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from operator import itemgetter
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from redlink.trajectory.cp import CartesianSample
+
+NS = 1_000_000_000
+ENCAPSULATION = b"\x00\x01\x00\x00"   # CDR_LE, options 0
+
+__all__ = [
+    "NS", "ENCAPSULATION", "finite",
+    "encode_joint_state", "decode_joint_state",
+    "encode_effort", "decode_effort",
+    "encode_setpoint", "decode_setpoint",
+    "encode_clock", "decode_clock",
+    "encode_pose", "decode_pose",
+    "encode_target", "decode_target", "TargetData", "target_sample",
+    "encode_controller_state", "decode_controller_state", "ControllerStateData",
+    "encode_resolver_state", "decode_resolver_state", "ResolverStateData",
+]
+
+_U32 = struct.Struct("<I")
+_HDR = struct.Struct("<iII")          # stamp sec, nanosec, frame_id length (body offset 0)
+_CLOCK = struct.Struct("<4siI")
+_CLOCK_BODY = struct.Struct("<iI")
+_F64 = struct.Struct("<d")
+_CACHE_MAX = 4096                     # layouts per type; cleared when exceeded
+_F8 = np.dtype("<f8")
+
+
+class _Malformed(ValueError):
+    """Internal: raised by the readers, turned into ``None`` by every decoder."""
+
+
+_BAD = (struct.error, ValueError, IndexError, OverflowError)
+
+
+# =============================================================== helpers (encode)
+
+class _Layout:
+    """Builds a little-endian ``struct`` format with CDR alignment (offsets relative to the
+    body, the header ``4s`` in front). Cold path: once per cached layout."""
+
+    __slots__ = ("parts", "o")
+
+    def __init__(self) -> None:
+        self.parts = ["<4s"]
+        self.o = 0
+
+    def align(self, a: int) -> None:
+        p = -self.o % a
+        if p:
+            self.parts.append(f"{p}x")
+            self.o += p
+
+    def prim(self, code: str, size: int, count: int = 1) -> None:
+        if count:
+            self.align(size)
+            self.parts.append(f"{count}{code}")
+            self.o += size * count
+
+    def raw(self, nbytes: int) -> None:          # bytes passed as one argument, no alignment
+        self.parts.append(f"{nbytes}s")
+        self.o += nbytes
+
+    def string(self, nbytes_with_nul: int) -> None:   # args: length, bytes (NUL added by 's')
+        self.prim("I", 4)
+        self.raw(nbytes_with_nul)
+
+    def strings(self, block_len: int) -> None:         # a pre-encoded string sequence block
+        self.align(4)
+        self.raw(block_len)
+
+    def seq(self, code: str, size: int, n: int) -> None:  # args: count, elements
+        self.prim("I", 4)
+        self.prim(code, size, n)
+
+    def header(self, frame_len: int) -> None:     # args: sec, nanosec, length, bytes
+        self.prim("i", 4)
+        self.prim("I", 4)
+        self.string(frame_len)
+
+    def struct(self) -> struct.Struct:
+        return struct.Struct("".join(self.parts))
+
+
+def _cached(cache: dict, key, build) -> struct.Struct:
+    s = cache.get(key)
+    if s is None:
+        if len(cache) >= _CACHE_MAX:
+            cache.clear()
+        s = cache[key] = build(key)
+    return s
+
+
+_NAMES: dict = {}
+
+
+def _string_seq(names) -> bytes:
+    """A string sequence as it sits in the body at a 4-aligned offset: uint32 count, then
+    each string (length, bytes, NUL), each length 4-aligned. Cached per tuple of names."""
+    key = tuple(names)
+    b = _NAMES.get(key)
+    if b is None:
+        out = bytearray(_U32.pack(len(key)))
+        for s in key:
+            e = s.encode()
+            out += bytes(-len(out) % 4)
+            out += _U32.pack(len(e) + 1) + e + b"\0"
+        if len(_NAMES) >= _CACHE_MAX:
+            _NAMES.clear()
+        b = _NAMES[key] = bytes(out)
+    return b
+
+
+def _floats(v):
+    """A list of floats from an ndarray (fast path), otherwise the sequence itself."""
+    return v.tolist() if isinstance(v, np.ndarray) else v
+
+
+def _stamp(stamp_ns) -> tuple[int, int]:
+    return divmod(int(stamp_ns), NS)
+
+
+# =============================================================== helpers (decode)
+# ``p`` is an offset into the buffer; the body starts at 4, so 4-alignment is the same in
+# both frames and 8-alignment of the body is ``p % 8 == 4``.
+
+def _check_encapsulation(b) -> None:
+    if b[0] != 0 or b[1] != 1:          # CDR_LE only (rmw_fastrtps on little-endian hosts)
+        raise _Malformed("encapsulation")
+
+
+def _read_header(b) -> tuple[int, int, int, int]:
+    """(sec, nanosec, frame_id start, frame_id length incl. NUL); checks the frame_id."""
+    _check_encapsulation(b)
+    sec, nsec, L = _HDR.unpack_from(b, 4)
+    e = 16 + L
+    if L < 1 or e > len(b) or b[e - 1] != 0:
+        raise _Malformed("frame_id")
+    return sec, nsec, 16, L
+
+
+def _read_str(b, p) -> tuple[str, int]:
+    p += -p & 3
+    (L,) = _U32.unpack_from(b, p)
+    e = p + 4 + L
+    if L < 1 or e > len(b) or b[e - 1] != 0:
+        raise _Malformed("string")
+    return str(b[p + 4:e - 1], "utf-8"), e
+
+
+_LAST_SKIPPED = [b""]   # the last string sequence _skip_strs parsed (already validated)
+
+
+def _skip_strs(b, p) -> int:
+    """Skip a string sequence (length and terminator of every string checked). The joint
+    names repeat in every message: a block equal to the last one parsed is skipped whole
+    (it is self-delimiting, so equal bytes parse to the same end)."""
+    p += -p & 3
+    last = _LAST_SKIPPED[0]
+    if last and b[p:p + len(last)] == last:
+        return p + len(last)
+    start = p
+    (c,) = _U32.unpack_from(b, p)
+    p += 4
+    size = len(b)
+    if p + 4 * c > size:
+        raise _Malformed("string sequence count")
+    unpack = _U32.unpack_from
+    for _ in range(c):
+        p += -p & 3
+        (L,) = unpack(b, p)
+        p += 4 + L
+        if L < 1 or p > size or b[p - 1] != 0:
+            raise _Malformed("string")
+    _LAST_SKIPPED[0] = bytes(b[start:p])
+    return p
+
+
+def _read_strs(b, p) -> tuple[list[str], int]:
+    p += -p & 3
+    (c,) = _U32.unpack_from(b, p)
+    if p + 4 + 4 * c > len(b):
+        raise _Malformed("string sequence count")
+    p += 4
+    out = []
+    for _ in range(c):
+        s, p = _read_str(b, p)
+        out.append(s)
+    return out, p
+
+
+def _read_f64s(b, p) -> tuple[np.ndarray, int]:
+    """A float64 sequence as a writable copy; (array, offset after it)."""
+    p += -p & 3
+    (c,) = _U32.unpack_from(b, p)
+    p += 4
+    if not c:
+        return np.empty(0), p
+    p += (4 - p) & 7
+    e = p + 8 * c
+    if e > len(b):
+        raise _Malformed("float64 sequence count")
+    return np.frombuffer(b, _F8, c, p).copy(), e
+
+
+_RUNS: dict = {}
+
+
+def _run_layout(key):
+    """For k float64 sequences of c > 0 elements each, from the first element on: the
+    span in float64 slots, a Struct reading the k - 1 later counts, the k slices."""
+    c, k = key
+    step = c + 1                       # each next count + its 4 padding bytes: one slot
+    counts = struct.Struct(f"<{8 * step - 8}xI" + f"{8 * step - 4}xI" * (k - 2))
+    return k * step - 1, counts, (c,) * (k - 1), itemgetter(*(slice(i * step, i * step + c) for i in range(k)))
+
+
+def _read_f64_run(b, p, k: int):
+    """``k`` (≥ 2) consecutive float64 sequences; (tuple of arrays, offset after them).
+
+    Fast path for the usual case of k sequences of one length c > 0: the data then sit at
+    fixed distances, so one copy of the whole span serves all k arrays (disjoint views of
+    that copy, none of the buffer)."""
+    p += -p & 3
+    (c,) = _U32.unpack_from(b, p)
+    if c:
+        d = p + 4
+        d += (4 - d) & 7
+        run = _RUNS.get((c, k))
+        if run is None:
+            run = _cached(_RUNS, (c, k), _run_layout)
+        span, counts, expect, slices = run
+        e = d + 8 * span
+        if e <= len(b) and counts.unpack_from(b, d) == expect:
+            return slices(np.frombuffer(b, _F8, span, d).copy()), e
+    out = []
+    for _ in range(k):
+        a, p = _read_f64s(b, p)
+        out.append(a)
+    return out, p
+
+
+def _read_bools(b, p) -> tuple[np.ndarray, int]:
+    p += -p & 3
+    (c,) = _U32.unpack_from(b, p)
+    p += 4
+    e = p + c
+    if e > len(b):
+        raise _Malformed("bool sequence count")
+    raw = bytes(b[p:e])
+    if raw.translate(None, b"\x00\x01"):        # any byte other than 0 / 1
+        raise _Malformed("bool")
+    return np.frombuffer(raw, np.bool_).copy(), e
+
+
+def _end(b, p, trailing: int) -> None:
+    if not 0 <= len(b) - p <= trailing:
+        raise _Malformed("length")
+
+
+def _trail(n_f64_sequences: int) -> int:
+    """Accepted trailing bytes: padding to 4, plus what serialize_message's size estimate
+    may add (alignment for the elements of each empty float64 sequence, rounded to 8)."""
+    return 3 + 8 * n_f64_sequences
+
+
+_TRAIL_JS = _trail(3)
+_TRAIL_FMA = _trail(1)
+_TRAIL_JT = _trail(4)
+_TRAIL_CS = _trail(8)
+_TRAIL_RS = _trail(1)
+_TRAIL_FIXED = _trail(0)
+
+
+def finite(*arrays) -> bool:
+    """True when every number in ``arrays`` (floats, sequences or 1-D ndarrays) is finite.
+
+    ``math.isfinite`` over the values: for the few numbers of a message this is faster
+    than a numpy reduction (no temporary arrays, no ufunc dispatch)."""
+    isfinite = math.isfinite
+    for a in arrays:
+        if isinstance(a, np.ndarray):
+            a = a.tolist()
+        elif not isinstance(a, (list, tuple)):
+            if not isfinite(a):
+                return False
+            continue
+        for v in a:
+            if not isfinite(v):
+                return False
+    return True
+
+
+# =============================================================== sensor_msgs/JointState
+# header, string[] name, float64[] position, float64[] velocity, float64[] effort
+
+_JS: dict = {}
+
+
+def _js_layout(key) -> struct.Struct:
+    lf, ln, nq, nqd, ne = key
+    f = _Layout()
+    f.header(lf)
+    f.strings(ln)
+    for n in (nq, nqd, ne):
+        f.seq("d", 8, n)
+    return f.struct()
+
+
+def encode_joint_state(stamp_ns: int, frame_id: str, names: Sequence[str], q, qd, effort) -> bytes:
+    """sensor_msgs/msg/JointState as ``conversions.joint_state_to_msg`` builds it (which
+    leaves frame_id empty: pass ``""``)."""
+    sec, nsec = _stamp(stamp_ns)
+    fb = frame_id.encode()
+    nb = _string_seq(names)
+    q, qd, effort = _floats(q), _floats(qd), _floats(effort)
+    s = _JS.get((len(fb) + 1, len(nb), len(q), len(qd), len(effort)))
+    if s is None:
+        s = _cached(_JS, (len(fb) + 1, len(nb), len(q), len(qd), len(effort)), _js_layout)
+    return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb, nb,
+                  len(q), *q, len(qd), *qd, len(effort), *effort)
+
+
+def decode_joint_state(buf, n: int | None = None, with_names: bool = False):
+    """(stamp_ns, q, qd, effort), plus the joint names last when ``with_names``; or None.
+
+    With ``n``: position and velocity must have n entries, effort n or none (an empty
+    effort comes back as an empty array)."""
+    try:
+        sec, nsec, p, L = _read_header(buf)
+        p += L
+        if with_names:
+            names, p = _read_strs(buf, p)
+        else:
+            p = _skip_strs(buf, p)
+        (q, qd, eff), p = _read_f64_run(buf, p, 3)
+        _end(buf, p, _TRAIL_JS)
+    except _BAD:
+        return None
+    if n is not None and (len(q) != n or len(qd) != n or len(eff) not in (0, n)):
+        return None
+    stamp = sec * NS + nsec
+    return (stamp, q, qd, eff, names) if with_names else (stamp, q, qd, eff)
+
+
+# =============================================================== std_msgs/Float64MultiArray
+# layout: MultiArrayDimension[] dim (string label, uint32 size, uint32 stride),
+#         uint32 data_offset; float64[] data
+
+_FMA: dict = {}
+
+
+def _fma_layout(key) -> struct.Struct:
+    ll, n = key
+    f = _Layout()
+    f.prim("I", 4)            # one dimension
+    f.string(ll)
+    f.prim("I", 4, 3)         # size, stride, data_offset
+    f.seq("d", 8, n)
+    return f.struct()
+
+
+def encode_effort(data, dim_label: str = "joint") -> bytes:
+    """std_msgs/msg/Float64MultiArray as ``conversions.effort_to_msg``: one dimension
+    (``dim_label``, size n, stride n), data_offset 0, the n values."""
+    data = _floats(data)
+    n = len(data)
+    lb = dim_label.encode()
+    s = _FMA.get((len(lb) + 1, n))
+    if s is None:
+        s = _cached(_FMA, (len(lb) + 1, n), _fma_layout)
+    return s.pack(ENCAPSULATION, 1, len(lb) + 1, lb, n, n, 0, n, *data)
+
+
+def decode_effort(buf, n: int | None = None):
+    """The data of a Float64MultiArray as a float64 array (n entries if ``n``), or None.
+
+    The dimensions are walked (to find the data) but not interpreted, nor is
+    data_offset, as in ``conversions.msg_to_effort``."""
+    try:
+        _check_encapsulation(buf)
+        (c,) = _U32.unpack_from(buf, 4)
+        p = 8
+        if p + 12 * c > len(buf):
+            raise _Malformed("dimension count")
+        unpack = _U32.unpack_from
+        size = len(buf)
+        for _ in range(c):
+            p += -p & 3
+            (L,) = unpack(buf, p)
+            p += 4 + L
+            if L < 1 or p > size or buf[p - 1] != 0:
+                raise _Malformed("label")
+            p += (-p & 3) + 8                    # size, stride
+        p += -p & 3
+        if p + 4 > size:
+            raise _Malformed("data_offset")
+        data, p = _read_f64s(buf, p + 4)         # after data_offset
+        _end(buf, p, _TRAIL_FMA)
+    except _BAD:
+        return None
+    if n is not None and len(data) != n:
+        return None
+    return data
+
+
+# =============================================================== trajectory_msgs/JointTrajectory
+# header, string[] joint_names, JointTrajectoryPoint[] points; a point is float64[]
+# positions, velocities, accelerations, effort, builtin_interfaces/Duration
+# time_from_start (int32 sec, uint32 nanosec)
+
+_JT: dict = {}
+
+
+def _jt_layout(key) -> struct.Struct:
+    lf, ln, nq, nqd, nqdd = key
+    f = _Layout()
+    f.header(lf)
+    f.strings(ln)
+    f.prim("I", 4)            # one point
+    for n in (nq, nqd, nqdd, 0):
+        f.seq("d", 8, n)
+    f.prim("i", 4)            # time_from_start
+    f.prim("I", 4)
+    return f.struct()
+
+
+def encode_setpoint(q, qd, qdd, stamp_ns: int, names: Sequence[str], index: int = 0) -> bytes:
+    """trajectory_msgs/msg/JointTrajectory as ``conversions.setpoint_to_msg``: frame_id
+    ``"step:<index>"``, one point (positions, velocities, accelerations, no effort,
+    time_from_start 0)."""
+    sec, nsec = _stamp(stamp_ns)
+    fb = f"step:{int(index)}".encode()
+    nb = _string_seq(names)
+    q, qd, qdd = _floats(q), _floats(qd), _floats(qdd)
+    key = (len(fb) + 1, len(nb), len(q), len(qd), len(qdd))
+    s = _JT.get(key)
+    if s is None:
+        s = _cached(_JT, key, _jt_layout)
+    return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb, nb, 1,
+                  len(q), *q, len(qd), *qd, len(qdd), *qdd, 0, 0, 0)
+
+
+def decode_setpoint(buf, n: int | None = None):
+    """(stamp_ns, frame_id, q, qd, qdd) of a one-point JointTrajectory, or None.
+
+    As ``conversions.msg_to_setpoint``: exactly one point; positions of n entries
+    (n = its length when not given), velocities and accelerations of n entries or none
+    (then zeros). The point's effort and time_from_start are read, not returned."""
+    try:
+        sec, nsec, p, L = _read_header(buf)
+        frame_id = str(buf[p:p + L - 1], "utf-8")
+        p = _skip_strs(buf, p + L)
+        p += -p & 3
+        (points,) = _U32.unpack_from(buf, p)
+        if points != 1:
+            return None
+        (q, qd, qdd), p = _read_f64_run(buf, p + 4, 3)
+        _eff, p = _read_f64s(buf, p)
+        p += (-p & 3) + 8                          # time_from_start
+        _end(buf, p, _TRAIL_JT)
+    except _BAD:
+        return None
+    if n is None:
+        n = len(q)
+    elif len(q) != n:
+        return None
+    if len(qd) != n:
+        if len(qd):
+            return None
+        qd = np.zeros(n)
+    if len(qdd) != n:
+        if len(qdd):
+            return None
+        qdd = np.zeros(n)
+    return sec * NS + nsec, frame_id, q, qd, qdd
+
+
+# =============================================================== rosgraph_msgs/Clock
+# builtin_interfaces/Time clock (int32 sec, uint32 nanosec)
+
+def encode_clock(stamp_ns: int) -> bytes:
+    sec, nsec = _stamp(stamp_ns)
+    return _CLOCK.pack(ENCAPSULATION, sec, nsec)
+
+
+def decode_clock(buf):
+    """The clock in ns, or None."""
+    try:
+        _check_encapsulation(buf)
+        sec, nsec = _CLOCK_BODY.unpack_from(buf, 4)
+        _end(buf, 12, _TRAIL_FIXED)
+    except _BAD:
+        return None
+    return sec * NS + nsec
+
+
+# =============================================================== geometry_msgs/PoseStamped
+# header, Pose pose: Point position (x, y, z), Quaternion orientation (x, y, z, w)
+
+_POSE: dict = {}
+_POSE_BODY = struct.Struct("<7d")
+
+
+def _pose_layout(key) -> struct.Struct:
+    f = _Layout()
+    f.header(key)
+    f.prim("d", 8, 7)
+    return f.struct()
+
+
+def encode_pose(stamp_ns: int, x: float, y: float, phi: float, frame_id: str = "base") -> bytes:
+    """geometry_msgs/msg/PoseStamped as ``conversions.pose_to_msg``: position (x, y, 0),
+    orientation a rotation by φ about z (identity when φ is not finite)."""
+    sec, nsec = _stamp(stamp_ns)
+    fb = frame_id.encode()
+    s = _POSE.get(len(fb) + 1)
+    if s is None:
+        s = _cached(_POSE, len(fb) + 1, _pose_layout)
+    phi = float(phi)
+    if not math.isfinite(phi):
+        phi = 0.0
+    return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb, float(x), float(y), 0.0,
+                  0.0, 0.0, math.sin(phi / 2.0), math.cos(phi / 2.0))
+
+
+def decode_pose(buf):
+    """(stamp_ns, frame_id, (x, y, z), (qx, qy, qz, qw)), or None."""
+    try:
+        sec, nsec, p, L = _read_header(buf)
+        frame_id = str(buf[p:p + L - 1], "utf-8")
+        p += L
+        p += (4 - p) & 7
+        v = _POSE_BODY.unpack_from(buf, p)
+        _end(buf, p + 56, _TRAIL_FIXED)
+    except _BAD:
+        return None
+    return sec * NS + nsec, frame_id, v[:3], v[3:]
+
+
+# =============================================================== redlink_msgs/CartesianTarget
+# header, float64 x, y, phi, x_dot, y_dot, phi_dot, x_ddot, y_ddot, phi_ddot,
+# bool phi_specified, uint32 index, bool final
+
+_TARGET: dict = {}
+_TARGET_TAIL = struct.Struct("<9dB3xIB")          # from the 8-aligned x to final
+
+
+def _target_layout(key) -> struct.Struct:
+    f = _Layout()
+    f.header(key)
+    f.prim("d", 8, 9)
+    f.prim("?", 1)
+    f.prim("I", 4)
+    f.prim("?", 1)
+    return f.struct()
+
+
+class TargetData(NamedTuple):
+    stamp_ns: int
+    frame_id: str
+    x: float
+    y: float
+    phi: float
+    x_dot: float
+    y_dot: float
+    phi_dot: float
+    x_ddot: float
+    y_ddot: float
+    phi_ddot: float
+    phi_specified: bool
+    index: int
+    final: bool
+
+
+def encode_target(sample: CartesianSample, stamp_ns: int, frame_id: str = "base") -> bytes:
+    """redlink_msgs/msg/CartesianTarget as ``conversions.target_to_msg``."""
+    sec, nsec = _stamp(stamp_ns)
+    fb = frame_id.encode()
+    s = _TARGET.get(len(fb) + 1)
+    if s is None:
+        s = _cached(_TARGET, len(fb) + 1, _target_layout)
+    x, xd, xdd = sample.x, sample.xd, sample.xdd
+    return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb,
+                  float(x[0]), float(x[1]), float(sample.phi),
+                  float(xd[0]), float(xd[1]), float(sample.phid),
+                  float(xdd[0]), float(xdd[1]), float(sample.phidd),
+                  bool(sample.phi_specified), int(sample.index), bool(sample.final))
+
+
+def decode_target(buf) -> TargetData | None:
+    """Every field of a CartesianTarget (non-finite numbers included), or None."""
+    try:
+        sec, nsec, p, L = _read_header(buf)
+        frame_id = str(buf[p:p + L - 1], "utf-8")
+        p += L
+        p += (4 - p) & 7
+        v = _TARGET_TAIL.unpack_from(buf, p)
+        _end(buf, p + _TARGET_TAIL.size, _TRAIL_FIXED)
+    except _BAD:
+        return None
+    if v[9] > 1 or v[11] > 1:
+        return None                                # bool bytes must be 0 or 1
+    return TargetData(sec * NS + nsec, frame_id, *v[:9], v[9] == 1, v[10], v[11] == 1)
+
+
+def target_sample(t: TargetData) -> CartesianSample | None:
+    """The core sample of a decoded target, or None when a number is not finite
+    (as ``conversions.msg_to_target``)."""
+    if not finite(t[2:11]):
+        return None
+    return CartesianSample(t=t.stamp_ns / NS, x=np.array([t.x, t.y]),
+                           xd=np.array([t.x_dot, t.y_dot]), xdd=np.array([t.x_ddot, t.y_ddot]),
+                           phi=t.phi, phid=t.phi_dot, phidd=t.phi_ddot,
+                           phi_specified=t.phi_specified, index=t.index, final=t.final)
+
+
+# =============================================================== redlink_msgs/ControllerState
+# header, string[] joint_names, float64[] reference, reference_velocity,
+# reference_acceleration, feedback, feedback_velocity, error, error_velocity, output,
+# bool[] saturated, uint32 index
+
+_CS: dict = {}
+_CS_ARRAYS = ("reference", "reference_velocity", "reference_acceleration", "feedback",
+              "feedback_velocity", "error", "error_velocity", "output")
+
+
+def _cs_layout(key) -> struct.Struct:
+    ln, *ns, nsat = key
+    f = _Layout()
+    f.header(1)
+    f.strings(ln)
+    for n in ns:
+        f.seq("d", 8, n)
+    f.seq("?", 1, nsat)
+    f.prim("I", 4)
+    return f.struct()
+
+
+class ControllerStateData(NamedTuple):
+    stamp_ns: int
+    frame_id: str
+    joint_names: list
+    reference: np.ndarray
+    reference_velocity: np.ndarray
+    reference_acceleration: np.ndarray
+    feedback: np.ndarray
+    feedback_velocity: np.ndarray
+    error: np.ndarray
+    error_velocity: np.ndarray
+    output: np.ndarray
+    saturated: np.ndarray        # bool
+    index: int
+
+
+def encode_controller_state(stamp_ns: int, names, q_des, qd_des, qdd_des, q, qd, out, index: int) -> bytes:
+    """redlink_msgs/msg/ControllerState as ``conversions.controller_state_to_msg``
+    (``out`` a ControlOutput: error, error_rate, tau, saturated; frame_id empty)."""
+    sec, nsec = _stamp(stamp_ns)
+    nb = _string_seq(names)
+    arrays = [_floats(a) for a in (q_des, qd_des, qdd_des, q, qd, out.error, out.error_rate, out.tau)]
+    sat = out.saturated
+    sat = sat.tolist() if isinstance(sat, np.ndarray) else [bool(v) for v in sat]
+    key = (len(nb), *map(len, arrays), len(sat))
+    s = _CS.get(key)
+    if s is None:
+        s = _cached(_CS, key, _cs_layout)
+    args = [ENCAPSULATION, sec, nsec, 1, b"", nb]
+    for a in arrays:
+        args.append(len(a))
+        args.extend(a)
+    args.append(len(sat))
+    args.extend(sat)
+    args.append(int(index))
+    return s.pack(*args)
+
+
+def decode_controller_state(buf) -> ControllerStateData | None:
+    try:
+        sec, nsec, p, L = _read_header(buf)
+        frame_id = str(buf[p:p + L - 1], "utf-8")
+        names, p = _read_strs(buf, p + L)
+        arrays, p = _read_f64_run(buf, p, 8)
+        sat, p = _read_bools(buf, p)
+        p += -p & 3
+        (index,) = _U32.unpack_from(buf, p)
+        _end(buf, p + 4, _TRAIL_CS)
+    except _BAD:
+        return None
+    return ControllerStateData(sec * NS + nsec, frame_id, names, *arrays, sat, index)
+
+
+# =============================================================== redlink_msgs/ResolverState
+# header, string objective, float64 objective_value, w, w_p, tau, condition_number,
+# float64[] redundant_parameters, uint32 iterations, float64 solve_time, uint8 status,
+# string status_text, uint32 index
+
+_RS: dict = {}
+_RS_5D = struct.Struct("<5d")
+
+
+def _rs_layout(key) -> struct.Struct:
+    lo, nr, lt = key
+    f = _Layout()
+    f.header(1)
+    f.string(lo)
+    f.prim("d", 8, 5)
+    f.seq("d", 8, nr)
+    f.prim("I", 4)
+    f.prim("d", 8)
+    f.prim("B", 1)
+    f.string(lt)
+    f.prim("I", 4)
+    return f.struct()
+
+
+class ResolverStateData(NamedTuple):
+    stamp_ns: int
+    frame_id: str
+    objective: str
+    objective_value: float
+    w: float
+    w_p: float
+    tau: float
+    condition_number: float
+    redundant_parameters: np.ndarray
+    iterations: int
+    solve_time: float
+    status: int
+    status_text: str
+    index: int
+
+
+def encode_resolver_state(step, stamp_ns: int) -> bytes:
+    """redlink_msgs/msg/ResolverState as ``conversions.resolver_state_to_msg``
+    (``step`` a ResolverStep; frame_id empty)."""
+    sec, nsec = _stamp(stamp_ns)
+    ob = step.objective.encode()
+    tb = step.status_text.encode()
+    red = _floats(step.redundant_parameters)
+    key = (len(ob) + 1, len(red), len(tb) + 1)
+    s = _RS.get(key)
+    if s is None:
+        s = _cached(_RS, key, _rs_layout)
+    return s.pack(ENCAPSULATION, sec, nsec, 1, b"", len(ob) + 1, ob,
+                  float(step.objective_value), float(step.w), float(step.w_p), float(step.tau),
+                  float(step.condition_number), len(red), *red, int(step.iterations),
+                  float(step.solve_time), int(step.status), len(tb) + 1, tb, int(step.index))
+
+
+def decode_resolver_state(buf) -> ResolverStateData | None:
+    try:
+        sec, nsec, p, L = _read_header(buf)
+        frame_id = str(buf[p:p + L - 1], "utf-8")
+        objective, p = _read_str(buf, p + L)
+        p += (4 - p) & 7
+        v = _RS_5D.unpack_from(buf, p)
+        red, p = _read_f64s(buf, p + 40)
+        p += -p & 3
+        (iterations,) = _U32.unpack_from(buf, p)
+        p += 4
+        p += (4 - p) & 7
+        (solve_time,) = _F64.unpack_from(buf, p)
+        status = buf[p + 8]
+        text, p = _read_str(buf, p + 9)
+        p += -p & 3
+        (index,) = _U32.unpack_from(buf, p)
+        _end(buf, p + 4, _TRAIL_RS)
+    except _BAD:
+        return None
+    return ResolverStateData(sec * NS + nsec, frame_id, objective, *v, red, iterations,
+                             solve_time, status, text, index)
