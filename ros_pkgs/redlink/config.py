@@ -214,6 +214,10 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.damping", "float", 0.0, "Viscous joint damping.", "N·m·s/rad", low=0.0),
     _p("sim.backend", "str", "auto", "Dynamics backend.", choices=("auto", "compiled", "numpy", "pinocchio", "two_link")),
     _p("sim.duration", "float", 0.0, "Simulated time; 0: the trajectory's duration.", "s", low=0.0),
+    _p("sim.realtime_priority", "int", 50, "Realtime mode: SCHED_FIFO priority of the simulator's and the "
+       "controller's threads while the loop runs (the simulator's clock thread one above), as ros2_control does; "
+       "0: normal scheduling. Needs CAP_SYS_NICE (root, or an rtprio limit): without it both keep normal "
+       "scheduling and /diagnostics says why (realtime_scheduling).", low=0, high=98),
     _p("sim.wait_for_subscribers", "int", 1, "Subscribers of /joint_states to wait for before the first step "
        "(the launcher sets it to every node that listens, recorder included).", low=0, high=100),
     _p("sim.command_timeout", "float", 10.0, "Lockstep: wall time to wait for a command before reporting the "

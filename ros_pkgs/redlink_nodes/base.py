@@ -67,6 +67,7 @@ class RedlinkNode(Node):
         # The simulator owns time: every other node follows /clock.
         super().__init__(node_name, parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)], **kwargs)
         self.counters: dict[str, int] = {}
+        self.status_values: dict[str, str] = {}   # reported in every /diagnostics status
         self._specs = specs_for(sections)
         values: dict[str, Any] = {}
         for spec in self._specs:
@@ -129,6 +130,7 @@ class RedlinkNode(Node):
 
     def publish_diagnostics(self, stamp_ns: int, level: str, message: str, **values) -> None:
         merged = dict(self.counters)
+        merged.update(self.status_values)
         merged.update(values)
         self.diagnostics_pub.publish(cv.diagnostics_msg(stamp_ns, self.get_name(), level, message, merged))
 
@@ -162,6 +164,62 @@ def flush_publishers(node: Node, timeout: float = FLUSH_TIMEOUT) -> bool:
         except Exception:  # the publisher or the context is already gone
             ok = False
     return ok
+
+
+def realtime_scheduling(priority: int, *, calling_thread_priority: int | None = None) -> str:
+    """Enter real time: put every thread of this process under SCHED_FIFO ``priority``
+    (the calling thread under ``calling_thread_priority`` if given) and freeze the objects
+    allocated so far out of the garbage collector; returns what was done, for /diagnostics.
+
+    Why: on two shared cores the simulator's clock thread and the controller otherwise wait
+    for a core behind the other nodes: in real-time mode a third of the periods overran
+    (bench/bench_stack.py, docs/performance.md). FIFO threads run as soon as they are
+    runnable; ours block on every period, and Linux's RT throttling keeps 5 % of each core
+    for the rest. Threads created later inherit the policy of their creator.
+    ``priority`` 0, or no permission (CAP_SYS_NICE), leaves normal scheduling.
+    """
+    import gc
+    import os
+    # Everything allocated so far (numpy, scipy, rclpy: ~10^5 objects) out of the
+    # collector's reach: an old-generation collection over them stops every thread of
+    # the process for milliseconds, i.e. several missed periods in a row.
+    gc.freeze()
+    if priority <= 0:
+        return "normal (sim.realtime_priority = 0)"
+    if not hasattr(os, "sched_setscheduler"):
+        return "normal (no sched_setscheduler on this platform)"
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    done = 0
+    try:
+        for tid in tids:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                done += 1
+            except ProcessLookupError:  # a thread that ended meanwhile
+                pass
+        if calling_thread_priority is not None:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(calling_thread_priority))
+    except PermissionError as err:
+        normal_scheduling()  # all or nothing: a half-FIFO process would starve its own threads
+        return f"normal (SCHED_FIFO not permitted: {err.strerror}; needs CAP_SYS_NICE)"
+    return f"SCHED_FIFO {priority} on {done} threads" + (
+        f", this thread {calling_thread_priority}" if calling_thread_priority is not None else "")
+
+
+def normal_scheduling() -> None:
+    """Every thread of this process back to SCHED_OTHER (after a real-time loop; matters
+    when the nodes were composed into a longer-lived process)."""
+    import os
+    if not hasattr(os, "sched_setscheduler"):
+        return
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
 
 
 def spin_node(make_node: Callable[[], Node], args=None) -> int:

@@ -32,7 +32,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import conversions as cv
 from . import wire
-from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, realtime_scheduling, spin_node
 from .joint_modes import ModeFollower
 
 DIAGNOSTICS_EVERY = 1000  # control periods
@@ -86,13 +86,20 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self._try_pending()
 
     def _try_pending(self) -> None:
-        """Lockstep: answer the waiting state once its setpoint and its modes are here."""
+        """Answer the waiting state once its setpoint is here: in lockstep the one with its
+        stamp (and its scheduled mode changes), in real time the newest one not after it
+        (the first state may arrive before any setpoint; it is answered when one comes)."""
         if self.pending_state is None:
             return
         stamp = self.pending_state[0]
-        sp = self.setpoints.get(stamp)
-        if sp is None or not self.modes.ready(stamp):
-            return
+        if self.lockstep:
+            sp = self.setpoints.get(stamp)
+            if sp is None or not self.modes.ready(stamp):
+                return
+        else:
+            sp = self._newest_setpoint_until(stamp)
+            if sp is None:
+                return
         state, self.pending_state = self.pending_state, None
         self._control(state, sp)
 
@@ -114,13 +121,17 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
             self.pending_state = st  # answered as soon as its setpoint (and a scheduled change) arrived
             self._try_pending()
             return
+        if "realtime_scheduling" not in self.status_values:
+            # At the first state, not at start-up: a FIFO process importing numpy would
+            # hold a core from the nodes still starting.
+            self.status_values["realtime_scheduling"] = realtime_scheduling(self.cfg["sim.realtime_priority"])
+            self.get_logger().info(f"real time: {self.status_values['realtime_scheduling']}")
         # Zero-order hold: the newest setpoint stamped at or before t_k (the generator
         # runs ahead of the clock, so the newest one received may be for the future).
-        sp = self._newest_setpoint_until(stamp)
-        if sp is None:
+        self.pending_state = st   # replaces an older unanswered one: only the newest counts
+        self._try_pending()
+        if self.pending_state is not None:
             self.count("no_setpoint_yet")
-            return
-        self._control(st, sp)
 
     def _newest_setpoint_until(self, stamp: int):
         best = None

@@ -51,7 +51,8 @@ from redlink.dynamics import JointModes as CoreJointModes
 from redlink.validation import ParameterError
 from redlink_nodes import conversions as cv
 from redlink_nodes import wire
-from redlink_nodes.base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+from redlink_nodes.base import (PIPELINE_QOS, RedlinkNode, ShutdownMixin, normal_scheduling, realtime_scheduling,
+                                spin_node)
 from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 
@@ -89,6 +90,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.k = 0
         self.started = False
         self.awaiting = False
+        self.realtime_running = False
         self.last_tau = np.zeros(self.n)
         self.applied = np.zeros(self.n)
         self.fresh_command = False
@@ -120,13 +122,14 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.started = True
         self.start_timer.cancel()
         self.t_start = time.monotonic()
-        if self.lockstep:
-            self._publish_state()
-        else:
+        # Both modes begin alike: state 0 out, wait for its command. Real time then starts
+        # its clock, so that the periods the pipeline needs to deliver its first setpoint
+        # (discovery, a first solve) are not counted as missed.
+        self._publish_state()
+        if not self.lockstep:
             # Reported even when zero (a counter only appears in /diagnostics once counted).
             for key in ("commands_in_time", "missed_periods", "overruns"):
                 self.counters.setdefault(key, 0)
-            threading.Thread(target=self._realtime_loop, daemon=True).start()
 
     # -------------------------------------------------------- publication
     def _publish_state(self) -> None:
@@ -227,8 +230,13 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             else:
                 self.last_tau = tau
             self.fresh_command = True
-            if self.published_at:
+            if self.published_at and (self.lockstep or self.realtime_running):
                 self.latencies.append(now - self.published_at)
+        if not self.lockstep and self.awaiting and not self.realtime_running and not self.done:
+            self.realtime_running = True       # the answer to state 0: the clock starts now
+            self.t_start = now
+            threading.Thread(target=self._realtime_loop, daemon=True).start()
+            return
         if self.lockstep and self.awaiting and not self.done:
             self.awaiting = False
             self.count("commands")
@@ -243,11 +251,24 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
 
     # ----------------------------------------------------------- realtime
     def _realtime_loop(self) -> None:
+        priority = self.cfg["sim.realtime_priority"]
+        self.status_values["realtime_scheduling"] = realtime_scheduling(
+            priority, calling_thread_priority=priority + 1 if priority else None)
+        self.get_logger().info(f"real-time loop: {self.status_values['realtime_scheduling']}")
+        try:
+            self._run_periods()
+        finally:
+            if priority:
+                normal_scheduling()
+
+    def _run_periods(self) -> None:
+        """Period k: state k is out (state 0 before the loop started); wait for its
+        deadline, count whether a command came in time, integrate, publish state k+1."""
         period = self.dt
         deadline = time.monotonic()
+        with self.lock:
+            self.fresh_command = True  # state 0's command is what started the loop
         while not self.done:
-            with self.lock:
-                self._publish_state()
             deadline += period
             delay = deadline - time.monotonic()
             if delay > 0:
@@ -263,6 +284,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
                 tau = self.last_tau
                 if not self._advance(tau):
                     break
+                self._publish_state()
 
     # ------------------------------------------------------------ the end
     def _timing(self) -> dict:

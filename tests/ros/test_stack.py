@@ -617,3 +617,33 @@ def test_realtime_mode_reports_timing(runs):
     assert in_time >= 0 and missed >= 0
     assert in_time + missed == r.steps, values     # every period is counted once
     assert "latency_median_ms" in values and "real_time_factor" in values, values
+    # SCHED_FIFO where permitted (root, CAP_SYS_NICE), else normal scheduling and why.
+    assert values["realtime_scheduling"].startswith(("SCHED_FIFO 50 on ", "normal (SCHED_FIFO not permitted")), values
+    controller = [s for _, m in r.data["/diagnostics"] for s in m.status if s.name.endswith("computed_torque_controller")]
+    assert any(kv.key == "realtime_scheduling" for kv in controller[-1].values), controller[-1]
+
+
+def test_realtime_scheduling_all_threads_and_back(tmp_path):
+    """realtime_scheduling() moves every thread of the process (those started before and
+    after) to SCHED_FIFO, or none of them; normal_scheduling() moves them back."""
+    script = """
+import os, threading, time
+from redlink_nodes.base import normal_scheduling, realtime_scheduling
+stop = threading.Event()
+before = threading.Thread(target=stop.wait); before.start()
+text = realtime_scheduling(7, calling_thread_priority=8)
+after = threading.Thread(target=stop.wait); after.start()
+policies = lambda: sorted({os.sched_getscheduler(int(t)) for t in os.listdir("/proc/self/task")})
+fifo = policies()
+prio = os.sched_getparam(0).sched_priority
+normal_scheduling()
+print(repr(text), fifo, prio, policies())
+stop.set()
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    line = out.stdout.strip()
+    if "SCHED_FIFO 7 on" in line:
+        assert f"[{os.SCHED_FIFO}] 8 [{os.SCHED_OTHER}]" in line, line
+    else:
+        assert "normal (SCHED_FIFO not permitted" in line and f"[{os.SCHED_OTHER}]" in line, line
