@@ -7,6 +7,7 @@ config, convert incoming messages, call the core, convert and publish. No math h
 
 from __future__ import annotations
 
+import functools
 import signal
 import sys
 from typing import Any, Callable, Iterable
@@ -17,6 +18,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.task import Future
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from redlink.config import SPECS, ParamSpec, specs_for, validate
@@ -248,8 +250,11 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
             signal.signal(sig, lambda signum, frame: stop.append(signum))
         executor.add_node(node)
         node.executor_ref = executor
+        # spin_until_future_complete runs the events in C++ (one Python call per 0.1 s,
+        # not per message; the timeout lets the loop see a signal).
+        done = getattr(node, "done_future", None) or Future()
         while rclpy.ok() and not getattr(node, "done", False) and not stop:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_until_future_complete(done, timeout_sec=0.1)
         code = int(getattr(node, "exit_code", 0))
     except ConfigError as err:
         code = int(err.code)
@@ -268,10 +273,27 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
 
 
 class ShutdownMixin:
-    """``on_shutdown`` hook (publish final diagnostics); ``done`` ends ``spin_node``."""
+    """``on_shutdown`` hook (publish final diagnostics); ``done`` ends ``spin_node``.
 
-    done = False
+    Setting ``done`` also completes :attr:`done_future`, which the spinning loops wait on.
+    """
+
+    _done = False
     exit_code = 0
+
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    @done.setter
+    def done(self, value: bool) -> None:
+        self._done = value
+        if value and not self.done_future.done():
+            self.done_future.set_result(True)
+
+    @functools.cached_property
+    def done_future(self) -> Future:
+        return Future()
 
     def on_shutdown(self) -> None:
         pass

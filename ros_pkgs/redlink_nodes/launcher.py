@@ -320,8 +320,9 @@ def _launch_single(cfg, bag, params_file, env, record, log) -> LaunchResult:
             executor.add_node(node)
         sim = nodes[-1]
         log(f"started {', '.join(n.get_name() for n in nodes)} in one process")
+        # Events run in C++ until the simulator is done (one Python call per 0.1 s).
         while context.ok() and not sim.done:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_until_future_complete(sim.done_future, timeout_sec=0.1)
         ok = sim.exit_code == 0
         message = "finished" if ok else "manipulator_sim failed (see /diagnostics)"
         # Drain: let the last messages reach the recorder.

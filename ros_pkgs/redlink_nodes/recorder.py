@@ -82,6 +82,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from rcl_interfaces.msg import ParameterDescriptor
 
 from redlink.analysis.bag import BagError, installed_typestore, message_definition
@@ -251,6 +252,7 @@ class Recorder(Node):
                 read_only=True))
         #: True once the status named by ``finish_on`` said the run is over.
         self.finish_requested = False
+        self.finish_future = Future()   # completes with finish_requested: the main loop waits on it
         self.quiet_period = float(self.get_parameter("quiet_period").value)
         finish_on = self.get_parameter("finish_on").value
         if finish_on:
@@ -260,6 +262,8 @@ class Recorder(Node):
                 for st in msg.status:
                     if st.name == finish_on and (st.message == "finished" or st.level >= DiagnosticStatus.ERROR):
                         self.finish_requested = True
+                        if not self.finish_future.done():
+                            self.finish_future.set_result(True)
             self.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics,
                                      QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
@@ -455,9 +459,13 @@ class Recorder(Node):
         clock = self.get_clock()
         writer = self._writer
         lock = self._lock
+        # Without sim time the node clock is the system clock: read it directly (rclpy's
+        # Clock.now() builds a Time object, ~5 µs, for every message recorded).
+        sim_time = self.get_parameter("use_sim_time").value
+        now_ns = (lambda: clock.now().nanoseconds) if sim_time else time.time_ns
 
         def callback(data: bytes) -> None:
-            t_ns = clock.now().nanoseconds
+            t_ns = now_ns()
             with lock:
                 if self._closed:
                     self._dropped += 1
@@ -560,8 +568,10 @@ def main(args: list[str] | None = None) -> int:
     try:
         recorder = Recorder()
         executor.add_node(recorder)
+        # Events run in C++ (one Python call per 0.1 s, not per message); the timeout lets
+        # the loop see a signal.
         while not stop.requested and rclpy.ok() and not recorder.finish_requested:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_until_future_complete(recorder.finish_future, timeout_sec=0.1)
         if rclpy.ok():
             if recorder.finish_requested and not stop.requested:
                 drain(executor, recorder, idle=recorder.quiet_period, timeout=15.0)
