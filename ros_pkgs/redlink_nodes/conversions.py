@@ -1,7 +1,13 @@
-"""The only module that knows both ROS messages and redlink core types.
+"""ROS message objects <-> redlink core types.
 
 Every function here is a plain translation; no math beyond packing. Times travel as
 integer nanoseconds (``stamp_ns``) so that every node computes identical stamps.
+
+The pipeline nodes put the per-period messages on the wire with
+:mod:`redlink_nodes.wire` (the same bytes, without rclpy's message classes, which cost
+~20 µs a message); these functions build and read the message objects for scripts,
+tests and the less frequent messages (diagnostics, joint modes), and are the reference
+the wire codec is tested against.
 """
 
 from __future__ import annotations
@@ -22,6 +28,8 @@ from redlink.dynamics import JOINT_MODES
 from redlink.redundancy import ResolverStep
 from redlink.trajectory import CartesianSample
 
+from .wire import finite
+
 NS = 1_000_000_000
 
 
@@ -36,16 +44,6 @@ def to_time(stamp_ns: int) -> Time:
 
 def from_time(t: Time) -> int:
     return int(t.sec) * NS + int(t.nanosec)
-
-
-def all_finite(*values) -> bool:
-    for v in values:
-        if isinstance(v, (float, int)):
-            if not math.isfinite(v):
-                return False
-        elif len(v) and not np.all(np.isfinite(np.asarray(v, dtype=float))):
-            return False
-    return True
 
 
 # ------------------------------------------------------------ CP target
@@ -101,7 +99,7 @@ def msg_to_setpoint(m: JointTrajectory, n: int):
     q = np.array(p.positions, dtype=float)
     qd = np.array(p.velocities, dtype=float) if len(p.velocities) else np.zeros(n)
     qdd = np.array(p.accelerations, dtype=float) if len(p.accelerations) else np.zeros(n)
-    if not all_finite(q, qd, qdd):
+    if not finite(q, qd, qdd):
         return None
     return from_time(m.header.stamp), q, qd, qdd
 
@@ -172,7 +170,7 @@ def msg_to_joint_state(m: JointState, n: int):
         return None
     q = np.array(m.position, dtype=float)
     qd = np.array(m.velocity, dtype=float)
-    if not all_finite(q, qd):
+    if not finite(q, qd):
         return None
     return from_time(m.header.stamp), q, qd
 
@@ -217,7 +215,7 @@ def msg_to_joint_modes(m: JointModes, n: int):
     if len(modes) != n or len(m.position) != n or any(c not in MODE_CODES.values() for c in modes):
         return None
     q = np.array(m.position, dtype=float)
-    if not all_finite(q):
+    if not finite(q):
         return None
     codes = np.array(modes)
     return from_time(m.header.stamp), codes == JointModes.LOCKED, codes == JointModes.LIMP, q
