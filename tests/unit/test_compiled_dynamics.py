@@ -20,6 +20,7 @@ from redlink.dynamics import (CompiledDynamics, DynamicsModel, Plant, compiled_a
                               resolve_backend, rk4_step)
 from redlink.dynamics.compiled import chain_parameters
 from redlink.mechanisms import SerialChain, make_mechanism
+from test_dynamics import close, pinocchio_reference, random_state  # pytest puts tests/unit on sys.path (no __init__.py)
 
 NS = [2, 3, 5, 10, 20, 50, 100]
 CONFIGS = [(0.0, 0.0), (9.81, 0.0), (0.0, 0.7), (9.81, 0.7)]  # (gravity m/s², tip mass per unit link mass)
@@ -36,47 +37,13 @@ def random_chain(n: int, gravity: float, tip: float, seed: int = 0) -> SerialCha
                        gravity=gravity, base=rng.uniform(-1, 1, 2), name=f"random{n}")
 
 
-def independent_pinocchio(chain: SerialChain):
-    """Pinocchio model built here (not by the package): RZ joints, the tip mass merged into
-    the last link's inertia."""
-    model = pin.Model()
-    parent = 0
-    placement = pin.SE3(np.eye(3), np.array([chain.base[0], chain.base[1], 0.0]))
-    for i in range(chain.n):
-        jid = model.addJoint(parent, pin.JointModelRZ(), placement, f"j{i}")
-        izz = chain.inertias[i]
-        body = pin.Inertia(chain.masses[i], np.array([chain.com[i], 0.0, 0.0]), np.diag([2e-3, izz, izz]))
-        if i == chain.n - 1:
-            body = body + pin.Inertia(chain.tip_mass, np.array([chain.lengths[i], 0.0, 0.0]), np.zeros((3, 3)))
-        model.appendBodyToJoint(jid, body, pin.SE3.Identity())
-        placement = pin.SE3(np.eye(3), np.array([chain.lengths[i], 0.0, 0.0]))
-        parent = jid
-    model.gravity = pin.Motion(np.array([0.0, -chain.gravity, 0.0]), np.zeros(3))
-    return model, model.createData()
-
-
-def random_state(n: int, seed: int):
-    rng = np.random.default_rng(seed)
-    return (rng.uniform(-math.pi, math.pi, n), rng.uniform(-2.0, 2.0, n), rng.uniform(-1.0, 1.0, n),
-            rng.uniform(-3.0, 3.0, n))
-
-
-def close(a, b, rel=1e-9):
-    """|a - b| <= rel * max(1, |b|_inf)."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    assert a.shape == b.shape
-    scale = max(1.0, float(np.max(np.abs(b))))
-    err = float(np.max(np.abs(a - b)))
-    assert err <= rel * scale, f"max error {err:.3e} > {rel:g} × scale {scale:.3e}"
-
-
 # ------------------------------------------------------ vs reference and Pinocchio
 @pytest.mark.parametrize("n", NS)
 @pytest.mark.parametrize("gravity,tip", CONFIGS)
 def test_forward_dynamics_matches_reference_and_pinocchio(n, gravity, tip):
     chain = random_chain(n, gravity, tip)
     model, ref = CompiledDynamics(chain), DynamicsModel(chain)
-    pm, pd = independent_pinocchio(chain)
+    pm, pd = pinocchio_reference(chain)
     for seed in range(4):
         q, qd, tau, _ = random_state(n, seed)
         qdd = model.forward_dynamics(q, qd, tau)
@@ -93,7 +60,7 @@ def test_forward_dynamics_matches_reference_and_pinocchio(n, gravity, tip):
 def test_rnea_and_crba_match_pinocchio(n, gravity, tip):
     chain = random_chain(n, gravity, tip, seed=3)
     model, ref = CompiledDynamics(chain), DynamicsModel(chain)
-    pm, pd = independent_pinocchio(chain)
+    pm, pd = pinocchio_reference(chain)
     for seed in range(3):
         q, qd, _, qdd = random_state(n, 10 + seed)
         M_ref = pin.crba(pm, pd, q)

@@ -59,8 +59,9 @@ def random_state(n: int, seed: int):
 
 
 def close(a, b, rel=1e-9):
-    """|a - b| <= rel * max(1, |b|_inf), elementwise over arrays."""
+    """|a - b| <= rel * max(1, |b|_inf), elementwise over arrays of the same shape."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    assert a.shape == b.shape, (a.shape, b.shape)
     scale = max(1.0, float(np.max(np.abs(b))))
     err = float(np.max(np.abs(a - b)))
     assert err <= rel * scale, f"max error {err:.3e} > {rel:g} × scale {scale:.3e}"
