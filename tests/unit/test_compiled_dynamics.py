@@ -7,7 +7,6 @@ it is missing is exercised in a subprocess in which ``import numba`` fails."""
 
 from __future__ import annotations
 
-import math
 import subprocess
 import sys
 import textwrap
