@@ -115,8 +115,7 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         if decoded is None or not wire.finite(decoded[1], decoded[2]):
             self.count("dropped_states")
             return
-        st = decoded[:3]
-        stamp = st[0]
+        st = decoded[:3]                  # (stamp_ns, q, qd)
         if self.lockstep:
             self.pending_state = st  # answered as soon as its setpoint (and a scheduled change) arrived
             self._try_pending()
