@@ -5,7 +5,8 @@
   (the same loop in one process without ROS) as the reference;
 * real time at 1 kHz, 4R arm: share of control periods that got a fresh command in
   time, latency from ``/joint_states`` to the answering ``/effort_command`` (median, p99),
-  CPU seconds per node;
+  CPU seconds per node; once with normal scheduling (``sim.realtime_priority = 0``, the
+  reference) and ``--realtime-runs`` times under SCHED_FIFO (the default);
 * a 20-link arm in lockstep, multi-process.
 
 The real-time factor is the simulated time over the wall time of the control loop, as the
@@ -40,6 +41,8 @@ def stack_run(cfg, single, bags):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
+    parser.add_argument("--realtime-runs", type=int, default=3,
+                        help="real-time runs under SCHED_FIFO (after one with normal scheduling)")
     args = parser.parse_args(argv)
     short = {"trajectory.duration": args.duration, "trajectory.hold": 0.0}
     bags = pathlib.Path(tempfile.mkdtemp(prefix="redlink-bench-"))
@@ -57,7 +60,11 @@ def main(argv=None):
                          result.real_time_factor, runner_rtf, rtf / runner_rtf, values, result))
     cfg = load_scenario("lecture_4r_B", dict(short, **{"resolver.method": "gradient_projection",
                                                        "sim.mode": "realtime"}))
-    rt_result, rt_summary, rt_values = stack_run(cfg, False, bags)
+    realtime = []   # (sim.realtime_priority, result, values): normal scheduling first, as the reference
+    for priority in [0] + [50] * args.realtime_runs:
+        rt_cfg = dict(cfg, **{"sim.realtime_priority": priority})
+        rt_result, _, rt_values = stack_run(rt_cfg, False, bags)
+        realtime.append((priority, rt_result, rt_values))
     cfg20 = load_scenario("lecture_4r_B", dict(short, **{
         "mechanism.preset": "uniform", "mechanism.n": 20, "resolver.method": "gradient_projection",
         "resolver.objective": "manipulability", "resolver.gain": 5.0}))
@@ -77,22 +84,18 @@ def main(argv=None):
         lat = f"{values.get('latency_median_ms', '–')} / {values.get('latency_p99_ms', '–')}"
         cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(result, "cpu_seconds", {}).items()) or "–"
         print(f"| {what} | {procs} | {rtf:.2f} | {total:.2f} | {rrtf:.2f} | {ratio:.2f} | {lat} | {cpu} |")
-    periods = int(rt_values.get("step", 0))
-    in_time = int(rt_values.get("commands_in_time", 0))
-    missed = int(rt_values.get("missed_periods", 0))
-    cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(rt_result, "cpu_seconds", {}).items()) or "–"
-    share = 100.0 * in_time / max(in_time + missed, 1)
     print()
-    print("| real time, 4R, gradient_projection | value |")
-    print("| --- | --- |")
-    print(f"| control periods | {periods} |")
-    print(f"| periods with a fresh command in time | {in_time} ({share:.2f} %) |")
-    print(f"| missed periods (zero-order hold) | {missed} |")
-    print(f"| overruns of the simulator's own deadline | {rt_values.get('overruns', 0)} |")
-    print(f"| latency /joint_states -> /effort_command, median / p99 (ms) | "
-          f"{rt_values.get('latency_median_ms', '–')} / {rt_values.get('latency_p99_ms', '–')} |")
-    print(f"| CPU seconds per node | {cpu} |")
-
+    print("| real time, 4R, gradient_projection | scheduling | periods | in time | missed | overruns | "
+          "latency median / p99 (ms) | CPU s per node |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for priority, rt_result, rt_values in realtime:
+        in_time = int(rt_values.get("commands_in_time", 0))
+        missed = int(rt_values.get("missed_periods", 0))
+        share = 100.0 * in_time / max(in_time + missed, 1)
+        cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(rt_result, "cpu_seconds", {}).items()) or "–"
+        print(f"| sim.realtime_priority = {priority} | {rt_values.get('realtime_scheduling', '–')} | "
+              f"{in_time + missed} | {in_time} ({share:.2f} %) | {missed} | {rt_values.get('overruns', 0)} | "
+              f"{rt_values.get('latency_median_ms', '–')} / {rt_values.get('latency_p99_ms', '–')} | {cpu} |")
 
 if __name__ == "__main__":
     main()
