@@ -99,55 +99,70 @@ def bench_gradient_projection(rows):
         rows.append(("gradient-projection step", n, ours, plain, ours / plain, float("nan"), float("nan")))
 
 
-def bench_optimum(rows, points=600):
+def bench_optimum(rows, points=600, passes=3, notes=None):
+    """µs per CP point, best of ``passes`` passes over the same 600 points of trajectory B
+    (each pass a fresh resolver, its first point solved globally and not timed); the
+    mean Nelder–Mead iterations per point go to ``notes``."""
+    import time
     traj = trajectory_from_config({"kind": "lecture", "name": "B", "duration": 4.0})
     samples = list(traj.samples(1e-3))[1000:1000 + points]
     for arm in ("2R", "3R", "4R", "5R"):
         m = make_mechanism(arm)
         obj = make_objective("posture_manipulability")
-        res = make_resolver("optimum", m, obj)
-        res.step(samples[0], 1e-3)
-        import time
-        t0 = time.perf_counter()
-        for s in samples[1:]:
-            res.step(s, 1e-3)
-        ours = (time.perf_counter() - t0) / (len(samples) - 1) * 1e6
-        # Plain: SciPy Nelder–Mead on numpy IK + objective, warm-started at the last optimum.
-        k = m.n - 2
-        plain = float("nan")
-        if k > 0:
-            p = m.redundant_parameters(res.q) if k else np.zeros(0)
+        ours, iterations = math.inf, []
+        for _ in range(passes):
+            res = make_resolver("optimum", m, obj)
+            res.step(samples[0], 1e-3)
+            iterations = []
             t0 = time.perf_counter()
             for s in samples[1:]:
-                x, y = s.x
+                iterations.append(res.step(s, 1e-3).iterations)
+            ours = min(ours, (time.perf_counter() - t0) / (len(samples) - 1) * 1e6)
+        # Plain: SciPy Nelder–Mead on numpy IK + objective, warm-started at the last optimum.
+        k = m.n - 2
+        plain, plain_it = float("nan"), []
+        if k > 0:
+            p0 = m.redundant_parameters(res.q) if k else np.zeros(0)
+            for _ in range(passes):
+                p, plain_it = p0, []
+                t0 = time.perf_counter()
+                for s in samples[1:]:
+                    x, y = s.x
 
-                def cost(par):
-                    r = m.ik_from_redundant(x, y, par, q_ref=np.zeros(m.n))
-                    return 1e3 if not r.ok else -obj.value(m, r.q)
-                p = minimize(cost, p, method="Nelder-Mead", options={"xatol": 1e-9, "fatol": 1e-14,
-                                                                       "initial_simplex": np.vstack(
-                                                                           [p] + [p + 1e-3 * e for e in np.eye(k)])}).x
-            plain = (time.perf_counter() - t0) / (len(samples) - 1) * 1e6
+                    def cost(par):
+                        r = m.ik_from_redundant(x, y, par, q_ref=np.zeros(m.n))
+                        return 1e3 if not r.ok else -obj.value(m, r.q)
+                    r = minimize(cost, p, method="Nelder-Mead", options={
+                        "xatol": 1e-9, "fatol": 1e-14, "initial_simplex": np.vstack([p] + [p + 1e-3 * e for e in np.eye(k)])})
+                    p = r.x
+                    plain_it.append(r.nit)
+                t = (time.perf_counter() - t0) / (len(samples) - 1) * 1e6
+                plain = t if not math.isfinite(plain) else min(plain, t)
         rows.append(("optimum configuration (warm)", m.n, ours, plain, ours / plain, float("nan"), float("nan")))
+        if notes is not None:
+            notes.append(f"optimum configuration (warm), n = {m.n}: {np.mean(iterations):.1f} Nelder–Mead iterations "
+                         f"per point (textbook {f'{np.mean(plain_it):.1f}' if plain_it else '–'})")
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--only", choices=("jacobian", "gradient", "optimum"))
     args = parser.parse_args(argv)
-    rows = []
+    rows, notes = [], []
     if args.only in (None, "jacobian"):
         bench_jacobian(rows)
     if args.only in (None, "gradient"):
         bench_gradient_projection(rows)
     if args.only in (None, "optimum"):
-        bench_optimum(rows)
+        bench_optimum(rows, notes=notes)
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}")
     print("| what | n | ours (µs) | textbook numpy/scipy (µs) | ours / textbook | Pinocchio (µs) | ours / Pinocchio |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for what, n, ours, plain, r1, pin_us, r2 in rows:
         f = lambda v, d=1: "–" if not math.isfinite(v) else f"{v:.{d}f}"  # noqa: E731
         print(f"| {what} | {n} | {f(ours)} | {f(plain)} | {f(r1, 2)} | {f(pin_us)} | {f(r2, 2)} |")
+    for line in notes:
+        print(line)
 
 
 if __name__ == "__main__":

@@ -93,6 +93,60 @@ def test_3r_with_posture_is_closed_form():
     assert "inner reach" in step.status_text
 
 
+def _cold_optimum(m, obj, x, y, prev, lam):
+    """A cold, tight Nelder–Mead from ``prev`` on continuation's cost (proximity term included)."""
+    def cost(par):
+        r = m.ik_from_redundant(x, y, par)
+        d = (par - prev + math.pi) % (2 * math.pi) - math.pi
+        return (1e3 if not r.ok else -obj.value(m, r.q)) + lam * float(d @ d)
+    res = minimize(cost, prev, method="Nelder-Mead",
+                   options={"xatol": 1e-10, "fatol": 1e-16, "maxiter": 20000, "maxfev": 40000})
+    return cost, res.x, res.fun
+
+
+def _angle_gap(a, b):
+    return float(np.abs((a - b + math.pi) % (2 * math.pi) - math.pi).max())
+
+
+@pytest.mark.parametrize("arm", ["3R", "4R", "5R"])
+def test_warm_started_continuation_reaches_the_optimum_of_a_cold_start(arm):
+    """The predictor and the small warm simplex change what a point costs, not its answer:
+    along trajectory B every 100th point equals a cold, tight solve from the previous point
+    to 2e-6 rad and 1e-14 in Φ (measured 5e-7 rad and 1.4e-16, as before the predictor)."""
+    m = make_mechanism(arm)
+    obj = make_objective("posture_manipulability")
+    traj = trajectory_from_config({"kind": "lecture", "name": "B", "duration": 2.0})
+    res = make_resolver("optimum", m, obj)
+    prev = None
+    for k, s in enumerate(traj.samples(DT)):
+        step = res.step(s, DT)
+        p = step.redundant_parameters
+        if prev is not None and k % 100 == 0:
+            cost, cold, cold_value = _cold_optimum(m, obj, s.x[0], s.x[1], prev, res.continuity_weight)
+            assert _angle_gap(p, cold) < 2e-6
+            assert cost(p) <= cold_value + 1e-14
+        prev = p
+
+
+def test_warm_start_far_from_its_prediction_still_finds_the_optimum():
+    """After smooth steps the warm simplex is ~1e-6 rad; a target 5 mm off the path makes the
+    prediction 0.035 rad wrong, and the simplex must grow to it rather than stop early."""
+    m = make_mechanism("4R")
+    obj = make_objective("posture_manipulability")
+    res = make_resolver("optimum", m, obj)
+    for k in range(6):
+        res.step(target(0.2 + 1e-4 * k, 0.1, index=k), DT)
+    prev = res.step(target(0.2006, 0.1, index=6), DT).redundant_parameters
+    jump = res.step(target(0.2056, 0.1, index=7), DT)
+    assert jump.status == ResolverStatus.OK
+    assert _angle_gap(jump.redundant_parameters, prev) > 0.01
+    cost, cold, cold_value = _cold_optimum(m, obj, 0.2056, 0.1, prev, res.continuity_weight)
+    assert _angle_gap(jump.redundant_parameters, cold) < 2e-6
+    assert cost(jump.redundant_parameters) <= cold_value + 1e-14
+    # ... and the path goes on from there.
+    assert res.step(target(0.2057, 0.1, index=8), DT).status == ResolverStatus.OK
+
+
 @pytest.mark.parametrize("n", [4, 10, 50, 100])
 def test_gradient_projection_is_task_exact_and_climbs_the_objective(n):
     m = make_mechanism("uniform", n=n, reach=0.5)
@@ -160,6 +214,8 @@ def test_bad_resolver_parameters():
         make_resolver("pseudo", m, make_objective("manipulability"))
     with pytest.raises(ParameterError, match="resolver.mode"):
         make_resolver("optimum", m, make_objective("manipulability"), mode="random")
+    with pytest.raises(ParameterError, match="resolver.continuation_xatol"):
+        make_resolver("optimum", m, make_objective("manipulability"), continuation_xatol=0.0)
     with pytest.raises(ParameterError, match="resolver.gain"):
         make_resolver("gradient_projection", m, make_objective("manipulability"), gain=-1)
     with pytest.raises(ParameterError, match="resolver.objective"):
@@ -186,6 +242,24 @@ def test_fused_small_chain_cost_equals_the_general_path(name, arm):
             assert fused >= 1e3
         else:
             assert fused == pytest.approx(-make_objective(name).value(m, q), rel=1e-9, abs=1e-12)
+
+
+def test_fused_cost_proximity_term_and_skipped_limits():
+    """Continuation's proximity term inside the fused cost, and limits of ±π skipped (None),
+    give the same value as the plain cost plus λ Σ wrap(p − p_prev)²."""
+    from redlink.redundancy.optimum import _small_serial_cost
+    m = make_mechanism("5R")
+    L, pi = m.lengths.tolist(), math.pi
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        x, y = rng.uniform(-0.5, 0.5, 2)
+        p = rng.uniform(-pi, pi, 3).tolist()
+        prox = rng.uniform(-pi, pi, 2).tolist()  # the free parameters only, as with a fixed posture
+        for posture in (False, True):
+            plain = _small_serial_cost(p, x, y, L, 1, [-pi] * 5, [pi] * 5, posture)
+            d = [(a - b + pi) % (2 * pi) - pi for a, b in zip(p, prox)]
+            fused = _small_serial_cost(p, x, y, L, 1, None, None, posture, prox, 0.3)
+            assert fused == pytest.approx(plain + 0.3 * sum(v * v for v in d), rel=1e-12, abs=1e-15)
 
 
 def test_objective_can_change_while_running():

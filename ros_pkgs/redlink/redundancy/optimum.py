@@ -12,8 +12,9 @@ penalty growing with the violation, so the simplex walks back into the feasible 
 
 Modes:
 
-* ``continuation`` (default): warm-started from the previous point (extrapolated to
-  first order), which keeps the path of configurations smooth;
+* ``continuation`` (default): warm-started from the last optima (quadratic extrapolation
+  along the path, a simplex sized to the predictor's last error), which keeps the path of
+  configurations smooth and needs ~7 (3R) to ~27 (5R) iterations per 1 ms point;
 * ``global``: at every point a grid (k <= 3 parameters) or ``n_starts`` random starts,
   the best few refined by Nelder–Mead — the lecture's per-point optimum, whose jumps
   between optima are its "discontinuity of velocities";
@@ -37,41 +38,52 @@ MODES = ("continuation", "global")
 _PENALTY = 1.0e3
 
 
-def _small_serial_cost(params, dx, dy, L, elbow, qmin, qmax, posture):
+def _small_serial_cost(params, dx, dy, L, elbow, qmin, qmax, posture, prox=None, lam=0.0):
     """−w (or −w_p) of the configuration IK(x, params) of a small serial chain, or a penalty.
 
     The same computation as SerialChain.ik_small + the objective's value, fused into one
-    plain-float function: the simplex calls it ~50–80 times per CP point, and for n <= 8
+    plain-float function: the simplex calls it ~30–60 times per CP point, and for n <= 8
     numpy's per-call overhead would dominate. Tested against the general path.
+    ``qmin = qmax = None`` skips the joint-limit test (limits of ±π cannot be violated by
+    wrapped angles). ``prox`` (the previous optimum's first parameters) adds continuation's
+    proximity term lam·Σ wrap(p_i − prox_i)² here rather than in a second Python wrapper.
     """
+    two_pi = 2.0 * math.pi
+    extra = 0.0
+    if prox is not None:
+        for a, b in zip(params, prox):
+            d = (a - b + math.pi) % two_pi - math.pi
+            extra += d * d
+        extra *= lam
+    cos, sin = math.cos, math.sin
     wx, wy = dx, dy
     for li, p in zip(L[2:], params):
-        wx -= li * math.cos(p)
-        wy -= li * math.sin(p)
+        wx -= li * cos(p)
+        wy -= li * sin(p)
     t0, t1, excess = wrist_angles_2r(wx, wy, L[0], L[1], elbow)
     if t0 is None:
-        return _PENALTY * (1.0 + excess)
+        return _PENALTY * (1.0 + excess) + extra
     phis = [t0, t0 + t1] + list(params)
-    # Joint limits on the wrapped relative angles.
-    over = 0.0
-    prev = 0.0
-    two_pi = 2.0 * math.pi
-    for phi, lo, hi in zip(phis, qmin, qmax):
-        qi = (phi - prev + math.pi) % two_pi - math.pi
-        prev = phi
-        if qi > hi:
-            over += qi - hi
-        elif qi < lo:
-            over += lo - qi
-    if over > 0.0:
-        return _PENALTY * (1.0 + over)
+    if qmin is not None:
+        # Joint limits on the wrapped relative angles.
+        over = 0.0
+        prev = 0.0
+        for phi, lo, hi in zip(phis, qmin, qmax):
+            qi = (phi - prev + math.pi) % two_pi - math.pi
+            prev = phi
+            if qi > hi:
+                over += qi - hi
+            elif qi < lo:
+                over += lo - qi
+        if over > 0.0:
+            return _PENALTY * (1.0 + over) + extra
     # r_j = p_n − p_j by reverse accumulation, then the Gram determinants.
     n = len(L)
     rx = ry = 0.0
     sxx = syy = sxy = vx = vy = 0.0
     for j in range(n - 1, -1, -1):
-        rx += L[j] * math.cos(phis[j])
-        ry += L[j] * math.sin(phis[j])
+        rx += L[j] * cos(phis[j])
+        ry += L[j] * sin(phis[j])
         sxx += rx * rx
         syy += ry * ry
         sxy += rx * ry
@@ -79,12 +91,12 @@ def _small_serial_cost(params, dx, dy, L, elbow, qmin, qmax, posture):
         vy += ry
     if posture:
         if n < 3:
-            return 0.0
+            return extra
         cxx = sxx - vx * vx / n
         cyy = syy - vy * vy / n
         cxy = sxy - vx * vy / n
-        return -math.sqrt(max(n * (cxx * cyy - cxy * cxy), 0.0))
-    return -math.sqrt(max(sxx * syy - sxy * sxy, 0.0))
+        return extra - math.sqrt(max(n * (cxx * cyy - cxy * cxy), 0.0))
+    return extra - math.sqrt(max(sxx * syy - sxy * sxy, 0.0))
 
 
 @RESOLVERS.register("optimum")
@@ -99,7 +111,15 @@ class OptimumConfigurationResolver(RedundancyResolver):
     n_starts : random starts in global mode for more than 3 free parameters.
     grid : grid points per parameter in global mode for up to 3 free parameters.
     n_refine : how many of the best starts Nelder–Mead refines in global mode.
-    xatol, fatol : Nelder–Mead tolerances on the parameters (rad) and on Φ.
+    xatol, fatol : Nelder–Mead tolerances on the parameters (rad) and on Φ (global mode and
+        cold starts).
+    continuation_xatol : the parameter tolerance of the warm-started solves (rad). Φ is
+        computed with a rounding error of ~1e-16 |Φ|, so along a direction of curvature h
+        the optimum is only resolved to ~sqrt(2e-16 |Φ| / h), ≈ 3e-8 rad for w_p of the
+        4R arm on trajectory B (h ≈ 0.007); a simplex shrunk further only wanders in that
+        noise (4–7 more iterations per point from 1e-8 to 1e-9 for 3R–5R). Measured on
+        trajectory B for 3R–5R, 1e-8 gives the same Φ as 1e-9 to 2e-16 and parameters
+        within 6e-7 rad of it, with the same smoothness of the path and of q̈.
     initial_step : simplex size for a cold start (rad).
     continuity_weight : λ of the proximity term λ |p − p_prev|² added in continuation mode
         (units of Φ per rad²); where several configurations are equally good it keeps the
@@ -110,11 +130,15 @@ class OptimumConfigurationResolver(RedundancyResolver):
     """
 
     method = "optimum"
+    #: Warm simplex size = this × the last prediction's error (rad); see :meth:`_continue`.
+    SIMPLEX_PER_ERROR = 4.0
+    #: Smallest warm simplex, in units of the tolerance; see :meth:`_continue`.
+    SIMPLEX_FLOOR = 10.0
 
     def __init__(self, mechanism, objective, mode: str = "continuation", elbow: int = 1, n_starts: int = 20,
                  grid: int = 12, n_refine: int = 4, xatol: float = 1e-9, fatol: float = 1e-14,
                  initial_step: float = 0.1, max_iterations: int = 4000, seed: int = 0,
-                 continuity_weight: float = 1e-4, **kwargs):
+                 continuity_weight: float = 1e-4, continuation_xatol: float = 1e-8, **kwargs):
         self.mode = choice("resolver.mode", mode, MODES)
         self.elbow = 1 if elbow >= 0 else -1
         self.n_starts = int(n_starts)
@@ -122,6 +146,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         self.n_refine = int(n_refine)
         self.xatol = positive_float("resolver.xatol", xatol, unit="rad")
         self.fatol = positive_float("resolver.fatol", fatol)
+        self.continuation_xatol = positive_float("resolver.continuation_xatol", continuation_xatol, unit="rad")
         self.initial_step = positive_float("resolver.initial_step", initial_step, unit="rad")
         self.max_iterations = int(max_iterations)
         self.seed = int(seed)
@@ -141,9 +166,14 @@ class OptimumConfigurationResolver(RedundancyResolver):
         self._base = mech.base.tolist() if isinstance(mech, SerialChain) else None
         self._qmin = mech.q_min.tolist()
         self._qmax = mech.q_max.tolist()
+        # Wrapped relative angles lie in [−π, π): limits of ±π (the default) never bind, so
+        # the fused cost skips the test.
+        vacuous = all(lo <= -math.pi for lo in self._qmin) and all(hi >= math.pi for hi in self._qmax)
+        self._limits = (None, None) if vacuous else (self._qmin, self._qmax)
         super().reset(q0)
         self._params = None if q0 is None else self.redundant_parameters(self.q)
         self._history = [] if self._params is None else [self._params]
+        self._prediction_error = None  # of the last successful warm start (rad); None: unknown
         self._rng = np.random.default_rng(self.seed)
 
     # ------------------------------------------------------------ inner model
@@ -181,74 +211,106 @@ class OptimumConfigurationResolver(RedundancyResolver):
 
         if self._small:
             tail = [] if fixed is None else [fixed]
-            args = (x - self._base[0], y - self._base[1], self._lengths, self.elbow, self._qmin, self._qmax,
+            args = (x - self._base[0], y - self._base[1], self._lengths, self.elbow, *self._limits,
                     self.objective.name == "posture_manipulability")
 
-            def cost(free):
-                return _small_serial_cost(free.tolist() + tail, *args)
+            def make_cost(prox=None, lam=0.0):
+                """The cost of the free parameters (+ lam |p − prox|² when prox is given)."""
+                def cost(free):
+                    return _small_serial_cost(free.tolist() + tail, *args, prox, lam)
+                return cost
         else:
-            def cost(free):
-                return self._cost(x, y, full(free))
+            def make_cost(prox=None, lam=0.0):
+                if prox is None:
+                    return lambda free: self._cost(x, y, full(free))
+                two_pi = 2.0 * math.pi
+
+                def cost(free):
+                    d2 = 0.0
+                    for a, b in zip(free.tolist(), prox):
+                        d = (a - b + math.pi) % two_pi - math.pi
+                        d2 += d * d
+                    return self._cost(x, y, full(free)) + lam * d2
+                return cost
 
         iterations = 0
+        prediction_error = None
         if k_free == 0:
             best = np.zeros(0)
         elif self.mode == "global" or self._params is None:
-            best, iterations = self._global(cost, k_free, fixed)
+            best, iterations = self._global(make_cost(), k_free, fixed)
         else:
-            best, iterations = self._continue(cost, fixed)
+            best, iterations, prediction_error = self._continue(make_cost, fixed)
         params = full(best)
         r = self._ik(x, y, params)
         if not r.ok:
+            self._prediction_error = None
             return None, None, iterations, ResolverStatus.UNREACHABLE, f"target ({x:.6g}, {y:.6g}) m: {r.reason}", params
-        if self._cost(x, y, params) >= _PENALTY:
+        mech = self.mechanism
+        if not np.all((r.q <= mech.q_max) & (r.q >= mech.q_min)):  # what _cost would penalise
+            self._prediction_error = None
             return None, None, iterations, ResolverStatus.UNREACHABLE, (
                 f"target ({x:.6g}, {y:.6g}) m cannot be reached within the joint limits"), params
         q = r.q if self.q is None else unwrap_to(r.q, self.q)
         self._params = params
         self._history = (self._history + [params])[-3:]
+        self._prediction_error = prediction_error
         return q, None, iterations, ResolverStatus.OK, "ok", params
 
     def _free_part(self, params, fixed):
         return params[:-1] if fixed is not None else params
 
-    def _continue(self, cost, fixed):
-        # Predict the next optimum from the last ones (quadratic extrapolation along the
-        # path) and start a simplex about as large as the prediction's expected error.
-        hist = [self._free_part(p, fixed) for p in self._history]
-        p = hist[-1]
-        step = self.initial_step
+    def _continue(self, make_cost, fixed):
+        """Warm start from the last optima: (free parameters, iterations, prediction error).
+
+        Predictor: quadratic extrapolation of the last three optima along the path (linear
+        from two, the last one from one). On a smooth path its error is ~1e-7 rad per 1 ms
+        step, at the level of the optima's own rounding noise (a least-squares cubic over
+        more points gained only ~1.5 iterations, a cubic extrapolation none).
+
+        Initial simplex: SIMPLEX_PER_ERROR × the error the predictor made at the previous
+        point, since the next error is about as large; a simplex much larger than the error
+        costs ~2–3 iterations per halving to shrink (the former size of ~5 % of the last
+        step was ~1000× the error), a smaller one expands by doubling. It is bounded below
+        by SIMPLEX_FLOOR × the tolerance: a simplex within the tolerance passes SciPy's
+        termination test at once wherever the gradient of Φ is below fatol / xatol, and
+        returns the prediction unrefined (errors up to 4e-4 rad were seen with a floor of 1×).
+        Without a previous error (after a reset or a failed point) it is ``initial_step``.
+        """
+        tol = self.continuation_xatol
+        hist = [self._free_part(p, fixed).tolist() for p in self._history]
+        last = hist[-1]
+        two_pi = 2.0 * math.pi
+
+        def diff(a, b):
+            return [(u - v + math.pi) % two_pi - math.pi for u, v in zip(a, b)]
+
         if len(hist) >= 3:
-            d1 = wrap_angle(hist[-1] - hist[-2])
-            d2 = wrap_angle(hist[-2] - hist[-3])
-            p = hist[-1] + 2.0 * d1 - d2
-            step = float(np.clip(4.0 * np.max(np.abs(d1 - d2)) + 0.05 * np.max(np.abs(d1)),
-                                 100 * self.xatol, self.initial_step))
+            d1, d2 = diff(hist[-1], hist[-2]), diff(hist[-2], hist[-3])
+            p = [a + 2.0 * u - v for a, u, v in zip(last, d1, d2)]
         elif len(hist) == 2:
-            d1 = wrap_angle(hist[-1] - hist[-2])
-            p = hist[-1] + d1
-            step = float(np.clip(4.0 * np.max(np.abs(d1)), 100 * self.xatol, self.initial_step))
-        if self.continuity_weight > 0.0:
-            # Where the optimum is not unique (a ridge of equal Φ, as w_p of the 4R arm in the
-            # middle of trajectory B) plain warm starts drift along the ridge at high speed;
-            # a small proximity term to the previous optimum picks the nearest point of the ridge.
-            pred, lam, base = hist[-1].tolist(), self.continuity_weight, cost
-            two_pi = 2.0 * math.pi
+            p = [a + u for a, u in zip(last, diff(hist[-1], hist[-2]))]
+        else:
+            p = last
+        err = self._prediction_error
+        step = self.initial_step if err is None else \
+            min(max(self.SIMPLEX_PER_ERROR * err, self.SIMPLEX_FLOOR * tol), self.initial_step)
+        # Where the optimum is not unique (a ridge of equal Φ, as w_p of the 4R arm in the
+        # middle of trajectory B) plain warm starts drift along the ridge at high speed;
+        # a small proximity term to the previous optimum picks the nearest point of the ridge.
+        cost = make_cost(last, self.continuity_weight) if self.continuity_weight > 0.0 else make_cost()
+        x0 = np.array(p)
+        best, iterations = self._nelder_mead(cost, x0, step, tol)
+        error = max(abs(d) for d in diff(best.tolist(), p))
+        return best, iterations, error
 
-            def cost(free):
-                d2 = 0.0
-                for a, b in zip(free.tolist(), pred):
-                    d = (a - b + math.pi) % two_pi - math.pi
-                    d2 += d * d
-                return base(free) + lam * d2
-        return self._nelder_mead(cost, p, step)
-
-    def _nelder_mead(self, cost, x0, step):
+    def _nelder_mead(self, cost, x0, step, xatol=None):
         k = x0.shape[0]
         simplex = np.vstack([x0] + [x0 + step * e for e in np.eye(k)])
         res = minimize(cost, x0, method="Nelder-Mead",
-                       options={"initial_simplex": simplex, "xatol": self.xatol, "fatol": self.fatol,
-                                "maxiter": self.max_iterations, "maxfev": 4 * self.max_iterations})
+                       options={"initial_simplex": simplex, "xatol": self.xatol if xatol is None else xatol,
+                                "fatol": self.fatol, "maxiter": self.max_iterations,
+                                "maxfev": 4 * self.max_iterations})
         return wrap_angle(res.x) if k else res.x, int(res.nit)
 
     def _global(self, cost, k, fixed):
@@ -271,4 +333,5 @@ class OptimumConfigurationResolver(RedundancyResolver):
         return best, total_it
 
     def describe(self):
-        return {**super().describe(), "mode": self.mode, "elbow": self.elbow, "xatol": self.xatol}
+        return {**super().describe(), "mode": self.mode, "elbow": self.elbow, "xatol": self.xatol,
+                "continuation_xatol": self.continuation_xatol}
