@@ -38,6 +38,38 @@ def stack_run(cfg, single, bags):
     return result, s, values
 
 
+def bare_sleeper(periods: int, fifo: bool, period: float = 1e-3) -> tuple[str, float, float]:
+    """The machine's own floor for real time: a thread that only sleeps to absolute 1 ms
+    deadlines (SCHED_FIFO 51 if ``fifo`` and permitted), run in a child process so this
+    one keeps normal scheduling. Returns (scheduling, % of wake-ups within the period,
+    p99.9 lateness in ms)."""
+    import json
+    import subprocess
+    import sys
+    code = f"""
+import json, os, time
+sched = "normal"
+if {fifo!r}:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(51)); sched = "SCHED_FIFO 51"
+    except PermissionError:
+        sched = "normal (SCHED_FIFO not permitted)"
+late, d = [], time.monotonic()
+for _ in range({periods}):
+    d += {period}
+    dl = d - time.monotonic()
+    if dl > 0:
+        time.sleep(dl)
+    late.append(time.monotonic() - d)
+print(json.dumps([sched, late]))
+"""
+    sched, late = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                            check=True).stdout)
+    late.sort()
+    within = 100.0 * sum(1 for v in late if v < period) / len(late)
+    return sched, within, 1e3 * late[min(len(late) - 1, int(0.999 * len(late)))]
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
@@ -84,6 +116,13 @@ def main(argv=None):
         lat = f"{values.get('latency_median_ms', '–')} / {values.get('latency_p99_ms', '–')}"
         cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(result, "cpu_seconds", {}).items()) or "–"
         print(f"| {what} | {procs} | {rtf:.2f} | {total:.2f} | {rrtf:.2f} | {ratio:.2f} | {lat} | {cpu} |")
+    print()
+    print("The machine's floor, measured in the same run: a bare thread sleeping to 1 ms deadlines")
+    print("| scheduling | wake-ups within the period | lateness p99.9 (ms) |")
+    print("| --- | --- | --- |")
+    for fifo in (False, True):
+        sched, within, p999 = bare_sleeper(int(args.duration * 1000), fifo)
+        print(f"| {sched} | {within:.2f} % | {p999:.3f} |")
     print()
     print("| real time, 4R, gradient_projection | scheduling | periods | in time | missed | overruns | "
           "latency median / p99 (ms) | CPU s per node |")
