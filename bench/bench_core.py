@@ -80,44 +80,32 @@ def bench_jacobian(rows):
 
 
 def bench_gradient_projection(rows):
-    for n in SIZES[2:]:
-        m = make_mechanism("uniform", n=n)
-        obj = make_objective("manipulability")
-        q0 = np.full(n, 0.5 * math.pi / n) + 0.02
-        res = make_resolver("gradient_projection", m, obj, gain=1.0)
-        res.reset(q0)
-        s = CartesianSample(t=0.0, x=m.forward_kinematics(q0)[:2], xd=np.array([0.01, 0.0]), xdd=np.zeros(2))
-        ours = best_us(lambda: res.step(s, 1e-3))
-        q = q0.copy()
+    for posture in (False, True):
+        for n in SIZES[2:]:
+            m = make_mechanism("uniform", n=n)
+            # Without a posture task: w; with the posture specified (lecture §4.5): w_p and a
+            # 3-row task with J_p = [J; 1ᵀ].
+            obj = make_objective("posture_manipulability" if posture else "manipulability")
+            q0 = np.full(n, 0.5 * math.pi / n) + 0.02
+            res = make_resolver("gradient_projection", m, obj, gain=1.0)
+            res.reset(q0)
+            x, y, phi = m.forward_kinematics(q0)
+            s = CartesianSample(t=0.0, x=np.array([x, y]), xd=np.array([0.01, 0.0]), xdd=np.zeros(2),
+                                phi=phi, phid=0.0, phidd=0.0, phi_specified=posture)
+            ours = best_us(lambda: res.step(s, 1e-3))
+            q = q0.copy()
+            rows_task = 3 if posture else 2
 
-        def textbook():
-            J = m.jacobian(q)
-            Jp = np.linalg.pinv(J)
-            g = obj.gradient(m, q)
-            return Jp @ s.xd + 1.0 * (np.eye(n) - Jp @ J) @ g
-        plain = best_us(textbook)
-        rows.append(("gradient-projection step", n, ours, plain, ours / plain, float("nan"), float("nan")))
-    for n in SIZES[2:]:
-        # The posture specified too (lecture §4.5): a 3-row task with J_p.
-        m = make_mechanism("uniform", n=n)
-        obj = make_objective("posture_manipulability")
-        q0 = np.full(n, 0.5 * math.pi / n) + 0.02
-        res = make_resolver("gradient_projection", m, obj, gain=1.0)
-        res.reset(q0)
-        x, y, phi = m.forward_kinematics(q0)
-        s = CartesianSample(t=0.0, x=np.array([x, y]), xd=np.array([0.01, 0.0]), xdd=np.zeros(2),
-                            phi=phi, phid=0.0, phidd=0.0, phi_specified=True)
-        ours = best_us(lambda: res.step(s, 1e-3))
-        q = q0.copy()
-
-        def textbook_posture():
-            Jpos = np.vstack([m.jacobian(q), np.ones((1, n))])
-            Jp = np.linalg.pinv(Jpos)
-            g = obj.gradient(m, q)
-            return Jp @ np.array([0.01, 0.0, 0.0]) + 1.0 * (np.eye(n) - Jp @ Jpos) @ g
-        plain = best_us(textbook_posture)
-        rows.append(("gradient-projection step, posture specified", n, ours, plain, ours / plain, float("nan"),
-                     float("nan")))
+            def textbook():
+                J = m.jacobian(q)
+                if posture:
+                    J = np.vstack([J, np.ones((1, n))])
+                Jp = np.linalg.pinv(J)
+                g = obj.gradient(m, q)
+                return Jp @ np.array([0.01, 0.0, 0.0][:rows_task]) + 1.0 * (np.eye(n) - Jp @ J) @ g
+            plain = best_us(textbook)
+            what = "gradient-projection step" + (", posture specified" if posture else "")
+            rows.append((what, n, ours, plain, ours / plain, float("nan"), float("nan")))
 
 
 def bench_optimum(rows, points=600, passes=3, notes=None):

@@ -19,21 +19,16 @@ from redlink.dynamics import (CompiledDynamics, DynamicsModel, Plant, compiled_a
                               resolve_backend, rk4_step)
 from redlink.dynamics.compiled import chain_parameters
 from redlink.mechanisms import SerialChain, make_mechanism
-from test_dynamics import close, pinocchio_reference, random_state  # pytest puts tests/unit on sys.path (no __init__.py)
+from test_dynamics import close, pinocchio_reference, random_state
+from test_dynamics import random_chain as _random_chain  # pytest puts tests/unit on sys.path (no __init__.py)
 
 NS = [2, 3, 5, 10, 20, 50, 100]
 CONFIGS = [(0.0, 0.0), (9.81, 0.0), (0.0, 0.7), (9.81, 0.7)]  # (gravity m/s², tip mass per unit link mass)
 
 
 def random_chain(n: int, gravity: float, tip: float, seed: int = 0) -> SerialChain:
-    """Every parameter different; reach ~ 1 m, mass ~ 1 kg, base off the origin."""
-    rng = np.random.default_rng(seed + 1000 * n + 17)
-    lengths = rng.uniform(0.5, 1.5, n) / n
-    masses = rng.uniform(0.5, 1.5, n) / n
-    com = lengths * rng.uniform(0.2, 0.8, n)
-    gyration = lengths * rng.uniform(0.1, 0.4, n)
-    return SerialChain(lengths=lengths, masses=masses, com=com, gyration=gyration, tip_mass=tip / n,
-                       gravity=gravity, base=rng.uniform(-1, 1, 2), name=f"random{n}")
+    """test_dynamics' random chain with other seeds (every parameter different)."""
+    return _random_chain(n, gravity, tip, seed + 17)
 
 
 # ------------------------------------------------------ vs reference and Pinocchio

@@ -302,6 +302,11 @@ def _pair(m, objective, implementation="auto", **params):
         fused.float_max_n = 10 ** 6
     elif implementation == "numpy":
         fused.float_max_n = 0
+    elif implementation == "numpy_calls":  # the numpy fused path without the compiled pass
+        from redlink.redundancy.gradient_projection import _Plan
+        fused.float_max_n = 0
+        fused._plan = _Plan(m)
+        fused._plan.kernel = None
 
     def general_path_taken(*args):
         raise AssertionError("the fused step fell back to the general path")
@@ -352,7 +357,7 @@ def test_fused_step_equals_the_general_path(n, posture, damped):
     q0 = np.full(n, 0.5 * math.pi / n) + 0.02
     # singular_epsilon above every singular value of this arm: damping in every step.
     params = dict(gain=2.0, damping=0.05, singular_epsilon=1.0) if damped else dict(gain=2.0)
-    for implementation in ("floats", "numpy"):
+    for implementation in ("floats", "numpy", "numpy_calls"):
         for objective in ("manipulability", "posture_manipulability"):
             fused, general = _pair(m, objective, implementation, **params)
             fused.reset(q0)

@@ -577,6 +577,8 @@ class _Plan:
         self.vec = np.empty(5)
         self.vec4 = self.vec[:4]
         self.stamp = 0
+        self.lengths_array = m.lengths
+        self.kernel = _config_kernel() if n > 12 else None  # n <= 12 takes the plain-float path
 
     def within_limits(self, q):
         """SerialChain.within_limits with one or two numpy calls."""
@@ -610,7 +612,34 @@ def _config_floats(L, q, cos=math.cos, sin=math.sin):
     return phis[-1], cs, sn, rx, ry, syy, -sxy, sxx, -uy, ux, phis
 
 
+def _config_kernel():
+    """The compiled configuration pass, or None without numba (imported once)."""
+    global _CONFIG_KERNEL
+    if _CONFIG_KERNEL is False:
+        try:
+            from ._config_kernel import config_into
+        except ImportError:
+            config_into = None
+        _CONFIG_KERNEL = config_into
+    return _CONFIG_KERNEL
+
+
+_CONFIG_KERNEL = False  # not imported yet
+
+
 def _config_numpy(plan, q, sin=np.sin, cos=np.cos):
+    """Everything the step needs at q (see :func:`_config_numpy_calls`): the compiled pass
+    (``_config_kernel.config_into``, same sums, ~1.5 µs) when numba is there."""
+    kernel = plan.kernel
+    if kernel is not None:
+        phi = plan.phi = np.empty(plan.n)  # a new array: the step reports φ[2:]
+        C = kernel(q, plan.lengths_array, plan.bx, plan.by, plan.E, plan.B, phi)
+        plan.stamp = next(_STAMPS)
+        return C
+    return _config_numpy_calls(plan, q, sin, cos)
+
+
+def _config_numpy_calls(plan, q, sin=np.sin, cos=np.cos):
     """Everything the step needs at q into the plan's work arrays (φ, E, B[:2]); returns
     ``(φ_n, G00, G01, G11, u0, u1, x, y, r0, r1, r2, p0, p1, p2)`` with G = J Jᵀ, u = J 1,
     (x, y) the end effector, r = (J ∇Φ, Σ∇Φ) and p = (J q̇_prev, Σq̇_prev) from B[3] and B[4]."""
