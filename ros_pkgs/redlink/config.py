@@ -220,8 +220,8 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "scheduling and /diagnostics says why (realtime_scheduling).", low=0, high=98),
     _p("sim.wait_for_subscribers", "int", 1, "Subscribers of /joint_states to wait for before the first step "
        "(the launcher sets it to every node that listens, recorder included).", low=0, high=100),
-    _p("sim.command_timeout", "float", 10.0, "Lockstep: wall time to wait for a command before reporting the "
-       "pipeline stalled.", "s", low=0.01),
+    _p("sim.command_timeout", "float", 10.0, "Wall time to wait for a command before reporting the pipeline "
+       "stalled (lockstep: every command; real time: the first one, which starts the clock).", "s", low=0.01),
     _p("sim.failures", "str[]", [], "Scheduled actuator failures, entries 'JOINT:MODE@TIME' (e.g. '2:locked@2.0': "
        "joint 2 locks at t = 2.0 s; MODE locked, limp or healthy), from the first step at or after TIME; every "
        "node reads the same schedule (empty: none)."),

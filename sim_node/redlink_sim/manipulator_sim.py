@@ -244,7 +244,10 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
                 self._publish_state()
 
     def _watch(self) -> None:
-        if self.lockstep and self.started and self.awaiting and not self.done:
+        # Lockstep waits for every command; real time only for the first (its clock has not
+        # started yet), then it holds the last one.
+        waiting = self.lockstep or not self.realtime_running
+        if waiting and self.started and self.awaiting and not self.done:
             if time.monotonic() - self.wait_since > self.cfg["sim.command_timeout"]:
                 self._stop("error", f"no command for step {self.k} within sim.command_timeout = "
                            f"{self.cfg['sim.command_timeout']} s: the pipeline stalled", code=3)

@@ -297,3 +297,28 @@ def test_controller_drops_non_finite_joint_state(procs, probe, cfg):
     assert len(efforts) == 2, [list(m.data) for m in efforts]
     assert all(math.isfinite(v) for m in efforts for v in m.data)
     assert controller.stop(timeout=30) == 0, controller.output()
+
+
+# ---------------------------------------------------------------- simulator
+def test_realtime_simulator_stops_when_no_first_command_comes(procs, probe, cfg):
+    """Real time starts its clock at the answer to state 0: with a controller that never
+    answers it stops after sim.command_timeout with an error, instead of waiting forever."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from redlink_nodes.base import DIAGNOSTICS_QOS, PIPELINE_QOS
+
+    sim = procs.start_python(["-m", "redlink_sim.manipulator_sim", "--ros-args", "--params-file", str(PARAMS),
+                              "-p", "sim.mode:=realtime", "-p", "sim.command_timeout:=1.0"])
+    states = probe.listen(JointState, "/joint_states", PIPELINE_QOS)
+    diagnostics = probe.listen(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+    probe.node.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)   # silent "controller"
+    probe.spin_until(lambda: states, message="state 0")
+
+    def stalled():
+        return [s for m in diagnostics for s in m.status if "no command for step 0" in s.message]
+    [status] = probe.spin_until(stalled, message="the stall status")
+    assert status.level == DiagnosticStatus.ERROR and "sim.command_timeout = 1.0" in status.message, status
+    assert len(states) == 1                 # the clock never started: no state after state 0
+    assert sim.wait(timeout=30) == 3, sim.output()
