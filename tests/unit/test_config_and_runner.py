@@ -4,10 +4,9 @@ import math
 
 import numpy as np
 import pytest
-import yaml
 
 from redlink import scenario as sc
-from redlink.config import (SCHEMA, SPECS, load_scenario, parse_ros_parameters_yaml, shipped_scenarios,
+from redlink.config import (SCHEMA, load_scenario, parse_ros_parameters_yaml, shipped_scenarios,
                             to_ros_parameters_yaml, validate)
 from redlink.runner import run, summary
 from redlink.validation import ParameterError
@@ -22,7 +21,7 @@ def test_every_shipped_scenario_loads_and_builds():
         cfg = load_scenario(name)
         assert cfg["scenario.name"] == name
         mech = sc.build_mechanism(cfg)
-        traj = sc.build_trajectory(cfg)
+        sc.build_trajectory(cfg)
         if not sc.is_joint_space(cfg):
             sc.build_resolver(cfg, mech)
         sc.build_controller(cfg, mech)
