@@ -24,14 +24,9 @@ About 45 s of wall time in all here (each stack run 4-8 s, mostly start-up).
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
-import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -40,10 +35,8 @@ import pytest
 from redlink import scenario as sc
 from redlink.analysis.bag import read_bag
 from redlink.config import load_scenario
-from redlink_nodes.ros_env import lease_domain_id, ros_environment
+from stack_runs import Run, float_leaves, run_cli, set_arg
 
-RUN_TIMEOUT = 180.0   # s of wall time for one short run (they take 4-8 s here)
-SIM = "redlink/manipulator_sim"
 RESOLVER = "redlink/redundancy_resolver"
 CLOSED_SHORT = {"trajectory.duration": 0.5, "trajectory.hold": 0.1}
 #: Fields documented as NaN where undefined: w_p of a closed chain (no posture row), τ of a serial arm.
@@ -65,81 +58,6 @@ LOCK_2R = {"mechanism.preset": "2R", "trajectory.kind": "line", "trajectory.star
 
 
 # ------------------------------------------------------------------- helpers
-def _set_arg(key, value) -> str:
-    if isinstance(value, list):
-        inner = ",".join(f'"{v}"' if isinstance(v, str) else repr(v) for v in value)
-        return f"{key}=[{inner}]"
-    return f"{key}={value}"
-
-
-@dataclasses.dataclass
-class Run:
-    scenario: str
-    sets: dict
-    returncode: int
-    stdout: str
-    stderr: str
-    bags: Path
-
-    @functools.cached_property
-    def cfg(self) -> dict:
-        return load_scenario(self.scenario, self.sets)
-
-    @functools.cached_property
-    def bag(self) -> Path:
-        found = [p for p in self.bags.iterdir() if p.is_dir() and not p.name.startswith(".")]
-        assert len(found) == 1, found
-        return found[0]
-
-    @functools.cached_property
-    def data(self):
-        return read_bag(self.bag)
-
-    def explain(self) -> str:
-        logs = ""
-        try:
-            for f in sorted((self.bag / "logs").glob("*.log")):
-                logs += f"\n--- {f.name} ---\n" + "\n".join(f.read_text(errors="replace").splitlines()[-15:])
-        except (AssertionError, OSError):
-            pass
-        return f"exit code {self.returncode}\n--- stdout ---\n{self.stdout}\n--- stderr ---\n{self.stderr}{logs}"
-
-    def final(self, name: str = SIM):
-        last = None
-        for _, m in self.data.get("/diagnostics", []):
-            for st in m.status:
-                if st.name == name:
-                    last = st
-        return last
-
-    def values(self, name: str = SIM) -> dict:
-        return {kv.key: kv.value for kv in self.final(name).values}
-
-
-def run_cli(folder: Path, scenario: str, sets: dict) -> Run:
-    """``redlink run`` (multi-process) to completion with a domain id leased for the run."""
-    folder.mkdir(parents=True, exist_ok=True)
-    bags = folder / "bags"
-    with lease_domain_id(os.getpid() + len(str(folder)) + int(time.monotonic_ns() // 1000) % 83) as lease:
-        env = ros_environment(folder, domain_id=lease.domain_id)
-        args = ["-m", "redlink_nodes.cli", "run", scenario, "--bags", str(bags), "--domain-id", str(lease.domain_id)]
-        for key, value in sets.items():
-            args += ["--set", _set_arg(key, value)]
-        proc = subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                env=env, cwd=str(folder), stdin=subprocess.DEVNULL, start_new_session=True)
-        try:
-            out, err = proc.communicate(timeout=RUN_TIMEOUT)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGINT)
-            try:
-                out, err = proc.communicate(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                out, err = proc.communicate()
-            pytest.fail(f"redlink run {scenario} did not finish within {RUN_TIMEOUT} s\n{out}\n{err}")
-    return Run(scenario, dict(sets), proc.returncode, out, err, bags)
-
-
 class Runs:
     def __init__(self, base: Path):
         self.base, self.cache = base, {}
@@ -160,24 +78,6 @@ def runs(tmp_path_factory) -> Runs:
 def oracle(scenario: str, sets_repr: str):
     from redlink.runner import run
     return run(load_scenario(scenario, dict(eval(sets_repr))))  # noqa: S307 (our own repr)
-
-
-def float_leaves(value, path: str = ""):
-    if isinstance(value, (bool, np.bool_, int, np.integer, str, bytes, bytearray)):
-        return
-    if isinstance(value, (float, np.floating)):
-        yield path, float(value)
-    elif isinstance(value, np.ndarray):
-        if value.dtype.kind == "f":
-            for i, v in enumerate(value.tolist()):
-                yield f"{path}[{i}]", v
-    elif isinstance(value, (list, tuple)):
-        for i, v in enumerate(value):
-            yield from float_leaves(v, f"{path}[{i}]")
-    else:
-        for f in dataclasses.fields(value):
-            if not f.name.isupper() and not f.name.startswith("__"):
-                yield from float_leaves(getattr(value, f.name), f"{path}.{f.name}" if path else f.name)
 
 
 def assert_no_nan(run: Run) -> None:
@@ -363,7 +263,7 @@ def test_fail_joint_service_on_a_running_simulator(procs, run_dir, domain_id, wa
             "trajectory.duration": 20.0, "trajectory.hold": 0.0}
     args = ["-m", "redlink_nodes.cli", "run", "lecture_4r_B", "--bags", str(bags), "--domain-id", str(domain_id)]
     for key, value in sets.items():
-        args += ["--set", _set_arg(key, value)]
+        args += ["--set", set_arg(key, value)]
     launcher = procs.start_python(args, name="redlink")
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
@@ -459,7 +359,7 @@ def test_bad_closed_chain_start_or_failure_entry_is_one_line_at_start(procs, run
     bags = run_dir / "bags"
     args = ["-m", "redlink_nodes.cli", "run", "five_bar_path", "--bags", str(bags), "--domain-id", str(domain_id)]
     for key, value in sets.items():
-        args += ["--set", _set_arg(key, value)]
+        args += ["--set", set_arg(key, value)]
     p = procs.start_python(args, name="redlink")
     assert p.wait(timeout=60) == 2, p.output()
     err = [line for line in p.stderr().splitlines() if line.strip()]

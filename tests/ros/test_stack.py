@@ -10,16 +10,13 @@ Nothing here asserts a wall-clock time; waits are on conditions, with timeouts.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 import math
 import os
 import signal
-import struct
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -31,11 +28,9 @@ from redlink import scenario as sc
 from redlink.analysis.bag import BagError, read_bag, read_bag_mcap
 from redlink.analysis.run_summary import bag_run_summary
 from redlink.config import load_scenario
-from redlink_nodes.ros_env import lease_domain_id, ros_environment
+from stack_runs import Run, cli_args, final_status, find_bag, float_leaves, mcap_file, plain, run_cli
 
 SHORT = {"trajectory.duration": 0.5, "trajectory.hold": 0.1}
-RUN_TIMEOUT = 180.0          # s of wall time for one short run (they take 3-10 s here)
-SIM = "redlink/manipulator_sim"
 
 CP_TOPICS = ["/cp_target", "/resolver_state"]
 JOINT_TOPICS = ["/joint_setpoint", "/effort_command", "/controller_state", "/joint_states", "/ee_pose"]
@@ -48,93 +43,8 @@ NAN_ALLOWED = {("/resolver_state", "tau"), ("/resolver_state", "w_p")}
 
 
 # ------------------------------------------------------------------- helpers
-def cli_args(scenario: str, sets: dict, bags: Path, domain_id: int, single: bool = False) -> list[str]:
-    args = ["-m", "redlink_nodes.cli", "run", scenario]
-    for key, value in sets.items():
-        args += ["--set", f"{key}={value}"]
-    args += ["--bags", str(bags), "--domain-id", str(domain_id)]
-    return args + (["--single-process"] if single else [])
-
-
-def find_bag(bags: Path) -> Path:
-    found = [p for p in bags.iterdir() if p.is_dir() and not p.name.startswith(".")]
-    assert len(found) == 1, f"expected one run folder in {bags}, found {found}"
-    return found[0]
-
-
-def mcap_file(bag: Path) -> Path:
-    files = sorted(bag.glob("*.mcap"))
-    assert len(files) == 1, f"expected one .mcap in {bag}, found {files}"
-    return files[0]
-
-
-def raw_by_topic(bag: Path) -> dict[str, list[bytes]]:
-    """The serialized CDR payloads per topic, in the order the recorder wrote them."""
-    from mcap.reader import make_reader
-    out: dict[str, list[bytes]] = {}
-    with mcap_file(bag).open("rb") as fh:
-        reader = make_reader(fh)
-        for ch in reader.get_summary().channels.values():
-            out.setdefault(ch.topic, [])
-        for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            out[channel.topic].append(bytes(message.data))
-    return out
-
-
-def _fields(msg) -> list[str]:
-    if dataclasses.is_dataclass(msg):   # rosbags: constants are upper-case fields, plus __msgtype__
-        return [f.name for f in dataclasses.fields(msg) if not f.name.isupper() and not f.name.startswith("__")]
-    return list(type(msg).__slots__)    # mcap_ros2 dynamic classes
-
-
-def plain(value):
-    """A reader-independent, bit-exact form of a decoded message (floats as their 8 bytes)."""
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return struct.pack("<d", float(value))
-    if isinstance(value, str):
-        return value
-    if isinstance(value, (bytes, bytearray)):
-        return [int(b) for b in value]
-    if isinstance(value, np.ndarray):
-        return [plain(v) for v in value.tolist()]
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    return {name: plain(getattr(value, name)) for name in _fields(value)}
-
-
-def float_leaves(value, path: str = ""):
-    """(field path, float) for every floating-point number in a decoded message."""
-    if isinstance(value, (bool, np.bool_, int, np.integer, str, bytes, bytearray)):
-        return
-    if isinstance(value, (float, np.floating)):
-        yield path, float(value)
-    elif isinstance(value, np.ndarray):
-        if value.dtype.kind == "f":
-            for i, v in enumerate(value.tolist()):
-                yield f"{path}[{i}]", v
-    elif isinstance(value, (list, tuple)):
-        for i, v in enumerate(value):
-            yield from float_leaves(v, f"{path}[{i}]")
-    else:
-        for name in _fields(value):
-            yield from float_leaves(getattr(value, name), f"{path}.{name}" if path else name)
-
-
 def stamp_ns(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
-def final_sim_status(data):
-    final = None
-    for _, m in data.get("/diagnostics", []):
-        for st in m.status:
-            if st.name == SIM:
-                final = st
-    return final
 
 
 def without_solve_time(msgs) -> list:
@@ -171,76 +81,6 @@ def gone(pid: int) -> bool:
     except OSError:
         return True
     return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
-
-
-@dataclasses.dataclass
-class Run:
-    """One finished ``redlink run`` and lazily read views of its bag."""
-
-    scenario: str
-    sets: dict
-    returncode: int
-    stdout: str
-    stderr: str
-    bags: Path
-
-    @functools.cached_property
-    def cfg(self) -> dict:
-        return load_scenario(self.scenario, self.sets)
-
-    @property
-    def steps(self) -> int:
-        return sc.step_count(self.cfg, sc.build_trajectory(self.cfg))
-
-    @functools.cached_property
-    def bag(self) -> Path:
-        return find_bag(self.bags)
-
-    @functools.cached_property
-    def data(self):
-        return read_bag(self.bag)
-
-    @functools.cached_property
-    def data_mcap(self):
-        return read_bag_mcap(self.bag)
-
-    @functools.cached_property
-    def raw(self):
-        return raw_by_topic(self.bag)
-
-    def counts(self) -> dict[str, int]:
-        return {t: len(v) for t, v in self.data.items()}
-
-    def explain(self) -> str:
-        logs = ""
-        try:
-            for f in sorted((self.bag / "logs").glob("*.log")):
-                logs += f"\n--- {f.name} ---\n" + "\n".join(f.read_text(errors="replace").splitlines()[-15:])
-        except (AssertionError, OSError):
-            pass
-        return f"exit code {self.returncode}\n--- stdout ---\n{self.stdout}\n--- stderr ---\n{self.stderr}{logs}"
-
-
-def run_cli(folder: Path, scenario: str, sets: dict, single: bool = False, timeout: float = RUN_TIMEOUT) -> Run:
-    """``redlink run`` to completion in ``folder`` with a domain id leased for the run."""
-    folder.mkdir(parents=True, exist_ok=True)
-    bags = folder / "bags"
-    with lease_domain_id(os.getpid() + len(str(folder)) + int(time.monotonic_ns() // 1000) % 89) as lease:
-        env = ros_environment(folder, domain_id=lease.domain_id)
-        proc = subprocess.Popen([sys.executable, *cli_args(scenario, sets, bags, lease.domain_id, single)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                                cwd=str(folder), stdin=subprocess.DEVNULL, start_new_session=True)
-        try:
-            out, err = proc.communicate(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGINT)   # the launcher stops its nodes itself
-            try:
-                out, err = proc.communicate(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                out, err = proc.communicate()
-            pytest.fail(f"redlink run {scenario} did not finish within {timeout} s\n{out}\n{err}")
-    return Run(scenario, dict(sets), proc.returncode, out, err, bags)
 
 
 class Runs:
@@ -352,7 +192,7 @@ def test_end_to_end_multi_process(runs, scenario):
     for topic in JOINT_TOPICS + ["/clock"]:
         assert all(math.isfinite(v) for _, m in r.data[topic] for _, v in float_leaves(m)), f"non-finite in {topic}"
 
-    final = final_sim_status(r.data)
+    final = final_status(r.data)
     assert final is not None and final.message == "finished" and final.level == 0, final
 
     # Tracking error. lecture_4r_B: Cartesian error /ee_pose vs /cp_target at equal stamps.
@@ -561,7 +401,7 @@ def test_interrupt_keeps_the_bag(procs, run_dir, domain_id, wait_until, sig):
         wait_until(lambda: gone(pid), timeout=10, message=f"child {pid} ({name}) to be gone")
     data = _assert_bag_complete(bags)
     assert len(data["/joint_states"]) < 20_000    # it was stopped half way
-    final = final_sim_status(data)
+    final = final_status(data)
     assert final is not None and final.message.startswith("stopped at step"), final
 
 
@@ -594,7 +434,7 @@ def test_diverging_simulation_stops_with_an_error(runs):
     r = runs.get("report_two_link", extra=extra)
     assert r.returncode != 0, r.explain()
     assert "manipulator_sim exited with code 3" in r.stdout, r.explain()
-    final = final_sim_status(r.data)
+    final = final_status(r.data)
     assert final is not None and final.level == 2, final     # DiagnosticStatus.ERROR
     assert "diverged" in final.message, final.message
     counts = {t: len(v) for t, v in r.data.items()}
@@ -610,7 +450,7 @@ def test_realtime_mode_reports_timing(runs):
     assert r.returncode == 0, r.explain()
     counts = r.counts()
     assert counts["/joint_states"] == r.steps, counts
-    final = final_sim_status(r.data)
+    final = final_status(r.data)
     assert final is not None and final.message == "finished", final
     values = {kv.key: kv.value for kv in final.values}
     in_time, missed = int(values["commands_in_time"]), int(values["missed_periods"])

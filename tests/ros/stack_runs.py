@@ -1,0 +1,199 @@
+"""What the stack tests share: one ``redlink run`` to completion in its own folder and
+lazily read views of its bag, and reader-independent views of decoded messages.
+
+Used by test_stack.py and test_closed_chain_and_failures.py (pytest puts tests/ros on
+sys.path: there is no __init__.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from redlink import scenario as sc
+from redlink.analysis.bag import read_bag, read_bag_mcap
+from redlink.config import load_scenario
+from redlink_nodes.ros_env import lease_domain_id, ros_environment
+
+RUN_TIMEOUT = 180.0          # s of wall time for one short run (they take 3-10 s here)
+SIM = "redlink/manipulator_sim"
+
+
+def set_arg(key, value) -> str:
+    """``--set`` text: lists in the YAML flow form the CLI parses."""
+    if isinstance(value, list):
+        inner = ",".join(f'"{v}"' if isinstance(v, str) else repr(v) for v in value)
+        return f"{key}=[{inner}]"
+    return f"{key}={value}"
+
+
+def cli_args(scenario: str, sets: dict, bags: Path, domain_id: int, single: bool = False) -> list[str]:
+    args = ["-m", "redlink_nodes.cli", "run", scenario]
+    for key, value in sets.items():
+        args += ["--set", set_arg(key, value)]
+    args += ["--bags", str(bags), "--domain-id", str(domain_id)]
+    return args + (["--single-process"] if single else [])
+
+
+def find_bag(bags: Path) -> Path:
+    found = [p for p in bags.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    assert len(found) == 1, f"expected one run folder in {bags}, found {found}"
+    return found[0]
+
+
+def mcap_file(bag: Path) -> Path:
+    files = sorted(bag.glob("*.mcap"))
+    assert len(files) == 1, f"expected one .mcap in {bag}, found {files}"
+    return files[0]
+
+
+def raw_by_topic(bag: Path) -> dict[str, list[bytes]]:
+    """The serialized CDR payloads per topic, in the order the recorder wrote them."""
+    from mcap.reader import make_reader
+    out: dict[str, list[bytes]] = {}
+    with mcap_file(bag).open("rb") as fh:
+        reader = make_reader(fh)
+        for ch in reader.get_summary().channels.values():
+            out.setdefault(ch.topic, [])
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            out[channel.topic].append(bytes(message.data))
+    return out
+
+
+def _fields(msg) -> list[str]:
+    if dataclasses.is_dataclass(msg):   # rosbags: constants are upper-case fields, plus __msgtype__
+        return [f.name for f in dataclasses.fields(msg) if not f.name.isupper() and not f.name.startswith("__")]
+    return list(type(msg).__slots__)    # mcap_ros2 dynamic classes
+
+
+def plain(value):
+    """A reader-independent, bit-exact form of a decoded message (floats as their 8 bytes)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return struct.pack("<d", float(value))
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bytes, bytearray)):
+        return [int(b) for b in value]
+    if isinstance(value, np.ndarray):
+        return [plain(v) for v in value.tolist()]
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    return {name: plain(getattr(value, name)) for name in _fields(value)}
+
+
+def float_leaves(value, path: str = ""):
+    """(field path, float) for every floating-point number in a decoded message."""
+    if isinstance(value, (bool, np.bool_, int, np.integer, str, bytes, bytearray)):
+        return
+    if isinstance(value, (float, np.floating)):
+        yield path, float(value)
+    elif isinstance(value, np.ndarray):
+        if value.dtype.kind == "f":
+            for i, v in enumerate(value.tolist()):
+                yield f"{path}[{i}]", v
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            yield from float_leaves(v, f"{path}[{i}]")
+    else:
+        for name in _fields(value):
+            yield from float_leaves(getattr(value, name), f"{path}.{name}" if path else name)
+
+
+def final_status(data, name: str = SIM):
+    """The last /diagnostics status of node ``name`` (default the simulator), or None."""
+    final = None
+    for _, m in data.get("/diagnostics", []):
+        for st in m.status:
+            if st.name == name:
+                final = st
+    return final
+
+
+@dataclasses.dataclass
+class Run:
+    """One finished ``redlink run`` and lazily read views of its bag."""
+
+    scenario: str
+    sets: dict
+    returncode: int
+    stdout: str
+    stderr: str
+    bags: Path
+
+    @functools.cached_property
+    def cfg(self) -> dict:
+        return load_scenario(self.scenario, self.sets)
+
+    @property
+    def steps(self) -> int:
+        return sc.step_count(self.cfg, sc.build_trajectory(self.cfg))
+
+    @functools.cached_property
+    def bag(self) -> Path:
+        return find_bag(self.bags)
+
+    @functools.cached_property
+    def data(self):
+        return read_bag(self.bag)
+
+    @functools.cached_property
+    def data_mcap(self):
+        return read_bag_mcap(self.bag)
+
+    @functools.cached_property
+    def raw(self):
+        return raw_by_topic(self.bag)
+
+    def counts(self) -> dict[str, int]:
+        return {t: len(v) for t, v in self.data.items()}
+
+    def explain(self) -> str:
+        logs = ""
+        try:
+            for f in sorted((self.bag / "logs").glob("*.log")):
+                logs += f"\n--- {f.name} ---\n" + "\n".join(f.read_text(errors="replace").splitlines()[-15:])
+        except (AssertionError, OSError):
+            pass
+        return f"exit code {self.returncode}\n--- stdout ---\n{self.stdout}\n--- stderr ---\n{self.stderr}{logs}"
+
+    def final(self, name: str = SIM):
+        return final_status(self.data, name)
+
+    def values(self, name: str = SIM) -> dict:
+        return {kv.key: kv.value for kv in self.final(name).values}
+
+
+def run_cli(folder: Path, scenario: str, sets: dict, single: bool = False, timeout: float = RUN_TIMEOUT) -> Run:
+    """``redlink run`` to completion in ``folder`` with a domain id leased for the run."""
+    folder.mkdir(parents=True, exist_ok=True)
+    bags = folder / "bags"
+    with lease_domain_id(os.getpid() + len(str(folder)) + int(time.monotonic_ns() // 1000) % 89) as lease:
+        env = ros_environment(folder, domain_id=lease.domain_id)
+        proc = subprocess.Popen([sys.executable, *cli_args(scenario, sets, bags, lease.domain_id, single)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                                cwd=str(folder), stdin=subprocess.DEVNULL, start_new_session=True)
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGINT)   # the launcher stops its nodes itself
+            try:
+                out, err = proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                out, err = proc.communicate()
+            pytest.fail(f"redlink run {scenario} did not finish within {timeout} s\n{out}\n{err}")
+    return Run(scenario, dict(sets), proc.returncode, out, err, bags)
