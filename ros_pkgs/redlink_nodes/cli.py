@@ -63,10 +63,12 @@ def cmd_run(args) -> int:
     print(f"redlink: running {cfg['scenario.name']} ({mode}, {cfg['sim.mode']})")
     result = launch(cfg, bags_dir=args.bags, single_process=args.single_process, domain_id=args.domain_id,
                     log=lambda s: print("redlink: " + s))
+    summary = bag_run_summary(result.bag) if result.bag.exists() else None
+    loop = (summary or {}).get("sim_values", {}).get("real_time_factor")
     print(f"redlink: {result.message}; {result.simulated_time:.3g} s simulated in {result.wall_time:.3g} s "
-          f"(real-time factor {result.real_time_factor:.3g})")
-    if result.bag.exists():
-        summary = bag_run_summary(result.bag)
+          f"(real-time factor {result.real_time_factor:.3g} with start-up"
+          + (f", {float(loop):.3g} for the control loop)" if loop else ")"))
+    if summary is not None:
         summary.pop("bag", None)
         _print_summary(summary)
         print(f"redlink: bag {result.bag}")
