@@ -218,6 +218,11 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "controller's threads while the loop runs (the simulator's clock thread one above), as ros2_control does; "
        "0: normal scheduling. Needs CAP_SYS_NICE (root, or an rtprio limit): without it both keep normal "
        "scheduling and /diagnostics says why (realtime_scheduling).", low=0, high=98),
+    _p("sim.realtime_loop", "str", "composed", "Realtime mode, under `redlink run`: composed runs the simulator "
+       "and the controller in one process whose one real-time thread runs each period (state, answer, "
+       "arrival; redlink_sim.control_loop, like ros2_control's controller manager); separate runs them as "
+       "their own processes, the simulator's clock thread waiting for the controller's answer over DDS. "
+       "Lockstep runs always use separate processes.", choices=("composed", "separate")),
     _p("sim.wait_for_subscribers", "int", 1, "Subscribers of /joint_states to wait for before the first step "
        "(the launcher sets it to every node that listens, recorder included).", low=0, high=100),
     _p("sim.command_timeout", "float", 10.0, "Wall time to wait for a command before reporting the pipeline "

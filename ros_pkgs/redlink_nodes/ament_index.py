@@ -39,6 +39,7 @@ EXECUTABLES: dict[str, str] = {
     "redundancy_resolver": "redlink_nodes.redundancy_resolver:main",
     "computed_torque_controller": "redlink_nodes.computed_torque_controller:main",
     "manipulator_sim": "redlink_sim.manipulator_sim:main",
+    "realtime_control_loop": "redlink_sim.control_loop:main",
     "recorder": "redlink_nodes.recorder:main",
 }
 

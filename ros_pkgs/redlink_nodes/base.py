@@ -170,8 +170,9 @@ def flush_publishers(node: Node, timeout: float = FLUSH_TIMEOUT) -> bool:
 
 def realtime_scheduling(priority: int, *, calling_thread_priority: int | None = None) -> str:
     """Enter real time: put every thread of this process under SCHED_FIFO ``priority``
-    (the calling thread under ``calling_thread_priority`` if given) and freeze the objects
-    allocated so far out of the garbage collector; returns what was done, for /diagnostics.
+    (the calling thread under ``calling_thread_priority`` if given), lock its memory
+    (:func:`lock_memory`) and freeze the objects allocated so far out of the garbage
+    collector; returns what was done, for /diagnostics.
 
     Why: on two shared cores the simulator's clock thread and the controller otherwise wait
     for a core behind the other nodes: in real-time mode a third of the periods overran
@@ -190,6 +191,7 @@ def realtime_scheduling(priority: int, *, calling_thread_priority: int | None = 
         return "normal (sim.realtime_priority = 0)"
     if not hasattr(os, "sched_setscheduler"):
         return "normal (no sched_setscheduler on this platform)"
+    memory = lock_memory()
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
@@ -208,7 +210,39 @@ def realtime_scheduling(priority: int, *, calling_thread_priority: int | None = 
         normal_scheduling()  # all or nothing: a half-FIFO process would starve its own threads
         return f"normal (SCHED_FIFO not permitted: {err.strerror}; needs CAP_SYS_NICE)"
     return f"SCHED_FIFO {priority} on {done} threads" + (
-        f", this thread {calling_thread_priority}" if calling_thread_priority is not None else "")
+        f", this thread {calling_thread_priority}" if calling_thread_priority is not None else "") + f"; {memory}"
+
+
+_memory_locked = False
+
+
+def lock_memory() -> str:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: every page of the process stays in RAM, and
+    pages it maps later are faulted in when mapped, not when first touched in a period.
+
+    Why: a page fault inside a period (first touch of a page, or one the kernel reclaimed)
+    can stall the thread for far longer than the period; ros2_control's realtime_tools
+    lock memory for the same reason. Here the effect could not be told apart from the
+    machine's own noise (docs/performance.md), but it costs only the start-up time (about
+    0.1 s, before the clock starts) and the resident memory. Without CAP_IPC_LOCK (or a
+    large enough RLIMIT_MEMLOCK) the call fails and the process runs unlocked; the
+    returned text, part of ``realtime_scheduling`` in /diagnostics, says so.
+    """
+    global _memory_locked
+    if _memory_locked:
+        return "memory locked"
+    import ctypes
+    import ctypes.util
+    import os
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        mcl_current, mcl_future = 1, 2          # <sys/mman.h> on Linux
+        if libc.mlockall(mcl_current | mcl_future) != 0:
+            return f"memory not locked ({os.strerror(ctypes.get_errno())}; needs CAP_IPC_LOCK)"
+    except (OSError, AttributeError) as err:
+        return f"memory not locked ({err})"
+    _memory_locked = True
+    return "memory locked"
 
 
 def normal_scheduling() -> None:
@@ -230,6 +264,16 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
     Returns the process exit code: 0, 2 for an invalid parameter, or the node's
     ``exit_code`` attribute (the simulator sets 3 when it diverged or stalled).
     """
+    return spin_nodes([make_node], args)
+
+
+def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None = None) -> int:
+    """:func:`spin_node` for several nodes composed on one executor (built in order).
+
+    The first node leads: the process ends when it is ``done`` and exits with its code.
+    ``run(executor, node, stopped)``, if given, replaces the spinning loop and returns
+    when the run is over; ``stopped()`` turns True at SIGINT/SIGTERM.
+    """
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
@@ -238,36 +282,44 @@ def spin_node(make_node: Callable[[], Node], args=None) -> int:
     # KeyboardInterrupt; once it spins they only ask the loop to stop (never raising inside
     # a callback), and the node then flushes its publishers and exits.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    nodes: list[Node] = []
     code = 0
     stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _sigterm_as_interrupt)
     try:
-        node = make_node()
+        for make_node in makers:
+            nodes.append(make_node())
+        node = nodes[0]
         executor = EventsExecutor()
         for sig in (signal.SIGINT, signal.SIGTERM):  # after the EventsExecutor, which installs its own
             signal.signal(sig, lambda signum, frame: stop.append(signum))
-        executor.add_node(node)
-        node.executor_ref = executor
-        # spin_until_future_complete runs the events in C++ (one Python call per 0.1 s,
-        # not per message; the timeout lets the loop see a signal).
-        done = getattr(node, "done_future", None) or Future()
-        while rclpy.ok() and not getattr(node, "done", False) and not stop:
-            executor.spin_until_future_complete(done, timeout_sec=0.1)
+        for n in nodes:
+            executor.add_node(n)
+            n.executor_ref = executor
+        if run is not None:
+            run(executor, node, lambda: bool(stop))
+        else:
+            # spin_until_future_complete runs the events in C++ (one Python call per 0.1 s,
+            # not per message; the timeout lets the loop see a signal).
+            done = getattr(node, "done_future", None) or Future()
+            while rclpy.ok() and not getattr(node, "done", False) and not stop:
+                executor.spin_until_future_complete(done, timeout_sec=0.1)
         code = int(getattr(node, "exit_code", 0))
     except ConfigError as err:
         code = int(err.code)
     except (KeyboardInterrupt, ExternalShutdownException):
-        code = int(getattr(node, "exit_code", 0)) if node is not None else 0
+        code = int(getattr(nodes[0], "exit_code", 0)) if nodes else 0
     finally:
-        if node is not None:
+        for n in nodes:
             try:
-                node.on_shutdown()
+                n.on_shutdown()
             except Exception as err:  # a failing shutdown hook must not hide the exit code
                 print(f"shutdown hook failed: {err}", file=sys.stderr)
-            flush_publishers(node)
-            node.destroy_node()
+        for n in nodes:
+            flush_publishers(n)
+        for n in nodes:
+            n.destroy_node()
         rclpy.try_shutdown()
     return code
 

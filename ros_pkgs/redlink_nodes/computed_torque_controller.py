@@ -55,6 +55,7 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.setpoints: dict[int, tuple] = {}
         self.latest_setpoint = None
         self.pending_state = None
+        self.status_due: tuple[int, int] | None = None   # (stamp, index) of a periodic status (real time)
         self.modes = ModeFollower(self, self.n, self.dt, schedule, self._try_pending)
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
@@ -83,6 +84,9 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.setpoints[stamp] = sp
         if self.latest_setpoint is None or stamp >= self.latest_setpoint[0]:
             self.latest_setpoint = sp
+        if self.status_due is not None:
+            due, self.status_due = self.status_due, None
+            self._publish_status(*due)
         self._try_pending()
 
     def _try_pending(self) -> None:
@@ -154,7 +158,20 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         for old in [s for s in self.setpoints if s < sp_stamp]:
             del self.setpoints[old]
         if k % DIAGNOSTICS_EVERY == 0:
-            self.publish_diagnostics(stamp, "ok", "tracking", index=k)
+            if self.lockstep:
+                self._publish_status(stamp, k)
+            else:
+                # Composed with the simulator (one thread), whatever runs here delays the
+                # simulator's receipt of this torque: publish with the next setpoint instead.
+                self.status_due = (stamp, k)
+
+    def _publish_status(self, stamp: int, k: int) -> None:
+        self.publish_diagnostics(stamp, "ok", "tracking", index=k)
+
+    def on_shutdown(self) -> None:
+        if self.status_due is not None:   # no setpoint came after it
+            due, self.status_due = self.status_due, None
+            self._publish_status(*due)
 
 
 def main(args=None) -> int:

@@ -52,8 +52,11 @@ NODE_MODULES = {
     "computed_torque_controller": "redlink_nodes.computed_torque_controller",
     "trajectory_generator": "redlink_nodes.trajectory_generator",
     "manipulator_sim": "redlink_sim.manipulator_sim",
+    # Real time, composed: the simulator and the controller in one process (sim.realtime_loop).
+    "realtime_control_loop": "redlink_sim.control_loop",
 }
 SIM_STATUS = "redlink/manipulator_sim"
+COMPOSED = "realtime_control_loop"
 
 
 @dataclass
@@ -92,10 +95,23 @@ def run_name(cfg: dict) -> str:
 
 
 def _nodes_for(cfg: dict) -> list[str]:
-    names = list(NODE_MODULES)
+    """The nodes of a run, in start order; the last one (the simulator) owns time."""
+    names = [n for n in NODE_MODULES if n != COMPOSED]
     if sc.is_joint_space(cfg):
         names.remove("redundancy_resolver")
     return names
+
+
+def _processes_for(cfg: dict) -> list[str]:
+    """The node processes of a multi-process run, in start order; the last one owns time."""
+    names = _nodes_for(cfg)
+    if composed_realtime(cfg):
+        names = [n for n in names if n not in ("computed_torque_controller", "manipulator_sim")] + [COMPOSED]
+    return names
+
+
+def composed_realtime(cfg: dict) -> bool:
+    return cfg["sim.mode"] == "realtime" and cfg["sim.realtime_loop"] == "composed"
 
 
 def _with_wiring(cfg: dict, record: bool) -> dict:
@@ -234,10 +250,12 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
                 if time.monotonic() > deadline:
                     raise RuntimeError("recorder did not create the bag within 30 s")
                 time.sleep(0.02)
-        for node in _nodes_for(cfg):
+        processes = _processes_for(cfg)
+        for node in processes:
             start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", "--params-file", str(params_file)])
         log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})")
-        sim = procs["manipulator_sim"]
+        sim_name = processes[-1]
+        sim = procs[sim_name]
         while True:
             for n, p in procs.items():
                 cpu = _cpu_seconds(p.pid)
@@ -246,11 +264,11 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
             if sim.poll() is not None:
                 code = sim.returncode
                 ok = code == 0
-                message = "finished" if ok else f"manipulator_sim exited with code {code}: {_tail(logs['manipulator_sim'], 3)}"
+                message = "finished" if ok else f"{sim_name} exited with code {code}: {_tail(logs[sim_name], 3)}"
                 break
             # The recorder may close the bag by itself (after the simulator's last word) while
             # the simulator still waits for its last messages to be acknowledged.
-            dead = [(n, p.returncode) for n, p in procs.items() if n != "manipulator_sim" and p.poll() is not None
+            dead = [(n, p.returncode) for n, p in procs.items() if n != sim_name and p.poll() is not None
                     and not (n == "recorder" and p.returncode == 0)]
             if dead:
                 n, code = dead[0]

@@ -10,9 +10,16 @@ applies ``/effort_command``.
   deterministic. A command missing for ``sim.command_timeout`` s of wall time stops the
   run with an error (a stalled pipeline).
 * realtime: a loop paced by the wall clock (absolute deadlines, not timer periods)
-  integrates every period with the newest command (zero-order hold); periods without a
-  fresh command are counted as missed, and the latency from publishing a state to
-  receiving the answer is measured; both go to ``/diagnostics``.
+  integrates every period with the newest command (zero-order hold). A period is in
+  time when the command answering its state arrived before the period's deadline;
+  otherwise it is missed (``late_commands`` counts the missed ones whose command came
+  after the deadline but before the simulator woke, and was still applied). The latency
+  from publishing a state to receiving the answer is measured; all go to ``/diagnostics``.
+  The loop runs in its own thread, or, composed with the controller in one process
+  (:mod:`redlink_sim.control_loop`), in the thread that spins both nodes; composed, the
+  step after the answer is integrated as soon as the answer is in, and ``/clock``,
+  ``/ee_pose`` and the periodic status go out then, so that only the state itself is
+  published at the deadline.
 
 A non-finite command is dropped and counted (the previous command is held). A diverging
 simulation (non-finite state, speeds far beyond the limits) stops with an error status
@@ -35,6 +42,7 @@ step; a bad one (no such joint, unknown mode, already in that mode, the run is o
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -54,6 +62,7 @@ from redlink_nodes import wire
 from redlink_nodes.base import (PIPELINE_QOS, RedlinkNode, ShutdownMixin, normal_scheduling, realtime_scheduling,
                                 spin_node)
 from rclpy.duration import Duration
+from rclpy.task import Future
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 
 from rclpy.qos import DurabilityPolicy
@@ -65,8 +74,17 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PIPELINE_QOS.depth
 DIAGNOSTICS_EVERY = 1000  # periods
 
 
+#: Latencies behind the median and p99 of the periodic /diagnostics (the final one uses
+#: up to 10^5): sorting 10^5 values in the middle of a 1 ms period costs a missed period.
+PERIODIC_LATENCY_WINDOW = 1000
+
+
 class ManipulatorSim(ShutdownMixin, RedlinkNode):
-    def __init__(self, **kwargs):
+    """``loop_in_thread`` (real time): the periods run in a thread of their own (the
+    node alone in its process); False: :meth:`run_realtime_loop` is called by the thread
+    that spins the executor, once :attr:`realtime_started` completes."""
+
+    def __init__(self, *, loop_in_thread: bool = True, **kwargs):
         super().__init__("manipulator_sim", sections=("scenario", "mechanism", "trajectory", "resolver", "sim"),
                          use_sim_time=False, **kwargs)
         cfg = self.cfg
@@ -91,9 +109,14 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.started = False
         self.awaiting = False
         self.realtime_running = False
+        self.loop_in_thread = loop_in_thread
+        self.step_on_answer = not loop_in_thread
+        self.realtime_started = Future()
         self.last_tau = np.zeros(self.n)
         self.applied = np.zeros(self.n)
-        self.fresh_command = False
+        self.rest_pending = False   # clock, pose and status of the published step still to go
+        self.next_ready = False     # real time: the step after the published one is integrated
+        self.deadline = math.inf    # real time: when the answer to the published state is due
         self.latencies: list[float] = []
         self.published_at = 0.0
         self.wait_since = time.monotonic()
@@ -128,29 +151,41 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self._publish_state()
         if not self.lockstep:
             # Reported even when zero (a counter only appears in /diagnostics once counted).
-            for key in ("commands_in_time", "missed_periods", "overruns"):
+            for key in ("commands_in_time", "missed_periods", "late_commands", "overruns"):
                 self.counters.setdefault(key, 0)
 
     # -------------------------------------------------------- publication
     def _publish_state(self) -> None:
+        """State k out (after the mode changes due at k), then the rest of step k: at once
+        in lockstep; in real time once the answer is in (:meth:`_publish_rest`), so that
+        nothing but the state lies between the deadline and the controller's answer."""
         stamp = sc.stamp_ns(self.k, self.dt)
         if (self.schedule and self.schedule[0].step == self.k) or self.requests:
             self._change_modes(stamp)
         s = self.plant.state
         self.last_published = self.k
-        # The state first: it is what the controller waits for (the critical path).
         self.state_pub.publish(wire.encode_joint_state(stamp, "", self.names, s.q, s.qd, self.applied))
-        if self.k % self.clock_every == 0 or self.k == self.total - 1:
-            self.clock_pub.publish(wire.encode_clock(stamp))
-        x, y, phi = sc.end_effector_pose(self.mechanism, s.q)
-        self.pose_pub.publish(wire.encode_pose(stamp, x, y, phi))
-        if self.closed_chain:
-            self.loop_residual = max(self.loop_residual, sc.loop_closure_error(self.plant))
         self.published_at = time.monotonic()
         self.awaiting = True
         self.wait_since = self.published_at
+        self.rest_pending = True
+        if not (self.realtime_running and self.step_on_answer):
+            self._publish_rest()
+
+    def _publish_rest(self) -> None:
+        """``/clock`` (every ``sim.clock_every`` steps and the last), ``/ee_pose`` and the
+        periodic status of the published step k."""
+        self.rest_pending = False
+        stamp = sc.stamp_ns(self.k, self.dt)
+        if self.k % self.clock_every == 0 or self.k == self.total - 1:
+            self.clock_pub.publish(wire.encode_clock(stamp))
+        x, y, phi = sc.end_effector_pose(self.mechanism, self.plant.state.q)
+        self.pose_pub.publish(wire.encode_pose(stamp, x, y, phi))
+        if self.closed_chain:
+            self.loop_residual = max(self.loop_residual, sc.loop_closure_error(self.plant))
         if self.k % DIAGNOSTICS_EVERY == 0:
-            self.publish_diagnostics(stamp, "ok", "running", step=self.k, **self._timing())
+            self.publish_diagnostics(stamp, "ok", "running", step=self.k,
+                                     **self._timing(window=PERIODIC_LATENCY_WINDOW))
 
     def _advance(self, tau: np.ndarray) -> bool:
         """Integrate one period with ``tau``; False when the run is over."""
@@ -229,19 +264,47 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
                 tau = self.last_tau  # hold the last valid command
             else:
                 self.last_tau = tau
-            self.fresh_command = True
             if self.published_at and (self.lockstep or self.realtime_running):
                 self.latencies.append(now - self.published_at)
-        if not self.lockstep and self.awaiting and not self.realtime_running and not self.done:
-            self.realtime_running = True       # the answer to state 0: the clock starts now
-            self.t_start = now
-            threading.Thread(target=self._realtime_loop, daemon=True).start()
-            return
-        if self.lockstep and self.awaiting and not self.done:
-            self.awaiting = False
-            self.count("commands")
-            if self._advance(tau):
-                self._publish_state()
+            if not self.awaiting or self.done:
+                return          # real time: a late answer to a state already stepped past
+            if self.lockstep:
+                self.awaiting = False
+                self.count("commands")
+                if self._advance(tau):
+                    self._publish_state()
+                return
+            first = not self.realtime_running
+            if first:
+                self.realtime_running = True       # the answer to state 0: the clock starts now
+                self.t_start = now
+            self._answered(tau, now)
+        if first:
+            if self.loop_in_thread:
+                threading.Thread(target=self.run_realtime_loop, daemon=True).start()
+            self.realtime_started.set_result(True)
+
+    def _answered(self, tau: np.ndarray, at: float | None = None) -> None:
+        """Real time, the answer to the published state k came at ``at`` (None: its
+        deadline passed without one, ``tau`` is the held command, and the period is already
+        counted as missed). The period is counted here, in time if the answer came before
+        the deadline of state k, so the final status, sent when the last step is done,
+        holds every period. Composed (``step_on_answer``): the
+        rest of step k out and k+1 integrated now, so that at the deadline only the state is
+        left to publish. In a process of its own the clock thread does both at the deadline
+        instead, as it always has: the answer arrives on the executor's thread there, and
+        stepping on that thread would contend with the clock thread for the lock and the GIL."""
+        self.awaiting = False
+        if at is not None:
+            if at <= self.deadline:
+                self.count("commands_in_time")
+            else:                  # after the deadline, before the clock thread took the lock
+                self.count("missed_periods")
+                self.count("late_commands")
+        if self.step_on_answer:
+            if self.rest_pending:
+                self._publish_rest()
+            self.next_ready = self._advance(tau)
 
     def _watch(self) -> None:
         # Lockstep waits for every command; real time only for the first (its clock has not
@@ -253,47 +316,59 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
                            f"{self.cfg['sim.command_timeout']} s: the pipeline stalled", code=3)
 
     # ----------------------------------------------------------- realtime
-    def _realtime_loop(self) -> None:
+    def run_realtime_loop(self, wait_until=None, keep_going=lambda: True) -> None:
+        """The real-time periods, from the answer to state 0 to the end of the run.
+
+        ``wait_until(deadline)`` returns at the ``time.monotonic()`` deadline; by default it
+        sleeps. Composed with the controller, it spins the executor until then, so the
+        state, the controller's answer and its arrival all run in this one thread.
+        ``keep_going()`` False stops the loop early (a signal).
+        """
         priority = self.cfg["sim.realtime_priority"]
         self.status_values["realtime_scheduling"] = realtime_scheduling(
             priority, calling_thread_priority=priority + 1 if priority else None)
+        # The clock starts now: locking the memory can take 0.1 s, which is no period's fault.
+        with self.lock:
+            self.t_start = time.monotonic()
         self.get_logger().info(f"real-time loop: {self.status_values['realtime_scheduling']}")
         try:
-            self._run_periods()
+            self._run_periods(wait_until or _sleep_until, keep_going)
         finally:
             if priority:
                 normal_scheduling()
 
-    def _run_periods(self) -> None:
+    def _run_periods(self, wait_until, keep_going) -> None:
         """Period k: state k is out (state 0 before the loop started); wait for its
-        deadline, count whether a command came in time, integrate, publish state k+1."""
+        deadline, count whether its command came before it, integrate, publish state k+1."""
         period = self.dt
-        deadline = time.monotonic()
-        with self.lock:
-            self.fresh_command = True  # state 0's command is what started the loop
-        while not self.done:
-            deadline += period
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+        with self.lock:   # state 0's answer started the loop (and counted as in time)
+            deadline = self.deadline = self.t_start + period
+        while not self.done and keep_going():
+            if deadline > time.monotonic():
+                wait_until(deadline)
             else:
                 self.count("overruns")
             with self.lock:
-                if self.fresh_command:
-                    self.count("commands_in_time")
-                else:
+                if self.awaiting:          # no answer: zero-order hold on the last command
+                    if self.done:          # stopped from outside meanwhile
+                        break
                     self.count("missed_periods")
-                self.fresh_command = False
-                tau = self.last_tau
-                if not self._advance(tau):
+                    self._answered(self.last_tau)
+                if not self.step_on_answer and not self.done:
+                    if self.rest_pending:
+                        self._publish_rest()
+                    self.next_ready = self._advance(self.last_tau)
+                if self.done or not self.next_ready:    # the run is over (finished, diverged, stopped)
                     break
+                deadline += period
+                self.deadline = deadline   # for the answer to the state published now
                 self._publish_state()
 
     # ------------------------------------------------------------ the end
-    def _timing(self) -> dict:
+    def _timing(self, window: int = 100000) -> dict:
         out = {}
         if self.latencies:
-            lat = np.array(self.latencies[-100000:]) * 1e3
+            lat = np.array(self.latencies[-window:]) * 1e3
             out = {"latency_median_ms": f"{np.median(lat):.3f}", "latency_p99_ms": f"{np.percentile(lat, 99):.3f}"}
         if self.started:
             wall = time.monotonic() - self.t_start
@@ -326,6 +401,12 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.get_logger().info(message) if level == "ok" else self.get_logger().error(message)
         self.exit_code = code
         self.done = True
+
+
+def _sleep_until(deadline: float) -> None:
+    delay = deadline - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
 
 
 def main(args=None) -> int:

@@ -288,7 +288,7 @@ def test_stack_equals_runner(runs, oracle, scenario):
 
 # --------------------------------------------------------- 5. parameter errors
 NODE_MODULES = ["redlink_nodes.redundancy_resolver", "redlink_nodes.computed_torque_controller",
-                "redlink_nodes.trajectory_generator", "redlink_sim.manipulator_sim"]
+                "redlink_nodes.trajectory_generator", "redlink_sim.manipulator_sim", "redlink_sim.control_loop"]
 BAD_PARAMS = {
     # case: (ros args, modules that must reject it, words the message must contain)
     "negative_length": (["-p", "mechanism.lengths:=[0.1,-0.2,0.1,0.1]"], NODE_MODULES,
@@ -301,7 +301,8 @@ BAD_PARAMS = {
     # simulator (its start configuration maximises the objective). The controller and the
     # generator declare resolver.* (one params file for all) but never use it.
     "unknown_objective": (["-p", "resolver.objective:=no_such_objective"],
-                          ["redlink_nodes.redundancy_resolver", "redlink_sim.manipulator_sim"],
+                          ["redlink_nodes.redundancy_resolver", "redlink_sim.manipulator_sim",
+                           "redlink_sim.control_loop"],
                           ["resolver.objective", "'no_such_objective'", "one of", "posture_manipulability"]),
 }
 
@@ -444,18 +445,24 @@ def test_diverging_simulation_stops_with_an_error(runs):
 
 
 # ------------------------------------------------------------ 10. real time
-def test_realtime_mode_reports_timing(runs):
+@pytest.mark.parametrize("loop", ["composed", "separate"])
+def test_realtime_mode_reports_timing(runs, loop):
+    """Real time, with the simulator and the controller in one process (the default) and in
+    two: every period counted once, the timing and the scheduling reported."""
     # report_two_link: at 1 kHz the 4R optimum resolver cannot keep up on 2 cores (see the notes).
-    r = runs.get("report_two_link", extra={"sim.mode": "realtime"})
+    r = runs.get("report_two_link", extra={"sim.mode": "realtime", "sim.realtime_loop": loop})
     assert r.returncode == 0, r.explain()
+    started = next(line for line in r.stdout.splitlines() if "started" in line)
+    assert ("realtime_control_loop" in started) == (loop == "composed"), started
     counts = r.counts()
     assert counts["/joint_states"] == r.steps, counts
     final = final_status(r.data)
     assert final is not None and final.message == "finished", final
     values = {kv.key: kv.value for kv in final.values}
     in_time, missed = int(values["commands_in_time"]), int(values["missed_periods"])
-    assert in_time >= 0 and missed >= 0
+    assert in_time >= 0 and missed >= int(values["late_commands"]) >= 0, values
     assert in_time + missed == r.steps, values     # every period is counted once
+    assert in_time > 0, values
     assert "latency_median_ms" in values and "real_time_factor" in values, values
     # SCHED_FIFO where permitted (root, CAP_SYS_NICE), else normal scheduling and why.
     assert values["realtime_scheduling"].startswith(("SCHED_FIFO 50 on ", "normal (SCHED_FIFO not permitted")), values

@@ -1,0 +1,59 @@
+"""``realtime_control_loop``: the simulator and the computed-torque controller composed in
+one process, with one real-time thread (real-time mode).
+
+The two nodes are the same classes as ``manipulator_sim`` and
+``computed_torque_controller``, on one EventsExecutor, still talking over their topics
+(``/joint_states`` out, ``/effort_command`` back; Fast DDS delivers between nodes of one
+process in the publishing thread). The difference is who runs the period: the thread
+that spins the executor also runs the simulator's real-time loop, spinning until each
+deadline. A period is then one wake-up (the deadline) followed by the state, the
+controller's answer and its arrival, all in this thread; in separate processes it is
+four wake-ups in a chain across two processes (the simulator's clock thread, the
+controller's DDS thread and executor, the simulator's executor), each of which the
+virtual machine can delay. This is the shape of ros2_control, whose controller manager
+runs the hardware interface and the controllers in one real-time loop.
+
+The launcher starts this process instead of the two separate ones when
+``sim.mode: realtime`` and ``sim.realtime_loop: composed`` (the default). Lockstep runs
+keep the separate processes; this process runs lockstep too (spinning as usual).
+"""
+
+from __future__ import annotations
+
+import time
+
+import rclpy
+
+from redlink_nodes.base import spin_nodes
+from redlink_nodes.computed_torque_controller import ComputedTorqueControllerNode
+
+from .manipulator_sim import ManipulatorSim
+
+
+def spin_until(executor, deadline: float, stopped) -> None:
+    """Run the executor's events until the ``time.monotonic()`` deadline (or a signal)."""
+    while not stopped():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return
+        executor.spin_once(timeout_sec=left)
+
+
+def run(executor, sim: ManipulatorSim, stopped) -> None:
+    """Spin until the answer to state 0 starts the clock, then run the periods here."""
+    while rclpy.ok() and not sim.done and not stopped() and not sim.realtime_running:
+        executor.spin_until_future_complete(sim.realtime_started, timeout_sec=0.1)
+    if sim.realtime_running and not sim.done and not stopped():
+        sim.run_realtime_loop(wait_until=lambda deadline: spin_until(executor, deadline, stopped),
+                              keep_going=lambda: not stopped())
+    # Lockstep, or the last acknowledgements after the loop: spin until done or a signal.
+    while rclpy.ok() and not sim.done and not stopped():
+        executor.spin_until_future_complete(sim.done_future, timeout_sec=0.1)
+
+
+def main(args=None) -> int:
+    return spin_nodes([lambda: ManipulatorSim(loop_in_thread=False), ComputedTorqueControllerNode], args, run=run)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
