@@ -3,10 +3,13 @@
 * lockstep at 1 kHz, 4R arm: real-time factor multi-process and single-process, for the
   gradient-projection and the optimum-configuration resolvers, next to ``redlink.runner``
   (the same loop in one process without ROS) as the reference;
-* real time at 1 kHz, 4R arm: share of control periods that got a fresh command in
-  time, latency from ``/joint_states`` to the answering ``/effort_command`` (median, p99),
-  CPU seconds per node; once with normal scheduling (``sim.realtime_priority = 0``, the
-  reference) and ``--realtime-runs`` times under SCHED_FIFO (the default);
+* real time at 1 kHz, 4R arm: share of control periods whose command came before the
+  period's deadline, latency from ``/joint_states`` to the answering ``/effort_command``
+  (median, p99), CPU seconds per node. The references first: simulator and controller in
+  separate processes with normal scheduling (``sim.realtime_priority = 0``) and under
+  SCHED_FIFO; then ``--realtime-runs`` times the default (composed in one process, under
+  SCHED_FIFO), and once composed with the recorder on ``/diagnostics`` only (the
+  recorder's share);
 * a 20-link arm in lockstep, multi-process.
 
 The real-time factor is the simulated time over the wall time of the control loop, as the
@@ -31,8 +34,8 @@ from redlink.runner import run
 from redlink_nodes.launcher import launch
 
 
-def stack_run(cfg, single, bags):
-    result = launch(cfg, bags_dir=bags, single_process=single, log=lambda s: None)
+def stack_run(cfg, single, bags, topics=None):
+    result = launch(cfg, bags_dir=bags, single_process=single, log=lambda s: None, topics=topics)
     s = bag_run_summary(result.bag)
     values = s.get("sim_values", {})
     return result, s, values
@@ -74,7 +77,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
     parser.add_argument("--realtime-runs", type=int, default=3,
-                        help="real-time runs under SCHED_FIFO (after one with normal scheduling)")
+                        help="real-time runs of the default (composed, SCHED_FIFO), after the references")
     args = parser.parse_args(argv)
     short = {"trajectory.duration": args.duration, "trajectory.hold": 0.0}
     bags = pathlib.Path(tempfile.mkdtemp(prefix="redlink-bench-"))
@@ -92,11 +95,15 @@ def main(argv=None):
                          result.real_time_factor, runner_rtf, rtf / runner_rtf, values, result))
     cfg = load_scenario("lecture_4r_B", dict(short, **{"resolver.method": "gradient_projection",
                                                        "sim.mode": "realtime"}))
-    realtime = []   # (sim.realtime_priority, result, values): normal scheduling first, as the reference
-    for priority in [0] + [50] * args.realtime_runs:
-        rt_cfg = dict(cfg, **{"sim.realtime_priority": priority})
-        rt_result, _, rt_values = stack_run(rt_cfg, False, bags)
-        realtime.append((priority, rt_result, rt_values))
+    realtime = []   # (label, result, values): the references first
+    plans = [("separate, sim.realtime_priority = 0", {"sim.realtime_loop": "separate", "sim.realtime_priority": 0},
+              None),
+             ("separate", {"sim.realtime_loop": "separate"}, None)]
+    plans += [("composed (default)", {}, None)] * args.realtime_runs
+    plans += [("composed, recorder on /diagnostics only", {}, ["/diagnostics"])]
+    for label, sets, topics in plans:
+        rt_result, _, rt_values = stack_run(dict(cfg, **sets), False, bags, topics)
+        realtime.append((label, rt_result, rt_values))
     cfg20 = load_scenario("lecture_4r_B", dict(short, **{
         "mechanism.preset": "uniform", "mechanism.n": 20, "resolver.method": "gradient_projection",
         "resolver.objective": "manipulability", "resolver.gain": 5.0}))
@@ -124,16 +131,17 @@ def main(argv=None):
         sched, within, p999 = bare_sleeper(int(args.duration * 1000), fifo)
         print(f"| {sched} | {within:.2f} % | {p999:.3f} |")
     print()
-    print("| real time, 4R, gradient_projection | scheduling | periods | in time | missed | overruns | "
-          "latency median / p99 (ms) | CPU s per node |")
+    print("| real time, 4R, gradient_projection | scheduling | periods | in time | missed (late) | overruns | "
+          "latency median / p99 (ms) | CPU s per process |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-    for priority, rt_result, rt_values in realtime:
+    for label, rt_result, rt_values in realtime:
         in_time = int(rt_values.get("commands_in_time", 0))
         missed = int(rt_values.get("missed_periods", 0))
         share = 100.0 * in_time / max(in_time + missed, 1)
         cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(rt_result, "cpu_seconds", {}).items()) or "–"
-        print(f"| sim.realtime_priority = {priority} | {rt_values.get('realtime_scheduling', '–')} | "
-              f"{in_time + missed} | {in_time} ({share:.2f} %) | {missed} | {rt_values.get('overruns', 0)} | "
+        print(f"| {label} | {rt_values.get('realtime_scheduling', '–')} | "
+              f"{in_time + missed} | {in_time} ({share:.2f} %) | {missed} ({rt_values.get('late_commands', 0)}) | "
+              f"{rt_values.get('overruns', 0)} | "
               f"{rt_values.get('latency_median_ms', '–')} / {rt_values.get('latency_p99_ms', '–')} | {cpu} |")
 
 if __name__ == "__main__":

@@ -165,8 +165,11 @@ def check_scenario(cfg: dict) -> None:
 
 def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: bool = False,
            domain_id: int | None = None, record: bool = True, log: Callable[[str], None] = print,
-           name: str | None = None) -> LaunchResult:
+           name: str | None = None, topics: list[str] | None = None) -> LaunchResult:
     """Run a validated scenario through the stack; returns where the bag is and how it went.
+
+    ``topics``: what the recorder records (default: every topic of the run, :data:`TOPICS`);
+    e.g. ``["/diagnostics"]`` measures the stack without a recorder on its hot topics.
 
     A parameter the core objects reject stops the run before anything starts, like a node's
     start-up failure: one line on stderr naming the parameter, then ``SystemExit(2)``.
@@ -183,7 +186,11 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     bag = bags_dir / name
     work = bags_dir / ".runs" / name  # logs and the params file while the run lasts
     work.mkdir(parents=True, exist_ok=True)
-    cfg = _with_wiring(cfg, record)
+    topics = list(TOPICS if topics is None else topics)
+    unknown = [t for t in topics if t not in TOPIC_TYPES]
+    if unknown:
+        raise ParameterError("topics", unknown, "topics of a redlink run: " + ", ".join(TOPICS))
+    cfg = _with_wiring(cfg, record and "/joint_states" in topics)
     params_file = work / "scenario.yaml"
     params_file.write_text(to_ros_parameters_yaml(cfg))
     env = ros_environment(work, domain_id)
@@ -191,9 +198,9 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     simulated = sc.step_count(cfg, trajectory) * cfg["sim.dt"]
     start = time.monotonic()
     if single_process:
-        result = _launch_single(cfg, bag, params_file, env, record, log)
+        result = _launch_single(cfg, bag, params_file, env, record, log, topics)
     else:
-        result = _launch_multi(cfg, bag, work, params_file, env, record, log)
+        result = _launch_multi(cfg, bag, work, params_file, env, record, log, topics)
     result.wall_time = time.monotonic() - start
     result.simulated_time = simulated if result.ok else result.simulated_time
     if bag.exists():
@@ -208,7 +215,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
 
 
 # ---------------------------------------------------------------- multi
-def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult:
+def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> LaunchResult:
     procs: dict[str, subprocess.Popen] = {}
     cpu_seconds: dict[str, float] = {}
     logs: dict[str, pathlib.Path] = {}
@@ -239,8 +246,8 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
     try:
         if record:
             start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args",
-                               "-p", f"output:={bag}", "-p", "topics:=[" + ",".join(TOPICS) + "]",
-                               "-p", "types:=[" + ",".join(f"{t}={m}" for t, m in TOPIC_TYPES.items()) + "]",
+                               "-p", f"output:={bag}", "-p", "topics:=[" + ",".join(topics) + "]",
+                               "-p", "types:=[" + ",".join(f"{t}={TOPIC_TYPES[t]}" for t in topics) + "]",
                                "-p", "use_sim_time:=false"])
             deadline = time.monotonic() + 30.0
             while not bag.exists():
@@ -302,7 +309,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log) -> LaunchResult
 
 
 # --------------------------------------------------------------- single
-def _launch_single(cfg, bag, params_file, env, record, log) -> LaunchResult:
+def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchResult:
     import importlib
 
     import rclpy
@@ -328,8 +335,8 @@ def _launch_single(cfg, bag, params_file, env, record, log) -> LaunchResult:
     try:
         if record:
             from rclpy.parameter import Parameter
-            recorder = Recorder(output=str(bag), topics=TOPICS, context=context, parameter_overrides=[
-                Parameter("types", Parameter.Type.STRING_ARRAY, [f"{t}={m}" for t, m in TOPIC_TYPES.items()])])
+            recorder = Recorder(output=str(bag), topics=topics, context=context, parameter_overrides=[
+                Parameter("types", Parameter.Type.STRING_ARRAY, [f"{t}={TOPIC_TYPES[t]}" for t in topics])])
             executor.add_node(recorder)
         for name in _nodes_for(cfg):
             module, cls = classes[name]

@@ -3,7 +3,9 @@
     ros2 launch <path>/redlink.launch.py scenario:=<path to scenario YAML>
 
 It starts the same executables as ``redlink run`` with the scenario as ``--params-file``
-and records every redlink topic with redlink's recorder. The PyPI wheels used here do
+and records every redlink topic with redlink's recorder; the simulator and the controller
+as separate processes (``redlink run`` composes them into ``realtime_control_loop`` for
+real time, see ``sim.realtime_loop``). The PyPI wheels used here do
 not ship ``launch``; ``redlink run`` is the equivalent that works everywhere.
 """
 
