@@ -285,15 +285,18 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             self.realtime_started.set_result(True)
 
     def _answered(self, tau: np.ndarray, at: float | None = None) -> None:
-        """Real time, the answer to the published state k came at ``at`` (None: its
+        """Real time: the answer to the published state k came at ``at`` (None: its
         deadline passed without one, ``tau`` is the held command, and the period is already
-        counted as missed). The period is counted here, in time if the answer came before
-        the deadline of state k, so the final status, sent when the last step is done,
-        holds every period. Composed (``step_on_answer``): the
-        rest of step k out and k+1 integrated now, so that at the deadline only the state is
-        left to publish. In a process of its own the clock thread does both at the deadline
-        instead, as it always has: the answer arrives on the executor's thread there, and
-        stepping on that thread would contend with the clock thread for the lock and the GIL."""
+        counted as missed).
+
+        The period is counted here, in time if the answer came before the deadline of state
+        k, so that the final status, sent when the last step is done, holds every period.
+        Composed (``step_on_answer``): the rest of step k goes out and k+1 is integrated
+        now, so that at the deadline only the state is left to publish. In a process of its
+        own the clock thread does both at the deadline instead, as it always has: the answer
+        arrives on the executor's thread there, and stepping on that thread would contend
+        with the clock thread for the lock and the GIL.
+        """
         self.awaiting = False
         if at is not None:
             if at <= self.deadline:
