@@ -366,9 +366,10 @@ def flushed_count(bags: Path, topic: str) -> int:
             return 0
 
 
-def _start_long_run(procs, run_dir, domain_id, wait_until, topic: str, scenario="report_two_link"):
+def _start_long_run(procs, run_dir, domain_id, wait_until, topic: str, scenario="report_two_link", sets=None,
+                    processes=4):
     bags = run_dir / "bags"
-    launcher = procs.start_python(cli_args(scenario, LONG, bags, domain_id), name="redlink")
+    launcher = procs.start_python(cli_args(scenario, dict(LONG, **(sets or {})), bags, domain_id), name="redlink")
 
     def recording():
         if not launcher.alive():
@@ -377,7 +378,7 @@ def _start_long_run(procs, run_dir, domain_id, wait_until, topic: str, scenario=
     wait_until(recording, timeout=90, interval=0.25, message=f"the bag to have {topic} messages on disk")
     kids = children(launcher.pid)
     names = {pid: cmdline(pid) for pid in kids}
-    assert len(kids) == 4, f"expected recorder + 3 nodes under the launcher, got {names}"
+    assert len(kids) == processes, f"expected recorder + {processes - 1} node processes under the launcher, got {names}"
     return launcher, bags, names
 
 
@@ -391,9 +392,17 @@ def _assert_bag_complete(bags: Path) -> dict:
     return a
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_interrupt_keeps_the_bag(procs, run_dir, domain_id, wait_until, sig):
-    launcher, bags, names = _start_long_run(procs, run_dir, domain_id, wait_until, "/joint_states")
+@pytest.mark.parametrize("sig, mode", [(signal.SIGINT, "lockstep"), (signal.SIGTERM, "lockstep"),
+                                       (signal.SIGINT, "realtime")], ids=["SIGINT", "SIGTERM", "SIGINT-realtime"])
+def test_interrupt_keeps_the_bag(procs, run_dir, domain_id, wait_until, sig, mode):
+    """Stopped half way, the run leaves a complete bag; in real time the stop reaches the
+    composed simulator + controller process while its real-time loop runs."""
+    # report_two_link has no resolver: real time runs the recorder, the generator and the
+    # composed realtime_control_loop.
+    launcher, bags, names = _start_long_run(procs, run_dir, domain_id, wait_until, "/joint_states",
+                                            sets={"sim.mode": mode}, processes=4 if mode == "lockstep" else 3)
+    if mode == "realtime":
+        assert any("redlink_sim.control_loop" in c for c in names.values()), names
     launcher.signal_group(sig)
     code = launcher.wait(timeout=60)
     assert code == 1, f"an interrupted run is not a success: exit code {code}\n{launcher.output()}"
