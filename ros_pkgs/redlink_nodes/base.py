@@ -271,7 +271,7 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
     """:func:`spin_node` for several nodes composed on one executor (built in order).
 
     The first node leads: the process ends when it is ``done`` and exits with its code.
-    ``run(executor, node, stopped)``, if given, replaces the spinning loop and returns
+    ``run(executor, nodes, stopped)``, if given, replaces the spinning loop and returns
     when the run is over; ``stopped()`` turns True at SIGINT/SIGTERM.
     """
     from rclpy.experimental import EventsExecutor
@@ -298,7 +298,7 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
             executor.add_node(n)
             n.executor_ref = executor
         if run is not None:
-            run(executor, node, lambda: bool(stop))
+            run(executor, nodes, lambda: bool(stop))
         else:
             # spin_until_future_complete runs the events in C++ (one Python call per 0.1 s,
             # not per message; the timeout lets the loop see a signal).

@@ -22,6 +22,8 @@ A closed chain is controlled in its actuated coordinates.
 
 from __future__ import annotations
 
+import functools
+
 from rclpy.qos import HistoryPolicy, QoSProfile
 
 from redlink import scenario as sc
@@ -55,7 +57,10 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.setpoints: dict[int, tuple] = {}
         self.latest_setpoint = None
         self.pending_state = None
-        self.status_due: tuple[int, int] | None = None   # (stamp, index) of a periodic status (real time)
+        #: None: the rest of an answer (:meth:`_after_effort`) follows the torque at once.
+        #: Composed with the simulator in one real-time thread (redlink_sim.control_loop),
+        #: a function that queues it until the simulator has taken the torque in.
+        self.defer = None
         self.modes = ModeFollower(self, self.n, self.dt, schedule, self._try_pending)
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
@@ -84,9 +89,6 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.setpoints[stamp] = sp
         if self.latest_setpoint is None or stamp >= self.latest_setpoint[0]:
             self.latest_setpoint = sp
-        if self.status_due is not None:
-            due, self.status_due = self.status_due, None
-            self._publish_status(*due)
         self._try_pending()
 
     def _try_pending(self) -> None:
@@ -149,6 +151,17 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self._apply_modes(stamp)
         out = self.controller.compute(q, qd, q_des, qd_des, qdd_des)
         self.effort_pub.publish(wire.encode_effort(out.tau))
+        after = functools.partial(self._after_effort, state, setpoint, out)
+        if self.defer is None:
+            after()
+        else:
+            self.defer(after)
+
+    def _after_effort(self, state, setpoint, out) -> None:
+        """What answers a state besides the torque: ``/controller_state``, the counters,
+        the periodic status."""
+        stamp, q, qd = state
+        sp_stamp, q_des, qd_des, qdd_des = setpoint
         k = int(round(stamp / (self.dt * cv.NS)))
         self.state_pub.publish(wire.encode_controller_state(stamp, self.names, q_des, qd_des, qdd_des, q, qd, out, k))
         self.count("commands")
@@ -158,20 +171,7 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         for old in [s for s in self.setpoints if s < sp_stamp]:
             del self.setpoints[old]
         if k % DIAGNOSTICS_EVERY == 0:
-            if self.lockstep:
-                self._publish_status(stamp, k)
-            else:
-                # Composed with the simulator (one thread), whatever runs here delays the
-                # simulator's receipt of this torque: publish with the next setpoint instead.
-                self.status_due = (stamp, k)
-
-    def _publish_status(self, stamp: int, k: int) -> None:
-        self.publish_diagnostics(stamp, "ok", "tracking", index=k)
-
-    def on_shutdown(self) -> None:
-        if self.status_due is not None:   # no setpoint came after it
-            due, self.status_due = self.status_due, None
-            self._publish_status(*due)
+            self.publish_diagnostics(stamp, "ok", "tracking", index=k)
 
 
 def main(args=None) -> int:

@@ -30,22 +30,39 @@ from redlink_nodes.computed_torque_controller import ComputedTorqueControllerNod
 from .manipulator_sim import ManipulatorSim
 
 
-def spin_until(executor, deadline: float, stopped) -> None:
-    """Run the executor's events until the ``time.monotonic()`` deadline (or a signal)."""
+def spin_until(executor, deadline: float, stopped, sim: ManipulatorSim, deferred: list) -> None:
+    """Run the executor's events until the ``time.monotonic()`` deadline (or a signal).
+
+    Whatever the controller deferred (its ``/controller_state`` and counters) runs once the
+    simulator has the torque, so that the state-to-torque chain holds nothing else.
+    """
     while not stopped():
+        if deferred and not sim.awaiting:
+            run_deferred(deferred)
         left = deadline - time.monotonic()
         if left <= 0:
             return
         executor.spin_once(timeout_sec=left)
 
 
-def run(executor, sim: ManipulatorSim, stopped) -> None:
+def run_deferred(deferred: list) -> None:
+    while deferred:
+        deferred.pop(0)()
+
+
+def run(executor, nodes, stopped) -> None:
     """Spin until the answer to state 0 starts the clock, then run the periods here."""
+    sim, controller = nodes
+    deferred: list = []
+    if not sim.lockstep:
+        controller.defer = deferred.append
     while rclpy.ok() and not sim.done and not stopped() and not sim.realtime_running:
         executor.spin_until_future_complete(sim.realtime_started, timeout_sec=0.1)
     if sim.realtime_running and not sim.done and not stopped():
-        sim.run_realtime_loop(wait_until=lambda deadline: spin_until(executor, deadline, stopped),
+        sim.run_realtime_loop(wait_until=lambda deadline: spin_until(executor, deadline, stopped, sim, deferred),
                               keep_going=lambda: not stopped())
+    run_deferred(deferred)
+    controller.defer = None
     # Lockstep, or the last acknowledgements after the loop: spin until done or a signal.
     while rclpy.ok() and not sim.done and not stopped():
         executor.spin_until_future_complete(sim.done_future, timeout_sec=0.1)
