@@ -3,7 +3,9 @@
 Multi-process (default): the recorder, the redundancy resolver, the computed-torque
 controller, the trajectory generator and the simulator each run as their own process
 (own process group), over real DDS on loopback with a leased ``ROS_DOMAIN_ID``.
-``single_process=True`` composes the same node classes on one EventsExecutor.
+``single_process=True`` composes the same node classes on one EventsExecutor (in real
+time the calling thread then also runs the simulator's periods, and while they run the
+calling process is under SCHED_FIFO with its memory locked, see ``sim.realtime_priority``).
 
 Every run writes ``bags/<UTC time>_<scenario>/``: the rosbag2 + MCAP directory, and
 beside the bag files ``scenario.yaml`` (every parameter, ``ros__parameters`` form, so
@@ -338,13 +340,22 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
             recorder = Recorder(output=str(bag), topics=topics, context=context, parameter_overrides=[
                 Parameter("types", Parameter.Type.STRING_ARRAY, [f"{t}={TOPIC_TYPES[t]}" for t in topics])])
             executor.add_node(recorder)
+        realtime = cfg["sim.mode"] == "realtime"
         for name in _nodes_for(cfg):
             module, cls = classes[name]
-            node = getattr(importlib.import_module(module), cls)(context=context)
+            # Real time: this thread, which spins every node, also runs the simulator's
+            # periods (as in realtime_control_loop), rather than a clock thread that would
+            # wait for the GIL behind the other nodes' callbacks.
+            extra = {"loop_in_thread": False} if name == "manipulator_sim" and realtime else {}
+            node = getattr(importlib.import_module(module), cls)(context=context, **extra)
             nodes.append(node)
             executor.add_node(node)
         sim = nodes[-1]
         log(f"started {', '.join(n.get_name() for n in nodes)} in one process")
+        if realtime:
+            from redlink_sim.control_loop import run as run_control_loop
+            controller = next(n for n in nodes if n.get_name() == "computed_torque_controller")
+            run_control_loop(executor, [sim, controller], lambda: not context.ok())
         # Events run in C++ until the simulator is done (one Python call per 0.1 s).
         while context.ok() and not sim.done:
             executor.spin_until_future_complete(sim.done_future, timeout_sec=0.1)

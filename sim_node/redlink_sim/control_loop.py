@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import time
 
-import rclpy
-
 from redlink_nodes.base import spin_nodes
 from redlink_nodes.computed_torque_controller import ComputedTorqueControllerNode
 
@@ -56,7 +54,7 @@ def run(executor, nodes, stopped) -> None:
     deferred: list = []
     if not sim.lockstep:
         controller.defer = deferred.append
-    while rclpy.ok() and not sim.done and not stopped() and not sim.realtime_running:
+    while sim.context.ok() and not sim.done and not stopped() and not sim.realtime_running:
         executor.spin_until_future_complete(sim.realtime_started, timeout_sec=0.1)
     if sim.realtime_running and not sim.done and not stopped():
         sim.run_realtime_loop(wait_until=lambda deadline: spin_until(executor, deadline, stopped, sim, deferred),
@@ -64,7 +62,7 @@ def run(executor, nodes, stopped) -> None:
     run_deferred(deferred)
     controller.defer = None
     # Lockstep, or the last acknowledgements after the loop: spin until done or a signal.
-    while rclpy.ok() and not sim.done and not stopped():
+    while sim.context.ok() and not sim.done and not stopped():
         executor.spin_until_future_complete(sim.done_future, timeout_sec=0.1)
 
 

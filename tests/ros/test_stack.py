@@ -454,12 +454,15 @@ def test_diverging_simulation_stops_with_an_error(runs):
 
 
 # ------------------------------------------------------------ 10. real time
-@pytest.mark.parametrize("loop", ["composed", "separate"])
+@pytest.mark.parametrize("loop", ["composed", "separate", "single-process"])
 def test_realtime_mode_reports_timing(runs, loop):
-    """Real time, with the simulator and the controller in one process (the default) and in
-    two: every period counted once, the timing and the scheduling reported."""
+    """Real time, with the simulator and the controller in one process (the default), in
+    two, and every node in one (``--single-process``, the launcher's thread running the
+    periods): every period counted once, the timing and the scheduling reported."""
     # report_two_link: at 1 kHz the 4R optimum resolver cannot keep up on 2 cores (see the notes).
-    r = runs.get("report_two_link", extra={"sim.mode": "realtime", "sim.realtime_loop": loop})
+    single = loop == "single-process"
+    r = runs.get("report_two_link", single=single,
+                 extra={"sim.mode": "realtime", "sim.realtime_loop": "composed" if single else loop})
     assert r.returncode == 0, r.explain()
     started = next(line for line in r.stdout.splitlines() if "started" in line)
     assert ("realtime_control_loop" in started) == (loop == "composed"), started
