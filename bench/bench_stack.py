@@ -18,7 +18,8 @@ too). Every run is recorded, like any `redlink run`.
 
 Run::
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_stack.py [--duration 5]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_stack.py [--duration 5] [--realtime-runs 3]
+        [--only-realtime]
 """
 
 from __future__ import annotations
@@ -78,11 +79,13 @@ def main(argv=None):
     parser.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
     parser.add_argument("--realtime-runs", type=int, default=3,
                         help="real-time runs of the default (composed, SCHED_FIFO), after the references")
+    parser.add_argument("--only-realtime", action="store_true",
+                        help="skip the lockstep runs (the real-time table and the floor only)")
     args = parser.parse_args(argv)
     short = {"trajectory.duration": args.duration, "trajectory.hold": 0.0}
     bags = pathlib.Path(tempfile.mkdtemp(prefix="redlink-bench-"))
     rows = []
-    for method in ("gradient_projection", "optimum"):
+    for method in () if args.only_realtime else ("gradient_projection", "optimum"):
         cfg = load_scenario("lecture_4r_B", dict(short, **{"resolver.method": method}))
         t0 = time.perf_counter()
         run(cfg)
@@ -104,16 +107,17 @@ def main(argv=None):
     for label, sets, topics in plans:
         rt_result, _, rt_values = stack_run(dict(cfg, **sets), False, bags, topics)
         realtime.append((label, rt_result, rt_values))
-    cfg20 = load_scenario("lecture_4r_B", dict(short, **{
-        "mechanism.preset": "uniform", "mechanism.n": 20, "resolver.method": "gradient_projection",
-        "resolver.objective": "manipulability", "resolver.gain": 5.0}))
-    t0 = time.perf_counter()
-    run(cfg20)
-    runner20 = args.duration / (time.perf_counter() - t0)
-    result, s, values = stack_run(cfg20, False, bags)
-    rows.append(("20-link lockstep, gradient_projection", "multi", float(values.get("real_time_factor", "nan")),
-                 result.real_time_factor, runner20, float(values.get("real_time_factor", "nan")) / runner20,
-                 values, result))
+    if not args.only_realtime:
+        cfg20 = load_scenario("lecture_4r_B", dict(short, **{
+            "mechanism.preset": "uniform", "mechanism.n": 20, "resolver.method": "gradient_projection",
+            "resolver.objective": "manipulability", "resolver.gain": 5.0}))
+        t0 = time.perf_counter()
+        run(cfg20)
+        runner20 = args.duration / (time.perf_counter() - t0)
+        result, s, values = stack_run(cfg20, False, bags)
+        rtf20 = float(values.get("real_time_factor", "nan"))
+        rows.append(("20-link lockstep, gradient_projection", "multi", rtf20, result.real_time_factor, runner20,
+                     rtf20 / runner20, values, result))
 
     print(f"{args.duration:g} s simulated per run, dt = 1 ms; bags in {bags}")
     print("| run | processes | real-time factor (loop) | real-time factor (with start-up) | redlink.runner RTF | "

@@ -201,10 +201,12 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "true one (a different value studies model error).", "kg"),
     # --- simulator
     _p("sim.dt", "float", 0.001, "Control and simulation period.", "s", low=1e-6, high=1.0),
-    _p("sim.clock_every", "int", 10, "Publish /clock every N control periods (and at the first and the last). "
-       "Nodes answer messages by their stamps, so a coarser clock only coarsens their now() (logs, "
-       "diagnostics) and saves every node a /clock message per period; the trajectory generator paces "
-       "itself on /clock, so trajectory.lookahead must be at least N.", low=1, high=100000),
+    _p("sim.clock_every", "int", 0, "Publish /clock every N control periods (and at the first and the last); "
+       "0: 10 in lockstep, 1 in real time. Nodes answer messages by their stamps, so a coarser clock only "
+       "coarsens their now() (logs, diagnostics) and saves every node a /clock message per period; the "
+       "trajectory generator paces itself on /clock, so trajectory.lookahead must be at least N, and it "
+       "releases N targets at each tick: in real time those bursts reach the controller's thread and cost "
+       "missed periods, hence 1 there.", low=0, high=100000),
     _p("sim.substeps", "int", 1, "Integrator steps per control period.", low=1, high=1000),
     _p("sim.integrator", "str", "rk4", "Fixed-step integrator.", choices=("rk4", "semi_implicit_euler")),
     _p("sim.mode", "str", "lockstep", "lockstep: advance when the command for the step has arrived "
@@ -233,6 +235,10 @@ SCHEMA: tuple[ParamSpec, ...] = (
 )
 
 SPECS: dict[str, ParamSpec] = {s.name: s for s in SCHEMA}
+
+#: ``sim.clock_every`` = 0 in lockstep: a tenth of the /clock messages (CPU sets the
+#: lockstep rate; docs/performance.md).
+CLOCK_EVERY_LOCKSTEP = 10
 
 #: The sections each node declares.
 NODE_SECTIONS = {
@@ -279,6 +285,8 @@ def validate(values: Mapping[str, Any], *, strict: bool = True) -> dict[str, Any
                 raise UnknownNameError("parameter", name, known)
             continue
         out[name] = spec.check(value)
+    if out["sim.clock_every"] == 0:
+        out["sim.clock_every"] = CLOCK_EVERY_LOCKSTEP if out["sim.mode"] == "lockstep" else 1
     if out["trajectory.lookahead"] < out["sim.clock_every"]:
         # The generator publishes up to lookahead targets past the newest /clock it saw: with
         # fewer than one clock period of targets the simulator would wait for one forever.

@@ -28,7 +28,8 @@ def test_every_shipped_scenario_loads_and_builds():
 
 
 def test_schema_is_complete_and_every_default_is_valid():
-    assert validate({}) == {s.name: s.default for s in SCHEMA}
+    # every default as declared, but sim.clock_every's 0, which validate() resolves (10 in lockstep)
+    assert validate({}) == dict({s.name: s.default for s in SCHEMA}, **{"sim.clock_every": 10})
     for spec in SCHEMA:
         assert spec.description and spec.kind in ("float", "int", "bool", "str", "float[]", "str[]")
 
@@ -47,7 +48,7 @@ def test_yaml_round_trip():
     ({"sim.dt": float("nan")}, "sim.dt"),
     ({"resolver.method": "magic"}, "resolver.method"),
     ({"controler.omega_n": 3.0}, "parameter"),
-    ({"sim.clock_every": 0}, "sim.clock_every"),
+    ({"sim.clock_every": -1}, "sim.clock_every"),
     ({"trajectory.lookahead": 5, "sim.clock_every": 10}, "trajectory.lookahead"),
 ])
 def test_bad_values_name_the_parameter(values, name):
@@ -55,6 +56,15 @@ def test_bad_values_name_the_parameter(values, name):
         cfg = validate(values)
         sc.build_mechanism(cfg)
     assert name in str(info.value)
+
+
+@pytest.mark.parametrize("values, every", [({}, 10), ({"sim.mode": "realtime"}, 1),
+                                           ({"sim.mode": "realtime", "sim.clock_every": 5}, 5),
+                                           ({"sim.clock_every": 3}, 3)])
+def test_clock_every_zero_means_10_in_lockstep_and_1_in_real_time(values, every):
+    assert validate(values)["sim.clock_every"] == every
+    # what the launcher writes for the nodes keeps the resolved value
+    assert validate(parse_ros_parameters_yaml(to_ros_parameters_yaml(validate(values))))["sim.clock_every"] == every
 
 
 @pytest.mark.parametrize("values, name", [
