@@ -13,11 +13,10 @@ computed torque ω_n = 30 rad/s, dt = 1 ms. For each n:
   resolver's own measurement inside its process) and the simulator's final
   ``real_time_factor`` (simulated time over the wall time of its control loop).
 
-Every node would otherwise search the start configuration itself (the optimum resolver's
-global search, ~1 s at n = 50 and beyond its parametrisation at n = 100), so the start is
-computed once here and passed as ``sim.q0``: the global optimum at the path start for
-n <= 50, and for n = 100 the n = 50 optimum with every link split in two collinear halves
-(the same end-effector position).
+Every node would otherwise search the start configuration itself (``initial_state``: the
+optimum resolver's global search refined by SLSQP, or for n = 100, where the global search
+finds no feasible start, damped least squares and SLSQP; up to ~1 s), so the start is
+computed once here and passed as ``sim.q0``.
 
 The growth with n is the slope p of a least-squares fit t ∝ n^p over the five sizes.
 
@@ -59,17 +58,8 @@ def scenario(n: int, duration: float, q0=None) -> dict:
 def start_configurations(sizes, duration) -> dict:
     out = {}
     for n in sorted(sizes):
-        if n <= 50:
-            cfg = scenario(n, duration)
-            mech = sc.build_mechanism(cfg)
-            out[n] = sc.initial_state(cfg, mech, sc.build_trajectory(cfg))[0]
-        else:
-            half = out.get(n // 2) if n % 2 == 0 else None
-            if half is None:
-                raise SystemExit(f"bench_hyper: no start configuration for n = {n} (needs n/2 = {n // 2} first)")
-            q = np.zeros(n)
-            q[0::2] = half           # link i of the n/2 arm = links 2i, 2i+1 of the n arm, collinear
-            out[n] = q
+        cfg = scenario(n, duration)
+        out[n] = sc.initial_state(cfg, sc.build_mechanism(cfg), sc.build_trajectory(cfg))[0]
     return out
 
 

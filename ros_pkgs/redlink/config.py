@@ -211,7 +211,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.integrator", "str", "rk4", "Fixed-step integrator.", choices=("rk4", "semi_implicit_euler")),
     _p("sim.mode", "str", "lockstep", "lockstep: advance when the command for the step has arrived "
        "(deterministic); realtime: paced by the wall clock, zero-order hold.", choices=("lockstep", "realtime")),
-    _p("sim.q0", "float[]", [], "Initial joint angles (empty: the resolver's configuration at the path start).", "rad"),
+    _p("sim.q0", "float[]", [], "Initial joint angles (empty: the optimum configuration at the path start: the "
+       "optimum resolver's global search, refined by SLSQP when it uses random starts, or damped least squares "
+       "and SLSQP when it finds no feasible start, as for many short links; redlink.redundancy.start).", "rad"),
     _p("sim.qd0", "float[]", [], "Initial joint velocities (empty: zeros).", "rad/s"),
     _p("sim.damping", "float", 0.0, "Viscous joint damping.", "N·m·s/rad", low=0.0),
     _p("sim.backend", "str", "auto", "Dynamics backend.", choices=("auto", "compiled", "numpy", "pinocchio", "two_link")),

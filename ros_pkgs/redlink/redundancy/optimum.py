@@ -35,6 +35,8 @@ from ..validation import choice, finite_float, positive_float
 from .base import RESOLVERS, RedundancyResolver, ResolverStatus
 
 MODES = ("continuation", "global")
+#: Free parameters up to which the global search is a grid; beyond it, random starts.
+GRID_MAX_FREE = 3
 _PENALTY = 1.0e3
 
 
@@ -314,7 +316,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         return wrap_angle(res.x) if k else res.x, int(res.nit)
 
     def _global(self, cost, k, fixed):
-        if k <= 3:
+        if k <= GRID_MAX_FREE:
             axes = [np.linspace(-math.pi, math.pi, self.grid, endpoint=False)] * k
             starts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
         else:

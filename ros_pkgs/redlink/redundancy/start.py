@@ -1,0 +1,98 @@
+"""A start configuration for arms beyond the optimum resolver's global search.
+
+The runner and the nodes start a run at the optimum configuration at the path start,
+found by :class:`~redlink.redundancy.optimum.OptimumConfigurationResolver` in its global
+mode: a grid or random starts over the n − 2 (n − 3 with the posture) free angles, each
+closed by the analytic 2R (3R) inverse kinematics of the last links. With many short
+links (a uniform 100-link arm) almost no random choice of the free angles leaves the
+wrist within reach of the last two links, and the search finds no feasible start.
+
+:func:`constrained_optimum` then gives a local optimum instead:
+
+1. damped least squares from a gently curled arm pointing at the target,
+   q ← q + Jᵀ (J Jᵀ + λ² I)⁻¹ e, until the pose error e is below 1e-12 of the reach;
+2. SciPy's SLSQP on  maximise Φ(q)  subject to  x(q) = x_target (and φ(q) = φ_target
+   with the posture), within the joint limits, with the analytic gradient of Φ and the
+   task Jacobian for the constraints.
+
+It is a local optimum near the first configuration that reaches the target, not the
+global one the lecture's downhill simplex looks for (Yoshikawa 1985 for w; the lecture's
+§3 for the optimum configuration).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import minimize
+
+#: Pose error (relative to the reach) below which the pose counts as reached.
+POSE_TOLERANCE = 1e-9
+
+
+def _task(mechanism, q, posture: bool):
+    """(pose, Jacobian): (x, y[, φ]) and its (2|3, n) Jacobian."""
+    pose = mechanism.forward_kinematics(q)
+    J = mechanism.jacobian(q)
+    if posture:
+        return pose[:3], np.vstack((J, np.ones(q.shape[0])))
+    return pose[:2], J
+
+
+def _error(target, pose):
+    e = np.asarray(target, dtype=float) - pose
+    if len(e) == 3:
+        e[2] = math.remainder(e[2], 2.0 * math.pi)
+    return e
+
+
+def reach_pose(mechanism, target, q_guess=None, *, iterations: int = 500, damping: float = 1e-3) -> np.ndarray:
+    """Joint angles (rad) that put the end effector at ``target`` = (x, y) or (x, y, φ) by
+    damped least squares; raises ValueError when the pose is not reached."""
+    n = mechanism.n
+    posture = len(target) == 3
+    if q_guess is None:
+        # A gentle curl towards the target: away from the straight-arm singularity.
+        bend = 1.0 / n
+        q = np.full(n, bend)
+        q[0] = math.atan2(target[1] - mechanism.base[1], target[0] - mechanism.base[0]) - 0.5 * bend * (n - 1)
+    else:
+        q = np.array(q_guess, dtype=float)
+    tol = POSE_TOLERANCE * 1e-3 * mechanism.reach
+    for _ in range(iterations):
+        pose, J = _task(mechanism, q, posture)
+        e = _error(target, pose)
+        if float(np.linalg.norm(e)) < tol:
+            return q
+        G = J @ J.T + damping ** 2 * np.eye(J.shape[0])
+        q = q + J.T @ np.linalg.solve(G, e)
+    raise ValueError(f"pose {tuple(float(v) for v in target)} not reached by damped least squares "
+                     f"(error {float(np.linalg.norm(e)):.3g} after {iterations} iterations)")
+
+
+def constrained_optimum(mechanism, objective, target, q_guess=None, *, maxiter: int = 300) -> np.ndarray:
+    """Joint angles (rad) that maximise ``objective`` with the end effector at ``target``
+    = (x, y) or (x, y, φ) (m, m, rad): :func:`reach_pose`, then SLSQP from there (module
+    docstring). Returns the better of the two that keeps the pose within
+    :data:`POSE_TOLERANCE` of the reach; raises ValueError when the pose is not reached."""
+    posture = len(target) == 3
+    q_reach = reach_pose(mechanism, target, q_guess)
+    tol = POSE_TOLERANCE * mechanism.reach
+
+    def constraint(q):
+        return _error(target, _task(mechanism, q, posture)[0])
+
+    def constraint_jacobian(q):
+        return -_task(mechanism, q, posture)[1]
+
+    res = minimize(lambda q: -objective.value(mechanism, q), q_reach,
+                   jac=lambda q: -np.asarray(objective.gradient(mechanism, q), dtype=float),
+                   method="SLSQP", bounds=list(zip(mechanism.q_min, mechanism.q_max)),
+                   constraints=[{"type": "eq", "fun": constraint, "jac": constraint_jacobian}],
+                   options={"maxiter": maxiter, "ftol": 1e-12})
+    q = np.asarray(res.x, dtype=float)
+    if (np.all(np.isfinite(q)) and float(np.linalg.norm(constraint(q))) < tol
+            and objective.value(mechanism, q) > objective.value(mechanism, q_reach)):
+        return q
+    return q_reach
