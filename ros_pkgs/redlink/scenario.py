@@ -22,12 +22,11 @@ import numpy as np
 
 from .control import ComputedTorqueController, FirstOrderDemandFilter
 from .dynamics import JOINT_MODES, FaultTolerantController, JointModes, Plant
-from .mechanisms import ClosedChain, SerialChain, make_mechanism
+from .mechanisms import ClosedChain, make_mechanism
 from .mechanisms.presets import LECTURE_RATIOS
 from .objectives import Objective, make_objective
-from .redundancy import OptimumConfigurationResolver, RedundancyResolver, make_resolver
-from .redundancy.optimum import GRID_MAX_FREE
-from .redundancy.start import constrained_optimum
+from .redundancy import RedundancyResolver, make_resolver
+from .redundancy.start import optimum_start
 from .trajectory import trajectory_from_config
 from .validation import ParameterError
 
@@ -222,28 +221,11 @@ def initial_state(cfg: Mapping[str, Any], mechanism, trajectory) -> tuple[np.nda
         return q0, qd0
     if isinstance(trajectory, JointDemand):
         return np.asarray(trajectory.sample(0.0).q, dtype=float) * np.ones(n), qd0
-    objective = build_objective(cfg)
-    seeker = OptimumConfigurationResolver(mechanism, objective, mode="global",
-                                          elbow=cfg["resolver.elbow"], seed=cfg["resolver.seed"])
-    start = trajectory.sample(0.0)
-    first = seeker.step(start, cfg["sim.dt"])
-    serial = isinstance(mechanism, SerialChain)
-    pose = (start.x[0], start.x[1]) + ((start.phi,) if seeker.uses_posture(start) else ())
-    if first.has_setpoint:
-        if serial and mechanism.n - len(pose) > GRID_MAX_FREE:
-            # Random starts over many free angles leave the optimum short (uniform 20-link
-            # arm: w = 0.210 against 0.291): refined under the pose constraint by SLSQP.
-            return constrained_optimum(mechanism, objective, pose, q_guess=first.q), qd0
-        return first.q, qd0
-    if serial:
-        # Many short links: the global search's random free angles almost never leave the
-        # wrist within reach of the last links. A local optimum instead (redundancy.start).
-        try:
-            return constrained_optimum(mechanism, objective, pose), qd0
-        except ValueError as err:
-            raise ParameterError("trajectory", trajectory.describe(), f"a path whose start is reachable: "
-                                 f"{first.status_text}; {err}") from None
-    raise ParameterError("trajectory", trajectory.describe(), f"a path whose start is reachable: {first.status_text}")
+    q0, text = optimum_start(mechanism, build_objective(cfg), trajectory.sample(0.0), cfg["sim.dt"],
+                             elbow=cfg["resolver.elbow"], seed=cfg["resolver.seed"])
+    if q0 is None:
+        raise ParameterError("trajectory", trajectory.describe(), f"a path whose start is reachable: {text}")
+    return q0, qd0
 
 
 # ---------------------------------------------------------------- end effector

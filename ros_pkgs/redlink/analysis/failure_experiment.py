@@ -26,7 +26,8 @@ from ..control import ComputedTorqueController
 from ..dynamics import FaultTolerantController, Plant
 from ..mechanisms import make_mechanism
 from ..objectives import make_objective
-from ..redundancy import OptimumConfigurationResolver, ResolverStatus, make_resolver
+from ..redundancy import ResolverStatus, make_resolver
+from ..redundancy.start import optimum_start
 from ..trajectory import trajectory_from_config
 from ..validation import ParameterError, choice, positive_float
 
@@ -80,11 +81,11 @@ class FailureRun:
 
 
 def _start_configuration(mech, objective, traj, dt):
-    seeker = OptimumConfigurationResolver(mech, objective, mode="global")
-    first = seeker.step(traj.sample(0.0), dt)
-    if not first.has_setpoint:
-        raise ParameterError("trajectory", traj.describe(), f"a path whose start is reachable: {first.status_text}")
-    return first.q
+    """The start every run of the stack would take (redlink.scenario.initial_state)."""
+    q0, text = optimum_start(mech, objective, traj.sample(0.0), dt)
+    if q0 is None:
+        raise ParameterError("trajectory", traj.describe(), f"a path whose start is reachable: {text}")
+    return q0
 
 
 def simulate_with_failures(mechanism, trajectory, events: Iterable[FailureEvent] = (), *, dt: float = 1e-3,

@@ -71,6 +71,34 @@ def reach_pose(mechanism, target, q_guess=None, *, iterations: int = 500, dampin
                      f"(error {float(np.linalg.norm(e)):.3g} after {iterations} iterations)")
 
 
+def optimum_start(mechanism, objective, sample, dt: float, *, elbow: int = 1, seed: int = 0):
+    """The start configuration at the CP sample ``sample`` (rad), or None when no
+    configuration reaches it: the optimum resolver's global search, refined by
+    :func:`constrained_optimum` when that search uses random starts (more than
+    ``GRID_MAX_FREE`` free angles), or :func:`constrained_optimum` alone when the search
+    finds no feasible start (serial arms only). Second value: the search's status text."""
+    from ..mechanisms import SerialChain
+    from .optimum import GRID_MAX_FREE, OptimumConfigurationResolver
+    seeker = OptimumConfigurationResolver(mechanism, objective, mode="global", elbow=elbow, seed=seed)
+    first = seeker.step(sample, dt)
+    serial = isinstance(mechanism, SerialChain)
+    pose = (sample.x[0], sample.x[1]) + ((sample.phi,) if seeker.uses_posture(sample) else ())
+    if first.has_setpoint:
+        if serial and mechanism.n - len(pose) > GRID_MAX_FREE:
+            # Random starts over many free angles leave the optimum short (uniform 20-link
+            # arm: w = 0.210 against 0.291).
+            return constrained_optimum(mechanism, objective, pose, q_guess=first.q), first.status_text
+        return first.q, first.status_text
+    if serial:
+        # Many short links: the random free angles almost never leave the wrist within
+        # reach of the last links.
+        try:
+            return constrained_optimum(mechanism, objective, pose), first.status_text
+        except ValueError as err:
+            return None, f"{first.status_text}; {err}"
+    return None, first.status_text
+
+
 def constrained_optimum(mechanism, objective, target, q_guess=None, *, maxiter: int = 300) -> np.ndarray:
     """Joint angles (rad) that maximise ``objective`` with the end effector at ``target``
     = (x, y) or (x, y, φ) (m, m, rad): :func:`reach_pose`, then SLSQP from there (module
