@@ -2,7 +2,9 @@
 
 Multi-process (default): the recorder, the redundancy resolver, the computed-torque
 controller, the trajectory generator and the simulator each run as their own process
-(own process group), over real DDS on loopback with a leased ``ROS_DOMAIN_ID``.
+(own process group), over real DDS on loopback with a leased ``ROS_DOMAIN_ID``; in real
+time (``sim.realtime_loop: composed``, the default) the simulator and the controller
+share one process, ``realtime_control_loop`` (:mod:`redlink_sim.control_loop`).
 ``single_process=True`` composes the same node classes on one EventsExecutor (in real
 time the calling thread then also runs the simulator's periods, and while they run the
 calling process is under SCHED_FIFO with its memory locked, see ``sim.realtime_priority``).
