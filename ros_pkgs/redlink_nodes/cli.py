@@ -60,6 +60,8 @@ def cmd_run(args) -> int:
     from .launcher import launch
     cfg = _load(args)
     mode = "one process" if args.single_process else "separate processes"
+    if not args.single_process and cfg["sim.mode"] == "realtime" and cfg["sim.realtime_loop"] == "composed":
+        mode += ", simulator + controller in one"
     print(f"redlink: running {cfg['scenario.name']} ({mode}, {cfg['sim.mode']})")
     result = launch(cfg, bags_dir=args.bags, single_process=args.single_process, domain_id=args.domain_id,
                     log=lambda s: print("redlink: " + s))
@@ -68,6 +70,13 @@ def cmd_run(args) -> int:
     print(f"redlink: {result.message}; {result.simulated_time:.3g} s simulated in {result.wall_time:.3g} s "
           f"(real-time factor {result.real_time_factor:.3g} with start-up"
           + (f", {float(loop):.3g} for the control loop)" if loop else ")"))
+    values = (summary or {}).get("sim_values", {})
+    if "commands_in_time" in values:
+        in_time, missed = int(values["commands_in_time"]), int(values["missed_periods"])
+        print(f"redlink: real time: {in_time} of {in_time + missed} periods in time "
+              f"({100.0 * in_time / max(in_time + missed, 1):.2f} %; {values.get('late_commands', 0)} late, "
+              f"{values.get('overruns', 0)} overruns), latency median {values.get('latency_median_ms', '–')} ms, "
+              f"p99 {values.get('latency_p99_ms', '–')} ms; {values.get('realtime_scheduling', '')}")
     if summary is not None:
         summary.pop("bag", None)
         _print_summary(summary)

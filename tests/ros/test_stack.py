@@ -475,6 +475,7 @@ def test_realtime_mode_reports_timing(runs, loop):
     assert in_time >= 0 and missed >= int(values["late_commands"]) >= 0, values
     assert in_time + missed == r.steps, values     # every period is counted once
     assert in_time > 0, values
+    assert f"redlink: real time: {in_time} of {r.steps} periods in time" in r.stdout, r.stdout
     assert "latency_median_ms" in values and "real_time_factor" in values, values
     # SCHED_FIFO where permitted (root, CAP_SYS_NICE), else normal scheduling and why.
     assert values["realtime_scheduling"].startswith(("SCHED_FIFO 50 on ", "normal (SCHED_FIFO not permitted")), values
