@@ -32,11 +32,14 @@ from scipy.optimize import minimize
 from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle, wrist_angles_2r
 from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import choice, finite_float, positive_float
+from ._simplex import nelder_mead
 from .base import RESOLVERS, RedundancyResolver, ResolverStatus
 
 MODES = ("continuation", "global")
 #: Free parameters up to which the global search is a grid; beyond it, random starts.
 GRID_MAX_FREE = 3
+#: Free parameters up to which the small-chain path uses the float simplex (_simplex).
+FLOAT_SIMPLEX_MAX = 3
 _PENALTY = 1.0e3
 
 
@@ -132,6 +135,8 @@ class OptimumConfigurationResolver(RedundancyResolver):
     """
 
     method = "optimum"
+    #: The small-chain path's simplex on floats (_simplex); False: SciPy's (to compare).
+    float_simplex = True
     #: Warm simplex size = this × the last prediction's error (rad); see :meth:`_continue`.
     SIMPLEX_PER_ERROR = 4.0
     #: Smallest warm simplex, in units of the tolerance; see :meth:`_continue`.
@@ -219,7 +224,9 @@ class OptimumConfigurationResolver(RedundancyResolver):
             def make_cost(prox=None, lam=0.0):
                 """The cost of the free parameters (+ lam |p − prox|² when prox is given)."""
                 def cost(free):
-                    return _small_serial_cost(free.tolist() + tail, *args, prox, lam)
+                    # A list from the float simplex (_simplex), an array from SciPy's.
+                    return _small_serial_cost((free if type(free) is list else free.tolist()) + tail, *args,
+                                              prox, lam)
                 return cost
         else:
             def make_cost(prox=None, lam=0.0):
@@ -307,12 +314,19 @@ class OptimumConfigurationResolver(RedundancyResolver):
         return best, iterations, error
 
     def _nelder_mead(self, cost, x0, step, xatol=None):
+        """SciPy's Nelder–Mead from x0 with an initial simplex of edge ``step``; for the
+        fused small-chain cost the same algorithm on floats (:mod:`._simplex`, equal to
+        SciPy's bit for bit and without its per-call overhead)."""
         k = x0.shape[0]
         simplex = np.vstack([x0] + [x0 + step * e for e in np.eye(k)])
+        xatol = self.xatol if xatol is None else xatol
+        if self._small and k <= FLOAT_SIMPLEX_MAX and self.float_simplex:
+            x, _, nit, _ = nelder_mead(cost, simplex.tolist(), xatol=xatol, fatol=self.fatol,
+                                       maxiter=self.max_iterations, maxfev=4 * self.max_iterations)
+            return wrap_angle(np.array(x)), nit
         res = minimize(cost, x0, method="Nelder-Mead",
-                       options={"initial_simplex": simplex, "xatol": self.xatol if xatol is None else xatol,
-                                "fatol": self.fatol, "maxiter": self.max_iterations,
-                                "maxfev": 4 * self.max_iterations})
+                       options={"initial_simplex": simplex, "xatol": xatol, "fatol": self.fatol,
+                                "maxiter": self.max_iterations, "maxfev": 4 * self.max_iterations})
         return wrap_angle(res.x) if k else res.x, int(res.nit)
 
     def _global(self, cost, k, fixed):
