@@ -46,9 +46,12 @@ def test_equals_scipy_bit_for_bit(func, n, limits):
         assert x == ref.x.tolist() and fun == ref.fun and nit == ref.nit and nfev == ref.nfev, (trial, x, ref)
 
 
-@pytest.mark.parametrize("scenario", ["lecture_4r_B", "lecture_4r_B_posture"])
-def test_resolver_same_with_scipy_simplex(scenario):
-    cfg = load_scenario(scenario)
+@pytest.mark.parametrize("scenario, preset", [("lecture_4r_B", "4R"), ("lecture_4r_B_posture", "4R"),
+                                              ("lecture_4r_B", "3R"), ("lecture_4r_B", "5R")])
+def test_resolver_same_with_scipy_simplex(scenario, preset):
+    # 5R: three free angles, and costs that tie at the end of some solves (step 156 here):
+    # there the order is numpy's argsort, which is not stable.
+    cfg = load_scenario(scenario, {"mechanism.preset": preset})
     mech, traj, obj = sc.build_mechanism(cfg), sc.build_trajectory(cfg), sc.build_objective(cfg)
     out = {}
     for float_simplex in (True, False):

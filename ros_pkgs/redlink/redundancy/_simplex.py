@@ -7,8 +7,8 @@ of two elements, argsort and take at every iteration), not in the cost function.
 the same algorithm on plain floats: ``scipy.optimize._optimize._minimize_neldermead``
 with ``adaptive=False``, no bounds and an initial simplex, with its coefficients
 (reflection ρ = 1, expansion χ = 2, contraction ψ = 1/2, shrink σ = 1/2), its update
-formulas written with the same operations in the same order, its stable sort by cost and
-its stopping rules (``xatol`` on the simplex, ``fatol`` on the costs, ``maxiter``,
+formulas written with the same operations in the same order, its sort by cost (numpy's
+own where costs tie) and its stopping rules (``xatol`` on the simplex, ``fatol`` on the costs, ``maxiter``,
 ``maxfev``). The tests check that it returns SciPy's point, cost and iteration count bit
 for bit. Written by hand because SciPy has no low-overhead entry point for it.
 
@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import math
 from typing import Callable, Sequence
+
+import numpy as np
 
 
 class _MaxFev(Exception):
@@ -104,6 +106,10 @@ def sum_rows(sim, j):
 
 
 def _sorted(sim, fsim):
-    # Stable, like numpy's argsort on so few values (insertion sort); NaN last, as argsort.
-    order = sorted(range(len(fsim)), key=lambda i: (math.isnan(fsim[i]), fsim[i]))
+    """Sim and costs in SciPy's order: ``np.argsort(fsim)``. Without ties or NaN every sort
+    gives that order; with them numpy's own (not stable: it may use a SIMD sort) decides."""
+    if len(set(fsim)) == len(fsim) and not any(v != v for v in fsim):
+        order = sorted(range(len(fsim)), key=fsim.__getitem__)
+    else:
+        order = np.argsort(np.asarray(fsim, dtype=float)).tolist()
     return [sim[i] for i in order], [fsim[i] for i in order]
