@@ -8,8 +8,9 @@
   (median, p99), CPU seconds per node. The references first: simulator and controller in
   separate processes with normal scheduling (``sim.realtime_priority = 0``) and under
   SCHED_FIFO; then ``--realtime-runs`` times the default (composed in one process, under
-  SCHED_FIFO), and once composed with the recorder on ``/diagnostics`` only (the
-  recorder's share);
+  SCHED_FIFO), once composed with the recorder on ``/diagnostics`` only (the recorder's
+  share), and once more with a bare SCHED_FIFO sleeper alongside (the machine's floor
+  under the stack's load, next to the floor measured alone);
 * a 20-link arm in lockstep, multi-process.
 
 The real-time factor is the simulated time over the wall time of the control loop, as the
@@ -42,12 +43,10 @@ def stack_run(cfg, single, bags, topics=None):
     return result, s, values
 
 
-def bare_sleeper(periods: int, fifo: bool, period: float = 1e-3) -> tuple[str, float, float]:
-    """The machine's own floor for real time: a thread that only sleeps to absolute 1 ms
-    deadlines (SCHED_FIFO 51 if ``fifo`` and permitted), run in a child process so this
-    one keeps normal scheduling. Returns (scheduling, % of wake-ups within the period,
-    p99.9 lateness in ms)."""
-    import json
+def start_sleeper(periods: int, fifo: bool, period: float = 1e-3):
+    """The machine's own floor for real time: a child process whose one thread only sleeps
+    to absolute 1 ms deadlines (SCHED_FIFO 51 if ``fifo`` and permitted; this process keeps
+    normal scheduling). Returns the Popen; :func:`sleeper_result` reads it."""
     import subprocess
     import sys
     code = f"""
@@ -67,11 +66,23 @@ for _ in range({periods}):
     late.append(time.monotonic() - d)
 print(json.dumps([sched, late]))
 """
-    sched, late = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                            check=True).stdout)
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+
+
+def sleeper_result(proc, period: float = 1e-3) -> tuple[str, float, int, float]:
+    """(scheduling, % of wake-ups within the period, wake-ups more than half a period
+    late, p99.9 lateness in ms) of a :func:`start_sleeper` process."""
+    import json
+    out, _ = proc.communicate()
+    sched, late = json.loads(out)
     late.sort()
     within = 100.0 * sum(1 for v in late if v < period) / len(late)
-    return sched, within, 1e3 * late[min(len(late) - 1, int(0.999 * len(late)))]
+    half = sum(1 for v in late if v > 0.5 * period)
+    return sched, within, half, 1e3 * late[min(len(late) - 1, int(0.999 * len(late)))]
+
+
+def bare_sleeper(periods: int, fifo: bool) -> tuple[str, float, int, float]:
+    return sleeper_result(start_sleeper(periods, fifo))
 
 
 def main(argv=None):
@@ -107,6 +118,12 @@ def main(argv=None):
     for label, sets, topics in plans:
         rt_result, _, rt_values = stack_run(dict(cfg, **sets), False, bags, topics)
         realtime.append((label, rt_result, rt_values))
+    # The floor under load: a bare SCHED_FIFO sleeper alongside one more composed run (its
+    # start-up included: the sleeper covers the whole run).
+    alongside = start_sleeper(int(args.duration * 1000) + 3000, True)
+    rt_result, _, rt_values = stack_run(cfg, False, bags)
+    realtime.append(("composed (default), a bare sleeper alongside", rt_result, rt_values))
+    alongside = sleeper_result(alongside)
     if not args.only_realtime:
         cfg20 = load_scenario("lecture_4r_B", dict(short, **{
             "mechanism.preset": "uniform", "mechanism.n": 20, "resolver.method": "gradient_projection",
@@ -129,11 +146,15 @@ def main(argv=None):
         print(f"| {what} | {procs} | {rtf:.2f} | {total:.2f} | {rrtf:.2f} | {ratio:.2f} | {lat} | {cpu} |")
     print()
     print("The machine's floor, measured in the same run: a bare thread sleeping to 1 ms deadlines")
-    print("| scheduling | wake-ups within the period | lateness p99.9 (ms) |")
-    print("| --- | --- | --- |")
+    print("| scheduling | wake-ups within the period | more than 0.5 ms late | lateness p99.9 (ms) |")
+    print("| --- | --- | --- | --- |")
+    n_periods = int(args.duration * 1000)
     for fifo in (False, True):
-        sched, within, p999 = bare_sleeper(int(args.duration * 1000), fifo)
-        print(f"| {sched} | {within:.2f} % | {p999:.3f} |")
+        sched, within, half, p999 = bare_sleeper(n_periods, fifo)
+        print(f"| {sched}, {n_periods} periods, alone | {within:.2f} % | {half} | {p999:.3f} |")
+    sched, within, half, p999 = alongside
+    print(f"| {sched}, {n_periods + 3000} periods, alongside the last real-time run | {within:.2f} % | {half} | "
+          f"{p999:.3f} |")
     print()
     print("| real time, 4R, gradient_projection | scheduling | periods | in time | missed (late) | overruns | "
           "latency median / p99 (ms) | CPU s per process |")
