@@ -57,10 +57,10 @@ def _print_summary(summary: dict) -> None:
 def cmd_run(args) -> int:
     from redlink.analysis.run_summary import bag_run_summary
 
-    from .launcher import launch
+    from .launcher import composed_realtime, launch
     cfg = _load(args)
     mode = "one process" if args.single_process else "separate processes"
-    if not args.single_process and cfg["sim.mode"] == "realtime" and cfg["sim.realtime_loop"] == "composed":
+    if not args.single_process and composed_realtime(cfg):
         mode += ", simulator + controller in one"
     print(f"redlink: running {cfg['scenario.name']} ({mode}, {cfg['sim.mode']})")
     result = launch(cfg, bags_dir=args.bags, single_process=args.single_process, domain_id=args.domain_id,

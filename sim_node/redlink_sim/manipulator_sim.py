@@ -110,7 +110,6 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.awaiting = False
         self.realtime_running = False
         self.loop_in_thread = loop_in_thread
-        self.step_on_answer = not loop_in_thread
         self.realtime_started = Future()
         self.last_tau = np.zeros(self.n)
         self.applied = np.zeros(self.n)
@@ -283,6 +282,11 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             if self.loop_in_thread:
                 threading.Thread(target=self.run_realtime_loop, daemon=True).start()
             self.realtime_started.set_result(True)
+
+    @property
+    def step_on_answer(self) -> bool:
+        """Composed (the loop in the executor's thread): step as soon as the answer is in."""
+        return not self.loop_in_thread
 
     def _answered(self, tau: np.ndarray, at: float | None = None) -> None:
         """Real time: the answer to the published state k came at ``at`` (None: its

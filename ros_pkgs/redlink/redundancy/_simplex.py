@@ -57,7 +57,7 @@ def nelder_mead(cost: Callable[[list], float], simplex: Sequence[Sequence[float]
             if (max(abs(v - b) for row in sim[1:] for v, b in zip(row, best)) <= xatol
                     and max(abs(fsim[0] - c) for c in fsim[1:]) <= fatol):
                 break
-            xbar = [sum_rows(sim, j) / n for j in range(n)]
+            xbar = [_sum_rows(sim, j) / n for j in range(n)]
             worst = sim[-1]
             xr = [2 * a - w for a, w in zip(xbar, worst)]                 # (1 + ρ) x̄ − ρ x_w
             fxr = f(xr)
@@ -97,7 +97,7 @@ def nelder_mead(cost: Callable[[list], float], simplex: Sequence[Sequence[float]
     return sim[0], min(fsim), iterations, calls[0]
 
 
-def sum_rows(sim, j):
+def _sum_rows(sim, j):
     """Σ over the first N rows of column j, in row order (numpy's add.reduce over axis 0)."""
     total = sim[0][j]
     for row in sim[1:-1]:

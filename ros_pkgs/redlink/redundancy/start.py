@@ -27,6 +27,9 @@ import math
 import numpy as np
 from scipy.optimize import minimize
 
+from ..mechanisms import SerialChain
+from .optimum import GRID_MAX_FREE, OptimumConfigurationResolver
+
 #: Pose error (relative to the reach) below which the pose counts as reached.
 POSE_TOLERANCE = 1e-9
 
@@ -77,8 +80,6 @@ def optimum_start(mechanism, objective, sample, dt: float, *, elbow: int = 1, se
     :func:`constrained_optimum` when that search uses random starts (more than
     ``GRID_MAX_FREE`` free angles), or :func:`constrained_optimum` alone when the search
     finds no feasible start (serial arms only). Second value: the search's status text."""
-    from ..mechanisms import SerialChain
-    from .optimum import GRID_MAX_FREE, OptimumConfigurationResolver
     seeker = OptimumConfigurationResolver(mechanism, objective, mode="global", elbow=elbow, seed=seed)
     first = seeker.step(sample, dt)
     serial = isinstance(mechanism, SerialChain)
