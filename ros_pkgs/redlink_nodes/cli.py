@@ -76,7 +76,8 @@ def cmd_run(args) -> int:
         print(f"redlink: real time: {in_time} of {in_time + missed} periods in time "
               f"({100.0 * in_time / max(in_time + missed, 1):.2f} %; {values.get('late_commands', 0)} late, "
               f"{values.get('overruns', 0)} overruns), latency median {values.get('latency_median_ms', '–')} ms, "
-              f"p99 {values.get('latency_p99_ms', '–')} ms; {values.get('realtime_scheduling', '')}")
+              f"p99 {values.get('latency_p99_ms', '–')} ms, largest {values.get('latency_max_ms', '–')} ms; "
+              f"{values.get('realtime_scheduling', '')}")
     if summary is not None:
         summary.pop("bag", None)
         _print_summary(summary)

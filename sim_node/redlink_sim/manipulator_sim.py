@@ -64,8 +64,9 @@ from redlink_nodes.base import (PIPELINE_QOS, RedlinkNode, ShutdownMixin, normal
 from rclpy.duration import Duration
 from rclpy.task import Future
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
-
 from rclpy.qos import DurabilityPolicy
+
+from .latency import LatencyStats
 
 # Transient-local like every redlink topic, so the recorder's one QoS matches all of them;
 # as deep as the pipeline's, or a recorder lagging by more than the depth loses clock ticks.
@@ -75,7 +76,8 @@ DIAGNOSTICS_EVERY = 1000  # periods
 
 
 #: Latencies behind the median and p99 of the periodic /diagnostics (the final one uses
-#: up to 10^5): sorting 10^5 values in the middle of a 1 ms period costs a missed period.
+#: every period's, from a histogram): sorting 10^5 values in the middle of a 1 ms period
+#: costs a missed period.
 PERIODIC_LATENCY_WINDOW = 1000
 
 
@@ -116,7 +118,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.rest_pending = False   # clock, pose and status of the published step still to go
         self.next_ready = False     # real time: the step after the published one is integrated
         self.deadline = math.inf    # real time: when the answer to the published state is due
-        self.latencies: list[float] = []
+        self.latencies = LatencyStats(window=PERIODIC_LATENCY_WINDOW)
         self.published_at = 0.0
         self.wait_since = time.monotonic()
         self.lock = threading.Lock()
@@ -184,7 +186,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             self.loop_residual = max(self.loop_residual, sc.loop_closure_error(self.plant))
         if self.k % DIAGNOSTICS_EVERY == 0:
             self.publish_diagnostics(stamp, "ok", "running", step=self.k,
-                                     **self._timing(window=PERIODIC_LATENCY_WINDOW))
+                                     **self._timing(recent=True))
 
     def _advance(self, tau: np.ndarray) -> bool:
         """Integrate one period with ``tau``; False when the run is over."""
@@ -264,7 +266,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             else:
                 self.last_tau = tau
             if self.published_at and (self.lockstep or self.realtime_running):
-                self.latencies.append(now - self.published_at)
+                self.latencies.add(now - self.published_at)
             if not self.awaiting or self.done:
                 return          # real time: a late answer to a state already stepped past
             if self.lockstep:
@@ -372,11 +374,16 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
                 self._publish_state()
 
     # ------------------------------------------------------------ the end
-    def _timing(self, window: int = 100000) -> dict:
+    def _timing(self, recent: bool = False) -> dict:
+        """Latency median, p99 and largest (of the last PERIODIC_LATENCY_WINDOW periods if
+        ``recent``, else of the whole run), the real-time factor so far, and what else the
+        status carries."""
         out = {}
-        if self.latencies:
-            lat = np.array(self.latencies[-window:]) * 1e3
-            out = {"latency_median_ms": f"{np.median(lat):.3f}", "latency_p99_ms": f"{np.percentile(lat, 99):.3f}"}
+        lat = self.latencies
+        if len(lat):
+            out = {"latency_median_ms": f"{1e3 * lat.percentile(50, recent):.3f}",
+                   "latency_p99_ms": f"{1e3 * lat.percentile(99, recent):.3f}",
+                   "latency_max_ms": f"{1e3 * lat.percentile(100, recent):.3f}"}
         if self.started:
             wall = time.monotonic() - self.t_start
             if wall > 0:

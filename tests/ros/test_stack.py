@@ -477,6 +477,10 @@ def test_realtime_mode_reports_timing(runs, loop):
     assert in_time > 0, values
     assert f"redlink: real time: {in_time} of {r.steps} periods in time" in r.stdout, r.stdout
     assert "latency_median_ms" in values and "real_time_factor" in values, values
+    # Over the whole run (a histogram, LatencyStats): ordered, and the largest on the CLI line.
+    median, p99, largest = (float(values[k]) for k in ("latency_median_ms", "latency_p99_ms", "latency_max_ms"))
+    assert 0.0 < median <= p99 <= largest, values
+    assert f"largest {values['latency_max_ms']} ms" in r.stdout, r.stdout
     # SCHED_FIFO where permitted (root, CAP_SYS_NICE), else normal scheduling and why.
     assert values["realtime_scheduling"].startswith(("SCHED_FIFO 50 on ", "normal (SCHED_FIFO not permitted")), values
     controller = [s for _, m in r.data["/diagnostics"] for s in m.status if s.name.endswith("computed_torque_controller")]
