@@ -157,7 +157,7 @@ def main(argv=None):
           f"{p999:.3f} |")
     print()
     print("| real time, 4R, gradient_projection | scheduling | periods | in time | missed (late) | overruns | "
-          "latency median / p99 (ms) | CPU s per process |")
+          "latency median / p99 / largest (ms) | CPU s per process |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for label, rt_result, rt_values in realtime:
         in_time = int(rt_values.get("commands_in_time", 0))
@@ -167,7 +167,8 @@ def main(argv=None):
         print(f"| {label} | {rt_values.get('realtime_scheduling', '–')} | "
               f"{in_time + missed} | {in_time} ({share:.2f} %) | {missed} ({rt_values.get('late_commands', 0)}) | "
               f"{rt_values.get('overruns', 0)} | "
-              f"{rt_values.get('latency_median_ms', '–')} / {rt_values.get('latency_p99_ms', '–')} | {cpu} |")
+              f"{rt_values.get('latency_median_ms', '–')} / {rt_values.get('latency_p99_ms', '–')} / "
+              f"{rt_values.get('latency_max_ms', '–')} | {cpu} |")
 
 if __name__ == "__main__":
     main()
