@@ -470,3 +470,33 @@ def test_fused_step_survives_copies_and_outside_changes_of_the_setpoint():
     general.q[3] += 0.01
     for s in samples[:3]:
         np.testing.assert_allclose(res.step(s, DT).q, general.step(s, DT).q, rtol=0, atol=1e-13)
+
+
+# The optimum resolver's fused finish (indices, rates and limits in plain floats for a
+# serial chain, gradient_projection.serial_rates) against the base class's numpy finish.
+
+@pytest.mark.parametrize("case", ["plain", "speed_limits", "condition_limit", "other_objective"])
+@pytest.mark.parametrize("n", [3, 4, 5])
+def test_optimum_fused_finish_equals_the_base_class(n, case, monkeypatch):
+    from redlink.redundancy import optimum
+    calls = []
+    rates = optimum.serial_rates
+    monkeypatch.setattr(optimum, "serial_rates", lambda *a: calls.append(1) or rates(*a))
+    mech = {"speed_limits": {"qd_max": [0.05] + [0.5] * (n - 1)}}.get(case, {})
+    m = make_mechanism("uniform", n=n, reach=0.5, **mech)
+    params = {"condition_limit": {"condition_limit": 3.0}}.get(case, {})
+    objective = "joint_limit_margin" if case == "other_objective" else "posture_manipulability"
+    q0 = np.full(n, 0.5 * math.pi / n) + 0.02
+    for posture in (False, True):
+        fused = make_resolver("optimum", m, make_objective(objective), **params)
+        general = make_resolver("optimum", m, make_objective(objective), **params)
+        general.fused_finish = False
+        fused.reset(q0)
+        general.reset(q0)
+        before = len(calls)
+        statuses = _assert_same_steps(fused, general, _wavy_path(m, q0, 120, posture, amplitude=2.0))
+        assert len(calls) - before == statuses.count(ResolverStatus.OK) + statuses.count(ResolverStatus.AT_LIMIT) \
+            + statuses.count(ResolverStatus.NEAR_SINGULAR) > 0
+        want = {"speed_limits": ResolverStatus.AT_LIMIT,
+                "condition_limit": ResolverStatus.NEAR_SINGULAR}.get(case, ResolverStatus.OK)
+        assert want in statuses, statuses

@@ -54,17 +54,97 @@ def test_resolver_same_with_scipy_simplex(scenario, preset):
     cfg = load_scenario(scenario, {"mechanism.preset": preset})
     mech, traj, obj = sc.build_mechanism(cfg), sc.build_trajectory(cfg), sc.build_objective(cfg)
     out = {}
-    for float_simplex in (True, False):
+    # SciPy's simplex, the float simplex (_simplex), and the compiled one (_simplex_kernel).
+    for variant, float_simplex, compiled in (("scipy", False, False), ("floats", True, False),
+                                            ("compiled", True, True)):
         # The global search at the path start, then 400 warm steps.
         seeker = OptimumConfigurationResolver(mech, obj, mode="global", elbow=cfg["resolver.elbow"],
                                               seed=cfg["resolver.seed"])
-        seeker.float_simplex = float_simplex
+        seeker.float_simplex, seeker.compiled_simplex = float_simplex, compiled
         first = seeker.step(traj.sample(0.0), cfg["sim.dt"])
         resolver = sc.build_resolver(cfg, mech)
-        resolver.float_simplex = float_simplex
+        resolver.float_simplex, resolver.compiled_simplex = float_simplex, compiled
         resolver.reset(first.q)
         steps = [resolver.step(traj.sample(k * cfg["sim.dt"]), cfg["sim.dt"]) for k in range(1, 401)]
-        out[float_simplex] = (first.q, np.array([s.q for s in steps]), [s.iterations for s in steps])
-    assert np.array_equal(out[True][0], out[False][0])
-    assert np.array_equal(out[True][1], out[False][1])
-    assert out[True][2] == out[False][2]
+        out[variant] = (first.q, np.array([s.q for s in steps]), [s.iterations for s in steps])
+    for variant in ("floats", "compiled"):
+        assert np.array_equal(out[variant][0], out["scipy"][0]), variant
+        assert np.array_equal(out[variant][1], out["scipy"][1]), variant
+        assert out[variant][2] == out["scipy"][2], variant
+
+
+# ------------------------------------------------ the compiled simplex (_simplex_kernel)
+kernel = pytest.importorskip("redlink.redundancy._simplex_kernel", reason="numba is not installed")
+
+
+def test_compiled_cost_equals_the_float_cost_bit_for_bit():
+    from redlink.redundancy.optimum import _PENALTY, _small_serial_cost
+    assert kernel._PENALTY == _PENALTY
+    rng = np.random.default_rng(5)
+    L = [0.25, 0.125, 0.0625, 0.0625, 0.05]
+    qmin, qmax = [-2.0, -2.5, -1.0, -3.0, -1.5], [2.0, 2.5, 1.0, 3.0, 1.5]
+    kinds = set()
+    for trial in range(4000):
+        n = int(rng.integers(3, 6))
+        lengths = L[:n]
+        k = int(rng.integers(1, n - 1)) if n > 3 else 1
+        free = rng.uniform(-7.0, 7.0, k).tolist()
+        tail = [float(rng.uniform(-4.0, 4.0))] * (n - 2 - k)
+        dx, dy = rng.uniform(-0.5, 0.5, 2).tolist()      # some out of reach: the penalty
+        limits, posture, elbow = trial % 2 == 0, trial % 3 == 0, 1 if trial % 5 else -1
+        prox = rng.uniform(-4.0, 4.0, k).tolist() if trial % 4 else None
+        lam = 1e-4 if prox else 0.0
+        want = _small_serial_cost(free + tail, dx, dy, lengths, elbow, qmin[:n] if limits else None,
+                                  qmax[:n] if limits else None, posture, prox, lam)
+        got = kernel.small_serial_cost(np.array(free), np.array(tail, dtype=float), dx, dy, np.array(lengths),
+                                       elbow, limits, np.array(qmin[:n]), np.array(qmax[:n]), posture,
+                                       np.zeros(0) if prox is None else np.array(prox), lam)
+        assert got == want, (trial, got, want)
+        kinds.add("penalty" if want > 100.0 else "value")
+    assert kinds == {"penalty", "value"}
+
+
+def test_argsort_table_is_numpys_argsort_for_every_pattern_of_ties():
+    import itertools
+    table = kernel.argsort_table()
+    for m in (2, 3, 4):
+        for ranks in itertools.product(range(m), repeat=m):
+            for scale, shift in ((1.0, 0.0), (-3e-9, -1.7), (250.0, 1e3)):
+                f = np.array(ranks, dtype=float) * scale + shift
+                assert table[m, kernel._tie_key(f), :m].tolist() == np.argsort(f).tolist(), (ranks, scale)
+
+
+def test_compiled_simplex_equals_the_float_simplex_or_declines_at_maxfev():
+    from redlink.mechanisms.serial_chain import wrap_angle
+    from redlink.redundancy.optimum import _small_serial_cost
+    L = [0.25, 0.125, 0.0625, 0.0625]
+    table = kernel.argsort_table()
+    args = (np.zeros(0), 0.2, 0.1, np.array(L), 1, False, np.array(L), np.array(L), False, np.zeros(0), 0.0, table)
+    declined = 0
+    for maxfev in range(3, 40):
+        x0 = np.array([0.3, -0.2])
+        x, fun, nit, nfev, ok = kernel.nelder_mead_small(x0, 0.1, 1e-9, 1e-14, 4000, maxfev, *args)
+        simplex = np.vstack([x0] + [x0 + 0.1 * e for e in np.eye(2)]).tolist()
+        want = nelder_mead(lambda p: _small_serial_cost(p, 0.2, 0.1, L, 1, None, None, False), simplex,
+                           xatol=1e-9, fatol=1e-14, maxiter=4000, maxfev=maxfev)
+        if ok:
+            assert (x.tolist(), fun, nit, nfev) == (wrap_angle(np.array(want[0])).tolist(), *want[1:]), maxfev
+        else:
+            declined += 1
+    assert 0 < declined < 37
+
+
+def test_a_declining_kernel_leaves_the_resolver_to_the_float_simplex(monkeypatch):
+    from redlink.redundancy import optimum
+    from redlink.mechanisms import make_mechanism
+    from redlink.objectives import make_objective
+    from redlink.trajectory import CartesianSample
+    target = CartesianSample(t=0.0, x=np.array([0.2, 0.1]), xd=np.zeros(2), xdd=np.zeros(2))
+    out = {}
+    for variant in ("floats", "declining"):
+        if variant == "declining":
+            monkeypatch.setattr(optimum, "_SIMPLEX_KERNEL", lambda *a: (a[0], 0.0, 0, 0, False))
+        res = OptimumConfigurationResolver(make_mechanism("4R"), make_objective("manipulability"), mode="global")
+        res.compiled_simplex = variant == "declining"
+        out[variant] = res.step(target, 1e-3).q
+    assert np.array_equal(out["declining"], out["floats"])

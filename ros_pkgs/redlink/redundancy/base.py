@@ -276,6 +276,11 @@ class RedundancyResolver:
         q, qd, iterations, status, text, params = self._solve(target, dt)
         if q is None:
             return self._hold(target, status, text, iterations, start)
+        return self._finish(target, dt, start, q, qd, iterations, status, text, params)
+
+    def _finish(self, target, dt, start, q, qd, iterations, status, text, params) -> ResolverStep:
+        """From the configuration ``q`` that :meth:`_solve` found (with its native q̇ or
+        None) to the step: the indices, the task-consistent rates, the limits, the status."""
         J = self._mask(self.mechanism.jacobian(q))
         idx = self._indices(q, J)
         if self.tau_threshold > 0.0 and math.isfinite(idx.tau) and idx.tau < self.tau_threshold:

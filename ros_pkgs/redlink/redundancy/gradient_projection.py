@@ -349,7 +349,7 @@ class GradientProjectionResolver(RedundancyResolver):
         if not math.sqrt(err2) <= plan.tolerance:
             return None  # out of reach: the general path holds and says so
         C = _config_floats(L, q)
-        _, cs, sn, rx, ry, g00, g01, g11, u0, u1, phis = C
+        _, _, _, _, _, g00, g01, g11, u0, u1, phis = C
         w, w_p, cond = _indices(g00, g01, g11, u0, u1, n)
         if posture:
             S = _schur3(g00, g01, g11, u0, u1, n, self._damping_squared_3(g00, g01, g11, u0, u1, n))
@@ -357,53 +357,12 @@ class GradientProjectionResolver(RedundancyResolver):
             S = _inverse2_damped(g00, g01, g11, eps, damp)
         if S is None:
             return None
-        if g is not None:
-            qd = [gain * gi for gi in g]  # q̇_null
-            e0 = txd + sum(map(mul, ry, qd))
-            e1 = tyd - sum(map(mul, rx, qd))
-            e2 = target.phid - sum(qd) if posture else 0.0
-        else:
-            qd = [0.0] * n
-            e0, e1, e2 = txd, tyd, target.phid
-        if posture:
-            a0, a1, a2 = _solve3(S, e0, e1, e2)
-        else:
-            _, i00, i01, i11 = S
-            a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
-        qd = [v + (a1 * x - a0 * y + a2) for v, x, y in zip(qd, rx, ry)]
-        # q̈_null = (q̇ − q̇_prev)/dt, J q̈_null and −J̇q̇ = Σ ω_i² L_i (cos φ_i, sin φ_i) (ω: cumulative rates).
-        qdd = []
-        jx = jy = om = r0 = r1 = r2 = 0.0
-        for v, p, x, y, li, c, sv in zip(qd, self.qd.tolist(), rx, ry, L, cs, sn):
-            dn = (v - p) / dt
-            qdd.append(dn)
-            r0 += y * dn
-            r1 += x * dn
-            r2 += dn
-            om += v
-            w2 = om * om * li
-            jx += w2 * c
-            jy += w2 * sv
-        e0 = txdd + jx + r0
-        e1 = tydd + jy - r1
-        if posture:
-            a0, a1, a2 = _solve3(S, e0, e1, target.phidd - r2)
-        else:
-            a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
-        qdd = [v + (a1 * x - a0 * y + a2) for v, x, y in zip(qdd, rx, ry)]
-        if not math.isfinite(sum(qdd)):
+        rates = serial_rates(L, C, S, posture, None if g is None else [gain * gi for gi in g], self.qd.tolist(),
+                             target, txd, tyd, txdd, tydd, dt)
+        if rates is None:
             return None
-        ratio = 0.0
-        if self._speed_limited:
-            ratio = max([abs(v) / m for v, m in zip(qd, plan.qd_max_list)])
-            if ratio > 1.0:
-                qd = [v / ratio for v in qd]
-        at_limit = ratio > 1.0
-        if not at_limit:
-            for v, lo, hi in zip(q, plan.q_min, plan.q_max):
-                if not (v >= lo and v <= hi):
-                    at_limit = True
-                    break
+        qd, at_limit = serial_limits(plan, q, rates[0], self._speed_limited)
+        qdd = rates[1]
         Q = np.array((q, qd, qdd, phis))  # one conversion; the step's arrays are its rows
         out = self._fused_report(target, start, Q[0], Q[1], Q[2], Q[3, 2:], w, w_p, cond, damped, at_limit)
         self._config = (q, C, plan)
@@ -587,6 +546,75 @@ class _Plan:
                 return _max(abs(q)) <= self.hi
             return _min(q) >= self.lo and _max(q) <= self.hi
         return bool((self.limit_sign * q <= self.limits).all())  # (−q, q) <= (−q_min, q_max)
+
+
+def serial_rates(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tydd, dt):
+    """The base class's task-consistent rates of a serial chain in plain floats:
+    q̇ = q̇_null + J_pᵀ α with G α = ẋ − J_p q̇_null, then q̈ = q̈_null + J_pᵀ α' with
+    G α' = ẍ − J̇q̇ − J_p q̈_null and q̈_null = (q̇ − q̇_prev)/dt (RedundancyResolver.
+    _task_consistent_rates), one G for both.
+
+    ``L`` the link lengths, ``C`` the configuration (:func:`_config_floats`), ``S`` the
+    factor of the (damped) Gram matrix (:func:`_schur3` for a posture task, else
+    :func:`_inverse2_damped`), ``qd_null`` a list or None (zero), ``qd_prev`` the previous
+    q̇ (a list), the target's rates as floats (``target`` gives φ̇, φ̈). Returns the lists
+    (q̇, q̈), or None where q̈ is not finite (the general path decides then).
+    """
+    _, cs, sn, rx, ry, _, _, _, _, _, _ = C
+    if qd_null is not None:
+        qd = qd_null
+        e0 = txd + sum(map(mul, ry, qd))
+        e1 = tyd - sum(map(mul, rx, qd))
+        e2 = target.phid - sum(qd) if posture else 0.0
+    else:
+        qd = [0.0] * len(rx)
+        e0, e1, e2 = txd, tyd, target.phid
+    if posture:
+        a0, a1, a2 = _solve3(S, e0, e1, e2)
+    else:
+        _, i00, i01, i11 = S
+        a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
+    qd = [v + (a1 * x - a0 * y + a2) for v, x, y in zip(qd, rx, ry)]
+    # q̈_null = (q̇ − q̇_prev)/dt, J q̈_null and −J̇q̇ = Σ ω_i² L_i (cos φ_i, sin φ_i) (ω: cumulative rates).
+    qdd = []
+    jx = jy = om = r0 = r1 = r2 = 0.0
+    for v, p, x, y, li, c, sv in zip(qd, qd_prev, rx, ry, L, cs, sn):
+        dn = (v - p) / dt
+        qdd.append(dn)
+        r0 += y * dn
+        r1 += x * dn
+        r2 += dn
+        om += v
+        w2 = om * om * li
+        jx += w2 * c
+        jy += w2 * sv
+    e0 = txdd + jx + r0
+    e1 = tydd + jy - r1
+    if posture:
+        a0, a1, a2 = _solve3(S, e0, e1, target.phidd - r2)
+    else:
+        a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
+    qdd = [v + (a1 * x - a0 * y + a2) for v, x, y in zip(qdd, rx, ry)]
+    if not math.isfinite(sum(qdd)):
+        return None
+    return qd, qdd
+
+
+def serial_limits(plan, q, qd, speed_limited):
+    """The base class's limits in plain floats: q̇ scaled as a whole to the joint-speed
+    limits, and whether a joint is at a speed or position limit. Returns (q̇, at_limit)."""
+    ratio = 0.0
+    if speed_limited:
+        ratio = max([abs(v) / m for v, m in zip(qd, plan.qd_max_list)])
+        if ratio > 1.0:
+            qd = [v / ratio for v in qd]
+    at_limit = ratio > 1.0
+    if not at_limit:
+        for v, lo, hi in zip(q, plan.q_min, plan.q_max):
+            if not (v >= lo and v <= hi):
+                at_limit = True
+                break
+    return qd, at_limit
 
 
 def _config_floats(L, q, cos=math.cos, sin=math.sin):

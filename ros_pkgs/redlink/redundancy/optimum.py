@@ -25,6 +25,7 @@ Modes:
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from scipy.optimize import minimize
@@ -33,7 +34,12 @@ from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle, wrist_
 from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import choice, finite_float, positive_float
 from ._simplex import nelder_mead
-from .base import RESOLVERS, RedundancyResolver, ResolverStatus
+from .base import RESOLVERS, RedundancyResolver, ResolverStatus, ResolverStep
+from .gradient_projection import _Plan, _config_floats, _indices, _inverse2_damped, _schur3, serial_limits, \
+    serial_rates
+
+#: Methods the fused finish stands in for; a subclass overriding one gets the general path.
+_FINISH_STAGES = ("_finish", "_indices", "_task_consistent_rates", "_damping_squared", "_mask", "uses_posture")
 
 MODES = ("continuation", "global")
 #: Free parameters up to which the global search is a grid; beyond it, random starts.
@@ -41,6 +47,7 @@ GRID_MAX_FREE = 3
 #: Free parameters up to which the small-chain path uses the float simplex (_simplex).
 FLOAT_SIMPLEX_MAX = 3
 _PENALTY = 1.0e3
+_NO_PROX = np.zeros(0)   # the compiled cost's "no proximity term"
 
 
 def _small_serial_cost(params, dx, dy, L, elbow, qmin, qmax, posture, prox=None, lam=0.0):
@@ -137,6 +144,13 @@ class OptimumConfigurationResolver(RedundancyResolver):
     method = "optimum"
     #: The small-chain path's simplex on floats (_simplex); False: SciPy's (to compare).
     float_simplex = True
+    #: ... and compiled with its cost (_simplex_kernel) when numba is there; False: on
+    #: Python floats (to compare). Both give the same bits.
+    compiled_simplex = True
+    #: The step after the solve (indices, rates, limits) in plain floats for a serial
+    #: chain (gradient_projection.serial_rates, as the gradient-projection fused step);
+    #: False: the base class's numpy path (to compare; equal to ~1e-15).
+    fused_finish = True
     #: Warm simplex size = this × the last prediction's error (rad); see :meth:`_continue`.
     SIMPLEX_PER_ERROR = 4.0
     #: Smallest warm simplex, in units of the tolerance; see :meth:`_continue`.
@@ -160,6 +174,16 @@ class OptimumConfigurationResolver(RedundancyResolver):
         self.continuity_weight = finite_float("resolver.continuity_weight", continuity_weight, low=0.0)
         super().__init__(mechanism, objective, **kwargs)
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if any(name in cls.__dict__ for name in _FINISH_STAGES):
+            cls.fused_finish = False
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_plan"] = None   # a cache, rebuilt on use
+        return state
+
     def _objective_changed(self):
         # The fused plain-float cost covers w and w_p of small serial arms (see _small_serial_cost).
         mech = self.mechanism
@@ -170,6 +194,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         mech = self.mechanism
         self._objective_changed()
         self._lengths = mech.lengths.tolist() if isinstance(mech, SerialChain) else None
+        self._lengths_array = mech.lengths.astype(float) if isinstance(mech, SerialChain) else None
         self._base = mech.base.tolist() if isinstance(mech, SerialChain) else None
         self._qmin = mech.q_min.tolist()
         self._qmax = mech.q_max.tolist()
@@ -177,11 +202,13 @@ class OptimumConfigurationResolver(RedundancyResolver):
         # the fused cost skips the test.
         vacuous = all(lo <= -math.pi for lo in self._qmin) and all(hi >= math.pi for hi in self._qmax)
         self._limits = (None, None) if vacuous else (self._qmin, self._qmax)
+        self._limit_arrays = (not vacuous, np.array(self._qmin, dtype=float), np.array(self._qmax, dtype=float))
         super().reset(q0)
         self._params = None if q0 is None else self.redundant_parameters(self.q)
         self._history = [] if self._params is None else [self._params]
         self._prediction_error = None  # of the last successful warm start (rad); None: unknown
         self._rng = np.random.default_rng(self.seed)
+        self._plan = None
 
     # ------------------------------------------------------------ inner model
     def _ik(self, x, y, params):
@@ -204,6 +231,56 @@ class OptimumConfigurationResolver(RedundancyResolver):
             return _PENALTY * (1.0 + float(over.sum()))
         return -float(self.objective.value(mech, q))
 
+    # ---------------------------------------------------------------- finish
+    def _finish(self, target, dt, start, q, qd, iterations, status, text, params):
+        """The base class's finish for a healthy serial chain, in plain floats: the same
+        indices (w, w_p, cond from J Jᵀ and u = J 1), rates (q̇_null = (q − q_prev)/dt)
+        and limits as :meth:`RedundancyResolver._finish`, without its ~40 small numpy
+        calls; anything else (another mechanism, failed joints, the first step, a singular
+        Gram matrix, a non-finite rate) takes the base class's path."""
+        plan = self._plan
+        if plan is None or plan.mechanism is not self.mechanism:
+            plan = self._plan = _Plan(self.mechanism)
+        if not (self.fused_finish and plan.ok and self._failed is None and self.q is not None and qd is None
+                and status == ResolverStatus.OK):
+            return super()._finish(target, dt, start, q, qd, iterations, status, text, params)
+        n = plan.n
+        posture = self.uses_posture(target)
+        qv = q.tolist()
+        C = _config_floats(plan.lengths, qv)
+        g00, g01, g11, u0, u1 = C[5:10]
+        S = _schur3(g00, g01, g11, u0, u1, n, 0.0) if posture else _inverse2_damped(g00, g01, g11, 0.0, 0.0)
+        if S is None:
+            return super()._finish(target, dt, start, q, qd, iterations, status, text, params)
+        txd, tyd = target.xd.tolist()
+        txdd, tydd = target.xdd.tolist()
+        qd_null = [(a - b) / dt for a, b in zip(qv, self.q.tolist())]
+        rates = serial_rates(plan.lengths, C, S, posture, qd_null, self.qd.tolist(), target, txd, tyd, txdd, tydd,
+                             dt)
+        if rates is None:
+            return super()._finish(target, dt, start, q, qd, iterations, status, text, params)
+        qd, at_limit = serial_limits(plan, qv, rates[0], self._speed_limited)
+        w, w_p, cond = _indices(g00, g01, g11, u0, u1, n)
+        if at_limit:
+            status, text = ResolverStatus.AT_LIMIT, "a joint is at its position or speed limit"
+        elif cond > self.condition_limit:
+            status, text = ResolverStatus.NEAR_SINGULAR, (
+                f"condition number {cond:.3g} above resolver.condition_limit = {self.condition_limit:g}")
+        kind = type(self.objective)
+        if kind is Manipulability:
+            value = w
+        elif kind is PostureManipulability and math.isfinite(w_p):
+            value = w_p
+        else:
+            value = float(self.objective.value(self.mechanism, q))
+        rates = np.array((qd, rates[1]))
+        self.q, self.qd = q, rates[0]
+        self._last_index = target.index
+        return ResolverStep(q=q, qd=rates[0], qdd=rates[1], objective=self.objective.name, objective_value=value,
+                            w=w, w_p=w_p, tau=math.nan, condition_number=cond, redundant_parameters=params,
+                            iterations=int(iterations), solve_time=time.perf_counter() - start, status=status,
+                            status_text=text, index=target.index, t=target.t)
+
     # ----------------------------------------------------------------- solve
     def _solve(self, target, dt):
         x, y = float(target.x[0]), float(target.x[1])
@@ -221,12 +298,18 @@ class OptimumConfigurationResolver(RedundancyResolver):
             args = (x - self._base[0], y - self._base[1], self._lengths, self.elbow, *self._limits,
                     self.objective.name == "posture_manipulability")
 
+            # The same problem for the compiled simplex (_simplex_kernel), as its arguments.
+            compiled = (np.array(tail, dtype=float), args[0], args[1], self._lengths_array, self.elbow,
+                        *self._limit_arrays, args[-1])
+
             def make_cost(prox=None, lam=0.0):
                 """The cost of the free parameters (+ lam |p − prox|² when prox is given)."""
                 def cost(free):
                     # A list from the float simplex (_simplex), an array from SciPy's.
                     return _small_serial_cost((free if type(free) is list else free.tolist()) + tail, *args,
                                               prox, lam)
+                cost.compiled_args = compiled + (_NO_PROX if prox is None else np.array(prox, dtype=float),
+                                                 float(lam))
                 return cost
         else:
             def make_cost(prox=None, lam=0.0):
@@ -318,9 +401,17 @@ class OptimumConfigurationResolver(RedundancyResolver):
         fused small-chain cost the same algorithm on floats (:mod:`._simplex`, equal to
         SciPy's bit for bit and without its per-call overhead)."""
         k = x0.shape[0]
-        simplex = np.vstack([x0] + [x0 + step * e for e in np.eye(k)])
         xatol = self.xatol if xatol is None else xatol
-        if self._small and k <= FLOAT_SIMPLEX_MAX and self.float_simplex:
+        small = self._small and k <= FLOAT_SIMPLEX_MAX and self.float_simplex
+        kernel = _simplex_kernel() if small and self.compiled_simplex else None
+        if kernel is not None:
+            x, _, nit, _, ok = kernel(x0, float(step), xatol, self.fatol, self.max_iterations, 4 * self.max_iterations,
+                                      *cost.compiled_args, _ARGSORT_TABLE)
+            if ok:
+                return x, nit   # wrapped by the kernel
+            # Declined (maxfev): the float simplex decides.
+        simplex = np.vstack([x0] + [x0 + step * e for e in np.eye(k)])
+        if small:
             x, _, nit, _ = nelder_mead(cost, simplex.tolist(), xatol=xatol, fatol=self.fatol,
                                        maxiter=self.max_iterations, maxfev=4 * self.max_iterations)
             return wrap_angle(np.array(x)), nit
@@ -351,3 +442,23 @@ class OptimumConfigurationResolver(RedundancyResolver):
     def describe(self):
         return {**super().describe(), "mode": self.mode, "elbow": self.elbow, "xatol": self.xatol,
                 "continuation_xatol": self.continuation_xatol}
+
+
+def _simplex_kernel():
+    """The compiled small-chain simplex (``_simplex_kernel.nelder_mead_small``), or None
+    without numba (imported once)."""
+    global _SIMPLEX_KERNEL
+    if _SIMPLEX_KERNEL is False:
+        global _ARGSORT_TABLE
+        try:
+            from ._simplex_kernel import argsort_table, nelder_mead_small
+        except ImportError:
+            nelder_mead_small = None
+        else:
+            _ARGSORT_TABLE = argsort_table()
+        _SIMPLEX_KERNEL = nelder_mead_small
+    return _SIMPLEX_KERNEL
+
+
+_SIMPLEX_KERNEL = False  # not imported yet
+_ARGSORT_TABLE = None    # numpy's argsort of every tie pattern (_simplex_kernel.argsort_table)
