@@ -47,7 +47,7 @@ GRID_MAX_FREE = 3
 #: Free parameters up to which the small-chain path uses the float simplex (_simplex).
 FLOAT_SIMPLEX_MAX = 3
 _PENALTY = 1.0e3
-_NO_PROX = np.zeros(0)   # the compiled cost's "no proximity term"
+_NO_PROX = np.zeros(0)   # the compiled cost's empty tail and "no proximity term"
 
 
 def _small_serial_cost(params, dx, dy, L, elbow, qmin, qmax, posture, prox=None, lam=0.0):
@@ -216,6 +216,17 @@ class OptimumConfigurationResolver(RedundancyResolver):
             return self.mechanism.ik_from_redundant(x, y, params, elbow=self.elbow)
         return self.mechanism.ik_from_redundant(x, y, params)
 
+    def _ik_small(self, x, y, params):
+        """The configuration of :meth:`_ik` for a small serial chain without its report
+        (SerialChain.ik_small, which ik_from_redundant calls there); None where that report
+        is needed (an unreachable or non-finite point)."""
+        plist = params.tolist()
+        for p in plist:
+            if not math.isfinite(p):
+                return None
+        q, _ = self.mechanism.ik_small(x, y, plist, self.elbow)
+        return None if q is None else np.array(q)
+
     def _cost(self, x, y, params):
         """−Φ(IK(x, p)), or a positive penalty growing with the violation."""
         r = self._ik(x, y, params)
@@ -299,8 +310,8 @@ class OptimumConfigurationResolver(RedundancyResolver):
                     self.objective.name == "posture_manipulability")
 
             # The same problem for the compiled simplex (_simplex_kernel), as its arguments.
-            compiled = (np.array(tail, dtype=float), args[0], args[1], self._lengths_array, self.elbow,
-                        *self._limit_arrays, args[-1])
+            compiled = (_NO_PROX if fixed is None else np.array(tail), args[0], args[1], self._lengths_array,
+                        self.elbow, *self._limit_arrays, args[-1])
 
             def make_cost(prox=None, lam=0.0):
                 """The cost of the free parameters (+ lam |p − prox|² when prox is given)."""
@@ -334,16 +345,21 @@ class OptimumConfigurationResolver(RedundancyResolver):
         else:
             best, iterations, prediction_error = self._continue(make_cost, fixed)
         params = full(best)
-        r = self._ik(x, y, params)
-        if not r.ok:
-            self._prediction_error = None
-            return None, None, iterations, ResolverStatus.UNREACHABLE, f"target ({x:.6g}, {y:.6g}) m: {r.reason}", params
+        q_ik = self._ik_small(x, y, params) if self._small else None
+        if q_ik is None:
+            r = self._ik(x, y, params)
+            if not r.ok:
+                self._prediction_error = None
+                return (None, None, iterations, ResolverStatus.UNREACHABLE, f"target ({x:.6g}, {y:.6g}) m: {r.reason}",
+                        params)
+            q_ik = r.q
         mech = self.mechanism
-        if not np.all((r.q <= mech.q_max) & (r.q >= mech.q_min)):  # what _cost would penalise
+        # What _cost would penalise; wrapped angles cannot violate limits of ±π (the default).
+        if not (self._small and self._limits[0] is None) and not np.all((q_ik <= mech.q_max) & (q_ik >= mech.q_min)):
             self._prediction_error = None
             return None, None, iterations, ResolverStatus.UNREACHABLE, (
                 f"target ({x:.6g}, {y:.6g}) m cannot be reached within the joint limits"), params
-        q = r.q if self.q is None else unwrap_to(r.q, self.q)
+        q = q_ik if self.q is None else unwrap_to(q_ik, self.q)
         self._params = params
         self._history = (self._history + [params])[-3:]
         self._prediction_error = prediction_error
