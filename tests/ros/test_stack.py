@@ -459,7 +459,8 @@ def test_realtime_mode_reports_timing(runs, loop):
     """Real time, with the simulator and the controller in one process (the default), in
     two, and every node in one (``--single-process``, the launcher's thread running the
     periods): every period counted once, the timing and the scheduling reported."""
-    # report_two_link: at 1 kHz the 4R optimum resolver cannot keep up on 2 cores (see the notes).
+    # report_two_link: the shortest shipped run. The 4R scenarios with their optimum resolver
+    # run in real time too since the compiled simplex (docs/performance.md), but take longer.
     single = loop == "single-process"
     r = runs.get("report_two_link", single=single,
                  extra={"sim.mode": "realtime", "sim.realtime_loop": "composed" if single else loop})
