@@ -149,7 +149,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
     compiled_simplex = True
     #: The step after the solve (indices, rates, limits) in plain floats for a serial
     #: chain (gradient_projection.serial_rates, as the gradient-projection fused step);
-    #: False: the base class's numpy path (to compare; equal to ~1e-15).
+    #: False: the base class's numpy path (to compare; equal to ~1e-12 of each field's size).
     fused_finish = True
     #: Warm simplex size = this × the last prediction's error (rad); see :meth:`_continue`.
     SIMPLEX_PER_ERROR = 4.0
