@@ -466,3 +466,39 @@ def test_decoder_rejects_what_rosbags_rejects(test_store):
     # big-endian CDR (rosbags reads it; the column path leaves it to rosbags)
     with pytest.raises(ValueError):
         fastcdr.decode_messages([b"\0\0" + good[2:]], msgtype, test_store.fielddefs, {"last": "uint32"})
+
+
+# ----------------------------------------------------------------------------- run summary
+
+@pytest.mark.parametrize("variant", ["fixture", "written", "no_cartesian", "joint_space", "irregular", "truncated"])
+def test_run_summary_is_the_same_on_both_paths(fixture_data, tmp_path, variant, monkeypatch):
+    """bag_run_summary (printed by `redlink run`) column-wise equals decoding every message."""
+    from redlink.analysis import run_summary
+    if variant == "fixture":
+        bag = FIXTURE
+    elif variant == "irregular":
+        bag = write_irregular_bag(tmp_path / "irregular")
+    else:
+        topics = ["/controller_state", "/joint_setpoint", "/resolver_state", "/diagnostics"] \
+            if variant == "no_cartesian" else None
+        bag = write_run_bag(fixture_data, tmp_path / "full", topics=topics, joint_space=variant == "joint_space",
+                            sim_values={"commands_in_time": 69, "missed_periods": 1})
+    if variant == "truncated":
+        cut = tmp_path / "cut"
+        shutil.copytree(bag, cut)
+        (cut / "metadata.yaml").unlink()
+        mcap = next(cut.glob("*.mcap"))
+        mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size * 2 // 3])
+        bag = cut
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BagTruncatedWarning)
+        slow = run_summary.bag_run_summary(bag, fast=False)
+        # The column path must not fall back to the messages where it can read the bag.
+        took_messages = []
+        real = run_summary._from_messages
+        monkeypatch.setattr(run_summary, "_from_messages", lambda p: took_messages.append(p) or real(p))
+        fast = run_summary.bag_run_summary(bag)
+    assert fast == slow
+    assert bool(took_messages) == (variant == "truncated")
+    if variant in ("fixture", "written"):
+        assert {"tracking_error_rms_m", "joint_error_max_rad", "torque_peak_Nm", "sim_values"} <= set(fast)

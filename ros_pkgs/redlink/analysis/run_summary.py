@@ -1,4 +1,11 @@
-"""Headline numbers of a recorded run, read back from its bag (no ROS needed)."""
+"""Headline numbers of a recorded run, read back from its bag (no ROS needed).
+
+``redlink run`` prints them when a run ends. They are decoded column-wise from the raw
+CDR bytes (:mod:`.fastcdr`, as :func:`.loaders.load_bag` does): 0.24 s for the bag of a
+20 s 4R run (30 MB), where decoding every message with rosbags took 2.3 s. Bags the
+column path cannot vouch for (truncated, unusual) are read message by message, with the
+same result (tested on both paths).
+"""
 
 from __future__ import annotations
 
@@ -7,39 +14,111 @@ import pathlib
 
 import numpy as np
 
-from .bag import read_bag
+from .bag import bag_summary, read_bag
+from .loaders import _F8S, _STAMP, COLUMN_SPEC, _pairs, _stamps
+
+#: What the summary reads column-wise (:func:`.fastcdr.read_columns`).
+SUMMARY_SPEC = {
+    "/cp_target": COLUMN_SPEC["/cp_target"],
+    "/ee_pose": COLUMN_SPEC["/ee_pose"],
+    "/controller_state": ("redlink_msgs/msg/ControllerState", {**_STAMP, "error": _F8S, "output": _F8S}),
+    "/diagnostics": COLUMN_SPEC["/diagnostics"],
+}
 
 
 def _stamp(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def bag_run_summary(path: str | pathlib.Path) -> dict:
+def bag_run_summary(path: str | pathlib.Path, *, fast: bool = True) -> dict:
     """Counts per topic, Cartesian tracking error (``/ee_pose`` against ``/cp_target`` at
-    equal stamps), joint tracking error and peak torques (``/controller_state``), the
-    simulator's final status (``/diagnostics``)."""
-    data = read_bag(path, recover=True)
-    out: dict = {"bag": str(path), "counts": {t: len(v) for t, v in data.items()}}
-    targets = {_stamp(m): (m.x, m.y) for _, m in data.get("/cp_target", [])}
-    poses = {_stamp(m): (m.pose.position.x, m.pose.position.y) for _, m in data.get("/ee_pose", [])}
-    common = sorted(set(targets) & set(poses))
-    if common:
-        err = np.array([math.hypot(poses[s][0] - targets[s][0], poses[s][1] - targets[s][1]) for s in common])
+    equal stamps, the last message of each stamp), joint tracking error and peak torques
+    (``/controller_state``), the simulator's final status (``/diagnostics``).
+
+    ``fast`` (default) decodes the topics column-wise where the bag allows it; False
+    decodes every message with rosbags (the reference the tests compare it with).
+    """
+    if fast:
+        from .fastcdr import read_columns
+
+        topics = read_columns(path, SUMMARY_SPEC)
+        if topics is not None:
+            out = _from_columns(path, topics)
+            if out is not None:
+                return out
+    return _from_messages(path)
+
+
+def _tracking(out: dict, stamps_t, xy_t, stamps_p, xy_p) -> None:
+    """RMS and largest distance between target and pose at the stamps both have."""
+    common, it, ip = np.intersect1d(stamps_t, stamps_p, assume_unique=True, return_indices=True)
+    if common.size:
+        # math.hypot, as for every pair of the message path (numpy's may differ in the last bit).
+        err = np.array([math.hypot(a - c, b - d) for (a, b), (c, d) in zip(xy_p[ip].tolist(), xy_t[it].tolist())])
         out["tracking_error_rms_m"] = float(np.sqrt(np.mean(err ** 2)))
         out["tracking_error_max_m"] = float(err.max())
-    ctl = [m for _, m in data.get("/controller_state", [])]
-    if ctl:
-        err = np.array([np.asarray(m.error, dtype=float) for m in ctl])
-        tau = np.array([np.asarray(m.output, dtype=float) for m in ctl])
+
+
+def _controller(out: dict, err: np.ndarray, tau: np.ndarray, tau_rows: np.ndarray) -> None:
+    """Largest joint error, torque peaks per joint and non-finite values of /controller_state:
+    ``err``, ``tau`` every value of every message (flat), ``tau_rows`` the outputs of the
+    messages as long as the first one (a message of another length has no joint columns)."""
+    if err.size:
         out["joint_error_max_rad"] = float(np.abs(err).max())
-        out["torque_peak_Nm"] = [float(v) for v in np.abs(tau).max(axis=0)]
-        out["non_finite_values"] = int((~np.isfinite(err)).sum() + (~np.isfinite(tau)).sum())
+    if tau_rows.size:
+        out["torque_peak_Nm"] = [float(v) for v in np.abs(tau_rows).max(axis=0)]
+    out["non_finite_values"] = int((~np.isfinite(err)).sum() + (~np.isfinite(tau)).sum())
+
+
+def _final_status(out: dict, diagnostics) -> None:
     final = None
-    for _, m in data.get("/diagnostics", []):
+    for _, m in diagnostics:
         for st in m.status:
             if st.name == "redlink/manipulator_sim":
                 final = st
     if final is not None:
         out["sim_status"] = final.message
         out["sim_values"] = {kv.key: kv.value for kv in final.values}
+
+
+def _from_messages(path) -> dict:
+    data = read_bag(path, recover=True)
+    out: dict = {"bag": str(path), "counts": {t: len(v) for t, v in data.items()}}
+    targets = {_stamp(m): (m.x, m.y) for _, m in data.get("/cp_target", [])}
+    poses = {_stamp(m): (m.pose.position.x, m.pose.position.y) for _, m in data.get("/ee_pose", [])}
+    if targets and poses:
+        st, sp = sorted(targets), sorted(poses)
+        _tracking(out, np.array(st, dtype=np.int64), np.array([targets[s] for s in st]),
+                  np.array(sp, dtype=np.int64), np.array([poses[s] for s in sp]))
+    ctl = [m for _, m in data.get("/controller_state", [])]
+    if ctl:
+        errs = [np.asarray(m.error, dtype=float) for m in ctl]
+        taus = [np.asarray(m.output, dtype=float) for m in ctl]
+        n = taus[0].size
+        _controller(out, np.concatenate(errs), np.concatenate(taus),
+                    np.array([t for t in taus if t.size == n]).reshape(-1, n))
+    _final_status(out, data.get("/diagnostics", []))
+    return out
+
+
+def _from_columns(path, topics) -> dict | None:
+    """The summary from column-wise decoded topics; None where the message path must do it."""
+    counts = {t: v["count"] for t, v in bag_summary(path)["topics"].items()}
+    out: dict = {"bag": str(path), "counts": counts}
+    target, pose = topics.get("/cp_target"), topics.get("/ee_pose")
+    if target is not None and target.size and pose is not None and pose.size:
+        c, d = target.columns, pose.columns
+        st, xy_t = _pairs(_stamps(target), np.column_stack((c["x"].values, c["y"].values)))
+        sp, xy_p = _pairs(_stamps(pose), np.column_stack((d["pose.position.x"].values, d["pose.position.y"].values)))
+        _tracking(out, st, xy_t, sp, xy_p)
+    ctl = topics.get("/controller_state")
+    if ctl is not None and ctl.size:
+        err, tau = ctl.columns["error"], ctl.columns["output"]
+
+        def flat(col):   # every value, message after message (the padding left out)
+            return col.values[np.arange(col.values.shape[1]) < col.counts[:, None]]
+        n = int(tau.counts[0])
+        _controller(out, flat(err), flat(tau), tau.values[tau.counts == n, :n])
+    diagnostics = topics.get("/diagnostics")
+    _final_status(out, diagnostics.messages if diagnostics is not None else [])
     return out
