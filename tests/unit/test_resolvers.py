@@ -231,8 +231,8 @@ def test_fused_small_chain_cost_equals_the_general_path(name, arm):
     for _ in range(200):
         x, y = rng.uniform(-0.5, 0.5, 2)
         p = rng.uniform(-math.pi, math.pi, m.n - 2)
-        fused = _small_serial_cost(p.tolist(), x, y, m.lengths.tolist(), 1, m.q_min.tolist(),
-                                   m.q_max.tolist(), name == "posture_manipulability")
+        fused = _small_serial_cost(p, np.zeros(0), x, y, m.lengths, 1, True, m.q_min, m.q_max,
+                                   name == "posture_manipulability", np.zeros(0), 0.0)
         r = m.ik_from_redundant(x, y, p, q_ref=np.zeros(m.n))
         if not r.ok:
             assert fused >= 1e3
@@ -245,20 +245,22 @@ def test_fused_small_chain_cost_equals_the_general_path(name, arm):
 
 
 def test_fused_cost_proximity_term_and_skipped_limits():
-    """Continuation's proximity term inside the fused cost, and limits of ±π skipped (None),
-    give the same value as the plain cost plus λ Σ wrap(p − p_prev)²."""
+    """Continuation's proximity term inside the fused cost, and limits of ±π skipped
+    (``limits`` False), give the same value as the plain cost plus λ Σ wrap(p − p_prev)²."""
     from redlink.redundancy.optimum import _small_serial_cost
     m = make_mechanism("5R")
-    L, pi = m.lengths.tolist(), math.pi
+    L, pi, none = m.lengths, math.pi, np.zeros(0)
     rng = np.random.default_rng(7)
     for _ in range(200):
         x, y = rng.uniform(-0.5, 0.5, 2)
-        p = rng.uniform(-pi, pi, 3).tolist()
-        prox = rng.uniform(-pi, pi, 2).tolist()  # the free parameters only, as with a fixed posture
+        p = rng.uniform(-pi, pi, 3)
+        prox = rng.uniform(-pi, pi, 2)  # the free parameters only, as with a fixed posture
+        free, tail = p[:2], p[2:]
         for posture in (False, True):
-            plain = _small_serial_cost(p, x, y, L, 1, [-pi] * 5, [pi] * 5, posture)
-            d = [(a - b + pi) % (2 * pi) - pi for a, b in zip(p, prox)]
-            fused = _small_serial_cost(p, x, y, L, 1, None, None, posture, prox, 0.3)
+            plain = _small_serial_cost(free, tail, x, y, L, 1, True, np.full(5, -pi), np.full(5, pi), posture,
+                                       none, 0.0)
+            d = [(a - b + pi) % (2 * pi) - pi for a, b in zip(p.tolist(), prox.tolist())]
+            fused = _small_serial_cost(free, tail, x, y, L, 1, False, none, none, posture, prox, 0.3)
             assert fused == pytest.approx(plain + 0.3 * sum(v * v for v in d), rel=1e-12, abs=1e-15)
 
 

@@ -77,28 +77,26 @@ def test_resolver_same_with_scipy_simplex(scenario, preset):
 kernel = pytest.importorskip("redlink.redundancy._simplex_kernel", reason="numba is not installed")
 
 
-def test_compiled_cost_equals_the_float_cost_bit_for_bit():
-    from redlink.redundancy.optimum import _PENALTY, _small_serial_cost
-    assert kernel._PENALTY == _PENALTY
+def test_compiled_cost_equals_its_python_source_bit_for_bit():
+    """numba keeps the bits of optimum._small_serial_cost (the same libm calls, Python's %
+    on floats), which without numba runs as it is."""
+    from redlink.redundancy.optimum import _small_serial_cost
     rng = np.random.default_rng(5)
-    L = [0.25, 0.125, 0.0625, 0.0625, 0.05]
-    qmin, qmax = [-2.0, -2.5, -1.0, -3.0, -1.5], [2.0, 2.5, 1.0, 3.0, 1.5]
+    L = np.array([0.25, 0.125, 0.0625, 0.0625, 0.05])
+    qmin, qmax = np.array([-2.0, -2.5, -1.0, -3.0, -1.5]), np.array([2.0, 2.5, 1.0, 3.0, 1.5])
     kinds = set()
     for trial in range(4000):
         n = int(rng.integers(3, 6))
-        lengths = L[:n]
         k = int(rng.integers(1, n - 1)) if n > 3 else 1
-        free = rng.uniform(-7.0, 7.0, k).tolist()
-        tail = [float(rng.uniform(-4.0, 4.0))] * (n - 2 - k)
+        free = rng.uniform(-7.0, 7.0, k)
+        tail = np.full(n - 2 - k, rng.uniform(-4.0, 4.0))
         dx, dy = rng.uniform(-0.5, 0.5, 2).tolist()      # some out of reach: the penalty
         limits, posture, elbow = trial % 2 == 0, trial % 3 == 0, 1 if trial % 5 else -1
-        prox = rng.uniform(-4.0, 4.0, k).tolist() if trial % 4 else None
-        lam = 1e-4 if prox else 0.0
-        want = _small_serial_cost(free + tail, dx, dy, lengths, elbow, qmin[:n] if limits else None,
-                                  qmax[:n] if limits else None, posture, prox, lam)
-        got = kernel.small_serial_cost(np.array(free), np.array(tail, dtype=float), dx, dy, np.array(lengths),
-                                       elbow, limits, np.array(qmin[:n]), np.array(qmax[:n]), posture,
-                                       np.zeros(0) if prox is None else np.array(prox), lam)
+        prox = rng.uniform(-4.0, 4.0, k) if trial % 4 else np.zeros(0)
+        args = (free, tail, dx, dy, L[:n].copy(), elbow, limits, qmin[:n].copy(), qmax[:n].copy(), posture, prox,
+                1e-4 if prox.size else 0.0)
+        want = _small_serial_cost(*args)
+        got = kernel.small_serial_cost(*args)
         assert got == want, (trial, got, want)
         kinds.add("penalty" if want > 100.0 else "value")
     assert kinds == {"penalty", "value"}
@@ -117,15 +115,16 @@ def test_argsort_table_is_numpys_argsort_for_every_pattern_of_ties():
 def test_compiled_simplex_equals_the_float_simplex_or_declines_at_maxfev():
     from redlink.mechanisms.serial_chain import wrap_angle
     from redlink.redundancy.optimum import _small_serial_cost
-    L = [0.25, 0.125, 0.0625, 0.0625]
+    L = np.array([0.25, 0.125, 0.0625, 0.0625])
     table = kernel.argsort_table()
-    args = (np.zeros(0), 0.2, 0.1, np.array(L), 1, False, np.array(L), np.array(L), False, np.zeros(0), 0.0, table)
+    problem = (np.zeros(0), 0.2, 0.1, L, 1, False, L, L, False, np.zeros(0), 0.0)
+    args = problem + (table,)
     declined = 0
     for maxfev in range(3, 40):
         x0 = np.array([0.3, -0.2])
         x, fun, nit, nfev, ok = kernel.nelder_mead_small(x0, 0.1, 1e-9, 1e-14, 4000, maxfev, *args)
         simplex = np.vstack([x0] + [x0 + 0.1 * e for e in np.eye(2)]).tolist()
-        want = nelder_mead(lambda p: _small_serial_cost(p, 0.2, 0.1, L, 1, None, None, False), simplex,
+        want = nelder_mead(lambda p: _small_serial_cost(np.array(p), *problem), simplex,
                            xatol=1e-9, fatol=1e-14, maxiter=4000, maxfev=maxfev)
         if ok:
             assert (x.tolist(), fun, nit, nfev) == (wrap_angle(np.array(want[0])).tolist(), *want[1:]), maxfev

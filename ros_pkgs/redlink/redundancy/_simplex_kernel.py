@@ -4,9 +4,10 @@ Nelder–Mead of :mod:`._simplex` in one call.
 A warm 4R solve takes ~17 iterations and ~30 cost evaluations. On Python floats
 (:func:`._simplex.nelder_mead` calling :func:`.optimum._small_serial_cost`) that is
 0.2–0.3 ms, nearly all of it interpreter overhead; compiled it is a few microseconds plus
-one call. Both functions here are those two written again with the same operations in
-the same order (IEEE arithmetic and the same libm calls give the same bits; the tests
-compare the results bit for bit over whole trajectories). What the compiled loop does not
+one call. The cost is :func:`.optimum._small_serial_cost` itself, compiled; the simplex
+is :func:`._simplex.nelder_mead` written again on arrays with the same operations in the
+same order (IEEE arithmetic and the same libm calls give the same bits; the tests compare
+the results bit for bit over whole trajectories). What the compiled loop does not
 reproduce it hands back: where it would reach ``maxfev`` (the float simplex stops in the
 middle of an iteration) it declines, returning ``ok = False``, and the caller runs the
 float simplex instead. Where costs tie when the simplex is sorted, SciPy's order is
@@ -25,7 +26,8 @@ import math
 import numpy as np
 from numba import njit, objmode, types
 
-_PENALTY = 1.0e3     # as optimum._PENALTY (checked by the tests)
+from .optimum import _small_serial_cost
+
 
 _V = types.Array(types.float64, 1, "C")
 _M = types.Array(types.float64, 2, "C")
@@ -40,83 +42,8 @@ def _pymax(a, b):
     return b if b > a else a
 
 
-@njit(types.float64(*_COST_ARGS), cache=True, nogil=True)
-def small_serial_cost(free, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam):
-    """:func:`.optimum._small_serial_cost` of the parameters ``free`` followed by ``tail``
-    (the posture φ when it is fixed, else empty); ``limits`` False skips the joint-limit
-    test, an empty ``prox`` the proximity term."""
-    two_pi = 2.0 * math.pi
-    k = free.shape[0]
-    m = k + tail.shape[0]
-    params = np.empty(m)
-    for i in range(k):
-        params[i] = free[i]
-    for i in range(k, m):
-        params[i] = tail[i - k]
-    extra = 0.0
-    if prox.shape[0] > 0:
-        for i in range(min(m, prox.shape[0])):
-            d = (params[i] - prox[i] + math.pi) % two_pi - math.pi
-            extra += d * d
-        extra *= lam
-    wx, wy = dx, dy
-    n = L.shape[0]
-    for i in range(min(n - 2, m)):
-        wx -= L[i + 2] * math.cos(params[i])
-        wy -= L[i + 2] * math.sin(params[i])
-    # wrist_angles_2r (mechanisms.serial_chain), inline.
-    l0, l1 = L[0], L[1]
-    d2 = wx * wx + wy * wy
-    dist = math.sqrt(d2)
-    rmax, rmin = l0 + l1, abs(l0 - l1)
-    tol = 1e-12 * _pymax(1.0, rmax)
-    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:
-        excess = _pymax(_pymax(dist - rmax, rmin - dist), 1e-15)
-        if not math.isfinite(excess):
-            excess = 1e6
-        return _PENALTY * (1.0 + excess) + extra
-    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
-    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
-    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
-    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
-    e = 1 if elbow >= 0 else -1
-    t0 = math.atan2(wy, wx) - e * beta
-    t1 = e * (math.pi - gamma)
-    phis = np.empty(2 + m)
-    phis[0] = t0
-    phis[1] = t0 + t1
-    for i in range(m):
-        phis[2 + i] = params[i]
-    if limits:
-        over = 0.0
-        prev = 0.0
-        for i in range(min(phis.shape[0], qmin.shape[0])):
-            qi = (phis[i] - prev + math.pi) % two_pi - math.pi
-            prev = phis[i]
-            if qi > qmax[i]:
-                over += qi - qmax[i]
-            elif qi < qmin[i]:
-                over += qmin[i] - qi
-        if over > 0.0:
-            return _PENALTY * (1.0 + over) + extra
-    rx = ry = 0.0
-    sxx = syy = sxy = vx = vy = 0.0
-    for j in range(n - 1, -1, -1):
-        rx += L[j] * math.cos(phis[j])
-        ry += L[j] * math.sin(phis[j])
-        sxx += rx * rx
-        syy += ry * ry
-        sxy += rx * ry
-        vx += rx
-        vy += ry
-    if posture:
-        if n < 3:
-            return extra
-        cxx = sxx - vx * vx / n
-        cyy = syy - vy * vy / n
-        cxy = sxy - vx * vy / n
-        return extra - math.sqrt(_pymax(n * (cxx * cyy - cxy * cxy), 0.0))
-    return extra - math.sqrt(_pymax(sxx * syy - sxy * sxy, 0.0))
+#: The optimum resolver's fused cost, compiled from its source unchanged.
+small_serial_cost = njit(types.float64(*_COST_ARGS), cache=True, nogil=True)(_small_serial_cost)
 
 
 def _tie_key(fsim) -> int:
@@ -173,6 +100,21 @@ def _sort(sim, fsim, table):
         sim[i, :] = s[order[i], :]
 
 
+@njit(cache=True, nogil=True)
+def _along(out, xbar, worst, a, b):
+    """out = a x̄ − b x_w, element by element: SciPy's reflection (2, 1), expansion (3, 2)
+    and contractions (1.5, 0.5) and (0.5, −0.5), the last being its 0.5 x̄ + 0.5 x_w
+    exactly (x − (−b)w = x + bw in floating point)."""
+    for j in range(out.shape[0]):
+        out[j] = a * xbar[j] - b * worst[j]
+
+
+@njit(cache=True, nogil=True)
+def _declined(sim, calls):
+    """What nelder_mead_small returns where it declines (ok False)."""
+    return sim[0].copy(), 0.0, 0, calls, False
+
+
 @njit(types.Tuple((_V, types.float64, types.int64, types.int64, types.boolean))(
     _V, types.float64, types.float64, types.float64, types.int64, types.int64, *_COST_ARGS[1:], _TABLE), cache=True)
 def nelder_mead_small(x0, step, xatol, fatol, maxiter, maxfev, tail, dx, dy, L, elbow, limits, qmin, qmax, posture,
@@ -192,7 +134,7 @@ def nelder_mead_small(x0, step, xatol, fatol, maxiter, maxfev, tail, dx, dy, L, 
     calls = 0
     for k in range(n + 1):
         if calls >= maxfev:
-            return sim[0].copy(), 0.0, 0, calls, False
+            return _declined(sim, calls)
         calls += 1
         fsim[k] = small_serial_cost(sim[k], tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam)
     _sort(sim, fsim, table)
@@ -216,59 +158,44 @@ def nelder_mead_small(x0, step, xatol, fatol, maxiter, maxfev, tail, dx, dy, L, 
             for r in range(1, n):
                 total = total + sim[r, j]
             xbar[j] = total / n
-        for j in range(n):
-            xr[j] = 2 * xbar[j] - sim[n, j]                            # (1 + ρ) x̄ − ρ x_w
+        _along(xr, xbar, sim[n], 2.0, 1.0)                            # (1 + ρ) x̄ − ρ x_w
         if calls >= maxfev:
-            return sim[0].copy(), 0.0, 0, calls, False
+            return _declined(sim, calls)
         calls += 1
         fxr = small_serial_cost(xr, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam)
+        # SciPy's branches, in its order; a trial point needs one more evaluation.
         shrink = False
         if fxr < fsim[0]:
-            for j in range(n):
-                trial[j] = 3 * xbar[j] - 2 * sim[n, j]                 # (1 + ρχ) x̄ − ρχ x_w
-            if calls >= maxfev:
-                return sim[0].copy(), 0.0, 0, calls, False
-            calls += 1
-            fxe = small_serial_cost(trial, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam)
-            if fxe < fxr:
-                sim[n, :] = trial
-                fsim[n] = fxe
-            else:
-                sim[n, :] = xr
-                fsim[n] = fxr
+            _along(trial, xbar, sim[n], 3.0, 2.0)                       # expand: (1 + ρχ) x̄ − ρχ x_w
         elif fxr < fsim[n - 1]:
-            sim[n, :] = xr
+            sim[n, :] = xr                                              # reflect
             fsim[n] = fxr
         elif fxr < fsim[n]:
-            for j in range(n):
-                trial[j] = 1.5 * xbar[j] - 0.5 * sim[n, j]             # (1 + ψρ) x̄ − ψρ x_w
-            if calls >= maxfev:
-                return sim[0].copy(), 0.0, 0, calls, False
-            calls += 1
-            fxc = small_serial_cost(trial, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam)
-            if fxc <= fxr:
-                sim[n, :] = trial
-                fsim[n] = fxc
-            else:
-                shrink = True
+            _along(trial, xbar, sim[n], 1.5, 0.5)                       # outside: (1 + ψρ) x̄ − ψρ x_w
         else:
-            for j in range(n):
-                trial[j] = 0.5 * xbar[j] + 0.5 * sim[n, j]             # (1 − ψ) x̄ + ψ x_w
+            _along(trial, xbar, sim[n], 0.5, -0.5)                      # inside: (1 − ψ) x̄ + ψ x_w
+        if fxr < fsim[0] or not fxr < fsim[n - 1]:
             if calls >= maxfev:
-                return sim[0].copy(), 0.0, 0, calls, False
+                return _declined(sim, calls)
             calls += 1
-            fxcc = small_serial_cost(trial, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam)
-            if fxcc < fsim[n]:
-                sim[n, :] = trial
-                fsim[n] = fxcc
+            ft = small_serial_cost(trial, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam)
+            if fxr < fsim[0]:
+                accept = ft < fxr
+                if not accept:                                          # the reflection after all
+                    sim[n, :] = xr
+                    fsim[n] = fxr
             else:
-                shrink = True
+                accept = ft <= fxr if fxr < fsim[n] else ft < fsim[n]
+                shrink = not accept
+            if accept:
+                sim[n, :] = trial
+                fsim[n] = ft
         if shrink:
             for r in range(1, n + 1):
                 for j in range(n):
                     sim[r, j] = sim[0, j] + 0.5 * (sim[r, j] - sim[0, j])   # x_0 + σ (x_j − x_0)
                 if calls >= maxfev:
-                    return sim[0].copy(), 0.0, 0, calls, False
+                    return _declined(sim, calls)
                 calls += 1
                 fsim[r] = small_serial_cost(sim[r], tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam)
         iterations += 1

@@ -30,7 +30,7 @@ import time
 import numpy as np
 from scipy.optimize import minimize
 
-from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle, wrist_angles_2r
+from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle
 from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import choice, finite_float, positive_float
 from ._simplex import nelder_mead
@@ -47,55 +47,86 @@ GRID_MAX_FREE = 3
 #: Free parameters up to which the small-chain path uses the float simplex (_simplex).
 FLOAT_SIMPLEX_MAX = 3
 _PENALTY = 1.0e3
-_NO_PROX = np.zeros(0)   # the compiled cost's empty tail and "no proximity term"
+_EMPTY = np.zeros(0)   # the cost's empty tail (φ free) and empty prox (no proximity term)
 
 
-def _small_serial_cost(params, dx, dy, L, elbow, qmin, qmax, posture, prox=None, lam=0.0):
-    """−w (or −w_p) of the configuration IK(x, params) of a small serial chain, or a penalty.
+def _small_serial_cost(free, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam):
+    """−w (or −w_p) of the configuration IK(x, p) of a small serial chain, or a penalty.
 
-    The same computation as SerialChain.ik_small + the objective's value, fused into one
-    plain-float function: the simplex calls it ~30–60 times per CP point, and for n <= 8
-    numpy's per-call overhead would dominate. Tested against the general path.
-    ``qmin = qmax = None`` skips the joint-limit test (limits of ±π cannot be violated by
-    wrapped angles). ``prox`` (the previous optimum's first parameters) adds continuation's
-    proximity term lam·Σ wrap(p_i − prox_i)² here rather than in a second Python wrapper.
+    ``p`` is ``free`` (the simplex's parameters) followed by ``tail`` (the posture φ when it
+    is fixed, else empty); ``(dx, dy)`` the target relative to the base, ``L`` the link
+    lengths. The same computation as SerialChain.ik_small (with serial_chain.
+    wrist_angles_2r inline) and the objective's value, fused into one function of floats
+    and 1-D float arrays, written so that numba compiles it unchanged
+    (:mod:`._simplex_kernel`, one call per solve); without numba it runs as it is.
+    ``limits`` False skips the joint-limit test (limits of ±π cannot be violated by
+    wrapped angles). A non-empty ``prox`` (the previous optimum's free parameters) adds
+    continuation's proximity term lam·Σ wrap(p_i − prox_i)². Tested against the general
+    path (the objective on SerialChain.ik_from_redundant).
     """
     two_pi = 2.0 * math.pi
+    k = free.shape[0]
+    m = k + tail.shape[0]
+    params = np.empty(m)
+    for i in range(k):
+        params[i] = free[i]
+    for i in range(k, m):
+        params[i] = tail[i - k]
     extra = 0.0
-    if prox is not None:
-        for a, b in zip(params, prox):
-            d = (a - b + math.pi) % two_pi - math.pi
+    if prox.shape[0] > 0:
+        for i in range(min(m, prox.shape[0])):
+            d = (params[i] - prox[i] + math.pi) % two_pi - math.pi
             extra += d * d
         extra *= lam
-    cos, sin = math.cos, math.sin
     wx, wy = dx, dy
-    for li, p in zip(L[2:], params):
-        wx -= li * cos(p)
-        wy -= li * sin(p)
-    t0, t1, excess = wrist_angles_2r(wx, wy, L[0], L[1], elbow)
-    if t0 is None:
+    n = L.shape[0]
+    for i in range(min(n - 2, m)):
+        wx -= L[i + 2] * math.cos(params[i])
+        wy -= L[i + 2] * math.sin(params[i])
+    # The wrist by the 2R closed form (wrist_angles_2r); max(a, b) written as Python's.
+    l0, l1 = L[0], L[1]
+    d2 = wx * wx + wy * wy
+    dist = math.sqrt(d2)
+    rmax, rmin = l0 + l1, abs(l0 - l1)
+    tol = 1e-12 * (rmax if rmax > 1.0 else 1.0)
+    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:   # also catches NaN
+        excess = dist - rmax
+        excess = rmin - dist if rmin - dist > excess else excess
+        excess = 1e-15 if 1e-15 > excess else excess
+        if not math.isfinite(excess):
+            excess = 1e6
         return _PENALTY * (1.0 + excess) + extra
-    phis = [t0, t0 + t1] + list(params)
-    if qmin is not None:
+    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
+    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
+    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
+    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
+    e = 1 if elbow >= 0 else -1
+    t0 = math.atan2(wy, wx) - e * beta
+    t1 = e * (math.pi - gamma)
+    phis = np.empty(2 + m)
+    phis[0] = t0
+    phis[1] = t0 + t1
+    for i in range(m):
+        phis[2 + i] = params[i]
+    if limits:
         # Joint limits on the wrapped relative angles.
         over = 0.0
         prev = 0.0
-        for phi, lo, hi in zip(phis, qmin, qmax):
-            qi = (phi - prev + math.pi) % two_pi - math.pi
-            prev = phi
-            if qi > hi:
-                over += qi - hi
-            elif qi < lo:
-                over += lo - qi
+        for i in range(min(phis.shape[0], qmin.shape[0])):
+            qi = (phis[i] - prev + math.pi) % two_pi - math.pi
+            prev = phis[i]
+            if qi > qmax[i]:
+                over += qi - qmax[i]
+            elif qi < qmin[i]:
+                over += qmin[i] - qi
         if over > 0.0:
             return _PENALTY * (1.0 + over) + extra
     # r_j = p_n − p_j by reverse accumulation, then the Gram determinants.
-    n = len(L)
     rx = ry = 0.0
     sxx = syy = sxy = vx = vy = 0.0
     for j in range(n - 1, -1, -1):
-        rx += L[j] * cos(phis[j])
-        ry += L[j] * sin(phis[j])
+        rx += L[j] * math.cos(phis[j])
+        ry += L[j] * math.sin(phis[j])
         sxx += rx * rx
         syy += ry * ry
         sxy += rx * ry
@@ -107,8 +138,10 @@ def _small_serial_cost(params, dx, dy, L, elbow, qmin, qmax, posture, prox=None,
         cxx = sxx - vx * vx / n
         cyy = syy - vy * vy / n
         cxy = sxy - vx * vy / n
-        return extra - math.sqrt(max(n * (cxx * cyy - cxy * cxy), 0.0))
-    return extra - math.sqrt(max(sxx * syy - sxy * sxy, 0.0))
+        det = n * (cxx * cyy - cxy * cxy)
+        return extra - math.sqrt(0.0 if 0.0 > det else det)
+    det = sxx * syy - sxy * sxy
+    return extra - math.sqrt(0.0 if 0.0 > det else det)
 
 
 @RESOLVERS.register("optimum")
@@ -305,22 +338,20 @@ class OptimumConfigurationResolver(RedundancyResolver):
             return np.append(free, fixed) if fixed is not None else np.asarray(free, dtype=float)
 
         if self._small:
-            tail = [] if fixed is None else [fixed]
-            args = (x - self._base[0], y - self._base[1], self._lengths, self.elbow, *self._limits,
-                    self.objective.name == "posture_manipulability")
-
-            # The same problem for the compiled simplex (_simplex_kernel), as its arguments.
-            compiled = (_NO_PROX if fixed is None else np.array(tail), args[0], args[1], self._lengths_array,
-                        self.elbow, *self._limit_arrays, args[-1])
+            # The problem as _small_serial_cost's arguments after the free parameters.
+            problem = (_EMPTY if fixed is None else np.array([fixed]), x - self._base[0], y - self._base[1],
+                       self._lengths_array, self.elbow, *self._limit_arrays,
+                       self.objective.name == "posture_manipulability")
+            small_cost = _compiled_cost() or _small_serial_cost
 
             def make_cost(prox=None, lam=0.0):
                 """The cost of the free parameters (+ lam |p − prox|² when prox is given)."""
+                args = problem + (_EMPTY if prox is None else np.array(prox, dtype=float), float(lam))
+
                 def cost(free):
                     # A list from the float simplex (_simplex), an array from SciPy's.
-                    return _small_serial_cost((free if type(free) is list else free.tolist()) + tail, *args,
-                                              prox, lam)
-                cost.compiled_args = compiled + (_NO_PROX if prox is None else np.array(prox, dtype=float),
-                                                 float(lam))
+                    return small_cost(np.array(free, dtype=float), *args)
+                cost.compiled_args = args   # what the compiled simplex takes after its own arguments
                 return cost
         else:
             def make_cost(prox=None, lam=0.0):
@@ -463,18 +494,23 @@ class OptimumConfigurationResolver(RedundancyResolver):
 def _simplex_kernel():
     """The compiled small-chain simplex (``_simplex_kernel.nelder_mead_small``), or None
     without numba (imported once)."""
-    global _SIMPLEX_KERNEL
+    global _SIMPLEX_KERNEL, _COMPILED_COST, _ARGSORT_TABLE
     if _SIMPLEX_KERNEL is False:
-        global _ARGSORT_TABLE
         try:
-            from ._simplex_kernel import argsort_table, nelder_mead_small
+            from ._simplex_kernel import argsort_table, nelder_mead_small, small_serial_cost
         except ImportError:
-            nelder_mead_small = None
+            nelder_mead_small = small_serial_cost = None
         else:
             _ARGSORT_TABLE = argsort_table()
-        _SIMPLEX_KERNEL = nelder_mead_small
+        _SIMPLEX_KERNEL, _COMPILED_COST = nelder_mead_small, small_serial_cost
     return _SIMPLEX_KERNEL
 
 
-_SIMPLEX_KERNEL = False  # not imported yet
+def _compiled_cost():
+    """:func:`_small_serial_cost` compiled (``_simplex_kernel``), or None without numba."""
+    _simplex_kernel()
+    return _COMPILED_COST
+
+
+_SIMPLEX_KERNEL = _COMPILED_COST = False  # not imported yet
 _ARGSORT_TABLE = None    # numpy's argsort of every tie pattern (_simplex_kernel.argsort_table)
