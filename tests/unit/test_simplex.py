@@ -147,3 +147,24 @@ def test_a_declining_kernel_leaves_the_resolver_to_the_float_simplex(monkeypatch
         res.compiled_simplex = variant == "declining"
         out[variant] = res.step(target, 1e-3).q
     assert np.array_equal(out["declining"], out["floats"])
+
+
+def test_without_numba_the_resolver_gives_the_same_configurations(monkeypatch):
+    """The path without numba (the float simplex and the cost as plain Python) equals the
+    compiled one, bit for bit, along the lecture's trajectory B (4R, both objectives)."""
+    from redlink.redundancy import optimum
+    for scenario in ("lecture_4r_B", "lecture_4r_B_posture"):
+        cfg = load_scenario(scenario)
+        mech, traj = sc.build_mechanism(cfg), sc.build_trajectory(cfg)
+        q0 = sc.initial_state(cfg, mech, traj)[0]
+        out = []
+        for numba_there in (True, False):
+            if not numba_there:
+                monkeypatch.setattr(optimum, "_SIMPLEX_KERNEL", None)
+                monkeypatch.setattr(optimum, "_COMPILED_COST", None)
+            resolver = sc.build_resolver(cfg, mech)
+            resolver.reset(q0)
+            out.append(np.array([resolver.step(traj.sample(k * cfg["sim.dt"]), cfg["sim.dt"]).q
+                                 for k in range(1, 101)]))
+            monkeypatch.undo()
+        assert np.array_equal(out[0], out[1]), scenario
