@@ -44,8 +44,10 @@ class LatencyStats:
     def add(self, seconds: float) -> None:
         if seconds <= SMALLEST:
             index = 0
-        else:
+        elif seconds < LARGEST:
             index = min(int(math.log(seconds / SMALLEST) * _INV_LOG_RATIO) + 1, N_BINS - 1)
+        else:                   # beyond the last bin, or not a number: the overflow bin
+            index = N_BINS - 1
         self.counts[index] += 1
         self.recent[self.count % len(self.recent)] = seconds
         self.count += 1

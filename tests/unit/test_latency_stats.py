@@ -45,6 +45,8 @@ def test_memory_is_fixed_and_extremes_land_in_the_end_bins():
     stats = filled([0.0, 1e-9, 5e4])          # zero, below the first edge, beyond the last
     assert stats.counts.shape == (N_BINS,) and stats.counts.sum() == 3
     assert stats.counts[0] == 2 and stats.counts[-1] == 1
+    odd = filled([1e-4, float("inf"), float("nan")])
+    assert odd.counts[-1] == 2 and len(odd) == 3
     assert stats.percentile(100) == 5e4        # in the overflow bin: the exact largest
     assert stats.percentile(99) == pytest.approx(np.percentile([0.0, 1e-9, 5e4], 99), rel=1e-9)
 
