@@ -26,8 +26,13 @@ import math
 import numpy as np
 from numba import njit, objmode, types
 
-from .optimum import _small_serial_cost
+from .optimum import FLOAT_SIMPLEX_MAX, _small_serial_cost
 
+if FLOAT_SIMPLEX_MAX > 3:
+    # argsort_table (and its base-3 keys) cover simplices of up to four vertices; without
+    # this module the optimum resolver runs the float simplex (an ImportError says so).
+    raise ImportError(f"optimum.FLOAT_SIMPLEX_MAX = {FLOAT_SIMPLEX_MAX}: the compiled simplex covers up to 3 "
+                      "free parameters")
 
 _V = types.Array(types.float64, 1, "C")
 _M = types.Array(types.float64, 2, "C")
