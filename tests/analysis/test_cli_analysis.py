@@ -152,8 +152,11 @@ PLAY_SUBSCRIBER = textwrap.dedent('''
     out, expected, timeout = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
     rclpy.init()
     node = Node("play_listener")
+    # Transient-local, like the redlink nodes: the player starts once its writers see this
+    # reader, but this reader may see a writer a moment later, and a volatile reader would
+    # then miss the first messages (seen once in a full run of the tests).
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
     got = {"/cp_target": [], "/ee_pose": []}
     node.create_subscription(CartesianTarget, "/cp_target",
                              lambda m: got["/cp_target"].append([m.header.stamp.sec, m.header.stamp.nanosec,
