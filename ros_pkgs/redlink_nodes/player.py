@@ -12,7 +12,10 @@ message carrying its bag timestamp (as ``ros2 bag play --clock`` does). ``--no-c
 publishes no clock at all.
 
 QoS of every publisher: reliable, transient-local, keep-last 1000 (the pipeline QoS of
-the redlink nodes), which matches every kind of subscriber.
+the redlink nodes), which matches every kind of subscriber. ``--wait-for-subscribers``
+waits until the player's writers have seen the subscribers; a subscriber can see a
+writer a moment later, and a volatile one then misses what was published before, so
+subscribe transient-local (as the redlink nodes do) to receive a replay from its start.
 
     python -m redlink_nodes.player BAG [--rate 2.0] [--topics /cp_target /ee_pose]
         [--loop] [--no-clock] [--wait-for-subscribers N] [--wait-timeout S]
