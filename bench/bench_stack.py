@@ -98,6 +98,9 @@ def main(argv=None):
     rows = []
     for method in () if args.only_realtime else ("gradient_projection", "optimum"):
         cfg = load_scenario("lecture_4r_B", dict(short, **{"resolver.method": method}))
+        # A short run first, so that the timed one pays no one-time costs (lazy imports,
+        # loading the compiled kernels), which the first method's run used to carry.
+        run(dict(cfg, **{"trajectory.duration": 0.05}))
         t0 = time.perf_counter()
         run(cfg)
         runner_wall = time.perf_counter() - t0
@@ -128,6 +131,7 @@ def main(argv=None):
         cfg20 = load_scenario("lecture_4r_B", dict(short, **{
             "mechanism.preset": "uniform", "mechanism.n": 20, "resolver.method": "gradient_projection",
             "resolver.objective": "manipulability", "resolver.gain": 5.0}))
+        run(dict(cfg20, **{"trajectory.duration": 0.05}))
         t0 = time.perf_counter()
         run(cfg20)
         runner20 = args.duration / (time.perf_counter() - t0)
