@@ -2,7 +2,8 @@
 
 * lockstep at 1 kHz, 4R arm: real-time factor multi-process and single-process, for the
   gradient-projection and the optimum-configuration resolvers, next to ``redlink.runner``
-  (the same loop in one process without ROS) as the reference;
+  (the same loop in one process without ROS, timed after a short warm-up run) as the
+  reference;
 * real time at 1 kHz, 4R arm: share of control periods whose command came before the
   period's deadline, latency from ``/joint_states`` to the answering ``/effort_command``
   (median, p99), CPU seconds per node. The references first: simulator and controller in
