@@ -488,6 +488,24 @@ def test_realtime_mode_reports_timing(runs, loop):
     assert any(kv.key == "realtime_scheduling" for kv in controller[-1].values), controller[-1]
 
 
+def test_realtime_with_the_optimum_resolver_follows_the_path(runs):
+    """The default scenario in real time, its optimum resolver in the loop: every target
+    resolved, every period counted, the end effector on the path. The shortened path is
+    fast (0.5 s), and computed torque tracks it to ~1 mm, in lockstep as in real time when
+    the periods are in time; the bound is ten times that, for missed periods (the
+    simulator holds the torque)."""
+    r = runs.get("lecture_4r_B_posture", extra={"sim.mode": "realtime"})
+    assert r.returncode == 0, r.explain()
+    counts = r.counts()
+    for topic in ("/cp_target", "/joint_setpoint", "/resolver_state", "/joint_states"):
+        assert counts[topic] == r.steps, (topic, counts)
+    values = r.values()
+    assert int(values["commands_in_time"]) + int(values["missed_periods"]) == r.steps, values
+    summary = bag_run_summary(r.bag)
+    assert summary["non_finite_values"] == 0, summary
+    assert summary["tracking_error_max_m"] < 0.01, summary
+
+
 def test_realtime_scheduling_all_threads_and_back(tmp_path):
     """realtime_scheduling() moves every thread of the process (those started before and
     after) to SCHED_FIFO, or none of them; normal_scheduling() moves them back."""
