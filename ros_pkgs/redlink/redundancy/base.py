@@ -293,26 +293,35 @@ class RedundancyResolver:
         if speed_ratio > 1.0:
             qd = qd / speed_ratio
         at_limit = speed_ratio > 1.0 or not self.mechanism.within_limits(q)
-        if status == ResolverStatus.OK:
-            if at_limit:
-                status, text = ResolverStatus.AT_LIMIT, "a joint is at its position or speed limit"
-            elif idx.condition_number > self.condition_limit:
-                status, text = ResolverStatus.NEAR_SINGULAR, (
-                    f"condition number {idx.condition_number:.3g} above resolver.condition_limit = {self.condition_limit:g}")
+        status, text = self._final_status(status, text, at_limit, idx.condition_number)
         self.q, self.qd = q, qd
         self._last_index = target.index
-        kind = type(self.objective)
-        if kind is _Manipulability:
-            value = idx.w
-        elif kind is _PostureManipulability and math.isfinite(idx.w_p):
-            value = idx.w_p
-        else:
-            value = float(self.objective.value(self.mechanism, q))
+        value = self._reported_value(q, idx.w, idx.w_p)
         return ResolverStep(q=q, qd=qd, qdd=qdd, objective=self.objective.name, objective_value=value,
                             w=idx.w, w_p=idx.w_p, tau=idx.tau, condition_number=idx.condition_number,
                             redundant_parameters=params, iterations=int(iterations),
                             solve_time=time.perf_counter() - start, status=status, status_text=text,
                             index=target.index, t=target.t)
+
+    def _final_status(self, status, text, at_limit: bool, condition_number: float):
+        """(status, text) of a step that met its target: ``status`` from the solve, unless
+        it is OK and a joint is at a limit or J is ill-conditioned beyond condition_limit."""
+        if status == ResolverStatus.OK:
+            if at_limit:
+                return ResolverStatus.AT_LIMIT, "a joint is at its position or speed limit"
+            if condition_number > self.condition_limit:
+                return ResolverStatus.NEAR_SINGULAR, (
+                    f"condition number {condition_number:.3g} above resolver.condition_limit = {self.condition_limit:g}")
+        return status, text
+
+    def _reported_value(self, q, w: float, w_p: float) -> float:
+        """Φ(q) for the report: w or w_p as already computed where Φ is one of them."""
+        kind = type(self.objective)
+        if kind is _Manipulability:
+            return w
+        if kind is _PostureManipulability and math.isfinite(w_p):
+            return w_p
+        return float(self.objective.value(self.mechanism, q))
 
     def _indices(self, q, J) -> KinematicIndices:
         """w, w_p, τ and cond(J) from the position Jacobian already at hand.

@@ -274,23 +274,11 @@ class GradientProjectionResolver(RedundancyResolver):
 
     def _fused_report(self, target, start, q, qd, qdd, params, w, w_p, cond, damped, at_limit):
         """State update and the ResolverStep, as the base class makes them."""
-        if damped:
-            status, text = ResolverStatus.NEAR_SINGULAR, "damped least squares near a singularity"
-        elif at_limit:
-            status, text = ResolverStatus.AT_LIMIT, "a joint is at its position or speed limit"
-        elif cond > self.condition_limit:
-            status, text = ResolverStatus.NEAR_SINGULAR, (
-                f"condition number {cond:.3g} above resolver.condition_limit = {self.condition_limit:g}")
-        else:
-            status, text = ResolverStatus.OK, "ok"
+        status, text = (ResolverStatus.NEAR_SINGULAR, "damped least squares near a singularity") if damped \
+            else (ResolverStatus.OK, "ok")
+        status, text = self._final_status(status, text, at_limit, cond)
+        value = self._reported_value(q, w, w_p)
         obj = self.objective
-        kind = type(obj)
-        if kind is Manipulability:
-            value = w
-        elif kind is PostureManipulability and math.isfinite(w_p):
-            value = w_p
-        else:
-            value = float(obj.value(self.mechanism, q))
         self.q, self.qd = q, qd
         self._last_index = target.index
         return ResolverStep(q=q, qd=qd, qdd=qdd, objective=obj.name, objective_value=value,

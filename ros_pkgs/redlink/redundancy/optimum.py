@@ -305,18 +305,8 @@ class OptimumConfigurationResolver(RedundancyResolver):
             return super()._finish(target, dt, start, q, qd, iterations, status, text, params)
         qd, at_limit = serial_limits(plan, qv, rates[0], self._speed_limited)
         w, w_p, cond = _indices(g00, g01, g11, u0, u1, n)
-        if at_limit:
-            status, text = ResolverStatus.AT_LIMIT, "a joint is at its position or speed limit"
-        elif cond > self.condition_limit:
-            status, text = ResolverStatus.NEAR_SINGULAR, (
-                f"condition number {cond:.3g} above resolver.condition_limit = {self.condition_limit:g}")
-        kind = type(self.objective)
-        if kind is Manipulability:
-            value = w
-        elif kind is PostureManipulability and math.isfinite(w_p):
-            value = w_p
-        else:
-            value = float(self.objective.value(self.mechanism, q))
+        status, text = self._final_status(status, text, at_limit, cond)
+        value = self._reported_value(q, w, w_p)
         rates = np.array((qd, rates[1]))
         self.q, self.qd = q, rates[0]
         self._last_index = target.index
