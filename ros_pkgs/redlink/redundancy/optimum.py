@@ -226,16 +226,12 @@ class OptimumConfigurationResolver(RedundancyResolver):
     def reset(self, q0=None):
         mech = self.mechanism
         self._objective_changed()
-        self._lengths = mech.lengths.tolist() if isinstance(mech, SerialChain) else None
-        self._lengths_array = mech.lengths.astype(float) if isinstance(mech, SerialChain) else None
+        self._lengths = np.array(mech.lengths, dtype=float) if isinstance(mech, SerialChain) else None
         self._base = mech.base.tolist() if isinstance(mech, SerialChain) else None
-        self._qmin = mech.q_min.tolist()
-        self._qmax = mech.q_max.tolist()
         # Wrapped relative angles lie in [−π, π): limits of ±π (the default) never bind, so
-        # the fused cost skips the test.
-        vacuous = all(lo <= -math.pi for lo in self._qmin) and all(hi >= math.pi for hi in self._qmax)
-        self._limits = (None, None) if vacuous else (self._qmin, self._qmax)
-        self._limit_arrays = (not vacuous, np.array(self._qmin, dtype=float), np.array(self._qmax, dtype=float))
+        # the fused cost and the final check skip the test.
+        self._limits_bind = not (bool(np.all(mech.q_min <= -math.pi)) and bool(np.all(mech.q_max >= math.pi)))
+        self._limit_arrays = (self._limits_bind, np.array(mech.q_min, dtype=float), np.array(mech.q_max, dtype=float))
         super().reset(q0)
         self._params = None if q0 is None else self.redundant_parameters(self.q)
         self._history = [] if self._params is None else [self._params]
@@ -330,7 +326,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         if self._small:
             # The problem as _small_serial_cost's arguments after the free parameters.
             problem = (_EMPTY if fixed is None else np.array([fixed]), x - self._base[0], y - self._base[1],
-                       self._lengths_array, self.elbow, *self._limit_arrays,
+                       self._lengths, self.elbow, *self._limit_arrays,
                        self.objective.name == "posture_manipulability")
             small_cost = _compiled_cost() or _small_serial_cost
 
@@ -376,7 +372,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
             q_ik = r.q
         mech = self.mechanism
         # What _cost would penalise; wrapped angles cannot violate limits of ±π (the default).
-        if not (self._small and self._limits[0] is None) and not np.all((q_ik <= mech.q_max) & (q_ik >= mech.q_min)):
+        if (self._limits_bind or not self._small) and not np.all((q_ik <= mech.q_max) & (q_ik >= mech.q_min)):
             self._prediction_error = None
             return None, None, iterations, ResolverStatus.UNREACHABLE, (
                 f"target ({x:.6g}, {y:.6g}) m cannot be reached within the joint limits"), params
@@ -435,8 +431,9 @@ class OptimumConfigurationResolver(RedundancyResolver):
 
     def _nelder_mead(self, cost, x0, step, xatol=None):
         """SciPy's Nelder–Mead from x0 with an initial simplex of edge ``step``; for the
-        fused small-chain cost the same algorithm on floats (:mod:`._simplex`, equal to
-        SciPy's bit for bit and without its per-call overhead)."""
+        fused small-chain cost the same algorithm compiled (:mod:`._simplex_kernel`) or, without
+        numba or where the kernel declines, on floats (:mod:`._simplex`), both equal to
+        SciPy's bit for bit and without its per-call overhead."""
         k = x0.shape[0]
         xatol = self.xatol if xatol is None else xatol
         small = self._small and k <= FLOAT_SIMPLEX_MAX and self.float_simplex
