@@ -18,6 +18,16 @@
   a second packet the other way and a wake-up of the writer's process. The periodic 50 ms
   heartbeat still repairs losses. Measured on the 4R lockstep run (bench/bench_stack.py,
   docs/performance.md): CPU over the five processes 12.0 -> 10.3 s for 4 s simulated.
+
+  NACK suppression of 10 ms instead of 0: a reliable writer marks each sample it sends to
+  a reader in another process "underway" and restarts a timer of this duration; when the
+  timer fires (Fast DDS's event thread, dds.ev.0) it turns the underway samples into
+  unacknowledged ones, so that a NACK for them is answered. With 0 the timer fired after
+  every message to every such reader: that thread took 12 % of a core in the real-time
+  control loop's process, 3 % with 10 ms. A reader only NACKs in answer to a heartbeat
+  (every 50 ms, piggyback off), so a lost sample is still repaired by the next
+  heartbeat. Measured in alternating pairs (docs/performance.md): 4R lockstep,
+  multi-process, CPU of the five processes 9.3-9.8 -> 8.3-8.7 s for 5 s simulated.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="redlink_default_participant" is_default_profile="true">
@@ -34,6 +44,7 @@
   <publisher profile_name="redlink_default_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+      <nackSupressionDuration><sec>0</sec><nanosec>10000000</nanosec></nackSupressionDuration>
     </times>
     <qos><disable_heartbeat_piggyback>true</disable_heartbeat_piggyback></qos>
   </publisher>
