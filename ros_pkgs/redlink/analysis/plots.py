@@ -92,6 +92,17 @@ def _mark_discontinuities(ax, metrics):
                        label="velocity discontinuity" if i == 0 else None)
 
 
+def _label_time_axes(ax, metrics, ylabel: str, title: str, legend_columns: int) -> None:
+    """The common finish of a per-joint plot over time: the velocity discontinuities the
+    metrics found (when given), labels, grid and legend."""
+    _mark_discontinuities(ax, metrics)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, ncol=legend_columns)
+
+
 def run_figures(data, metrics=None, outdir: str | Path = ".", prefix: str = "", instants: int = 6) -> list[Path]:
     """Write the figures of one run to ``outdir``; returns the paths written.
 
@@ -112,11 +123,8 @@ def run_figures(data, metrics=None, outdir: str | Path = ".", prefix: str = "", 
             ax.plot(data.t, data.q[:, i], color=colors[i], lw=1.2, label=f"q{i}")
             if data.q_des is not None:
                 ax.plot(data.t, data.q_des[:, i], "--", color=colors[i], lw=0.9, alpha=0.8)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("joint angle (rad)")
-        ax.set_title(f"{title}: joint angles (solid q, dashed q_des)")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, ncol=min(n, 5))
+        # The velocity discontinuities are marked on the velocity and torque figures.
+        _label_time_axes(ax, None, "joint angle (rad)", f"{title}: joint angles (solid q, dashed q_des)", min(n, 5))
         written.append(save(fig, outdir / f"{prefix}joint_angles.png"))
 
         fig, ax = plt.subplots(figsize=FIGSIZE)
@@ -125,12 +133,8 @@ def run_figures(data, metrics=None, outdir: str | Path = ".", prefix: str = "", 
                 ax.plot(data.t, data.qd[:, i], color=colors[i], lw=1.2, label=f"q̇{i}")
             if data.has_setpoints:
                 ax.plot(data.t_sp, data.qd_sp[:, i], "--", color=colors[i], lw=0.9, alpha=0.8)
-        _mark_discontinuities(ax, metrics)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("joint velocity (rad/s)")
-        ax.set_title(f"{title}: joint velocities (solid q̇, dashed setpoint)")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, ncol=min(n + 1, 6))
+        _label_time_axes(ax, metrics, "joint velocity (rad/s)", f"{title}: joint velocities (solid q̇, dashed setpoint)",
+                         min(n + 1, 6))
         written.append(save(fig, outdir / f"{prefix}joint_velocities.png"))
     else:
         skipped.append("figures joint_angles, joint_velocities: no joint state")
@@ -142,12 +146,7 @@ def run_figures(data, metrics=None, outdir: str | Path = ".", prefix: str = "", 
             if data.tau_max is not None and i < len(data.tau_max) and np.isfinite(data.tau_max[i]):
                 ax.axhline(data.tau_max[i], color=colors[i], ls=":", lw=0.8)
                 ax.axhline(-data.tau_max[i], color=colors[i], ls=":", lw=0.8)
-        _mark_discontinuities(ax, metrics)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("torque (N·m)")
-        ax.set_title(f"{title}: joint torques")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, ncol=min(n + 1, 6))
+        _label_time_axes(ax, metrics, "torque (N·m)", f"{title}: joint torques", min(n + 1, 6))
         written.append(save(fig, outdir / f"{prefix}torques.png"))
     else:
         skipped.append("figure torques: no torque data")
