@@ -17,7 +17,9 @@ keep runs isolated and reproducible are collected in one place:
   caller names one): participants announce themselves every 250 ms and reliable writers
   send a heartbeat every 50 ms instead of Fast DDS's 3 s, so processes started together
   discover each other and repair a dropped message while the writer still holds it (with
-  the defaults the recorder sometimes lost the first hundreds of messages of a topic).
+  the defaults the recorder sometimes lost the first hundreds of messages of a topic);
+  and a NACK suppression of 10 ms instead of 0, whose timer otherwise woke Fast DDS's
+  event thread after every message to a reader in another process.
 
 ``_ROS_WHEELS_BOOTSTRAP_COMPLETE`` is never set (rclpy then fails to load); it is
 removed from the returned environment if the caller's environment has it, so that a
