@@ -1,10 +1,11 @@
 """The Fast DDS profile every redlink process loads (``redlink_nodes/fastdds_profile.xml``).
 
 Fast DDS ignores a profile it cannot parse, with an ``XMLPARSER Error`` line in its log
-(on stdout here) and nothing else: the stack would still run, on Fast DDS's defaults (late discovery,
-slow repair, a wake-up of the event thread after every message). So a process that
-creates a node with the pipeline's QoS, under the shipped profile, must print no such
-line; the same profile with one tag misspelt must (which shows the check can fail).
+(on stdout here) and nothing else: the stack would still run, on Fast DDS's defaults
+(late discovery, slow repair, a wake-up of the event thread after every message). So a
+process that creates a node with the pipeline's QoS under the shipped profile must log
+no such line; under the same profile with one tag misspelt it must (which shows that the
+check can fail).
 """
 
 from __future__ import annotations
