@@ -106,8 +106,9 @@ def _nodes_for(cfg: dict) -> list[str]:
     return names
 
 
-def _processes_for(cfg: dict) -> list[str]:
-    """The node processes of a multi-process run, in start order; the last one owns time."""
+def processes_for(cfg: dict) -> list[str]:
+    """The node processes of a multi-process run, in start order; the last one owns time.
+    ``redlink run`` and the launch file (``launch/redlink.launch.py``) both start these."""
     names = _nodes_for(cfg)
     if composed_realtime(cfg):
         names = [n for n in names if n not in ("computed_torque_controller", "manipulator_sim")] + [COMPOSED]
@@ -118,12 +119,30 @@ def composed_realtime(cfg: dict) -> bool:
     return cfg["sim.mode"] == "realtime" and cfg["sim.realtime_loop"] == "composed"
 
 
-def _with_wiring(cfg: dict, record: bool) -> dict:
-    cfg = dict(cfg)
+def wiring(record_joint_states: bool) -> dict:
+    """The parameters a run sets beyond its scenario's, for every node process."""
     # /joint_states listeners: the controller (and the recorder). The generator paces itself
     # on /clock, which is transient-local: it gets the ticks it missed whenever it matches.
-    cfg["sim.wait_for_subscribers"] = 1 + (1 if record else 0)
-    return cfg
+    return {"sim.wait_for_subscribers": 1 + (1 if record_joint_states else 0)}
+
+
+def recorder_parameters(bag: str | os.PathLike, topics: list[str] = TOPICS) -> dict:
+    """The recorder's parameters for a run: the bag to create and the topics with their
+    types (so it subscribes at once instead of waiting to discover each type); the wall
+    clock stamps what it receives."""
+    return {"output": str(bag), "topics": list(topics), "types": [f"{t}={TOPIC_TYPES[t]}" for t in topics],
+            "use_sim_time": False}
+
+
+def _parameter_arguments(parameters: dict) -> list[str]:
+    """``-p name:=value`` for each parameter (lists as ``[a,b]``, booleans as true/false)."""
+    def text(value):
+        if isinstance(value, bool):
+            return "true" if value else "false"
+        if isinstance(value, list):
+            return "[" + ",".join(text(v) for v in value) + "]"
+        return str(value)
+    return [arg for name, value in parameters.items() for arg in ("-p", f"{name}:={text(value)}")]
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -194,7 +213,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     unknown = [t for t in topics if t not in TOPIC_TYPES]
     if unknown:
         raise ParameterError("topics", unknown, "topics of a redlink run: " + ", ".join(TOPICS))
-    cfg = _with_wiring(cfg, record and "/joint_states" in topics)
+    cfg = dict(cfg, **wiring(record and "/joint_states" in topics))
     params_file = work / "scenario.yaml"
     params_file.write_text(to_ros_parameters_yaml(cfg))
     env = ros_environment(work, domain_id)
@@ -250,9 +269,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
     try:
         if record:
             start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args",
-                               "-p", f"output:={bag}", "-p", "topics:=[" + ",".join(topics) + "]",
-                               "-p", "types:=[" + ",".join(f"{t}={TOPIC_TYPES[t]}" for t in topics) + "]",
-                               "-p", "use_sim_time:=false"])
+                               *_parameter_arguments(recorder_parameters(bag, topics))])
             deadline = time.monotonic() + 30.0
             while not bag.exists():
                 if procs["recorder"].poll() is not None:
@@ -261,7 +278,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
                 if time.monotonic() > deadline:
                     raise RuntimeError("recorder did not create the bag within 30 s")
                 time.sleep(0.02)
-        processes = _processes_for(cfg)
+        processes = processes_for(cfg)
         for node in processes:
             start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", "--params-file", str(params_file)])
         log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})")
@@ -340,7 +357,7 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
         if record:
             from rclpy.parameter import Parameter
             recorder = Recorder(output=str(bag), topics=topics, context=context, parameter_overrides=[
-                Parameter("types", Parameter.Type.STRING_ARRAY, [f"{t}={TOPIC_TYPES[t]}" for t in topics])])
+                Parameter("types", Parameter.Type.STRING_ARRAY, recorder_parameters(bag, topics)["types"])])
             executor.add_node(recorder)
         realtime = cfg["sim.mode"] == "realtime"
         for name in _nodes_for(cfg):

@@ -1,0 +1,122 @@
+"""The standard launch file (``redlink_nodes/launch/redlink.launch.py``) starts what
+``redlink run`` starts.
+
+``launch`` and ``launch_ros`` are not in the PyPI wheels, so ``ros2 launch`` cannot run
+here. What the file decides is redlink's own code and is checked for real: the file is
+loaded with small stand-ins for the launch classes that only keep their arguments (the
+one place the tests stand in for ROS, because the real thing is not installed), and
+its description is evaluated for the shipped scenarios: the executables, in the order
+of :func:`redlink_nodes.launcher.processes_for`, each one ``ros2 run`` finds, with the
+scenario file and the run's wiring as parameters, and the recorder on every topic.
+``ros2 launch redlink redlink.launch.py`` finds the installed copy.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from redlink.config import load_scenario, scenario_path, to_ros_parameters_yaml
+from redlink_nodes.ament_index import EXECUTABLES, LAUNCH_FILE, PACKAGE
+from redlink_nodes.launcher import COMPOSED, TOPIC_TYPES, TOPICS, processes_for
+
+
+class _Action:
+    """Keeps what it was constructed with."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+class _LaunchConfiguration(_Action):
+    def perform(self, context):
+        return context[self.args[0]]
+
+
+def _stand_ins() -> dict[str, types.ModuleType]:
+    names = {"launch": ["LaunchDescription"],
+             "launch.actions": ["DeclareLaunchArgument", "EmitEvent", "OpaqueFunction", "RegisterEventHandler"],
+             "launch.event_handlers": ["OnProcessExit"], "launch.events": ["Shutdown"],
+             "launch.substitutions": [], "launch_ros": [], "launch_ros.actions": ["Node"]}
+    modules = {}
+    for module, classes in names.items():
+        m = types.ModuleType(module)
+        for cls in classes:
+            setattr(m, cls, type(cls, (_Action,), {}))
+        modules[module] = m
+    modules["launch.substitutions"].LaunchConfiguration = _LaunchConfiguration
+    return modules
+
+
+def _describe(monkeypatch, scenario: str, bag: str = "the_bag"):
+    """Evaluate the launch file for ``scenario``: (declared argument names, actions)."""
+    for name, module in _stand_ins().items():
+        monkeypatch.setitem(sys.modules, name, module)
+    spec = importlib.util.spec_from_file_location("redlink_launch_file", LAUNCH_FILE)
+    launch_file = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(launch_file)
+    (entities,) = launch_file.generate_launch_description().args
+    declared = [e.args[0] for e in entities if type(e).__name__ == "DeclareLaunchArgument"]
+    (opaque,) = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
+    return declared, opaque.kwargs["function"]({"scenario": scenario, "bag": bag})
+
+
+def _scenario_file(tmp_path: Path, name: str, **changes) -> str:
+    """A shipped scenario with some parameters changed, written as a user's YAML."""
+    path = tmp_path / f"{name}_changed.yaml"
+    path.write_text(to_ros_parameters_yaml(load_scenario(name, changes)))
+    return str(path)
+
+
+@pytest.mark.parametrize("scenario", ["lecture_4r_B", "report_two_link"])
+def test_the_launch_file_starts_what_redlink_run_starts(monkeypatch, scenario):
+    declared, actions = _describe(monkeypatch, scenario)
+    assert declared == ["scenario", "bag"]
+    recorder, *nodes, on_exit = actions
+    cfg = load_scenario(scenario)
+    executables = [n.kwargs["executable"] for n in nodes]
+    assert executables == processes_for(cfg) and set(executables) <= set(EXECUTABLES)
+    assert ("redundancy_resolver" in executables) == (scenario != "report_two_link")  # joint space: none
+    for node in nodes:
+        assert node.kwargs["package"] == PACKAGE and "name" not in node.kwargs
+        params_file, wiring = node.kwargs["parameters"]
+        assert Path(params_file) == scenario_path(scenario)
+        assert wiring == {"sim.wait_for_subscribers": 2}          # the controller and the recorder
+    # The run ends when the process that owns time (the last) exits.
+    handler = on_exit.args[0]
+    assert handler.kwargs["target_action"] is nodes[-1]
+    assert type(handler.kwargs["on_exit"][0].kwargs["event"]).__name__ == "Shutdown"
+    assert recorder.kwargs["executable"] == "recorder"
+    (params,) = recorder.kwargs["parameters"]
+    assert params["output"] == "the_bag" and params["topics"] == TOPICS
+    assert params["types"] == [f"{t}={TOPIC_TYPES[t]}" for t in TOPICS] and params["use_sim_time"] is False
+
+
+def test_the_launch_file_composes_the_real_time_loop(monkeypatch, tmp_path):
+    realtime = _scenario_file(tmp_path, "lecture_4r_B", **{"sim.mode": "realtime"})
+    _, (_, *nodes, _) = _describe(monkeypatch, realtime)
+    executables = [n.kwargs["executable"] for n in nodes]
+    assert executables[-1] == COMPOSED
+    assert "manipulator_sim" not in executables and "computed_torque_controller" not in executables
+    assert Path(nodes[0].kwargs["parameters"][0]) == Path(realtime)
+    separate = _scenario_file(tmp_path, "lecture_4r_B", **{"sim.mode": "realtime", "sim.realtime_loop": "separate"})
+    _, (_, *nodes, _) = _describe(monkeypatch, separate)
+    executables = [n.kwargs["executable"] for n in nodes]
+    assert executables[-1] == "manipulator_sim" and "computed_torque_controller" in executables
+    assert COMPOSED not in executables
+
+
+def test_a_bad_scenario_stops_the_launch_file_naming_it(monkeypatch):
+    from redlink.validation import ParameterError
+
+    with pytest.raises(ParameterError, match="scenario"):
+        _describe(monkeypatch, "no_such_scenario")
+
+
+def test_ros2_launch_finds_the_installed_copy():
+    installed = Path(sys.prefix) / "share" / PACKAGE / "launch" / LAUNCH_FILE.name
+    assert installed.read_text() == LAUNCH_FILE.read_text()
