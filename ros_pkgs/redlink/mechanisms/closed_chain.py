@@ -57,7 +57,7 @@ from scipy.optimize import minimize
 
 from ..validation import ParameterError, finite_array, finite_float, positive_float
 from .presets import MECHANISMS
-from .serial_chain import IKResult, solve_2r, unwrap_to, wrap_angle
+from .serial_chain import IKResult, joint_limits, solve_2r, unwrap_to, wrap_angle
 
 TWO_PI = 2.0 * math.pi
 LINK_DENSITY = 2.0  # kg/m: default mass per unit length (light aluminium links, as presets.py)
@@ -229,15 +229,9 @@ class ClosedChain:
             finite_array("com", self.com, size=m, low=0.0, unit="m"))
         put("inertias", self.masses * links ** 2 / 12.0 if self.inertias is None else
             finite_array("inertias", self.inertias, size=m, low=0.0, unit="kg·m²"))
-        put("q_min", np.full(n, -math.pi) if self.q_min is None else
-            finite_array("q_min", self.q_min, size=n, unit="rad", allow_inf=True))
-        put("q_max", np.full(n, math.pi) if self.q_max is None else
-            finite_array("q_max", self.q_max, size=n, unit="rad", allow_inf=True))
-        bad = np.flatnonzero(self.q_max <= self.q_min)
-        if bad.size:
-            i = int(bad[0])
-            raise ParameterError(f"q_max[{i}]", float(self.q_max[i]),
-                                 f"a value > q_min[{i}] = {self.q_min[i]:g} (rad)")
+        q_min, q_max = joint_limits(self.q_min, self.q_max, n)
+        put("q_min", q_min)
+        put("q_max", q_max)
         put("qd_max", np.full(n, np.inf) if self.qd_max is None else
             finite_array("qd_max", self.qd_max, size=n, low=0.0, low_open=True, unit="rad/s", allow_inf=True))
         put("tau_max", np.full(n, np.inf) if self.tau_max is None else

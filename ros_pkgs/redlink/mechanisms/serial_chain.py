@@ -36,6 +36,20 @@ TWO_PI = 2.0 * math.pi
 _SMALL_N = 8  # below this, plain-float code beats numpy
 
 
+
+def joint_limits(q_min, q_max, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Validated joint-angle limits (rad) of n joints: ±π where not given, ±inf allowed,
+    and every q_max[i] > q_min[i]; a ParameterError names the first bad entry."""
+    q_min = np.full(n, -math.pi) if q_min is None else finite_array("q_min", q_min, size=n, unit="rad",
+                                                                     allow_inf=True)
+    q_max = np.full(n, math.pi) if q_max is None else finite_array("q_max", q_max, size=n, unit="rad",
+                                                                    allow_inf=True)
+    bad = np.flatnonzero(q_max <= q_min)
+    if bad.size:
+        i = int(bad[0])
+        raise ParameterError(f"q_max[{i}]", float(q_max[i]), f"a value > q_min[{i}] = {q_min[i]:g} (rad)")
+    return q_min, q_max
+
 @dataclass(frozen=True)
 class IKResult:
     """Outcome of an inverse-kinematics query.
@@ -178,14 +192,9 @@ class SerialChain:
         with np.errstate(divide="ignore", invalid="ignore"):
             put("gyration", np.where(self.masses > 0, np.sqrt(inertias / np.where(self.masses > 0, self.masses, 1.0)), 0.0))
         put("tip_mass", finite_float("tip_mass", self.tip_mass, low=0.0, unit="kg"))
-        put("q_min", np.full(n, -math.pi) if self.q_min is None else
-            finite_array("q_min", self.q_min, size=n, unit="rad", allow_inf=True))
-        put("q_max", np.full(n, math.pi) if self.q_max is None else
-            finite_array("q_max", self.q_max, size=n, unit="rad", allow_inf=True))
-        bad = np.flatnonzero(self.q_max <= self.q_min)
-        if bad.size:
-            i = int(bad[0])
-            raise ParameterError(f"q_max[{i}]", float(self.q_max[i]), f"a value > q_min[{i}] = {self.q_min[i]:g} (rad)")
+        q_min, q_max = joint_limits(self.q_min, self.q_max, n)
+        put("q_min", q_min)
+        put("q_max", q_max)
         put("qd_max", np.full(n, np.inf) if self.qd_max is None else
             finite_array("qd_max", self.qd_max, size=n, low=0.0, low_open=True, unit="rad/s", allow_inf=True))
         put("tau_max", np.full(n, np.inf) if self.tau_max is None else
