@@ -231,6 +231,13 @@ class GradientProjectionResolver(RedundancyResolver):
         lam2, i00, i01, i11 = S
         return S, lam2, i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0, e0 * e0 + e1 * e1
 
+    def _gram_factor(self, posture, g00, g01, g11, u0, u1, n, eps, damp):
+        """The factor of the damped Gram matrix the fused steps solve with: :func:`_schur3`
+        with the posture row, else :func:`_inverse2_damped`; None where singular."""
+        if posture:
+            return _schur3(g00, g01, g11, u0, u1, n, self._damping_squared_3(g00, g01, g11, u0, u1, n))
+        return _inverse2_damped(g00, g01, g11, eps, damp)
+
     def _damping_squared_3(self, g00, g01, g11, u0, u1, n):
         """:meth:`_damping_squared` of the posture Gram matrix ``[[G, u], [uᵀ, n]]``."""
         eps = self.singular_epsilon
@@ -339,10 +346,7 @@ class GradientProjectionResolver(RedundancyResolver):
         C = _config_floats(L, q)
         _, _, _, _, _, g00, g01, g11, u0, u1, phis = C
         w, w_p, cond = _indices(g00, g01, g11, u0, u1, n)
-        if posture:
-            S = _schur3(g00, g01, g11, u0, u1, n, self._damping_squared_3(g00, g01, g11, u0, u1, n))
-        else:
-            S = _inverse2_damped(g00, g01, g11, eps, damp)
+        S = self._gram_factor(posture, g00, g01, g11, u0, u1, n, eps, damp)
         if S is None:
             return None
         rates = serial_rates(L, C, S, posture, None if g is None else [gain * gi for gi in g], self.qd.tolist(),
@@ -413,10 +417,7 @@ class GradientProjectionResolver(RedundancyResolver):
         _, g00, g01, g11, u0, u1, _, _, r0, r1, r2, p0, p1, p2 = C  # r = J_p ∇Φ, p = J_p q̇_prev
         phi = plan.phi
         w, w_p, cond = _indices(g00, g01, g11, u0, u1, n)
-        if posture:
-            S = _schur3(g00, g01, g11, u0, u1, n, self._damping_squared_3(g00, g01, g11, u0, u1, n))
-        else:
-            S = _inverse2_damped(g00, g01, g11, eps, damp)
+        S = self._gram_factor(posture, g00, g01, g11, u0, u1, n, eps, damp)
         if S is None:
             return None
         k = gain if with_g else 0.0
