@@ -36,7 +36,6 @@ TWO_PI = 2.0 * math.pi
 _SMALL_N = 8  # below this, plain-float code beats numpy
 
 
-
 def joint_limits(q_min, q_max, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Validated joint-angle limits (rad) of n joints: ±π where not given, ±inf allowed,
     and every q_max[i] > q_min[i]; a ParameterError names the first bad entry."""
@@ -49,6 +48,7 @@ def joint_limits(q_min, q_max, n: int) -> tuple[np.ndarray, np.ndarray]:
         i = int(bad[0])
         raise ParameterError(f"q_max[{i}]", float(q_max[i]), f"a value > q_min[{i}] = {q_min[i]:g} (rad)")
     return q_min, q_max
+
 
 @dataclass(frozen=True)
 class IKResult:
