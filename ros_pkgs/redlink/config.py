@@ -146,6 +146,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("mechanism.tau_max", "float[]", [], "Joint torque limits (empty: none).", "N·m"),
     _p("mechanism.base", "float[]", [0.0, 0.0], "Base position (serial arms).", "m"),
     _p("mechanism.gravity", "float", 0.0, "Gravity along -y; 0 for a horizontal arm.", "m/s^2", low=0.0),
+    _p("mechanism.tau_normalisation", "str", "analytic", "Closed chains: the max|det U| the transmission index "
+       "divides by: analytic la*lb (the lecture's, tau = |sin(gamma1 - gamma2)|) or reachable (the largest "
+       "|det U| within the joint limits).", choices=("analytic", "reachable")),
     # --- trajectory
     _p("trajectory.kind", "str", "lecture", "CP path kind, or demand_filter for the report's joint-space demand.",
        choices=TRAJECTORY_KINDS),

@@ -61,6 +61,8 @@ def build_mechanism(cfg: Mapping[str, Any]):
         overrides["reach"] = cfg["mechanism.reach"]
     elif cfg["mechanism.gravity"] > 0.0:
         overrides["gravity"] = cfg["mechanism.gravity"]  # closed chains: no base or tip mass, but gravity
+    if not is_serial_preset:
+        overrides["tau_normalisation"] = cfg.get("mechanism.tau_normalisation", "analytic")
     try:
         return make_mechanism(preset, **overrides)
     except ParameterError as err:

@@ -309,7 +309,7 @@ class ClosedChainDynamics:
         c = self.chain.assemble(np.asarray(q, dtype=float))
         if not c.ok:
             return f"the mechanism left the assemblable region: {c.reason}"
-        tau = self.chain.la * self.chain.lb * abs(math.sin(c.gammas[0] - c.gammas[1])) / self.chain.det_u_max
+        tau = self.chain.la * self.chain.lb * abs(math.sin(c.gammas[0] - c.gammas[1])) / self.chain.tau_normaliser
         if tau < self.singular_tau:
             return (f"the mechanism reached a singular configuration: transmission index τ = {tau:.3g} "
                     f"< {self.singular_tau:g} (distal links aligned, det U → 0)")

@@ -57,12 +57,14 @@ from scipy.optimize import minimize
 
 from ..validation import ParameterError, finite_array, finite_float, positive_float
 from .presets import MECHANISMS
-from .serial_chain import IKResult, joint_limits, solve_2r, unwrap_to, wrap_angle
+from .serial_chain import IKResult, joint_limits, solve_2r, unwrap_to, wrap_angle, wrist_angles_2r
 
 TWO_PI = 2.0 * math.pi
 LINK_DENSITY = 2.0  # kg/m: default mass per unit length (light aluminium links, as presets.py)
 _CLOSE_TOL = 1e-12   # relative tolerance on |AB| at the closable limits
 _ATTAIN_TOL = 1e-9   # max |det U| within this fraction of la*lb counts as attaining the bound
+#: What τ = |det U| / max|det U| divides by (ClosedChain.tau_normalisation).
+TAU_NORMALISATIONS = ("analytic", "reachable")
 
 
 class ClosureError(ParameterError):
@@ -156,6 +158,11 @@ class ClosedChain:
     tau_max : (n,) actuated joint torque limits (N·m), > 0. Default inf.
     gravity : acceleration of gravity along -y (m/s²), >= 0.
     name : a label, used in logs and bags.
+    tau_normalisation : the max|det U| that τ divides by (:meth:`transmission_index`):
+        ``"analytic"`` (default, the lecture's) the bound ``la·lb``, so τ = |sin(γ1 − γ2)|
+        for every mechanism; ``"reachable"`` :attr:`det_u_max`, the largest |det U| within
+        the joint limits, so that τ reaches 1 somewhere even where the distal links can
+        never be perpendicular (e.g. a four-bar whose transmission angle stays below 90°).
 
     Attributes set at construction
     ------------------------------
@@ -194,6 +201,7 @@ class ClosedChain:
     tau_max: np.ndarray | None = None
     gravity: float = 0.0
     name: str = "closed_chain"
+    tau_normalisation: str = "analytic"
     det_u_bound: float = field(init=False, repr=False)
     det_u_max: float = field(init=False, repr=False)
     det_u_argmax: np.ndarray = field(init=False, repr=False)
@@ -239,6 +247,10 @@ class ClosedChain:
         put("gravity", finite_float("gravity", self.gravity, low=0.0, unit="m/s²"))
         if not isinstance(self.name, str):
             raise ParameterError("name", self.name, "a string")
+        if self.tau_normalisation not in TAU_NORMALISATIONS:
+            raise ParameterError("tau_normalisation", self.tau_normalisation,
+                                 "one of " + ", ".join(TAU_NORMALISATIONS) + " (the max|det U| that τ divides by: "
+                                 "analytic la·lb, the lecture's, or reachable within the joint limits)")
 
         for arr in (La, Lb, self.masses, self.com, self.inertias, self.q_min, self.q_max,
                     self.qd_max, self.tau_max, self.base_a, self.base_b):
@@ -254,6 +266,7 @@ class ClosedChain:
         q_star.setflags(write=False)
         put("det_u_max", det_max)
         put("det_u_argmax", q_star)
+        put("_tau_normaliser", self.det_u_bound if self.tau_normalisation == "analytic" else det_max)
 
     def replace(self, **changes: Any) -> "ClosedChain":
         """A copy with some parameters changed (validated again)."""
@@ -516,24 +529,31 @@ class ClosedChain:
         g1, g2 = self._solved(q)[4:]
         return self.la * self.lb * math.sin(g1 - g2)
 
+    @property
+    def tau_normaliser(self) -> float:
+        """The max|det U| (m²) that τ divides by: ``la·lb`` or :attr:`det_u_max`
+        (:attr:`tau_normalisation`)."""
+        return self._tau_normaliser
+
     def transmission_index(self, q) -> float:
         """Transmission index τ = |det U| / max|det U| ∈ [0, 1] (lecture §5 (6)).
 
-        The maximum is :attr:`det_u_max`, computed at construction over the
-        configurations within the joint limits; when it attains the analytic bound
-        ``la·lb`` (distal links perpendicular somewhere) it is exactly ``la·lb`` and
+        By default (``tau_normalisation = "analytic"``, the lecture's) the maximum is the
+        analytic bound ``la·lb`` of |det U| = la lb |sin(γ1 − γ2)|, so
 
         .. math:: \\tau = |\\sin(\\gamma_1 - \\gamma_2)|
 
-        (the five-bar's result of the lecture). For the **four-bar** (leg a = crank +
+        as in the lecture's worked five-bar example. For the **four-bar** (leg a = crank +
         coupler, leg b = rocker), γ1 − γ2 is the angle between coupler and rocker at P,
-        so τ = |sin μ| with μ the *transmission angle* (Homework 4), provided μ reaches
-        90° within the crank's range (true for the preset: μ ∈ [41.4°, 92.9°]); otherwise
-        τ = |sin μ| / max|sin μ|. τ = 0 at a singular configuration (distal links aligned).
-        Raises :class:`ClosureError` when the legs cannot close.
+        so τ = |sin μ| with μ the *transmission angle* (Homework 4), whether or not μ
+        reaches 90° within the crank's range. With ``tau_normalisation = "reachable"`` the
+        maximum is :attr:`det_u_max` over the configurations within the joint limits, and
+        τ = |sin μ| / max|sin μ| (the two differ only where the distal links can never be
+        perpendicular). τ = 0 at a singular configuration (distal links aligned). Raises
+        :class:`ClosureError` when the legs cannot close.
         """
         g1, g2 = self._solved(q)[4:]
-        return min(1.0, self.la * self.lb * abs(math.sin(g1 - g2)) / self.det_u_max)
+        return min(1.0, self.la * self.lb * abs(math.sin(g1 - g2)) / self._tau_normaliser)
 
     def _maximise_det_u(self) -> tuple[float, np.ndarray]:
         """max |det U| over the joint-limit box, numerically, and a maximiser.
@@ -629,7 +649,17 @@ class ClosedChain:
         """
         return self._jacobians(q)[0]
 
-    def _jacobians(self, q):
+    def manipulability_and_tau(self, q) -> tuple[float, float]:
+        """(w, τ) at ``q`` from one assembly: w = sqrt(det(J Jᵀ)) (m²) of :meth:`jacobian`
+        and τ of :meth:`transmission_index`; raises :class:`ClosureError` as they do. What the optimum resolver's search evaluates thousands of times per point."""
+        J, _, det = self._jacobians(q, with_det=True)
+        jj00 = sum(v * v for v in J[0].tolist())
+        jj11 = sum(v * v for v in J[1].tolist())
+        jj01 = sum(u * v for u, v in zip(J[0].tolist(), J[1].tolist()))
+        w = math.sqrt(max(jj00 * jj11 - jj01 * jj01, 0.0))
+        return w, min(1.0, abs(det) / self._tau_normaliser)
+
+    def _jacobians(self, q, with_det=False):
         q, (ga, gb), _, _, g1, g2 = self._solved(q)
         s1, c1, s2, c2 = math.sin(g1), math.cos(g1), math.sin(g2), math.cos(g2)
         la, lb = self.la, self.lb
@@ -650,6 +680,8 @@ class ClosedChain:
                 ax, ay = (vx, vy) if sign > 0 else (0.0, 0.0)
                 jx.append(ax - la * s1 * G0)
                 jy.append(ay + la * c1 * G0)
+        if with_det:
+            return np.array([jx, jy]), np.array([g0, g1r]), det
         return np.array([jx, jy]), np.array([g0, g1r])
 
     # ------------------------------------------------------ inverse kinematics
@@ -768,6 +800,63 @@ class ClosedChain:
                             D, dmin, dmax)
         return IKResult(True, q, "", D, dmin, dmax)
 
+    def ik_small(self, x: float, y: float, params, elbows=None):
+        """Plain-float :meth:`ik_from_redundant` for the optimum resolver's search: ``(q
+        list, 0.0)``, or ``(None, excess)`` where the full method's result is not ok, with
+        ``excess`` the distance (m) by which that leg's wrist lies outside its 2R annulus (0
+        for the other failures: wrong branch, no reassembly). The same formulas and checks
+        as :meth:`ik_from_redundant` (tested against it) without its numpy calls and
+        messages: ~10× faster, and the global search calls it thousands of times per point.
+        Needs both legs with actuated links (the four-bar has no position task anyway).
+        """
+        ea, eb = self.elbows if elbows is None else elbows
+        pi = math.pi
+        plist = [float(v) for v in params]
+        q = []
+        gam = []
+        off = 0
+        for (bx, by), L, ld, e in ((self._base_a_t, self._la_t, self.la, ea), (self._base_b_t, self._lb_t, self.lb, eb)):
+            k = len(L)
+            p_leg = plist[off:off + k - 1]
+            off += k - 1
+            chain = list(L) + [ld]
+            wx, wy = x - bx, y - by
+            for li, p in zip(chain[2:], p_leg):
+                wx -= li * math.cos(p)
+                wy -= li * math.sin(p)
+            t0, t1, excess = wrist_angles_2r(wx, wy, chain[0], chain[1], e)
+            if t0 is None:
+                return None, excess
+            phi = [t0, t0 + t1] + p_leg
+            prev = 0.0
+            for i in range(k):
+                q.append((phi[i] - prev + pi) % TWO_PI - pi)
+                prev = phi[i]
+            gam.append(phi[k])
+        # The reassembly check of ik_from_redundant: ends A, B from the wrapped q, branch, pin.
+        ka = self.k_a
+        ends = []
+        for (bx, by), L, qs in ((self._base_a_t, self._la_t, q[:ka]), (self._base_b_t, self._lb_t, q[ka:])):
+            ph = 0.0
+            for li, qi in zip(L, qs):
+                ph += qi
+                bx += li * math.cos(ph)
+                by += li * math.sin(ph)
+            ends.append((bx, by))
+        (ax, ay), (bx, by) = ends
+        abx, aby, apx, apy = bx - ax, by - ay, x - ax, y - ay
+        D = math.hypot(abx, aby)
+        if (abx * apy - aby * apx) / max(D * self.la, 1e-300) * self.branch < -1e-9:
+            return None, 0.0
+        reason, _, px, py, g1, g2 = self._pin(ax, ay, bx, by)
+        if reason:
+            return None, 0.0
+        tol = max(1e-9, 1e-8 * (self.la + self.lb))
+        if math.hypot(px - x, py - y) > tol or max(abs((g1 - gam[0] + pi) % TWO_PI - pi),
+                                                    abs((g2 - gam[1] + pi) % TWO_PI - pi)) > 1e-6:
+            return None, 0.0
+        return q, 0.0
+
     # ------------------------------------------------------------------ misc
     def within_limits(self, q) -> bool:
         """True when every actuated joint angle is within [q_min, q_max]."""
@@ -786,6 +875,7 @@ class ClosedChain:
                 "q_min": self.q_min.tolist(), "q_max": self.q_max.tolist(),
                 "qd_max": self.qd_max.tolist(), "tau_max": self.tau_max.tolist(),
                 "gravity": self.gravity, "det_u_max": self.det_u_max, "det_u_bound": self.det_u_bound,
+                "tau_normalisation": self.tau_normalisation,
                 "det_u_max_attains_bound": self.det_u_max == self.det_u_bound}
 
 

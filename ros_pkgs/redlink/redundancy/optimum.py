@@ -15,9 +15,11 @@ Modes:
 * ``continuation`` (default): warm-started from the last optima (quadratic extrapolation
   along the path, a simplex sized to the predictor's last error), which keeps the path of
   configurations smooth and needs ~7 (3R) to ~27 (5R) iterations per 1 ms point;
-* ``global``: at every point a grid (k <= 3 parameters) or ``n_starts`` random starts,
-  the best few refined by Nelder–Mead — the lecture's per-point optimum, whose jumps
-  between optima are its "discontinuity of velocities";
+* ``global``: at every point a grid (k <= 3 parameters) or ``n_starts`` Sobol points,
+  the best few feasible ones refined by Nelder–Mead until several independent starts
+  agree (:meth:`OptimumConfigurationResolver._global`, its report :class:`GlobalSearch`)
+  — the lecture's per-point optimum, whose jumps between optima are its "discontinuity
+  of velocities";
 * when the target specifies the posture φ (lecture §4.5) the last parameter is fixed to
   φ and only the others are optimised (a 3R arm is then solved in closed form).
 """
@@ -26,10 +28,13 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.stats import qmc
 
+from ..mechanisms.closed_chain import ClosureError
 from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle
 from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import choice, finite_float, positive_float
@@ -42,106 +47,66 @@ from .gradient_projection import _Plan, _config_floats, _indices, _inverse2_damp
 _FINISH_STAGES = ("_finish", "_indices", "_task_consistent_rates", "_damping_squared", "_mask", "uses_posture")
 
 MODES = ("continuation", "global")
-#: Free parameters up to which the global search is a grid; beyond it, random starts.
+#: Free parameters up to which the global search is a grid; beyond it, Sobol starts.
 GRID_MAX_FREE = 3
 #: Free parameters up to which the small-chain path uses the float simplex (_simplex).
 FLOAT_SIMPLEX_MAX = 3
 _PENALTY = 1.0e3
+#: Closed chains: configurations with a transmission index below this count as singular.
+#: J carries a relative error ~ε/τ (it divides by det U), so det(J Jᵀ) ~ 1/τ² is computed
+#: with one ~ε/τ²: at τ = 1e-6 w keeps ~4 digits, at 1e-8 none (maximising w alone walks
+#: into the singularity, the lecture's point, and would stop wherever rounding says).
+CLOSED_TAU_FLOOR = 1e-6
 _EMPTY = np.zeros(0)   # the cost's empty tail (φ free) and empty prox (no proximity term)
 
 
-def _small_serial_cost(free, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam):
-    """−w (or −w_p) of the configuration IK(x, p) of a small serial chain, or a penalty.
+@dataclass(frozen=True)
+class GlobalSearch:
+    """How sure the last global search is (:meth:`OptimumConfigurationResolver._global`).
 
-    ``p`` is ``free`` (the simplex's parameters) followed by ``tail`` (the posture φ when it
-    is fixed, else empty); ``(dx, dy)`` the target relative to the base, ``L`` the link
-    lengths. The same computation as SerialChain.ik_small (with serial_chain.
-    wrist_angles_2r inline) and the objective's value, fused into one function of floats
-    and 1-D float arrays, written so that numba compiles it unchanged
-    (:mod:`._simplex_kernel`, one call per solve); without numba it runs as it is.
-    ``limits`` False skips the joint-limit test (limits of ±π cannot be violated by
-    wrapped angles). A non-empty ``prox`` (the previous optimum's free parameters) adds
-    continuation's proximity term lam·Σ wrap(p_i − prox_i)². Tested against the general
-    path (the objective on SerialChain.ik_from_redundant).
+    ``kind`` "grid" (up to GRID_MAX_FREE free parameters) or "sobol"; ``starts`` points
+    evaluated, ``feasible`` of them reaching the target within the joint limits,
+    ``refined`` refined by Nelder–Mead, ``hits`` of those ending within ``rtol`` of the
+    best value ``best`` (Φ; None when no start reached the target); ``runner_up`` the best
+    other local optimum found (None if none); ``optima`` the distinct optima found.
     """
-    two_pi = 2.0 * math.pi
-    k = free.shape[0]
-    m = k + tail.shape[0]
-    params = np.empty(m)
-    for i in range(k):
-        params[i] = free[i]
-    for i in range(k, m):
-        params[i] = tail[i - k]
-    extra = 0.0
-    if prox.shape[0] > 0:
-        for i in range(min(m, prox.shape[0])):
-            d = (params[i] - prox[i] + math.pi) % two_pi - math.pi
-            extra += d * d
-        extra *= lam
-    wx, wy = dx, dy
-    n = L.shape[0]
-    for i in range(min(n - 2, m)):
-        wx -= L[i + 2] * math.cos(params[i])
-        wy -= L[i + 2] * math.sin(params[i])
-    # The wrist by the 2R closed form (wrist_angles_2r); max(a, b) written as Python's.
-    l0, l1 = L[0], L[1]
-    d2 = wx * wx + wy * wy
-    dist = math.sqrt(d2)
-    rmax, rmin = l0 + l1, abs(l0 - l1)
-    tol = 1e-12 * (rmax if rmax > 1.0 else 1.0)
-    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:   # also catches NaN
-        excess = dist - rmax
-        excess = rmin - dist if rmin - dist > excess else excess
-        excess = 1e-15 if 1e-15 > excess else excess
-        if not math.isfinite(excess):
-            excess = 1e6
-        return _PENALTY * (1.0 + excess) + extra
-    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
-    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
-    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
-    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
-    e = 1 if elbow >= 0 else -1
-    t0 = math.atan2(wy, wx) - e * beta
-    t1 = e * (math.pi - gamma)
-    phis = np.empty(2 + m)
-    phis[0] = t0
-    phis[1] = t0 + t1
-    for i in range(m):
-        phis[2 + i] = params[i]
-    if limits:
-        # Joint limits on the wrapped relative angles.
-        over = 0.0
-        prev = 0.0
-        for i in range(min(phis.shape[0], qmin.shape[0])):
-            qi = (phis[i] - prev + math.pi) % two_pi - math.pi
-            prev = phis[i]
-            if qi > qmax[i]:
-                over += qi - qmax[i]
-            elif qi < qmin[i]:
-                over += qmin[i] - qi
-        if over > 0.0:
-            return _PENALTY * (1.0 + over) + extra
-    # r_j = p_n − p_j by reverse accumulation, then the Gram determinants.
-    rx = ry = 0.0
-    sxx = syy = sxy = vx = vy = 0.0
-    for j in range(n - 1, -1, -1):
-        rx += L[j] * math.cos(phis[j])
-        ry += L[j] * math.sin(phis[j])
-        sxx += rx * rx
-        syy += ry * ry
-        sxy += rx * ry
-        vx += rx
-        vy += ry
-    if posture:
-        if n < 3:
-            return extra
-        cxx = sxx - vx * vx / n
-        cyy = syy - vy * vy / n
-        cxy = sxy - vx * vy / n
-        det = n * (cxx * cyy - cxy * cxy)
-        return extra - math.sqrt(0.0 if 0.0 > det else det)
-    det = sxx * syy - sxy * sxy
-    return extra - math.sqrt(0.0 if 0.0 > det else det)
+
+    kind: str
+    starts: int
+    feasible: int
+    refined: int
+    hits: int
+    best: float | None
+    runner_up: float | None
+    optima: int
+    confirm: int
+    rtol: float
+
+    @property
+    def confirmed(self) -> bool:
+        """At least ``confirm`` independent refined starts reached the best value."""
+        return self.best is not None and self.hits >= self.confirm
+
+    @property
+    def estimated_optima(self) -> float:
+        """Boender–Rinnooy Kan (1987) estimate of the number of optima, W (N − 1) /
+        (N − W − 2), from W distinct optima in N refined starts (inf while N <= W + 2)."""
+        n, w = self.refined, self.optima
+        return w * (n - 1) / (n - w - 2) if n > w + 2 else math.inf
+
+    @property
+    def complete(self) -> bool:
+        """No optimum is expected to be missing: :attr:`estimated_optima` < W + 0.5."""
+        return self.estimated_optima < self.optima + 0.5
+
+    def text(self) -> str:
+        if self.best is None:
+            return f"global search: {self.starts} {self.kind} starts ({self.feasible} feasible), none reached the target"
+        other = "" if self.runner_up is None else f", next optimum {self.runner_up:.6g}"
+        verdict = ("confirmed" if self.confirmed else f"NOT confirmed (fewer than {self.confirm})") + \
+            ("" if self.complete else f", {self.estimated_optima:.3g} optima estimated, {self.optima} found")
+        return (f"global search: {self.starts} {self.kind} starts ({self.feasible} feasible), {self.refined} refined, "
+                f"best {self.best:.6g} reached by {self.hits} within {self.rtol:g}{other}: {verdict}")
 
 
 @RESOLVERS.register("optimum")
@@ -153,9 +118,17 @@ class OptimumConfigurationResolver(RedundancyResolver):
     mechanism, objective : see :class:`RedundancyResolver`.
     mode : "continuation" or "global".
     elbow : 2R branch for the first two joints (+1 the lecture's, −1 the mirror).
-    n_starts : random starts in global mode for more than 3 free parameters.
+    n_starts : Sobol starts in global mode for more than 3 free parameters (rounded up to
+        a power of two, the sequence's balanced sizes).
     grid : grid points per parameter in global mode for up to 3 free parameters.
-    n_refine : how many of the best starts Nelder–Mead refines in global mode.
+    n_refine : how many of the best starts Nelder–Mead refines in global mode (per round
+        beyond 3 free parameters).
+    max_refine, confirm, separation, rtol, min_feasible, max_starts, screen_xatol : the
+        multi-start beyond 3 free parameters (:meth:`_sobol_search`; its report is
+        :attr:`last_search`): Sobol starts doubled until ``min_feasible`` are feasible (at
+        most ``max_starts``), refined to ``screen_xatol`` (rad) in rounds from starts at
+        least ``separation`` rad apart until ``confirm`` reach the best Φ within ``rtol``
+        (relative) and no optimum is expected missing, or ``max_refine`` were refined.
     xatol, fatol : Nelder–Mead tolerances on the parameters (rad) and on Φ (global mode and
         cold starts).
     continuation_xatol : the parameter tolerance of the warm-started solves (rad). Φ is
@@ -171,7 +144,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         one nearest the previous point, and it makes a unique optimum lag by only
         ~λ Δp / ∂²Φ per step.
     max_iterations : Nelder–Mead iteration cap per start.
-    seed : random seed of the global starts (runs are reproducible).
+    seed : scrambling seed of the global mode's Sobol starts (runs are reproducible).
     """
 
     method = "optimum"
@@ -188,16 +161,31 @@ class OptimumConfigurationResolver(RedundancyResolver):
     SIMPLEX_PER_ERROR = 4.0
     #: Smallest warm simplex, in units of the tolerance; see :meth:`_continue`.
     SIMPLEX_FLOOR = 10.0
+    #: Nelder–Mead iteration cap of the multi-start's screening runs (:meth:`_sobol_search`):
+    #: 4 free parameters converge in 150–450; an objective that diverges (w of a closed
+    #: chain at its singularity) would run to max_iterations from every start.
+    SCREEN_MAX_ITERATIONS = 1000
 
-    def __init__(self, mechanism, objective, mode: str = "continuation", elbow: int = 1, n_starts: int = 20,
+    def __init__(self, mechanism, objective, mode: str = "continuation", elbow: int = 1, n_starts: int = 256,
                  grid: int = 12, n_refine: int = 4, xatol: float = 1e-9, fatol: float = 1e-14,
                  initial_step: float = 0.1, max_iterations: int = 4000, seed: int = 0,
-                 continuity_weight: float = 1e-4, continuation_xatol: float = 1e-8, **kwargs):
+                 continuity_weight: float = 1e-4, continuation_xatol: float = 1e-8, max_refine: int = 16,
+                 confirm: int = 2, separation: float = 0.5, rtol: float = 1e-6, min_feasible: int = 64,
+                 max_starts: int = 16384, screen_xatol: float = 1e-6, **kwargs):
         self.mode = choice("resolver.mode", mode, MODES)
         self.elbow = 1 if elbow >= 0 else -1
         self.n_starts = int(n_starts)
         self.grid = int(grid)
         self.n_refine = int(n_refine)
+        self.max_refine = max(int(max_refine), 1)
+        self.confirm = max(int(confirm), 1)
+        self.separation = finite_float("resolver.separation", separation, low=0.0)
+        self.rtol = positive_float("resolver.rtol", rtol)
+        self.min_feasible = max(int(min_feasible), 1)
+        self.max_starts = max(int(max_starts), 2)
+        self.screen_xatol = positive_float("resolver.screen_xatol", screen_xatol, unit="rad")
+        #: The report of the last global search (:class:`GlobalSearch`); None before one.
+        self.last_search = None
         self.xatol = positive_float("resolver.xatol", xatol, unit="rad")
         self.fatol = positive_float("resolver.fatol", fatol)
         self.continuation_xatol = positive_float("resolver.continuation_xatol", continuation_xatol, unit="rad")
@@ -222,6 +210,9 @@ class OptimumConfigurationResolver(RedundancyResolver):
         mech = self.mechanism
         self._small = isinstance(mech, SerialChain) and mech.n <= 8 and \
             type(self.objective) in (Manipulability, PostureManipulability)
+        # Closed chains of two legs with actuated links: the plain-float IK (ClosedChain.ik_small).
+        self._closed_small = hasattr(mech, "ik_small") and not isinstance(mech, SerialChain) and \
+            min(mech.k_a, mech.k_b) >= 1
 
     def reset(self, q0=None):
         mech = self.mechanism
@@ -236,7 +227,6 @@ class OptimumConfigurationResolver(RedundancyResolver):
         self._params = None if q0 is None else self.redundant_parameters(self.q)
         self._history = [] if self._params is None else [self._params]
         self._prediction_error = None  # of the last successful warm start (rad); None: unknown
-        self._rng = np.random.default_rng(self.seed)
         self._plan = None
 
     # ------------------------------------------------------------ inner model
@@ -258,6 +248,21 @@ class OptimumConfigurationResolver(RedundancyResolver):
 
     def _cost(self, x, y, params):
         """−Φ(IK(x, p)), or a positive penalty growing with the violation."""
+        if self._closed_small:
+            q, excess = self.mechanism.ik_small(x, y, params.tolist())
+            if q is None:
+                return _PENALTY * (1.0 + excess)
+            q = np.array(q)
+            mech = self.mechanism
+            over = np.maximum(q - mech.q_max, 0.0) + np.maximum(mech.q_min - q, 0.0)
+            if over.any():
+                return _PENALTY * (1.0 + float(over.sum()))
+            try:
+                if mech.transmission_index(q) < CLOSED_TAU_FLOOR:
+                    return _PENALTY
+                return -float(self.objective.value(mech, q))
+            except ClosureError:   # exactly singular (det U = 0): J, hence w, undefined
+                return _PENALTY
         r = self._ik(x, y, params)
         if not r.ok:
             excess = 1.0
@@ -355,10 +360,13 @@ class OptimumConfigurationResolver(RedundancyResolver):
 
         iterations = 0
         prediction_error = None
+        ok_text = "ok"
         if k_free == 0:
             best = np.zeros(0)
         elif self.mode == "global" or self._params is None:
             best, iterations = self._global(make_cost(), k_free, fixed)
+            if self.last_search.kind == "sobol":
+                ok_text = f"ok; {self.last_search.text()}"
         else:
             best, iterations, prediction_error = self._continue(make_cost, fixed)
         params = full(best)
@@ -380,7 +388,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         self._params = params
         self._history = (self._history + [params])[-3:]
         self._prediction_error = prediction_error
-        return q, None, iterations, ResolverStatus.OK, "ok", params
+        return q, None, iterations, ResolverStatus.OK, ok_text, params
 
     def _free_part(self, params, fixed):
         return params[:-1] if fixed is not None else params
@@ -429,49 +437,139 @@ class OptimumConfigurationResolver(RedundancyResolver):
         error = max(abs(d) for d in diff(best.tolist(), p))
         return best, iterations, error
 
-    def _nelder_mead(self, cost, x0, step, xatol=None):
+    def _nelder_mead(self, cost, x0, step, xatol=None, fatol=None, max_iterations=None):
         """SciPy's Nelder–Mead from x0 with an initial simplex of edge ``step``; for the
         fused small-chain cost the same algorithm compiled (:mod:`._simplex_kernel`) or, without
         numba or where the kernel declines, on floats (:mod:`._simplex`), both equal to
         SciPy's bit for bit and without its per-call overhead."""
         k = x0.shape[0]
         xatol = self.xatol if xatol is None else xatol
+        fatol = self.fatol if fatol is None else fatol
+        maxiter = self.max_iterations if max_iterations is None else max_iterations
         small = self._small and k <= FLOAT_SIMPLEX_MAX and self.float_simplex
         kernel = _simplex_kernel() if small and self.compiled_simplex else None
         if kernel is not None:
-            x, _, nit, _, ok = kernel(x0, float(step), xatol, self.fatol, self.max_iterations, 4 * self.max_iterations,
+            x, _, nit, _, ok = kernel(x0, float(step), xatol, fatol, maxiter, 4 * maxiter,
                                       *cost.compiled_args, _ARGSORT_TABLE)
             if ok:
                 return x, nit   # wrapped by the kernel
             # Declined (maxfev): the float simplex decides.
         simplex = np.vstack([x0] + [x0 + step * e for e in np.eye(k)])
         if small:
-            x, _, nit, _ = nelder_mead(cost, simplex.tolist(), xatol=xatol, fatol=self.fatol,
-                                       maxiter=self.max_iterations, maxfev=4 * self.max_iterations)
+            x, _, nit, _ = nelder_mead(cost, simplex.tolist(), xatol=xatol, fatol=fatol,
+                                       maxiter=maxiter, maxfev=4 * maxiter)
             return wrap_angle(np.array(x)), nit
         res = minimize(cost, x0, method="Nelder-Mead",
-                       options={"initial_simplex": simplex, "xatol": xatol, "fatol": self.fatol,
-                                "maxiter": self.max_iterations, "maxfev": 4 * self.max_iterations})
+                       options={"initial_simplex": simplex, "xatol": xatol, "fatol": fatol,
+                                "maxiter": maxiter, "maxfev": 4 * maxiter})
         return wrap_angle(res.x) if k else res.x, int(res.nit)
 
     def _global(self, cost, k, fixed):
-        if k <= GRID_MAX_FREE:
-            axes = [np.linspace(-math.pi, math.pi, self.grid, endpoint=False)] * k
-            starts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
-        else:
-            starts = self._rng.uniform(-math.pi, math.pi, size=(self.n_starts, k))
+        """The per-point global search: (free parameters, iterations); its report in
+        :attr:`last_search`.
+
+        Up to GRID_MAX_FREE parameters: a grid of ``grid`` points per parameter, the best
+        ``n_refine`` refined by Nelder–Mead (the lecture's arms up to 5R). Beyond
+        (:meth:`_sobol_search`): a multi-start with a stated certificate.
+        """
+        if k > GRID_MAX_FREE:
+            return self._sobol_search(cost, k, fixed)
+        axes = [np.linspace(-math.pi, math.pi, self.grid, endpoint=False)] * k
+        starts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
         if self._params is not None:
             starts = np.vstack([self._free_part(self._params, fixed), starts])
         costs = np.array([cost(s) for s in starts])
         order = np.argsort(costs)[: max(1, self.n_refine)]
-        best, best_cost, total_it = None, math.inf, 0
+        best, best_cost, total_it, values = None, math.inf, 0, []
         for i in order:
             x, it = self._nelder_mead(cost, starts[i], self.initial_step)
             total_it += it
             c = cost(x)
+            values.append(c)
             if c < best_cost:
                 best, best_cost = x, c
+        self.last_search = self._report("grid", starts.shape[0], int(np.sum(costs < 0.5 * _PENALTY)), values,
+                                        best_cost, 1)
         return best, total_it
+
+    def _sobol_search(self, cost, k, fixed):
+        """Multi-start over more than GRID_MAX_FREE free parameters (the 6-DOF closed
+        chain, serial arms of 6 links and more).
+
+        1. Coverage: a scrambled Sobol sequence over [−π, π)^k seeded by ``seed``
+           (deterministic, and even where random starts clump and leave gaps), ``n_starts``
+           points, doubled until ``min_feasible`` of them reach the target within the joint
+           limits or ``max_starts`` were tried (on the 6-DOF chain 90–99 % of the box does
+           not: the former 20 random starts left about two, and the best 4 of 20 refined
+           included penalised ones).
+        2. Refinement in rounds of ``n_refine`` feasible starts, best first but at least
+           ``separation`` rad apart (starts in one basin would only confirm each other), by
+           Nelder–Mead to ``screen_xatol``; the best is then polished to ``xatol``.
+        3. Stopping rule and certificate: refined values within ``rtol`` of each other are
+           one optimum. Rounds stop once ``confirm`` independent starts reached the best
+           and the Boender–Rinnooy Kan estimate of the number of optima, W (N − 1) /
+           (N − W − 2) for W distinct optima in N refined starts, is below W + 0.5 (no
+           optimum is expected to be missing), or after ``max_refine`` starts. The report
+           (:class:`GlobalSearch`) says which.
+        """
+        m = max(int(math.ceil(math.log2(max(self.n_starts, 2)))), 1)
+        sobol = qmc.Sobol(d=k, scramble=True, seed=self.seed)
+        starts = (2.0 * sobol.random_base2(m) - 1.0) * math.pi
+        if self._params is not None:
+            starts = np.vstack([self._free_part(self._params, fixed), starts])
+        costs = np.array([cost(s) for s in starts])
+        while int(np.sum(costs < 0.5 * _PENALTY)) < self.min_feasible and starts.shape[0] < self.max_starts:
+            more = (2.0 * sobol.random(starts.shape[0] - (self._params is not None)) - 1.0) * math.pi
+            starts = np.vstack([starts, more])
+            costs = np.concatenate([costs, [cost(s) for s in more]])
+        feasible = costs < 0.5 * _PENALTY   # penalties are >= _PENALTY; −Φ (+ a small proximity term) below
+        chosen = []
+        for i in np.argsort(costs, kind="stable"):
+            if len(chosen) >= self.max_refine or not feasible[i]:
+                break
+            if all(float(np.max(np.abs(wrap_angle(starts[i] - starts[j])))) >= self.separation for j in chosen):
+                chosen.append(i)
+        if not chosen:   # nothing feasible: walk back from the least violation
+            chosen = [int(np.argmin(costs))]
+        screen_fatol = max(self.fatol, 1e-12)
+        values, points, total_it = [], [], 0
+        for r in range(0, len(chosen), max(1, self.n_refine)):
+            for i in chosen[r:r + max(1, self.n_refine)]:
+                x, it = self._nelder_mead(cost, starts[i], self.initial_step, self.screen_xatol, screen_fatol,
+                                          min(self.max_iterations, self.SCREEN_MAX_ITERATIONS))
+                total_it += it
+                c = cost(x)
+                if c > costs[i]:   # rounding at the edge of the feasible set: keep the start
+                    x, c = starts[i], costs[i]
+                values.append(c)
+                points.append(x)
+            report = self._report("sobol", starts.shape[0], int(feasible.sum()), values, min(values), self.confirm)
+            if report.best is not None and report.confirmed and report.complete:
+                break
+        b = int(np.argmin(values))
+        best, it = self._nelder_mead(cost, points[b], 10.0 * self.screen_xatol)
+        total_it += it
+        best_cost = cost(best)
+        if best_cost > values[b]:
+            best, best_cost = points[b], values[b]
+        values[b] = best_cost
+        self.last_search = self._report("sobol", starts.shape[0], int(feasible.sum()), values, best_cost,
+                                        self.confirm)
+        return best, total_it
+
+    def _report(self, kind, starts, feasible, values, best_cost, confirm):
+        """:class:`GlobalSearch` of refined costs ``values`` (−Φ, or penalties)."""
+        tol = self.rtol * abs(best_cost) + self.fatol
+        if best_cost >= 0.5 * _PENALTY:   # no refined start reached the target
+            return GlobalSearch(kind, starts, feasible, len(values), 0, None, None, 0, confirm, self.rtol)
+        hits = sum(1 for c in values if abs(c - best_cost) <= tol)
+        optima = []   # distinct values, one per optimum
+        for c in sorted(c for c in values if c < 0.5 * _PENALTY):
+            if not optima or abs(c - optima[-1]) > self.rtol * abs(optima[-1]) + self.fatol:
+                optima.append(c)
+        others = [-c for c in optima if abs(c - best_cost) > tol]
+        return GlobalSearch(kind, starts, feasible, len(values), hits, -float(best_cost),
+                            max(others) if others else None, len(optima), confirm, self.rtol)
 
     def describe(self):
         return {**super().describe(), "mode": self.mode, "elbow": self.elbow, "xatol": self.xatol,
