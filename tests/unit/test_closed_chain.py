@@ -67,8 +67,10 @@ def test_det_u_max_attains_analytic_bound(mech):
 
 def test_det_u_max_below_bound_with_tight_limits():
     """With limits that keep the distal links far from perpendicular, max|det U| < la·lb
-    and matches a dense scan; τ is still normalised to 1 at the best configuration."""
-    m = make_mechanism("five_bar", q_min=[1.5, 1.4], q_max=[1.7, 1.6])  # both cranks up: |AB| ≈ 0.2 m
+    and matches a dense scan; with tau_normalisation "reachable" τ is 1 at the best
+    configuration (the default, the lecture's la·lb, leaves it |sin(γ1 − γ2)| < 1)."""
+    m = make_mechanism("five_bar", q_min=[1.5, 1.4], q_max=[1.7, 1.6],  # both cranks up: |AB| ≈ 0.2 m
+                       tau_normalisation="reachable")
     assert m.det_u_max < 0.9 * m.det_u_bound
     g = np.linspace(0, 1, 201)
     Q = np.stack(np.meshgrid(1.5 + 0.2 * g, 1.4 + 0.2 * g), -1).reshape(-1, 2)

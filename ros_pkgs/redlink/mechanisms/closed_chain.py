@@ -649,17 +649,7 @@ class ClosedChain:
         """
         return self._jacobians(q)[0]
 
-    def manipulability_and_tau(self, q) -> tuple[float, float]:
-        """(w, τ) at ``q`` from one assembly: w = sqrt(det(J Jᵀ)) (m²) of :meth:`jacobian`
-        and τ of :meth:`transmission_index`; raises :class:`ClosureError` as they do. What the optimum resolver's search evaluates thousands of times per point."""
-        J, _, det = self._jacobians(q, with_det=True)
-        jj00 = sum(v * v for v in J[0].tolist())
-        jj11 = sum(v * v for v in J[1].tolist())
-        jj01 = sum(u * v for u, v in zip(J[0].tolist(), J[1].tolist()))
-        w = math.sqrt(max(jj00 * jj11 - jj01 * jj01, 0.0))
-        return w, min(1.0, abs(det) / self._tau_normaliser)
-
-    def _jacobians(self, q, with_det=False):
+    def _jacobians(self, q):
         q, (ga, gb), _, _, g1, g2 = self._solved(q)
         s1, c1, s2, c2 = math.sin(g1), math.cos(g1), math.sin(g2), math.cos(g2)
         la, lb = self.la, self.lb
@@ -680,8 +670,6 @@ class ClosedChain:
                 ax, ay = (vx, vy) if sign > 0 else (0.0, 0.0)
                 jx.append(ax - la * s1 * G0)
                 jy.append(ay + la * c1 * G0)
-        if with_det:
-            return np.array([jx, jy]), np.array([g0, g1r]), det
         return np.array([jx, jy]), np.array([g0, g1r])
 
     # ------------------------------------------------------ inverse kinematics

@@ -371,6 +371,11 @@ class OptimumConfigurationResolver(RedundancyResolver):
             best, iterations, prediction_error = self._continue(make_cost, fixed)
         params = full(best)
         q_ik = self._ik_small(x, y, params) if self._small else None
+        if self._closed_small:
+            # The IK the search's cost used: at the edge of a leg's reach (where the optimum
+            # often lies) the full method's other rounding could call the optimum unreachable.
+            q_list, _ = self.mechanism.ik_small(x, y, params.tolist())
+            q_ik = None if q_list is None else np.array(q_list)
         if q_ik is None:
             r = self._ik(x, y, params)
             if not r.ok:
@@ -462,7 +467,12 @@ class OptimumConfigurationResolver(RedundancyResolver):
         res = minimize(cost, x0, method="Nelder-Mead",
                        options={"initial_simplex": simplex, "xatol": xatol, "fatol": fatol,
                                 "maxiter": maxiter, "maxfev": 4 * maxiter})
-        return wrap_angle(res.x) if k else res.x, int(res.nit)
+        if not k:
+            return res.x, int(res.nit)
+        x = wrap_angle(res.x)
+        # An optimum at the edge of the feasible set (a leg at full stretch) can fall off it
+        # by the wrap's rounding: keep the unwrapped point then.
+        return (x if cost(x) <= res.fun else res.x), int(res.nit)
 
     def _global(self, cost, k, fixed):
         """The per-point global search: (free parameters, iterations); its report in

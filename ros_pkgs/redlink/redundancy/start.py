@@ -2,10 +2,12 @@
 
 The runner and the nodes start a run at the optimum configuration at the path start,
 found by :class:`~redlink.redundancy.optimum.OptimumConfigurationResolver` in its global
-mode: a grid or random starts over the n − 2 (n − 3 with the posture) free angles, each
-closed by the analytic 2R (3R) inverse kinematics of the last links. With many short
-links (a uniform 100-link arm) almost no random choice of the free angles leaves the
-wrist within reach of the last two links, and the search finds no feasible start.
+mode: a grid or Sobol starts over the n − 2 (n − 3 with the posture) free angles, each
+closed by the analytic 2R (3R) inverse kinematics of the last links, refined until
+independent starts agree (its report, :class:`~redlink.redundancy.optimum.GlobalSearch`,
+is in the status text). With many short links (a uniform 100-link arm) almost no choice
+of the free angles leaves the wrist within reach of the last two links, and the search
+finds no feasible start.
 
 :func:`constrained_optimum` then gives a local optimum instead:
 
@@ -77,17 +79,19 @@ def reach_pose(mechanism, target, q_guess=None, *, iterations: int = 500, dampin
 def optimum_start(mechanism, objective, sample, dt: float, *, elbow: int = 1, seed: int = 0):
     """The start configuration at the CP sample ``sample`` (rad), or None when no
     configuration reaches it: the optimum resolver's global search, refined by
-    :func:`constrained_optimum` when that search uses random starts (more than
+    :func:`constrained_optimum` when that search uses Sobol starts (more than
     ``GRID_MAX_FREE`` free angles), or :func:`constrained_optimum` alone when the search
-    finds no feasible start (serial arms only). Second value: the search's status text."""
+    finds no feasible start (serial arms only). Second value: the search's status text
+    (with its :class:`~redlink.redundancy.optimum.GlobalSearch` report beyond
+    ``GRID_MAX_FREE`` free angles)."""
     seeker = OptimumConfigurationResolver(mechanism, objective, mode="global", elbow=elbow, seed=seed)
     first = seeker.step(sample, dt)
     serial = isinstance(mechanism, SerialChain)
     pose = (sample.x[0], sample.x[1]) + ((sample.phi,) if seeker.uses_posture(sample) else ())
     if first.has_setpoint:
         if serial and mechanism.n - len(pose) > GRID_MAX_FREE:
-            # Random starts over many free angles leave the optimum short (uniform 20-link
-            # arm: w = 0.210 against 0.291).
+            # Nelder–Mead over many free angles stops short of the optimum (uniform 20-link
+            # arm: w = 0.210 against 0.291 with the former 20 random starts); SLSQP finishes.
             return constrained_optimum(mechanism, objective, pose, q_guess=first.q), first.status_text
         return first.q, first.status_text
     if serial:
