@@ -109,6 +109,100 @@ class GlobalSearch:
                 f"best {self.best:.6g} reached by {self.hits} within {self.rtol:g}{other}: {verdict}")
 
 
+def _small_serial_cost(free, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam):
+    """−w (or −w_p) of the configuration IK(x, p) of a small serial chain, or a penalty.
+
+    ``p`` is ``free`` (the simplex's parameters) followed by ``tail`` (the posture φ when it
+    is fixed, else empty); ``(dx, dy)`` the target relative to the base, ``L`` the link
+    lengths. The same computation as SerialChain.ik_small (with serial_chain.
+    wrist_angles_2r inline) and the objective's value, fused into one function of floats
+    and 1-D float arrays, written so that numba compiles it unchanged
+    (:mod:`._simplex_kernel`, one call per solve); without numba it runs as it is.
+    ``limits`` False skips the joint-limit test (limits of ±π cannot be violated by
+    wrapped angles). A non-empty ``prox`` (the previous optimum's free parameters) adds
+    continuation's proximity term lam·Σ wrap(p_i − prox_i)². Tested against the general
+    path (the objective on SerialChain.ik_from_redundant).
+    """
+    two_pi = 2.0 * math.pi
+    k = free.shape[0]
+    m = k + tail.shape[0]
+    params = np.empty(m)
+    for i in range(k):
+        params[i] = free[i]
+    for i in range(k, m):
+        params[i] = tail[i - k]
+    extra = 0.0
+    if prox.shape[0] > 0:
+        for i in range(min(m, prox.shape[0])):
+            d = (params[i] - prox[i] + math.pi) % two_pi - math.pi
+            extra += d * d
+        extra *= lam
+    wx, wy = dx, dy
+    n = L.shape[0]
+    for i in range(min(n - 2, m)):
+        wx -= L[i + 2] * math.cos(params[i])
+        wy -= L[i + 2] * math.sin(params[i])
+    # The wrist by the 2R closed form (wrist_angles_2r); max(a, b) written as Python's.
+    l0, l1 = L[0], L[1]
+    d2 = wx * wx + wy * wy
+    dist = math.sqrt(d2)
+    rmax, rmin = l0 + l1, abs(l0 - l1)
+    tol = 1e-12 * (rmax if rmax > 1.0 else 1.0)
+    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:   # also catches NaN
+        excess = dist - rmax
+        excess = rmin - dist if rmin - dist > excess else excess
+        excess = 1e-15 if 1e-15 > excess else excess
+        if not math.isfinite(excess):
+            excess = 1e6
+        return _PENALTY * (1.0 + excess) + extra
+    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
+    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
+    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
+    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
+    e = 1 if elbow >= 0 else -1
+    t0 = math.atan2(wy, wx) - e * beta
+    t1 = e * (math.pi - gamma)
+    phis = np.empty(2 + m)
+    phis[0] = t0
+    phis[1] = t0 + t1
+    for i in range(m):
+        phis[2 + i] = params[i]
+    if limits:
+        # Joint limits on the wrapped relative angles.
+        over = 0.0
+        prev = 0.0
+        for i in range(min(phis.shape[0], qmin.shape[0])):
+            qi = (phis[i] - prev + math.pi) % two_pi - math.pi
+            prev = phis[i]
+            if qi > qmax[i]:
+                over += qi - qmax[i]
+            elif qi < qmin[i]:
+                over += qmin[i] - qi
+        if over > 0.0:
+            return _PENALTY * (1.0 + over) + extra
+    # r_j = p_n − p_j by reverse accumulation, then the Gram determinants.
+    rx = ry = 0.0
+    sxx = syy = sxy = vx = vy = 0.0
+    for j in range(n - 1, -1, -1):
+        rx += L[j] * math.cos(phis[j])
+        ry += L[j] * math.sin(phis[j])
+        sxx += rx * rx
+        syy += ry * ry
+        sxy += rx * ry
+        vx += rx
+        vy += ry
+    if posture:
+        if n < 3:
+            return extra
+        cxx = sxx - vx * vx / n
+        cyy = syy - vy * vy / n
+        cxy = sxy - vx * vy / n
+        det = n * (cxx * cyy - cxy * cxy)
+        return extra - math.sqrt(0.0 if 0.0 > det else det)
+    det = sxx * syy - sxy * sxy
+    return extra - math.sqrt(0.0 if 0.0 > det else det)
+
+
 @RESOLVERS.register("optimum")
 class OptimumConfigurationResolver(RedundancyResolver):
     """Downhill-simplex optimum configuration (see module docstring).
@@ -472,7 +566,8 @@ class OptimumConfigurationResolver(RedundancyResolver):
         x = wrap_angle(res.x)
         # An optimum at the edge of the feasible set (a leg at full stretch) can fall off it
         # by the wrap's rounding: keep the unwrapped point then.
-        return (x if cost(x) <= res.fun else res.x), int(res.nit)
+        off = res.fun < 0.5 * _PENALTY <= cost(x)
+        return (res.x if off else x), int(res.nit)
 
     def _global(self, cost, k, fixed):
         """The per-point global search: (free parameters, iterations); its report in
