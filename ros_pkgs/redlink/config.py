@@ -146,9 +146,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("mechanism.tau_max", "float[]", [], "Joint torque limits (empty: none).", "N·m"),
     _p("mechanism.base", "float[]", [0.0, 0.0], "Base position (serial arms).", "m"),
     _p("mechanism.gravity", "float", 0.0, "Gravity along -y; 0 for a horizontal arm.", "m/s^2", low=0.0),
-    _p("mechanism.tau_normalisation", "str", "analytic", "Closed chains: the max|det U| the transmission index "
-       "divides by: analytic la*lb (the lecture's, tau = |sin(gamma1 - gamma2)|) or reachable (the largest "
-       "|det U| within the joint limits).", choices=("analytic", "reachable")),
+    _p("mechanism.tau_normalisation", "str", "analytic", "Closed chains: what the transmission index tau = "
+       "abs(det U) / max abs(det U) divides by: analytic, la*lb (the lecture's: tau = abs(sin(gamma1 - gamma2))), "
+       "or reachable, the largest abs(det U) within the joint limits.", choices=("analytic", "reachable")),
     # --- trajectory
     _p("trajectory.kind", "str", "lecture", "CP path kind, or demand_filter for the report's joint-space demand.",
        choices=TRAJECTORY_KINDS),
@@ -192,7 +192,8 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("resolver.tau_threshold", "float", 0.0, "Closed chains: lowest transmission index accepted.", low=0.0,
        high=1.0, dynamic=True),
     _p("resolver.xatol", "float", 1e-9, "Nelder-Mead tolerance on the redundant parameters.", "rad", low=1e-15),
-    _p("resolver.seed", "int", 0, "Seed of the global mode's random starts.", low=0),
+    _p("resolver.seed", "int", 0, "Scrambling seed of the global mode's Sobol starts (more than 3 free "
+       "parameters).", low=0),
     # --- controller
     _p("controller.omega_n", "float", 30.0, "Natural frequency of the critically damped error dynamics "
        "(Kp = wn^2, Kd = 2 wn).", "rad/s", low=0.0, dynamic=True),
@@ -215,7 +216,7 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.mode", "str", "lockstep", "lockstep: advance when the command for the step has arrived "
        "(deterministic); realtime: paced by the wall clock, zero-order hold.", choices=("lockstep", "realtime")),
     _p("sim.q0", "float[]", [], "Initial joint angles (empty: the optimum configuration at the path start: the "
-       "optimum resolver's global search, refined by SLSQP when it uses random starts, or damped least squares "
+       "optimum resolver's global search, refined by SLSQP when it uses Sobol starts, or damped least squares "
        "and SLSQP when it finds no feasible start, as for many short links; redlink.redundancy.start).", "rad"),
     _p("sim.qd0", "float[]", [], "Initial joint velocities (empty: zeros).", "rad/s"),
     _p("sim.damping", "float", 0.0, "Viscous joint damping.", "N·m·s/rad", low=0.0),
