@@ -15,7 +15,7 @@ dexterity, actuator-failure: ~1-3 min each on the 2-core machine) only this scri
 compares: run it with ``--check`` after a change to the core that could move them.
 
 ``--write`` also copies the experiment's figures that docs/figures/ shows, reduced to 64
-colours (what the docs keep).
+colours (what the docs keep); it keeps the committed wall-clock columns unless ``--times``.
 """
 
 from __future__ import annotations
@@ -47,6 +47,8 @@ def main(argv=None) -> int:
     mode.add_argument("--check", action="store_true", help="compare the committed tables with fresh runs")
     mode.add_argument("--write", action="store_true", help="rewrite the tables and figures from fresh runs")
     ap.add_argument("--quick", action="store_true", help="only the tables the test suite checks")
+    ap.add_argument("--times", action="store_true", help="with --write: also the wall-clock columns (kept as "
+                    "committed otherwise: they measure the machine's load as much as the code)")
     ap.add_argument("--out", help="folder for the experiments' output (default: a temporary one)")
     ap.add_argument("--from", dest="source", help="use the finished runs in FROM/<experiment>/ (redlink experiment "
                     "NAME --no-ros --out FROM/NAME) instead of running them")
@@ -71,7 +73,7 @@ def main(argv=None) -> int:
         spec = DOC_TABLES[i]
         result = results[spec.experiment]
         if args.write:
-            doc = replace_doc_table(doc, i, doc_table_markdown(result, spec))
+            doc = replace_doc_table(doc, i, doc_table_markdown(result, spec), () if args.times else spec.volatile)
             continue
         problems = compare_doc_table(doc_table_in(doc, i), result, spec)
         print(f"{i}: {'as committed' if not problems else f'{len(problems)} difference(s)'}")

@@ -1129,9 +1129,21 @@ def compare_doc_table(doc_table: str, result: ExperimentResult, spec: DocTable) 
     return problems
 
 
-def replace_doc_table(doc: str, table_id: str, markdown: str) -> str:
-    """``doc`` with the table after ``table_id``'s marker replaced by ``markdown``."""
+def replace_doc_table(doc: str, table_id: str, markdown: str, keep: Sequence[str] = ()) -> str:
+    """``doc`` with the table after ``table_id``'s marker replaced by ``markdown``; the
+    cells of the columns ``keep`` (wall-clock times) stay as committed where the rows match."""
     old = doc_table_in(doc, table_id)
+    new_lines, old_lines = markdown.split("\n"), old.split("\n")
+    cols = [c.strip() for c in new_lines[0].strip("|").split("|")]
+    kept = [cols.index(c) for c in keep if c in cols]
+    if kept and len(new_lines) == len(old_lines) and new_lines[0] == old_lines[0]:
+        for k in range(2, len(new_lines)):
+            a = [c.strip() for c in old_lines[k].strip("|").split("|")]
+            b = [c.strip() for c in new_lines[k].strip("|").split("|")]
+            for j in kept:
+                b[j] = a[j]
+            new_lines[k] = "| " + " | ".join(b) + " |"
+        markdown = "\n".join(new_lines)
     marker = DOC_TABLE_MARKER.format(table_id)
     head, tail = doc.split(marker, 1)
     return head + marker + tail.replace(old, markdown, 1)
