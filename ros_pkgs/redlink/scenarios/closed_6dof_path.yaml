@@ -4,6 +4,10 @@
 # closed-loop-dexterity experiment's path) gradient projection maximises Φ = τ²w, which
 # keeps the mechanism away from its singular configurations (maximising w alone drives it
 # into one); the resolver refuses any setpoint with τ < 0.3 (status LOW_TRANSMISSION).
+# Gain 20 (as cp-control's): the run starts at the global optimum of Φ at the path start,
+# and with gain 1 the null-space motion does not keep up with the path (τ drained from
+# 0.98 to the 0.3 threshold within 0.3 s on a 0.5 s path, 0.66 at the lowest on the 4 s
+# path with gain 5); with 20: τ >= 0.84 on the 4 s path, >= 0.47 on the 0.5 s one.
 # Simulated and controlled in its actuated coordinates.
 /**:
   ros__parameters:
@@ -22,7 +26,7 @@
       method: gradient_projection
       objective: transmission_manipulability
       objective_exponent: 2.0
-      gain: 1.0
+      gain: 20.0
       tau_threshold: 0.3
     controller:
       omega_n: 30.0
