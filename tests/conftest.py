@@ -109,15 +109,17 @@ class ProcessManager:
     procs: list[Proc] = field(default_factory=list)
 
     def start_python(self, args: Sequence[str], name: str | None = None,
-                     env: dict[str, str] | None = None, cwd: Path | None = None) -> Proc:
-        """Start ``sys.executable ARGS`` in a new session; output goes to run_dir files."""
+                     env: dict[str, str] | None = None, cwd: Path | None = None,
+                     prefix: Sequence[str] = ()) -> Proc:
+        """Start ``sys.executable ARGS`` in a new session; output goes to run_dir files.
+        ``prefix``: a command that execs the rest (``ip netns exec NS``): the pid stays Python's."""
         if name is None:
             name = (str(args[1]).rsplit(".", 1)[-1] if args[0] == "-m" and len(args) > 1
                     else Path(str(args[0])).stem)
         out = self.run_dir / f"{name}.{len(self.procs)}.stdout"
         err = self.run_dir / f"{name}.{len(self.procs)}.stderr"
         with out.open("wb") as fo, err.open("wb") as fe:
-            popen = subprocess.Popen([sys.executable, *map(str, args)], stdout=fo, stderr=fe,
+            popen = subprocess.Popen([*prefix, sys.executable, *map(str, args)], stdout=fo, stderr=fe,
                                      stdin=subprocess.DEVNULL, env=env or self.env,
                                      cwd=str(cwd or self.run_dir), start_new_session=True)
         proc = Proc(name, popen, out, err)

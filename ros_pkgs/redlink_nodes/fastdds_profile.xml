@@ -28,11 +28,54 @@
   (every 50 ms, piggyback off), so a lost sample is still repaired by the next
   heartbeat. Measured in alternating pairs (docs/performance.md): 4R lockstep,
   multi-process, CPU of the five processes 9.3-9.8 -> 8.3-8.7 s for 5 s simulated.
+
+  Loopback and shared memory only. Fast DDS's builtin transports bind every UDP socket
+  on 0.0.0.0 (and a sending socket on each interface's address): any host that can reach
+  the machine and names its address as a unicast peer discovers the nodes and gets their
+  data, whatever ROS_AUTOMATIC_DISCOVERY_RANGE says (that variable limits where discovery
+  is announced, not who may answer). Here the builtin transports are replaced by shared
+  memory (same-host traffic) and a UDPv4 transport allowed on 127.0.0.1 only, and the
+  discovery (metatraffic) locator and the initial peer are 127.0.0.1 too: no multicast
+  locator, no socket on another address. ros_env sets ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
+  with this file, because LOCALHOST makes rmw_fastrtps add an "any address" discovery
+  locator, for which Fast DDS opens a second, unrestricted UDP transport (0.0.0.0 and the
+  external address again: checked with strace and /proc/<pid>/net/udp); with SUBNET rmw
+  leaves the locators of this file alone. maxInitialPeersRange 32: the initial peer is
+  tried at the discovery ports of participants 0..31 on 127.0.0.1 (a run has 6-8).
+  The multi-host variant (REDLINK_DDS_INTERFACE, redlink_nodes.ros_env) is generated
+  from this file: the same settings, the given address added to the allow list, and
+  Fast DDS's own multicast discovery on the allowed interfaces.
+  Tests: tests/ros/test_loopback_only.py.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>redlink_shm</transport_id>
+      <type>SHM</type>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>redlink_udp</transport_id>
+      <type>UDPv4</type>
+      <interfaceWhiteList>
+        <address>127.0.0.1</address>
+      </interfaceWhiteList>
+      <maxInitialPeersRange>32</maxInitialPeersRange>
+    </transport_descriptor>
+  </transport_descriptors>
   <participant profile_name="redlink_default_participant" is_default_profile="true">
     <rtps>
+      <userTransports>
+        <transport_id>redlink_shm</transport_id>
+        <transport_id>redlink_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
       <builtin>
+        <metatrafficUnicastLocatorList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </metatrafficUnicastLocatorList>
+        <initialPeersList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </initialPeersList>
         <discovery_config>
           <leaseDuration><sec>10</sec><nanosec>0</nanosec></leaseDuration>
           <leaseAnnouncement><sec>0</sec><nanosec>250000000</nanosec></leaseAnnouncement>

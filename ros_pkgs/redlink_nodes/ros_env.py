@@ -19,7 +19,17 @@ keep runs isolated and reproducible are collected in one place:
   discover each other and repair a dropped message while the writer still holds it (with
   the defaults the recorder sometimes lost the first hundreds of messages of a topic);
   and a NACK suppression of 10 ms instead of 0, whose timer otherwise woke Fast DDS's
-  event thread after every message to a reader in another process.
+  event thread after every message to a reader in another process. The profile also
+  confines every participant to shared memory and UDP on 127.0.0.1 (no socket on
+  0.0.0.0 or an external address; see the file's comment), which is why, with a redlink
+  profile, ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is ``SUBNET``: with ``LOCALHOST``
+  rmw_fastrtps adds an any-address discovery locator that reopens an unrestricted UDP
+  transport. A profile of the caller's own keeps ``LOCALHOST``.
+- Multi-host: ``REDLINK_DDS_INTERFACE=<IPv4 address or interface name>`` (or the
+  ``dds_interface`` argument, ``redlink run --dds-interface``) writes
+  ``<run_dir>/fastdds_profile_open.xml``: the same profile with that interface allowed
+  beside loopback and Fast DDS's own multicast discovery on the allowed interfaces. It
+  takes precedence over an inherited ``FASTRTPS_DEFAULT_PROFILES_FILE``.
 
 ``_ROS_WHEELS_BOOTSTRAP_COMPLETE`` is never set (rclpy then fails to load); it is
 removed from the returned environment if the caller's environment has it, so that a
@@ -31,8 +41,11 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import socket
+import struct
 import sys
 import tempfile
+import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Mapping
 
@@ -46,6 +59,11 @@ _BOOTSTRAP_FLAG = "_ROS_WHEELS_BOOTSTRAP_COMPLETE"
 #: Fast DDS profile of every redlink process (see the file's comment).
 FASTDDS_PROFILE = Path(__file__).resolve().parent / "fastdds_profile.xml"
 _LOCK_DIR = Path(tempfile.gettempdir()) / "redlink-ros-domains"
+#: Environment variable naming the one extra interface a multi-host run may use.
+DDS_INTERFACE_ENV = "REDLINK_DDS_INTERFACE"
+#: Participant profile name of the shipped file (and of profiles generated from it).
+_PROFILE_NAME = "redlink_default_participant"
+_FASTDDS_NS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
 
 
 class DomainLease:
@@ -135,7 +153,8 @@ _PROCESS_LEASES: list[DomainLease] = []
 
 def ros_environment(run_dir: str | os.PathLike[str],
                     domain_id: int | None = None,
-                    base: Mapping[str, str] | None = None) -> dict[str, str]:
+                    base: Mapping[str, str] | None = None,
+                    dds_interface: str | None = None) -> dict[str, str]:
     """Return an environment for a ROS child process of the run in ``run_dir``.
 
     Parameters
@@ -148,6 +167,10 @@ def ros_environment(run_dir: str | os.PathLike[str],
         process return the same id.
     base : mapping, optional
         Environment to start from (default ``os.environ``).
+    dds_interface : str, optional
+        Open the run to this interface (IPv4 address or name) besides loopback, for
+        multi-host use; default ``$REDLINK_DDS_INTERFACE``, else loopback only. Raises
+        ValueError naming the value and the machine's addresses if it is not one of them.
 
     Returns
     -------
@@ -168,20 +191,88 @@ def ros_environment(run_dir: str | os.PathLike[str],
     if sys.prefix not in prefixes:
         prefixes.insert(0, sys.prefix)
 
+    interface = dds_interface if dds_interface is not None else env.get(DDS_INTERFACE_ENV, "")
+    if interface:
+        address = interface_address(interface)
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(write_open_profile(address, log_dir.parent))
+        env[DDS_INTERFACE_ENV] = address
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+    ours = is_redlink_profile(env["FASTRTPS_DEFAULT_PROFILES_FILE"])
     env.update({
-        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        # A redlink profile sets its own discovery locators (loopback only): SUBNET makes
+        # rmw_fastrtps leave them alone. A foreign profile keeps LOCALHOST's announcements.
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET" if ours else "LOCALHOST",
         "ROS_DOMAIN_ID": str(domain_id),
         "ROS_LOG_DIR": str(log_dir),
         "OPENBLAS_NUM_THREADS": "1",
         "AMENT_PREFIX_PATH": os.pathsep.join(prefixes),
         "PYTHONUNBUFFERED": "1",
     })
-    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     # Only rmw_fastrtps_cpp ships in the wheels; anything else makes rcl exit with 102.
     if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
         env.pop("RMW_IMPLEMENTATION")
     env.pop(_BOOTSTRAP_FLAG, None)
     return env
+
+
+def local_ipv4_addresses() -> dict[str, str]:
+    """This machine's IPv4 addresses: interface name -> address (``SIOCGIFADDR``)."""
+    out = {}
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for _index, name in socket.if_nameindex():
+            try:
+                packed = fcntl.ioctl(sock.fileno(), 0x8915,  # SIOCGIFADDR
+                                     struct.pack("256s", name.encode()[:15]))
+            except OSError:   # no IPv4 address on this interface
+                continue
+            out[name] = socket.inet_ntoa(packed[20:24])
+    return out
+
+
+def interface_address(interface: str) -> str:
+    """The IPv4 address of ``interface`` (an address of this machine, or an interface name);
+    ValueError naming the value and what is allowed otherwise."""
+    addresses = local_ipv4_addresses()
+    value = interface.strip()
+    if value in addresses:
+        return addresses[value]
+    if value in addresses.values():
+        return value
+    known = ", ".join(f"{n} {a}" for n, a in addresses.items()) or "none"
+    raise ValueError(f"{DDS_INTERFACE_ENV} = {interface!r} is not allowed: expected an IPv4 address or the "
+                     f"name of one of this machine's interfaces ({known})")
+
+
+def is_redlink_profile(path: str | os.PathLike[str]) -> bool:
+    """True for the shipped profile and profiles generated from it (they name their own
+    loopback discovery locators, see ``fastdds_profile.xml``)."""
+    try:
+        return Path(path).resolve() == FASTDDS_PROFILE or f'"{_PROFILE_NAME}"' in Path(path).read_text()
+    except OSError:
+        return False
+
+
+def write_open_profile(address: str, folder: str | os.PathLike[str]) -> Path:
+    """Write ``<folder>/fastdds_profile_open.xml``: the shipped profile with ``address``
+    allowed beside 127.0.0.1, and Fast DDS's default discovery locators (multicast on the
+    allowed interfaces; ``ROS_STATIC_PEERS`` is honoured too) instead of loopback only."""
+    ET.register_namespace("", _FASTDDS_NS)
+    tree = ET.parse(FASTDDS_PROFILE)
+    ns = {"f": _FASTDDS_NS}
+    for allow in tree.getroot().iterfind(".//f:transport_descriptor/f:interfaceWhiteList", ns):
+        ET.SubElement(allow, f"{{{_FASTDDS_NS}}}address").text = address
+    for builtin in tree.getroot().iterfind(".//f:participant/f:rtps/f:builtin", ns):
+        for tag in ("metatrafficUnicastLocatorList", "initialPeersList"):
+            for element in builtin.findall(f"f:{tag}", ns):
+                builtin.remove(element)
+    root = tree.getroot()
+    root.insert(0, ET.Comment(f" generated by redlink_nodes.ros_env from {FASTDDS_PROFILE.name}: "
+                              f"loopback, shared memory and {address} "))
+    ET.indent(tree, "  ")
+    path = Path(folder) / "fastdds_profile_open.xml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tree.write(path, encoding="UTF-8", xml_declaration=True)
+    return path
 
 
 def apply_to_current_process(run_dir: str | os.PathLike[str],

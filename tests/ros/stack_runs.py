@@ -17,11 +17,13 @@ import sys
 import time
 from pathlib import Path
 
+import warnings
+
 import numpy as np
 import pytest
 
 from redlink import scenario as sc
-from redlink.analysis.bag import read_bag, read_bag_mcap
+from redlink.analysis.bag import BagError, read_bag, read_bag_mcap
 from redlink.config import load_scenario
 from redlink_nodes.ros_env import lease_domain_id, ros_environment
 
@@ -43,6 +45,33 @@ def cli_args(scenario: str, sets: dict, bags: Path, domain_id: int, single: bool
         args += ["--set", set_arg(key, value)]
     args += ["--bags", str(bags), "--domain-id", str(domain_id)]
     return args + (["--single-process"] if single else [])
+
+
+def children(pid: int) -> list[int]:
+    """Direct children of ``pid`` from /proc (no psutil needed)."""
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids += [int(x) for x in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return kids
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def gone(pid: int) -> bool:
+    """True when ``pid`` no longer runs (absent, or a zombie awaiting its reaper)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
 
 
 def find_bag(bags: Path) -> Path:
@@ -197,3 +226,51 @@ def run_cli(folder: Path, scenario: str, sets: dict, single: bool = False, timeo
                 out, err = proc.communicate()
             pytest.fail(f"redlink run {scenario} did not finish within {timeout} s\n{out}\n{err}")
     return Run(scenario, dict(sets), proc.returncode, out, err, bags)
+
+
+# ---------------------------------------------- long runs stopped half way
+LONG = {"trajectory.duration": 20.0, "trajectory.hold": 0.1}   # 20 s simulated: never ends by itself here
+
+
+def flushed_count(bags: Path, topic: str) -> int:
+    """Messages of ``topic`` already on disk in the bag being recorded (the recorder
+    flushes a chunk every second); read sequentially like a cut file."""
+    files = list(bags.glob("*/*.mcap")) if bags.exists() else []
+    if not files:
+        return 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            return len(read_bag_mcap(files[0].parent, [topic], recover=True).get(topic, []))
+        except BagError:
+            return 0
+
+
+def start_long_run(procs, run_dir, domain_id, wait_until, topic: str, scenario="report_two_link", sets=None,
+                   processes=4, start=None):
+    """Start ``redlink run`` of a 20 s scenario and wait until its bag has ``topic`` on disk;
+    returns the launcher, the bags folder and its child processes (pid -> command line)."""
+    bags = run_dir / "bags"
+    launcher = procs.start_python(cli_args(scenario, dict(LONG, **(sets or {})), bags, domain_id), name="redlink",
+                                  **(start or {}))
+
+    def recording():
+        if not launcher.alive():
+            pytest.fail(f"redlink run ended early\n{launcher.output()}")
+        return flushed_count(bags, topic) > 0
+    wait_until(recording, timeout=90, interval=0.25, message=f"the bag to have {topic} messages on disk")
+    kids = children(launcher.pid)
+    names = {pid: cmdline(pid) for pid in kids}
+    assert len(kids) == processes, f"expected recorder + {processes - 1} node processes under the launcher, got {names}"
+    return launcher, bags, names
+
+
+def assert_bag_complete(bags: Path) -> dict:
+    """The run's bag has its metadata.yaml and reads alike with both readers (no recovery)."""
+    bag = find_bag(bags)
+    assert (bag / "metadata.yaml").is_file(), sorted(p.name for p in bag.iterdir())
+    a, b = read_bag(bag), read_bag_mcap(bag)      # both without recover: the bag closed cleanly
+    ca, cb = {t: len(v) for t, v in a.items()}, {t: len(v) for t, v in b.items()}
+    assert ca == cb
+    assert ca["/joint_states"] > 0, ca
+    return a

@@ -17,7 +17,6 @@ import os
 import signal
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -25,10 +24,10 @@ import pytest
 import yaml
 
 from redlink import scenario as sc
-from redlink.analysis.bag import BagError, read_bag, read_bag_mcap
 from redlink.analysis.run_summary import bag_run_summary
 from redlink.config import load_scenario
-from stack_runs import Run, cli_args, final_status, find_bag, float_leaves, mcap_file, plain, run_cli
+from stack_runs import (Run, assert_bag_complete, cli_args, final_status, float_leaves, gone, mcap_file, plain, run_cli,
+                        start_long_run)
 
 SHORT = {"trajectory.duration": 0.5, "trajectory.hold": 0.1}
 
@@ -54,33 +53,6 @@ def without_solve_time(msgs) -> list:
         p.pop("solve_time")
         out.append(p)
     return out
-
-
-def children(pid: int) -> list[int]:
-    """Direct children of ``pid`` from /proc (no psutil needed)."""
-    kids = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            kids += [int(x) for x in (task / "children").read_text().split()]
-        except OSError:
-            pass
-    return kids
-
-
-def cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""
-
-
-def gone(pid: int) -> bool:
-    """True when ``pid`` no longer runs (absent, or a zombie awaiting its reaper)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return True
-    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
 
 
 class Runs:
@@ -349,49 +321,6 @@ def find_bag_or_none(bags: Path):
 
 
 # ---------------------------------------------- 6./7. interrupts and deaths
-LONG = {"trajectory.duration": 20.0, "trajectory.hold": 0.1}   # 20 s simulated: never ends by itself here
-
-
-def flushed_count(bags: Path, topic: str) -> int:
-    """Messages of ``topic`` already on disk in the bag being recorded (the recorder
-    flushes a chunk every second); read sequentially like a cut file."""
-    files = list(bags.glob("*/*.mcap")) if bags.exists() else []
-    if not files:
-        return 0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            return len(read_bag_mcap(files[0].parent, [topic], recover=True).get(topic, []))
-        except BagError:
-            return 0
-
-
-def _start_long_run(procs, run_dir, domain_id, wait_until, topic: str, scenario="report_two_link", sets=None,
-                    processes=4):
-    bags = run_dir / "bags"
-    launcher = procs.start_python(cli_args(scenario, dict(LONG, **(sets or {})), bags, domain_id), name="redlink")
-
-    def recording():
-        if not launcher.alive():
-            pytest.fail(f"redlink run ended early\n{launcher.output()}")
-        return flushed_count(bags, topic) > 0
-    wait_until(recording, timeout=90, interval=0.25, message=f"the bag to have {topic} messages on disk")
-    kids = children(launcher.pid)
-    names = {pid: cmdline(pid) for pid in kids}
-    assert len(kids) == processes, f"expected recorder + {processes - 1} node processes under the launcher, got {names}"
-    return launcher, bags, names
-
-
-def _assert_bag_complete(bags: Path) -> dict:
-    bag = find_bag(bags)
-    assert (bag / "metadata.yaml").is_file(), sorted(p.name for p in bag.iterdir())
-    a, b = read_bag(bag), read_bag_mcap(bag)      # both without recover: the bag closed cleanly
-    ca, cb = {t: len(v) for t, v in a.items()}, {t: len(v) for t, v in b.items()}
-    assert ca == cb
-    assert ca["/joint_states"] > 0, ca
-    return a
-
-
 @pytest.mark.parametrize("sig, mode", [(signal.SIGINT, "lockstep"), (signal.SIGTERM, "lockstep"),
                                        (signal.SIGINT, "realtime")], ids=["SIGINT", "SIGTERM", "SIGINT-realtime"])
 def test_interrupt_keeps_the_bag(procs, run_dir, domain_id, wait_until, sig, mode):
@@ -399,7 +328,7 @@ def test_interrupt_keeps_the_bag(procs, run_dir, domain_id, wait_until, sig, mod
     composed simulator + controller process while its real-time loop runs."""
     # report_two_link has no resolver: real time runs the recorder, the generator and the
     # composed realtime_control_loop.
-    launcher, bags, names = _start_long_run(procs, run_dir, domain_id, wait_until, "/joint_states",
+    launcher, bags, names = start_long_run(procs, run_dir, domain_id, wait_until, "/joint_states",
                                             sets={"sim.mode": mode}, processes=4 if mode == "lockstep" else 3)
     if mode == "realtime":
         assert any("redlink_sim.control_loop" in c for c in names.values()), names
@@ -409,14 +338,14 @@ def test_interrupt_keeps_the_bag(procs, run_dir, domain_id, wait_until, sig, mod
     assert f"interrupted by signal {int(sig)}" in launcher.stdout(), launcher.output()
     for pid, name in names.items():
         wait_until(lambda: gone(pid), timeout=10, message=f"child {pid} ({name}) to be gone")
-    data = _assert_bag_complete(bags)
+    data = assert_bag_complete(bags)
     assert len(data["/joint_states"]) < 20_000    # it was stopped half way
     final = final_status(data)
     assert final is not None and final.message.startswith("stopped at step"), final
 
 
 def test_dead_controller_stops_the_run(procs, run_dir, domain_id, wait_until):
-    launcher, bags, names = _start_long_run(procs, run_dir, domain_id, wait_until, "/effort_command")
+    launcher, bags, names = start_long_run(procs, run_dir, domain_id, wait_until, "/effort_command")
     [controller] = [pid for pid, c in names.items() if "redlink_nodes.computed_torque_controller" in c]
     os.kill(controller, signal.SIGKILL)
     code = launcher.wait(timeout=60)
@@ -425,7 +354,7 @@ def test_dead_controller_stops_the_run(procs, run_dir, domain_id, wait_until):
     assert "computed_torque_controller died" in out and "-9" in out, launcher.output()
     for pid, name in names.items():
         wait_until(lambda: gone(pid), timeout=10, message=f"child {pid} ({name}) to be gone")
-    data = _assert_bag_complete(bags)
+    data = assert_bag_complete(bags)
     n = len(data["/joint_states"])
     assert 0 < n < 20_000
     # Lockstep: the simulator never stepped past the last command the controller sent
