@@ -25,6 +25,7 @@ from redlink.config import SPECS, ParamSpec, specs_for, validate
 from redlink.validation import ParameterError
 
 from . import conversions as cv
+from .ros_env import die_with_parent
 
 #: Pipeline topics: reliable, with a deep history and transient-local durability, so a
 #: subscriber that matches late (a slow start) still gets every message of a lockstep run.
@@ -288,6 +289,7 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _sigterm_as_interrupt)
     try:
+        die_with_parent(signal.SIGTERM)   # a killed launcher's SIGTERM: the same clean stop
         for make_node in makers:
             nodes.append(make_node())
         node = nodes[0]

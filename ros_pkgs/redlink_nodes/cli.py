@@ -9,6 +9,8 @@
     redlink experiment NAME [--no-ros] [--out DIR] [--json]   # max-manipulability, cp-control, ...
     redlink play BAG [--rate R] [--topics T ...] [--loop]     # replay a bag onto live topics
 
+Exit codes of run: 0 finished; 2 bad input; 3 diverged; 4 stalled; 5 a node died (or the
+disk filled); 6 tracking impossible; 130 interrupted (docs/interfaces.md).
 Exit codes of analyze/compare: 0 every metric computed; 1 analysed with something wrong
 with the input (truncated bag, missing topics: the message says what was skipped);
 2 nothing could be analysed (no such bag, not a bag, corrupted, no usable topic).
@@ -64,7 +66,7 @@ def cmd_run(args) -> int:
         mode += ", simulator + controller in one"
     print(f"redlink: running {cfg['scenario.name']} ({mode}, {cfg['sim.mode']})")
     result = launch(cfg, bags_dir=args.bags, single_process=args.single_process, domain_id=args.domain_id,
-                    log=lambda s: print("redlink: " + s))
+                    log=lambda s: print("redlink: " + s), dds_interface=args.dds_interface)
     summary = bag_run_summary(result.bag) if result.bag.exists() else None
     loop = (summary or {}).get("sim_values", {}).get("real_time_factor")
     print(f"redlink: {result.message}; {result.simulated_time:.3g} s simulated in {result.wall_time:.3g} s "
@@ -82,7 +84,7 @@ def cmd_run(args) -> int:
         summary.pop("bag", None)
         _print_summary(summary)
         print(f"redlink: bag {result.bag}")
-    return 0 if result.ok else 1
+    return result.code     # launcher.EXIT_CODES: 0 finished, 3 diverged, 4 stalled, 5 a node died, 130 ...
 
 
 def cmd_simulate(args) -> int:
@@ -299,6 +301,9 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
     p.add_argument("--bags", default="bags", help="where runs are written (default: bags/)")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
+    p.add_argument("--dds-interface", metavar="ADDRESS|NAME", default=None,
+                   help="also open DDS to this interface, for nodes on other hosts (default: loopback and shared "
+                        "memory only; or $REDLINK_DDS_INTERFACE)")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("simulate", help="run a scenario through redlink.runner in one process, no ROS")
     p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)

@@ -18,7 +18,15 @@ each waits until its last messages are acknowledged (by the recorder too), and o
 the recorder gets SIGINT, drains and closes the bag. A node that dies stops the run: the
 launcher says which one and why (its exit code and the last lines of its log) and keeps
 the bag. SIGINT/SIGTERM to the launcher
-stop everything cleanly and also keep the bag.
+stop everything cleanly and also keep the bag. A launcher killed outright (SIGKILL) takes
+its children with it: each has the kernel send it SIGTERM when the launcher dies
+(:func:`redlink_nodes.ros_env.die_with_parent`), its ordinary clean stop, so the recorder
+still closes the bag with its ``metadata.yaml``.
+
+How a run ended is :attr:`LaunchResult.code`, the exit code of ``redlink run``
+(:data:`EXIT_CODES`, docs/interfaces.md). The bags directory is checked before anything
+starts (not writable: one line naming it, code 2), and the scenario name becomes one path
+component of the run folder's name (:func:`safe_name`).
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import datetime as _dt
 import json
 import os
 import pathlib
+import re
 import shutil
 import signal
 import subprocess
@@ -43,7 +52,7 @@ from redlink.validation import ParameterError
 
 from redlink.analysis.loaders import RUN_TOPIC_TYPES
 
-from .ros_env import ros_environment
+from .ros_env import PARENT_PID_ENV, ros_environment
 
 #: Topics of a redlink run (all recorded): the pipeline topics the analysis knows, plus
 #: the simulator's joint-mode announcements.
@@ -62,6 +71,26 @@ NODE_MODULES = {
 SIM_STATUS = "redlink/manipulator_sim"
 COMPOSED = "realtime_control_loop"
 
+#: Exit codes of the nodes and of ``redlink run`` (the project's shared decision).
+EXIT_OK, EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_STALLED, EXIT_NODE_DIED, EXIT_TRACKING = 0, 2, 3, 4, 5, 6
+EXIT_INTERRUPTED = 130
+EXIT_CODES = {EXIT_OK: "finished", EXIT_BAD_INPUT: "bad input (one line on stderr names it)",
+              EXIT_DIVERGED: "the simulation diverged", EXIT_STALLED: "the pipeline stalled (no command within "
+              "sim.command_timeout)", EXIT_NODE_DIED: "a node died (or the recorder stopped: disk full)",
+              EXIT_TRACKING: "tracking impossible (e.g. a torque limit)", EXIT_INTERRUPTED: "interrupted (SIGINT/SIGTERM)"}
+#: Codes a node's own exit code passes through to ``redlink run``; any other failure of a
+#: node (a signal, a traceback's 1) is "a node died".
+_NODE_CODES = (EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_STALLED, EXIT_TRACKING)
+#: The recorder's exit code when it stopped because the disk (nearly) filled (recorder.py).
+RECORDER_DISK_FULL = 5
+
+
+def run_code(node_code: int | None) -> int:
+    """``redlink run``'s exit code for a node that ended with ``node_code``."""
+    if node_code == 0:
+        return EXIT_OK
+    return node_code if node_code in _NODE_CODES else EXIT_NODE_DIED
+
 
 @dataclass
 class LaunchResult:
@@ -69,6 +98,8 @@ class LaunchResult:
     ok: bool
     message: str
     exit_codes: dict = field(default_factory=dict)
+    #: exit code of ``redlink run`` (EXIT_CODES)
+    code: int = EXIT_OK
     wall_time: float = 0.0
     simulated_time: float = 0.0
     #: CPU time (user + system, s) of each node process, read from /proc while it ran.
@@ -93,9 +124,40 @@ def code_version() -> dict:
     return info
 
 
+def safe_name(name: str) -> str:
+    """``name`` as one path component: every run of characters other than letters, digits,
+    ``.``, ``_`` and ``-`` (a ``/`` above all) becomes ``_``, leading dots are dropped and
+    the length is capped, so that ``scenario.name = ../../etc/x`` names a run folder inside
+    the bags directory (``_.._etc_x``) instead of a path outside it."""
+    clean = re.sub(r"[^A-Za-z0-9._-]+", "_", str(name)).lstrip(".")[:100]
+    return clean or "run"
+
+
 def run_name(cfg: dict) -> str:
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"
-    return f"{stamp}_{cfg['scenario.name']}"
+    return f"{stamp}_{safe_name(cfg['scenario.name'])}"
+
+
+def prepare_bags_dir(bags_dir: str | os.PathLike, name: str) -> tuple[pathlib.Path, pathlib.Path]:
+    """Create the bags directory and the run's work folder in it; returns (bags_dir, work).
+
+    A directory that cannot be written (read-only file system, no permission, no space
+    left) stops the run before any process starts: one line on stderr naming the path, the
+    reason and what to do, then ``SystemExit(2)``.
+    """
+    bags_dir = pathlib.Path(bags_dir).resolve()
+    try:
+        bags_dir.mkdir(parents=True, exist_ok=True)
+        work = bags_dir / ".runs" / name  # logs and the params file while the run lasts
+        work.mkdir(parents=True, exist_ok=True)
+        probe = work / ".write_check"
+        probe.write_bytes(b"\0" * 4096)   # a directory entry alone fits on a full disk
+        probe.unlink()
+    except OSError as err:
+        print(f"redlink: cannot write the bags directory {bags_dir}: {err.strerror or err}; make it writable, "
+              f"free space on it, or choose another with --bags DIR", file=sys.stderr, flush=True)
+        raise SystemExit(EXIT_BAD_INPUT) from None
+    return bags_dir, work
 
 
 def _nodes_for(cfg: dict) -> list[str]:
@@ -188,11 +250,14 @@ def check_scenario(cfg: dict) -> None:
 
 def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: bool = False,
            domain_id: int | None = None, record: bool = True, log: Callable[[str], None] = print,
-           name: str | None = None, topics: list[str] | None = None) -> LaunchResult:
+           name: str | None = None, topics: list[str] | None = None,
+           dds_interface: str | None = None) -> LaunchResult:
     """Run a validated scenario through the stack; returns where the bag is and how it went.
 
     ``topics``: what the recorder records (default: every topic of the run, :data:`TOPICS`);
     e.g. ``["/diagnostics"]`` measures the stack without a recorder on its hot topics.
+    ``dds_interface``: open the run to this interface besides loopback (multi-host;
+    :func:`redlink_nodes.ros_env.ros_environment`); default ``$REDLINK_DDS_INTERFACE``.
 
     A parameter the core objects reject stops the run before anything starts, like a node's
     start-up failure: one line on stderr naming the parameter, then ``SystemExit(2)``.
@@ -203,12 +268,9 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     except ParameterError as err:
         print(f"redlink: invalid parameter: {err}", file=sys.stderr, flush=True)
         raise SystemExit(2) from None
-    bags_dir = pathlib.Path(bags_dir).resolve()
-    bags_dir.mkdir(parents=True, exist_ok=True)
-    name = name or run_name(cfg)
+    name = safe_name(name) if name else run_name(cfg)
+    bags_dir, work = prepare_bags_dir(bags_dir, name)
     bag = bags_dir / name
-    work = bags_dir / ".runs" / name  # logs and the params file while the run lasts
-    work.mkdir(parents=True, exist_ok=True)
     topics = list(TOPICS if topics is None else topics)
     unknown = [t for t in topics if t not in TOPIC_TYPES]
     if unknown:
@@ -216,7 +278,11 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     cfg = dict(cfg, **wiring(record and "/joint_states" in topics))
     params_file = work / "scenario.yaml"
     params_file.write_text(to_ros_parameters_yaml(cfg))
-    env = ros_environment(work, domain_id)
+    try:
+        env = ros_environment(work, domain_id, dds_interface=dds_interface)
+    except ValueError as err:   # a domain id or an interface that is not allowed
+        print(f"redlink: invalid parameter: {err}", file=sys.stderr, flush=True)
+        raise SystemExit(EXIT_BAD_INPUT) from None
     trajectory = sc.build_trajectory(cfg)
     simulated = sc.step_count(cfg, trajectory) * cfg["sim.dt"]
     start = time.monotonic()
@@ -227,18 +293,24 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     result.wall_time = time.monotonic() - start
     result.simulated_time = simulated if result.ok else result.simulated_time
     if bag.exists():
-        shutil.copy(params_file, bag / "scenario.yaml")
-        (bag / "version.json").write_text(json.dumps(code_version(), indent=2) + "\n")
-        target = bag / "logs"
-        if target.exists():
-            shutil.rmtree(target)
-        shutil.copytree(work, target, ignore=shutil.ignore_patterns("scenario.yaml"))
-        shutil.rmtree(work, ignore_errors=True)
+        try:
+            shutil.copy(params_file, bag / "scenario.yaml")
+            (bag / "version.json").write_text(json.dumps(code_version(), indent=2) + "\n")
+            target = bag / "logs"
+            if target.exists():
+                shutil.rmtree(target)
+            shutil.copytree(work, target, ignore=shutil.ignore_patterns("scenario.yaml"))
+            shutil.rmtree(work, ignore_errors=True)
+        except OSError as err:   # a full disk: the bag itself is closed; its companions stay in work/
+            result.message += (f"\nredlink: could not add scenario.yaml and logs/ to the bag ({err.strerror or err}); "
+                               f"they are in {work}")
     return result
 
 
 # ---------------------------------------------------------------- multi
 def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> LaunchResult:
+    # Each child arms its parent-death signal against this pid (ros_env.die_with_parent).
+    env = dict(env, **{PARENT_PID_ENV: str(os.getpid())})
     procs: dict[str, subprocess.Popen] = {}
     cpu_seconds: dict[str, float] = {}
     logs: dict[str, pathlib.Path] = {}
@@ -265,7 +337,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
             raise _Stop
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    ok, message = False, ""
+    ok, message, code = False, "", EXIT_NODE_DIED
     try:
         if record:
             start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args",
@@ -273,6 +345,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
             deadline = time.monotonic() + 30.0
             while not bag.exists():
                 if procs["recorder"].poll() is not None:
+                    code = run_code(procs["recorder"].returncode)
                     raise RuntimeError(f"recorder exited with code {procs['recorder'].returncode} before recording:\n"
                                        + _tail(logs["recorder"]))
                 if time.monotonic() > deadline:
@@ -290,21 +363,28 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
                 if cpu is not None:
                     cpu_seconds[n] = cpu
             if sim.poll() is not None:
-                code = sim.returncode
-                ok = code == 0
-                message = "finished" if ok else f"{sim_name} exited with code {code}: {_tail(logs[sim_name], 3)}"
+                code = run_code(sim.returncode)
+                ok = code == EXIT_OK
+                message = ("finished" if ok else
+                           f"{sim_name} exited with code {sim.returncode}: {_tail(logs[sim_name], 3)}")
                 break
             # The recorder may close the bag by itself (after the simulator's last word) while
             # the simulator still waits for its last messages to be acknowledged.
             dead = [(n, p.returncode) for n, p in procs.items() if n != sim_name and p.poll() is not None
                     and not (n == "recorder" and p.returncode == 0)]
             if dead:
-                n, code = dead[0]
-                message = f"{n} died (exit code {code}):\n{_tail(logs[n])}"
+                n, node_code = dead[0]
+                code = EXIT_BAD_INPUT if node_code == EXIT_BAD_INPUT else EXIT_NODE_DIED
+                if n == "recorder" and node_code == RECORDER_DISK_FULL:
+                    said = [line for line in _tail(logs[n], 40).splitlines() if line.startswith("recorder: the disk")]
+                    message = "the disk filled, the run stopped early: " + (said[-1] if said else _tail(logs[n], 3))
+                else:
+                    message = f"{n} died (exit code {node_code}):\n{_tail(logs[n])}"
                 break
             time.sleep(0.02)
     except _Stop:
         message = f"interrupted by signal {interrupted[0]}; the bag is kept"
+        code = EXIT_INTERRUPTED
     except RuntimeError as err:
         message = str(err)
     finally:
@@ -326,7 +406,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
         for s, h in old.items():
             signal.signal(s, h)
     codes = {n: p.returncode for n, p in procs.items()}
-    return LaunchResult(bag=bag, ok=ok, message=message, exit_codes=codes, cpu_seconds=cpu_seconds)
+    return LaunchResult(bag=bag, ok=ok, message=message, exit_codes=codes, code=code, cpu_seconds=cpu_seconds)
 
 
 # --------------------------------------------------------------- single
@@ -353,6 +433,14 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
                "trajectory_generator": ("redlink_nodes.trajectory_generator", "TrajectoryGenerator"),
                "manipulator_sim": ("redlink_sim.manipulator_sim", "ManipulatorSim")}
     executor = EventsExecutor(context=context)
+    code = EXIT_NODE_DIED
+
+    def sigterm_as_interrupt(signum, frame):   # SIGTERM stops like Ctrl-C: code 130, bag kept
+        raise KeyboardInterrupt
+    try:
+        old_sigterm = signal.signal(signal.SIGTERM, sigterm_as_interrupt)
+    except ValueError:          # not the main thread: signals stay as they are
+        old_sigterm = None
     try:
         if record:
             from rclpy.parameter import Parameter
@@ -378,17 +466,22 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
         # Events run in C++ until the simulator is done (one Python call per 0.1 s).
         while context.ok() and not sim.done:
             executor.spin_until_future_complete(sim.done_future, timeout_sec=0.1)
-        ok = sim.exit_code == 0
-        message = "finished" if ok else "manipulator_sim failed (see /diagnostics)"
+        code = run_code(sim.exit_code)
+        ok = code == EXIT_OK
+        message = "finished" if ok else f"manipulator_sim failed with code {sim.exit_code} (see /diagnostics)"
         # Drain: let the last messages reach the recorder.
         drain_until = time.monotonic() + 0.3
         while time.monotonic() < drain_until:
             executor.spin_once(timeout_sec=0.02)
     except ConfigError as err:
         message = f"invalid parameter (exit code {err.code})"
+        code = EXIT_BAD_INPUT
     except KeyboardInterrupt:
         message = "interrupted; the bag is kept"
+        code = EXIT_INTERRUPTED
     finally:
+        if old_sigterm is not None:
+            signal.signal(signal.SIGTERM, old_sigterm)
         if recorder is not None:
             recorder.close()
         for node in nodes + ([recorder] if recorder is not None else []):
@@ -401,4 +494,4 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-    return LaunchResult(bag=bag, ok=ok, message=message, exit_codes={})
+    return LaunchResult(bag=bag, ok=ok, message=message, exit_codes={}, code=code)

@@ -56,6 +56,18 @@ Two choices exist for the bag (log) timestamp of a message:
    message deserialized, fails for header-less types and lets publishers put the bag
    out of order; analysis code can read the stamps from the messages anyway.
 
+Disk space
+----------
+Every ``SPACE_CHECK_PERIOD`` s the recorder compares the free space of the bag's file
+system with what closing the bag needs (:data:`SPACE_MARGIN`, for the chunk held in memory,
+the summary and ``metadata.yaml``) plus two seconds at the rate it has been writing. Below
+that it stops recording and closes the bag while it still can, says so in one line
+(``disk_full``), and the process exits with code 5: the bag is complete, with what it
+recorded up to then, and reads with both readers. A write that fails all the same
+(``ENOSPC`` from a disk filled by someone else faster than that) stops it too; the bag is
+then cut, and ``read_bag(..., recover=True)`` / ``redlink analyze`` read what was written.
+A bag that cannot be created at all (read-only, no permission) is one line and code 2.
+
 Shutdown
 --------
 SIGINT or SIGTERM at any moment request a clean stop: pending messages are drained,
@@ -69,6 +81,7 @@ SIGINT/SIGTERM at construction, and those are replaced by ours after it is creat
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 import sys
 import threading
@@ -87,7 +100,17 @@ from rcl_interfaces.msg import ParameterDescriptor
 
 from redlink.analysis.bag import BagError, installed_typestore, message_definition
 
+from .ros_env import die_with_parent
+
 QOS_DEPTH = 1000
+#: Free space (bytes) the bag's file system must keep for the bag to close complete: the
+#: pending MCAP chunk (up to 1 MiB in rosbags), the summary and metadata.yaml, with room.
+SPACE_MARGIN = 4 * 2**20
+#: Seconds between free-space checks.
+SPACE_CHECK_PERIOD = 0.25
+#: Exit code of the recorder process when it stopped for lack of disk space (the launcher
+#: reports "the disk filled"; ``redlink run`` exits with 5).
+EXIT_DISK_FULL = 5
 
 
 def recorder_qos(reliability: ReliabilityPolicy = ReliabilityPolicy.RELIABLE,
@@ -288,6 +311,10 @@ class Recorder(Node):
         self._dropped = 0
         self._closed = False
         self._summary: RecordingSummary | None = None
+        #: Why recording stopped early for lack of space (one line), else None.
+        self.disk_full: str | None = None
+        self._bytes = 0               # payload bytes handed to the writer
+        self._bytes_checked = 0
         self._writer = Writer(self.output, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
 
@@ -302,6 +329,7 @@ class Recorder(Node):
         self._discovery_timer = self.create_timer(discovery_period, self._discover)
         self._flush_timer = (self.create_timer(flush_period, self.flush)
                              if flush_period > 0 else None)
+        self._space_timer = self.create_timer(SPACE_CHECK_PERIOD, self._check_space)
 
     # ----------------------------------------------------------------- public API
     @property
@@ -327,10 +355,50 @@ class Recorder(Node):
             storage = getattr(self._writer, "storage", None)
             chunk = getattr(storage, "chunk", None)
             # rosbags' McapWriter keeps up to 1 MiB in memory per chunk.
-            if chunk is not None and hasattr(storage, "close_chunk") and chunk.bio.tell():
-                if chunk.msgs:
-                    storage.close_chunk()
-                storage.bio.flush()
+            try:
+                if chunk is not None and hasattr(storage, "close_chunk") and chunk.bio.tell():
+                    if chunk.msgs:
+                        storage.close_chunk()
+                    storage.bio.flush()
+            except OSError as err:
+                self._write_failed(err)
+
+    def _check_space(self) -> None:
+        """Stop and close the bag while the file system still has room for closing it."""
+        if self._closed:
+            return
+        try:
+            st = os.statvfs(self.output)
+        except OSError:
+            return
+        free = st.f_bavail * st.f_frsize
+        rate = (self._bytes - self._bytes_checked) / SPACE_CHECK_PERIOD
+        self._bytes_checked = self._bytes
+        if free < SPACE_MARGIN + 2.0 * rate:
+            self._stop_for_space(f"{free / 2**20:.1f} MiB left, writing {rate / 2**20:.1f} MiB/s")
+
+    def _stop_for_space(self, why: str, closed_ok: bool = True) -> None:
+        with self._lock:
+            if self.disk_full is not None:
+                return
+            stamp = time.strftime("%H:%M:%S")
+            self.disk_full = (f"recorder: the disk of {self.output.parent} is (nearly) full ({why}): recording "
+                              f"stopped at {stamp} and the bag "
+                              + ("closed with what it holds" if closed_ok else
+                                 "is cut (read it with redlink analyze, which recovers it)")
+                              + "; free space there or record elsewhere (redlink run --bags DIR)")
+            self.get_logger().error(self.disk_full)
+            if closed_ok:
+                self.close()
+            else:
+                self._closed = True
+        self.finish_requested = True
+        if not self.finish_future.done():
+            self.finish_future.set_result(True)
+
+    def _write_failed(self, err: OSError) -> None:
+        """A write failed (ENOSPC, EIO, ...): stop writing; the file is cut at that point."""
+        self._stop_for_space(f"{err.strerror or err}", closed_ok=False)
 
     def close(self) -> RecordingSummary:
         """Stop recording and close the bag (idempotent, thread-safe).
@@ -341,12 +409,16 @@ class Recorder(Node):
         with self._lock:
             if self._summary is not None:
                 return self._summary
+            write_failed = self._closed and self.disk_full is not None
             self._closed = True
-            for timer in (self._discovery_timer, self._flush_timer):
+            for timer in (self._discovery_timer, self._flush_timer, self._space_timer):
                 if timer is not None:
                     timer.cancel()
             try:
-                self._writer.close()
+                if not write_failed:
+                    self._writer.close()
+            except OSError as err:    # the summary or metadata.yaml did not fit: the bag is cut
+                self._stop_for_space(f"{err.strerror or err}", closed_ok=False)
             finally:
                 self._summary = RecordingSummary(
                     path=str(self.output),
@@ -470,7 +542,12 @@ class Recorder(Node):
                 if self._closed:
                     self._dropped += 1
                     return
-                writer.write(entry.connection, t_ns, data)
+                try:
+                    writer.write(entry.connection, t_ns, data)
+                except OSError as err:
+                    self._write_failed(err)
+                    return
+                self._bytes += len(data)
                 entry.count += 1
                 if entry.first_ns is None:
                     entry.first_ns = t_ns
@@ -563,6 +640,7 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     executor = EventsExecutor()
     stop = GracefulStop().install()   # after the EventsExecutor: replaces its handlers
+    die_with_parent(signal.SIGTERM)   # a killed launcher: SIGTERM, and the bag is closed as usual
     recorder = None
     status = 0
     try:
@@ -572,20 +650,31 @@ def main(args: list[str] | None = None) -> int:
         # the loop see a signal.
         while not stop.requested and rclpy.ok() and not recorder.finish_requested:
             executor.spin_until_future_complete(recorder.finish_future, timeout_sec=0.1)
-        if rclpy.ok():
+        if recorder.disk_full is not None:
+            sys.stderr.write(recorder.disk_full + "\n")
+            status = EXIT_DISK_FULL
+        elif rclpy.ok():
             if recorder.finish_requested and not stop.requested:
                 drain(executor, recorder, idle=recorder.quiet_period, timeout=15.0)
             else:
                 drain(executor, recorder)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except OSError as exc:    # the bag cannot be created: read-only, no permission, no space
+        where = exc.filename or (recorder.output if recorder is not None else "the output directory")
+        sys.stderr.write(f"recorder: cannot write the bag {where}: {exc.strerror or exc}; choose a writable "
+                         f"directory with space (parameter output)\n")
+        status = 2
     except Exception as exc:  # e.g. the output directory exists already
         sys.stderr.write(f"recorder: {exc}\n")
         status = 1
     finally:
         if recorder is not None:
             summary = recorder.close()
-            print(summary, flush=True)
+            try:
+                print(summary, flush=True)
+            except OSError:   # stdout is a log file on the disk that filled
+                pass
             executor.remove_node(recorder)
             recorder.destroy_node()
         executor.shutdown()

@@ -38,9 +38,11 @@ child Python re-runs the wheels' bootstrap itself.
 
 from __future__ import annotations
 
+import ctypes
 import errno
 import fcntl
 import os
+import signal
 import socket
 import struct
 import sys
@@ -61,6 +63,8 @@ FASTDDS_PROFILE = Path(__file__).resolve().parent / "fastdds_profile.xml"
 _LOCK_DIR = Path(tempfile.gettempdir()) / "redlink-ros-domains"
 #: Environment variable naming the one extra interface a multi-host run may use.
 DDS_INTERFACE_ENV = "REDLINK_DDS_INTERFACE"
+#: Set by the launcher in each child's environment: the launcher's pid (see die_with_parent).
+PARENT_PID_ENV = "REDLINK_PARENT_PID"
 #: Participant profile name of the shipped file (and of profiles generated from it).
 _PROFILE_NAME = "redlink_default_participant"
 _FASTDDS_NS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
@@ -289,3 +293,29 @@ def apply_to_current_process(run_dir: str | os.PathLike[str],
     changed = {k: env[k] for k in keys}
     os.environ.update(changed)
     return changed
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> bool:
+    """Have the kernel send ``sig`` to this process when the launcher that started it dies
+    (``prctl(PR_SET_PDEATHSIG)``), so that a SIGKILLed ``redlink run`` leaves no node behind;
+    True when armed.
+
+    Only in a process the launcher started (``$REDLINK_PARENT_PID`` names it): a node a user
+    started by hand keeps running on its own. Call it once the handler of ``sig`` is
+    installed: the signal then takes the node's normal shutdown path (the recorder closes
+    the bag with its metadata). The parent may have died before the call (the child was
+    still importing): then ``getppid()`` is no longer the launcher and the process sends
+    itself ``sig`` at once, the same path. Linux only; elsewhere it does nothing.
+    """
+    parent = os.environ.get(PARENT_PID_ENV, "")
+    if not parent.isdigit():
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(1, int(sig), 0, 0, 0) != 0:     # 1 = PR_SET_PDEATHSIG, <sys/prctl.h>
+            return False
+    except (OSError, AttributeError):
+        return False
+    if os.getppid() != int(parent):
+        os.kill(os.getpid(), sig)
+    return True

@@ -23,7 +23,8 @@ applies ``/effort_command``.
 
 A non-finite command is dropped and counted (the previous command is held). A diverging
 simulation (non-finite state, speeds far beyond the limits) stops with an error status
-and exit code 3; the launcher then closes the bag.
+and exit code 3, a stalled pipeline (no command within ``sim.command_timeout``) with exit
+code 4; the launcher then closes the bag.
 
 Closed chains (five-bar, 6-DOF closed chain) are integrated in their actuated coordinates;
 ``/ee_pose`` carries the pin P with the identity orientation (a closed chain has no
@@ -141,7 +142,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
                  and self.count_publishers("/effort_command") >= 1)
         if not ready:
             if time.monotonic() - self.wait_since > 60.0:
-                self._stop("error", "no controller or listeners appeared within 60 s", code=3)
+                self._stop("error", "no controller or listeners appeared within 60 s", code=4)
             return
         self.started = True
         self.start_timer.cancel()
@@ -322,7 +323,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         if waiting and self.started and self.awaiting and not self.done:
             if time.monotonic() - self.wait_since > self.cfg["sim.command_timeout"]:
                 self._stop("error", f"no command for step {self.k} within sim.command_timeout = "
-                           f"{self.cfg['sim.command_timeout']} s: the pipeline stalled", code=3)
+                           f"{self.cfg['sim.command_timeout']} s: the pipeline stalled", code=4)
 
     # ----------------------------------------------------------- realtime
     def run_realtime_loop(self, wait_until=None, keep_going=lambda: True) -> None:
