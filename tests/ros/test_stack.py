@@ -334,7 +334,7 @@ def test_interrupt_keeps_the_bag(procs, run_dir, domain_id, wait_until, sig, mod
         assert any("redlink_sim.control_loop" in c for c in names.values()), names
     launcher.signal_group(sig)
     code = launcher.wait(timeout=60)
-    assert code == 1, f"an interrupted run is not a success: exit code {code}\n{launcher.output()}"
+    assert code == 130, f"an interrupted run exits 130: exit code {code}\n{launcher.output()}"
     assert f"interrupted by signal {int(sig)}" in launcher.stdout(), launcher.output()
     for pid, name in names.items():
         wait_until(lambda: gone(pid), timeout=10, message=f"child {pid} ({name}) to be gone")
@@ -350,7 +350,7 @@ def test_dead_controller_stops_the_run(procs, run_dir, domain_id, wait_until):
     os.kill(controller, signal.SIGKILL)
     code = launcher.wait(timeout=60)
     out = launcher.stdout()
-    assert code != 0, launcher.output()
+    assert code == 5, launcher.output()       # a node died
     assert "computed_torque_controller died" in out and "-9" in out, launcher.output()
     for pid, name in names.items():
         wait_until(lambda: gone(pid), timeout=10, message=f"child {pid} ({name}) to be gone")
@@ -371,7 +371,7 @@ def test_diverging_simulation_stops_with_an_error(runs):
     ref = run(load_scenario("report_two_link", dict(SHORT, **extra)))
     assert not ref.ok
     r = runs.get("report_two_link", extra=extra)
-    assert r.returncode != 0, r.explain()
+    assert r.returncode == 3, r.explain()     # diverged
     assert "manipulator_sim exited with code 3" in r.stdout, r.explain()
     final = final_status(r.data)
     assert final is not None and final.level == 2, final     # DiagnosticStatus.ERROR
