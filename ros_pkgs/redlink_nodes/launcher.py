@@ -459,16 +459,27 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
             executor.add_node(node)
         sim = nodes[-1]
         log(f"started {', '.join(n.get_name() for n in nodes)} in one process")
+
+        def disk_full() -> bool:   # the recorder stopped and closed the bag: stop the run too
+            return recorder is not None and recorder.disk_full is not None
         if realtime:
             from redlink_sim.control_loop import run as run_control_loop
             controller = next(n for n in nodes if n.get_name() == "computed_torque_controller")
-            run_control_loop(executor, [sim, controller], lambda: not context.ok())
-        # Events run in C++ until the simulator is done (one Python call per 0.1 s).
-        while context.ok() and not sim.done:
-            executor.spin_until_future_complete(sim.done_future, timeout_sec=0.1)
+            run_control_loop(executor, [sim, controller], lambda: not context.ok() or disk_full())
+        # Events run in C++ until the simulator is done or the recorder stopped for lack of
+        # space (the timeout does not bring control back while events keep coming).
+        from rclpy.task import Future
+        ending = Future()
+        for future in [sim.done_future] + ([recorder.finish_future] if recorder is not None else []):
+            future.add_done_callback(lambda _f: ending.done() or ending.set_result(True))
+        while context.ok() and not sim.done and not disk_full():
+            executor.spin_until_future_complete(ending, timeout_sec=0.1)
         code = run_code(sim.exit_code)
         ok = code == EXIT_OK
         message = "finished" if ok else f"manipulator_sim failed with code {sim.exit_code} (see /diagnostics)"
+        if disk_full() and not sim.done:
+            code, ok = EXIT_NODE_DIED, False
+            message = "the disk filled, the run stopped early: " + recorder.disk_full
         # Drain: let the last messages reach the recorder.
         drain_until = time.monotonic() + 0.3
         while time.monotonic() < drain_until:

@@ -88,12 +88,14 @@ def test_an_unusable_bags_directory_is_one_line_and_exit_2(run_dir, ros_env, dom
     assert "started" not in done.stdout, done.stdout          # nothing was started
 
 
-def test_a_disk_that_fills_during_the_run_stops_it_cleanly(run_dir, ros_env, domain_id):
+@pytest.mark.parametrize("single", [False, True], ids=["multi-process", "single-process"])
+def test_a_disk_that_fills_during_the_run_stops_it_cleanly(run_dir, ros_env, domain_id, single):
     """A 16 MiB tmpfs fills in seconds with a 20 s lockstep run: the recorder stops while the
     bag can still be closed, the run stops with code 5 and says why, the bag reads."""
     with mounted_tmpfs(run_dir / "disk", "size=16m") as mount:
         bags = mount / "bags"
-        done = _run(run_dir, ros_env, cli_args("report_two_link", {"trajectory.duration": 20.0}, bags, domain_id))
+        done = _run(run_dir, ros_env, cli_args("report_two_link", {"trajectory.duration": 20.0}, bags, domain_id,
+                                               single=single))
         assert done.returncode == 5, (done.stdout, done.stderr)
         assert "the disk filled, the run stopped early: recorder: the disk of" in done.stdout, done.stdout
         assert "--bags DIR" in done.stdout and "Traceback" not in done.stdout + done.stderr, (done.stdout,
