@@ -378,6 +378,8 @@ class Recorder(Node):
             self._stop_for_space(f"{free / 2**20:.1f} MiB left, writing {rate / 2**20:.1f} MiB/s")
 
     def _stop_for_space(self, why: str, closed_ok: bool = True) -> None:
+        """Stop recording for lack of space (once): close the bag if it still can be
+        (``closed_ok``), say so in one line (:attr:`disk_full`), end the main loop."""
         with self._lock:
             if self.disk_full is not None:
                 return
@@ -651,8 +653,11 @@ def main(args: list[str] | None = None) -> int:
         while not stop.requested and rclpy.ok() and not recorder.finish_requested:
             executor.spin_until_future_complete(recorder.finish_future, timeout_sec=0.1)
         if recorder.disk_full is not None:
-            sys.stderr.write(recorder.disk_full + "\n")
             status = EXIT_DISK_FULL
+            try:
+                sys.stderr.write(recorder.disk_full + "\n")
+            except OSError:   # stderr is a log file on the disk that filled: the ROS log has it
+                pass
         elif rclpy.ok():
             if recorder.finish_requested and not stop.requested:
                 drain(executor, recorder, idle=recorder.quiet_period, timeout=15.0)
