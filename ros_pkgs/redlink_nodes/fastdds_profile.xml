@@ -36,7 +36,9 @@
   is announced, not who may answer). Here the builtin transports are replaced by shared
   memory (same-host traffic) and a UDPv4 transport allowed on 127.0.0.1 only, and the
   discovery (metatraffic) locator and the initial peer are 127.0.0.1 too: no multicast
-  locator, no socket on another address. ros_env sets ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
+  locator, no socket on another address. (Fast DDS still sends its participant
+  announcements to the multicast group as well, from the 127.0.0.1 sockets with
+  IP_MULTICAST_IF 127.0.0.1 and TTL 1: out of lo only.) ros_env sets ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
   with this file, because LOCALHOST makes rmw_fastrtps add an "any address" discovery
   locator, for which Fast DDS opens a second, unrestricted UDP transport (0.0.0.0 and the
   external address again: checked with strace and /proc/<pid>/net/udp); with SUBNET rmw
