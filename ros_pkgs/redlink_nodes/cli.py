@@ -1,6 +1,6 @@
 """The ``redlink`` command line.
 
-    redlink run [SCENARIO] [--single-process] [--set KEY=VALUE ...] [--bags DIR]
+    redlink run [SCENARIO] [--single-process] [--set KEY=VALUE ...] [--bags DIR] [--dds-interface ADDR]
     redlink simulate [SCENARIO] [--set KEY=VALUE ...]      # redlink.runner, no ROS
     redlink record [TOPIC ...] [-o BAG]                    # record a running system
     redlink scenarios                                      # list the shipped scenarios

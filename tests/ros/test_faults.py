@@ -16,13 +16,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from redlink.analysis.bag import read_bag, read_bag_mcap
-from stack_runs import assert_bag_complete, cli_args, final_status, find_bag, gone, run_cli, start_long_run
+from stack_runs import (assert_bag_complete, cli_args, final_status, find_bag, flushed_count, gone, run_cli,
+                        start_long_run)
 
 #: Wall time within which every child of a killed launcher must be gone (s): the nodes wait
 #: at most 5 s for their last acknowledgements, the recorder drains for at most 2 s.
@@ -152,9 +152,8 @@ def test_a_sigterm_to_a_one_process_run_exits_130(procs, run_dir, domain_id, wai
     bags = run_dir / "bags"
     launcher = procs.start_python(cli_args("report_two_link", {"trajectory.duration": 20.0}, bags, domain_id,
                                            single=True), name="redlink")
-    wait_until(lambda: "in one process" in launcher.stdout() or not launcher.alive(), timeout=90,
-               message="the one-process run to start")
-    time.sleep(1.0)                          # let it record a little (not a timing assertion)
+    wait_until(lambda: flushed_count(bags, "/joint_states") > 0 or not launcher.alive(), timeout=90,
+               interval=0.25, message="the one-process run to record")
     launcher.signal_group(signal.SIGTERM)
     assert launcher.wait(timeout=60) == 130, launcher.output()
     assert (find_bag(bags) / "metadata.yaml").is_file()

@@ -321,4 +321,4 @@ def test_realtime_simulator_stops_when_no_first_command_comes(procs, probe, cfg)
     [status] = probe.spin_until(stalled, message="the stall status")
     assert status.level == DiagnosticStatus.ERROR and "sim.command_timeout = 1.0" in status.message, status
     assert len(states) == 1                 # the clock never started: no state after state 0
-    assert sim.wait(timeout=30) == 3, sim.output()
+    assert sim.wait(timeout=30) == 4, sim.output()   # stalled (3 is diverged)
