@@ -3,8 +3,10 @@
 ROS 2 Jazzy here comes from PyPI wheels (see ``shared/ros-wheels.md``); the rules that
 keep runs isolated and reproducible are collected in one place:
 
-- ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``: discovery stays on 127.0.0.1 (faster,
-  no multicast out of the machine).
+- Loopback only: the Fast DDS profile below binds every socket on 127.0.0.1 (and shared
+  memory), with ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` so that rmw leaves its locators
+  alone; ``LOCALHOST`` with a profile of the caller's own (discovery announced on
+  127.0.0.1 only, faster, no multicast out of the machine).
 - ``ROS_DOMAIN_ID``: a distinct id per run so parallel or leftover processes never
   cross-talk. When none is given, one is chosen from the pid and *leased* with a lock
   file, so that two cooperating processes on the machine (two pytest sessions, two
