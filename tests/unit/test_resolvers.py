@@ -369,6 +369,33 @@ def test_fused_step_equals_the_general_path(n, posture, damped):
             assert set(statuses) == {expected}
 
 
+@pytest.mark.parametrize("posture", [False, True], ids=["position", "posture"])
+@pytest.mark.parametrize("failure", ["locked_first", "locked_middle", "limp_last", "two_failed"])
+def test_fused_step_with_failed_joints_equals_the_general_path(failure, posture):
+    """Failed joints (J W) stay on the fused float step (a real-time resolver must keep
+    its speed after a failure: the general path costs ~5x more) and give the general
+    path's steps; the failed joints do not move."""
+    n = 6
+    m = make_mechanism("uniform", n=n, reach=0.5)
+    q0 = np.full(n, 0.5 * math.pi / n) + 0.02
+    locked, limp = {"locked_first": ([0], None), "locked_middle": ([2], None), "limp_last": (None, [5]),
+                    "two_failed": ([1], [4])}[failure]
+    for objective in ("manipulability", "posture_manipulability"):
+        fused, general = _pair(m, objective, "floats", gain=2.0)
+        for res in (fused, general):
+            res.reset(q0)
+            for s in _wavy_path(m, q0, 30, posture):   # moving when the joint fails
+                res.step(s, DT)
+            res.set_failed_joints(locked=locked, limp=limp, q=res.q)
+        q_fail = fused.q.copy()
+        failed = fused.failed_joints.failed
+        samples = list(_wavy_path(m, q0, 150, posture))[30:]
+        statuses = _assert_same_steps(fused, general, samples)
+        assert set(statuses) == {ResolverStatus.OK}
+        np.testing.assert_array_equal(fused.q[failed], q_fail[failed])
+        assert np.all(fused.qd[failed] == 0.0)
+
+
 @pytest.mark.parametrize("n", [3, 4, 10, 100])
 def test_fused_step_equals_the_general_path_out_of_a_singularity(n):
     # Nearly stretched start, pulled inwards: damped least squares first, then exact.

@@ -95,6 +95,7 @@ class GradientProjectionResolver(RedundancyResolver):
         self.newton_iterations = max(1, int(newton_iterations))
         self._plan = None    # _Plan: the mechanism's constants for the fused step
         self._config = None  # (key of the setpoint q, its configuration): the next pass 1
+        self._weights_of = None  # (FailedJoints, diag(W) list, healthy count) for the fused step
         super().__init__(mechanism, objective, **kwargs)
 
     def __getstate__(self):
@@ -198,11 +199,14 @@ class GradientProjectionResolver(RedundancyResolver):
 
     # ------------------------------------------------------------ fused step
     def step(self, target, dt):
-        if self.fast_path and self._failed is None and self.q is not None:
+        failed = self._failed
+        if self.fast_path and self.q is not None and (failed is None or failed.healthy_count >= 3):
             plan = self._plan
             if plan is None or plan.mechanism is not self.mechanism:
                 plan = self._plan = _Plan(self.mechanism)
-            if plan.ok:
+            # Failed joints: the float path only (J W in floats, _masked_config); larger
+            # arms and fewer than three healthy joints take the general path.
+            if plan.ok and (failed is None or plan.n <= self.float_max_n):
                 start = time.perf_counter()
                 cached, self._config = self._config, None  # stored again only by a complete step
                 try:
@@ -254,6 +258,13 @@ class GradientProjectionResolver(RedundancyResolver):
             if s00 > 0.0 and s00 * s11 - s01 * s01 > 0.0:
                 return 0.0
         return self._damping_squared(np.array([[g00, g01, u0], [g01, g11, u1], [u0, u1, float(n)]]))
+
+    def _failed_weights(self):
+        """(diag(W) as a list, the healthy count) of the current failures, kept until they change."""
+        kept = self._weights_of
+        if kept is None or kept[0] is not self._failed:
+            kept = self._weights_of = (self._failed, self._failed.weights.tolist(), self._failed.healthy_count)
+        return kept[1], kept[2]
 
     def _fused_target(self, target, dt):
         """The target as floats ``(x, y, ẋ, ẏ, ẍ, ÿ)``; None where the general path must decide."""
@@ -317,13 +328,21 @@ class GradientProjectionResolver(RedundancyResolver):
         q = self.q.tolist()
         C = cached[1] if cached is not None and cached[2] is plan and cached[0] == q else _config_floats(L, q)
         g = self._fused_gradient(C)
+        # Failed joints (J W, as _mask): the gradient from the whole arm's J, then W ∇Φ; the
+        # solves on the masked configuration with n the healthy count; the end effector
+        # from the whole arm (r_x[0], r_y[0] before masking).
+        wts, nt = None, n
+        if self._failed is not None:
+            wts, nt = self._failed_weights()
+        if wts is not None and g is not None:
+            g = [gi * wi for gi, wi in zip(g, wts)]
         for it in range(self.newton_iterations):
             if it:
                 C = _config_floats(L, q)
-            phi_n, _, _, rx, ry, g00, g01, g11, u0, u1, _ = C
-            e0 = tx - (plan.bx + rx[0])
-            e1 = ty - (plan.by + ry[0])
-            solved = self._task_solve(posture, target, phi_n, e0, e1, g00, g01, g11, u0, u1, n, eps, damp)
+            e0 = tx - (plan.bx + C[3][0])
+            e1 = ty - (plan.by + C[4][0])
+            phi_n, _, _, rx, ry, g00, g01, g11, u0, u1, _ = C if wts is None else _masked_config(C, wts)
+            solved = self._task_solve(posture, target, phi_n, e0, e1, g00, g01, g11, u0, u1, nt, eps, damp)
             if solved is None:
                 return None
             S, lam2, a0, a1, a2, err2 = solved
@@ -337,20 +356,26 @@ class GradientProjectionResolver(RedundancyResolver):
                     _, i00, i01, i11 = S
                     a0 -= kdt * (i00 * r0 + i01 * r1)
                     a1 -= kdt * (i01 * r0 + i11 * r1)
-                q = [qi + ((a1 * x - a0 * y + a2) + kdt * gi) for qi, x, y, gi in zip(q, rx, ry, g)]
-            else:
+                if wts is None:
+                    q = [qi + ((a1 * x - a0 * y + a2) + kdt * gi) for qi, x, y, gi in zip(q, rx, ry, g)]
+                else:   # the posture row of J W is W 1
+                    q = [qi + ((a1 * x - a0 * y + a2 * wi) + kdt * gi) for qi, x, y, gi, wi in zip(q, rx, ry, g, wts)]
+            elif wts is None:
                 q = [qi + (a1 * x - a0 * y + a2) for qi, x, y in zip(q, rx, ry)]
+            else:
+                q = [qi + (a1 * x - a0 * y + a2 * wi) for qi, x, y, wi in zip(q, rx, ry, wts)]
             damped = bool(lam2)
         if not math.sqrt(err2) <= plan.tolerance:
             return None  # out of reach: the general path holds and says so
         C = _config_floats(L, q)
-        _, _, _, _, _, g00, g01, g11, u0, u1, phis = C
-        w, w_p, cond = _indices(g00, g01, g11, u0, u1, n)
-        S = self._gram_factor(posture, g00, g01, g11, u0, u1, n, eps, damp)
+        M = C if wts is None else _masked_config(C, wts)
+        _, _, _, _, _, g00, g01, g11, u0, u1, phis = M
+        w, w_p, cond = _indices(g00, g01, g11, u0, u1, nt)
+        S = self._gram_factor(posture, g00, g01, g11, u0, u1, nt, eps, damp)
         if S is None:
             return None
-        rates = serial_rates(L, C, S, posture, None if g is None else [gain * gi for gi in g], self.qd.tolist(),
-                             target, txd, tyd, txdd, tydd, dt)
+        rates = serial_rates(L, M, S, posture, None if g is None else [gain * gi for gi in g], self.qd.tolist(),
+                             target, txd, tyd, txdd, tydd, dt, wts)
         if rates is None:
             return None
         qd, at_limit = serial_limits(plan, q, rates[0], self._speed_limited)
@@ -537,7 +562,7 @@ class _Plan:
         return bool((self.limit_sign * q <= self.limits).all())  # (−q, q) <= (−q_min, q_max)
 
 
-def serial_rates(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tydd, dt):
+def serial_rates(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tydd, dt, weights=None):
     """The base class's task-consistent rates of a serial chain in plain floats:
     q̇ = q̇_null + J_pᵀ α with G α = ẋ − J_p q̇_null, then q̈ = q̈_null + J_pᵀ α' with
     G α' = ẍ − J̇q̇ − J_p q̈_null and q̈_null = (q̇ − q̇_prev)/dt (RedundancyResolver.
@@ -548,7 +573,12 @@ def serial_rates(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tyd
     :func:`_inverse2_damped`), ``qd_null`` a list or None (zero), ``qd_prev`` the previous
     q̇ (a list), the target's rates as floats (``target`` gives φ̇, φ̈). Returns the lists
     (q̇, q̈), or None where q̈ is not finite (the general path decides then).
+
+    Failed joints: ``C`` masked (:func:`_masked_config`) and ``weights`` diag(W) as a list,
+    so that the posture row is W 1 and q̈_null = W (q̇ − q̇_prev)/dt, as in the base class.
     """
+    if weights is not None:
+        return _serial_rates_masked(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tydd, dt, weights)
     _, cs, sn, rx, ry, _, _, _, _, _, _ = C
     if qd_null is not None:
         qd = qd_null
@@ -587,6 +617,60 @@ def serial_rates(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tyd
     if not math.isfinite(sum(qdd)):
         return None
     return qd, qdd
+
+
+def _serial_rates_masked(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tydd, dt, wts):
+    """:func:`serial_rates` with failed joints (``wts`` = diag(W)); kept apart so that the
+    healthy arm's loop carries no weights."""
+    _, cs, sn, rx, ry, _, _, _, _, _, _ = C
+    if qd_null is not None:
+        qd = qd_null
+        e0 = txd + sum(map(mul, ry, qd))
+        e1 = tyd - sum(map(mul, rx, qd))
+        e2 = target.phid - sum(map(mul, wts, qd)) if posture else 0.0
+    else:
+        qd = [0.0] * len(rx)
+        e0, e1, e2 = txd, tyd, target.phid
+    if posture:
+        a0, a1, a2 = _solve3(S, e0, e1, e2)
+    else:
+        _, i00, i01, i11 = S
+        a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
+    qd = [v + (a1 * x - a0 * y + a2 * wi) for v, x, y, wi in zip(qd, rx, ry, wts)]
+    qdd = []
+    jx = jy = om = r0 = r1 = r2 = 0.0
+    for v, p, x, y, li, c, sv, wi in zip(qd, qd_prev, rx, ry, L, cs, sn, wts):
+        dn = (v - p) / dt * wi
+        qdd.append(dn)
+        r0 += y * dn
+        r1 += x * dn
+        r2 += dn
+        om += v
+        w2 = om * om * li
+        jx += w2 * c
+        jy += w2 * sv
+    e0 = txdd + jx + r0
+    e1 = tydd + jy - r1
+    if posture:
+        a0, a1, a2 = _solve3(S, e0, e1, target.phidd - r2)
+    else:
+        a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
+    qdd = [v + (a1 * x - a0 * y + a2 * wi) for v, x, y, wi in zip(qdd, rx, ry, wts)]
+    if not math.isfinite(sum(qdd)):
+        return None
+    return qd, qdd
+
+
+def _masked_config(C, wts):
+    """:func:`_config_floats` of J W (the failed joints' columns zeroed): r_x, r_y, G and
+    u = J W 1 masked; φ, its cosines and sines (J̇q̇, the end effector's angle) kept."""
+    phi_n, cs, sn, rx, ry, _, _, _, _, _, phis = C
+    rx = [x * w for x, w in zip(rx, wts)]
+    ry = [y * w for y, w in zip(ry, wts)]
+    sxx = sum(map(mul, rx, rx))
+    syy = sum(map(mul, ry, ry))
+    sxy = sum(map(mul, rx, ry))
+    return phi_n, cs, sn, rx, ry, syy, -sxy, sxx, -sum(ry), sum(rx), phis
 
 
 def serial_limits(plan, q, qd, speed_limited):
