@@ -66,8 +66,16 @@ class RedlinkNode(Node):
     sections: tuple[str, ...] = ()
 
     def __init__(self, node_name: str, *, sections: Iterable[str], use_sim_time: bool = True, **kwargs):
-        # The simulator owns time: every other node follows /clock.
-        super().__init__(node_name, parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)], **kwargs)
+        import threading
+
+        from .services import ServiceThread
+        #: Held around every subscription/timer callback and every parameter change: the
+        #: services run on a thread of their own (redlink_nodes.services).
+        self.callback_lock = threading.RLock()
+        # The simulator owns time: every other node follows /clock. Parameter services:
+        # on the service thread (below), answered even while this node's queue is long.
+        super().__init__(node_name, parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)],
+                         start_parameter_services=False, **kwargs)
         self.counters: dict[str, int] = {}
         self.status_values: dict[str, str] = {}   # reported in every /diagnostics status
         self._specs = specs_for(sections)
@@ -85,6 +93,21 @@ class RedlinkNode(Node):
             self._fail_start(err)
         self.diagnostics_pub = self.create_publisher(cv.DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.service_thread = ServiceThread(self)
+
+    def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
+        from .services import locked
+        return super().create_subscription(msg_type, topic, locked(self.callback_lock, callback), *args, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        from .services import locked
+        return super().create_timer(timer_period_sec, locked(self.callback_lock, callback), *args, **kwargs)
+
+    def destroy_node(self) -> None:
+        services = getattr(self, "service_thread", None)
+        if services is not None:
+            services.stop()
+        super().destroy_node()
 
     def _fail_start(self, err: Exception):
         print(f"{self.get_name()}: invalid parameter: {err}", file=sys.stderr, flush=True)
@@ -99,6 +122,10 @@ class RedlinkNode(Node):
 
     # ------------------------------------------------------------- params
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        with self.callback_lock:   # between two messages, never inside a step
+            return self._set_parameters_locked(params)
+
+    def _set_parameters_locked(self, params: list[Parameter]) -> SetParametersResult:
         changes = {}
         for p in params:
             spec = SPECS.get(p.name)

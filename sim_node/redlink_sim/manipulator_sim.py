@@ -126,7 +126,8 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.state_pub = self.create_publisher(JointState, "/joint_states", PIPELINE_QOS)
         self.pose_pub = self.create_publisher(PoseStamped, "/ee_pose", PIPELINE_QOS)
         self.modes_pub = self.create_publisher(JointModes, "/joint_modes", PIPELINE_QOS)
-        self.create_service(FailJoint, "~/fail_joint", self._on_fail_joint)
+        # On the service thread (redlink_nodes.services): answered while the loop is busy.
+        self.service_thread.create_service(FailJoint, "~/fail_joint", self._on_fail_joint)
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
         self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, PIPELINE_QOS, raw=True)
         self.start_timer = self.create_timer(0.01, self._try_start)

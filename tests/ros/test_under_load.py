@@ -1,0 +1,100 @@
+"""Degrade, never diverge, under load (issue 12): services answered while a node is busy,
+a joint failure in real time re-planned as in lockstep, a recorder that says what it lost.
+
+Real processes, real DDS, as everywhere in tests/ros: the nodes run as their own
+processes with the test's leased ``ROS_DOMAIN_ID``; the test process is an rclpy probe
+(:class:`test_node_behaviour.Probe`). "Busy" is made, not hoped for: a burst of targets
+that takes the resolver seconds to work through, a recorder whose history is too short
+for a flood. The assertions are on what the nodes did (in what order, how many), never
+on a wall-clock time; the times themselves are measured by bench/bench_services.py and
+bench/bench_stack.py (docs/performance.md).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+
+import numpy as np
+import pytest
+
+from redlink import scenario as sc
+from redlink.config import SCENARIO_DIR, load_scenario
+from test_node_behaviour import Probe, wait_matched
+
+SCENARIO = "lecture_4r_B"
+PARAMS = SCENARIO_DIR / f"{SCENARIO}.yaml"
+
+
+@pytest.fixture
+def probe(monkeypatch, run_dir, domain_id):
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_LOG_DIR", str(run_dir / "probe_log"))
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("test_load_probe", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield Probe(node, executor)
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+
+
+# ------------------------------------------------------------ 1. services while busy
+#: A 6-link arm with the optimum resolver: ~2 ms a target here, so a burst of 1000
+#: targets (the pipeline's history depth) keeps the resolver busy for seconds.
+BUSY = {"mechanism.preset": "uniform", "mechanism.n": 6}
+BURST = 1000
+
+
+def test_parameter_services_answer_while_the_resolver_is_busy(procs, probe):
+    """A burst of BURST targets queues seconds of work in the resolver. A get and then a
+    set of ``resolver.objective`` sent once it has started are answered, and the set takes
+    effect, while the burst is still being worked through: the first /resolver_state with
+    the new objective answers a target in the first half of the burst. (Before the
+    services had a thread of their own they were answered after the whole queue: the
+    change would only show after the last target.)"""
+    from redlink_msgs.msg import CartesianTarget, ResolverState
+
+    from redlink_nodes import conversions as cv
+    from redlink_nodes.base import PIPELINE_QOS
+
+    cfg = load_scenario(SCENARIO, BUSY)
+    args = ["-m", "redlink_nodes.redundancy_resolver", "--ros-args", "--params-file", str(PARAMS)]
+    for key, value in BUSY.items():
+        args += ["-p", f"{key}:={value}"]
+    resolver = procs.start_python(args, name="resolver")
+    states = probe.listen(ResolverState, "/resolver_state", PIPELINE_QOS)
+    pub = probe.node.create_publisher(CartesianTarget, "/cp_target", PIPELINE_QOS)
+    wait_matched(probe, pub, resolver, "the resolver's /cp_target subscription")
+    # The services are up before the burst, so that discovering them is not timed.
+    assert probe.get_parameter("redundancy_resolver", "resolver.objective") == "posture_manipulability"
+
+    traj = sc.build_trajectory(cfg)
+    dt = cfg["sim.dt"]
+    for k in range(BURST):
+        stamp = sc.stamp_ns(k, dt)
+        pub.publish(cv.target_to_msg(traj.sample(stamp / 1e9, index=k), stamp))
+    probe.spin_until(lambda: states, message="the resolver to start on the burst")
+
+    got = probe.get_parameter("redundancy_resolver", "resolver.objective")
+    result = probe.set_parameter("redundancy_resolver", "resolver.objective", "manipulability")
+    seen_at_answer = max(s.index for s in states)
+    assert got == "posture_manipulability"
+    assert result.successful, result.reason
+    probe.spin_until(lambda: any(s.index == BURST - 1 for s in states), timeout=120.0,
+                     message=f"the resolver to finish the burst of {BURST} targets")
+    changed = [s.index for s in states if s.objective != "posture_manipulability"]
+    assert changed, "the new objective never showed in /resolver_state"
+    print(f"set answered with state {seen_at_answer} in; new objective from target {min(changed)} of {BURST}")
+    assert min(changed) < BURST // 2, (min(changed), seen_at_answer)
+    assert resolver.stop(timeout=30) == 0, resolver.output()
