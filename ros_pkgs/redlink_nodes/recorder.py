@@ -28,16 +28,46 @@ discovery_period : double
 flush_period : double
     Seconds between flushes of the pending MCAP chunk to disk (default 1.0; 0 = only
     when closing). Bounds what a SIGKILL can lose; see ``read_bag(..., recover=True)``.
+depth : integer
+    History depth of every subscription (messages, default :data:`QOS_DEPTH`).
 
 Recording details
 -----------------
 - Subscriptions use ``raw=True``: the serialized CDR bytes are stored as received,
   never re-serialized (``rclpy.serialization`` adds 4 bytes to messages with empty
   sequences, which rosbags then rejects).
-- QoS: reliable, keep-last 1000, volatile, so lockstep runs do not drop; if every
-  publisher of a topic offers best-effort (resp. transient-local), the subscription
-  follows (as rosbag2 does), otherwise it could never match (resp. would miss latched
-  messages).
+- QoS: reliable, keep-last ``depth`` (10,000: ten seconds of a 1 kHz topic), volatile;
+  if every publisher of a topic offers best-effort (resp. transient-local), the
+  subscription follows (as rosbag2 does), otherwise it could never match (resp. would
+  miss latched messages). The depth is what lets the recorder ride out a busy moment:
+  DDS's own threads take every message into the reader's history and acknowledge it
+  at once, and the Python thread that writes the bag may lag by up to ``depth``
+  messages per topic before the oldest unread one is overwritten. (With 1000, a 300 s
+  real-time run on a loaded machine kept only half of /joint_states.)
+
+Losses
+------
+What the recorder still loses it counts, per topic, and writes into ``metadata.yaml``
+(``custom_data``, key :data:`LOSSES_KEY`, a JSON object; rosbag2 metadata v9 has the
+field, so ``ros2 bag info`` and rosbags read the file as before); ``redlink analyze``
+shows it (:mod:`redlink.analysis.loaders`). Two sources, because DDS reports only one
+kind of loss:
+
+- *Sequence gaps*: every message's info carries its publication sequence number
+  (1, 2, 3, ... per publisher). With one publisher on the topic, a jump from s to s + k
+  means k − 1 messages are not in the bag, whoever dropped them: the reader's history
+  overwriting an unread message (which DDS does silently) or the writer's history
+  dropping one not yet acknowledged. The missing ranges are listed (the first
+  :data:`MAX_RANGES`). On a transient-local subscription the numbers before the first
+  message received count too (the history should have brought them).
+- *DDS message-lost events* (rmw ``message_lost``, which rmw_fastrtps raises when a
+  writer tells the reader that samples it has not received are gone): counted for
+  every topic; the only count for a topic with several publishers, whose sequences
+  interleave (message info in Jazzy does not say which publisher sent a message).
+
+What is not seen by either: messages published after the last one received when the
+publisher is gone before it could repair them (the launcher stops the recorder last for
+that reason).
 - Message definitions: the installed ``.msg`` texts *with their comments* (the units
   of every redlink_msgs field travel inside every bag), concatenated as rosbag2 does;
   the RIHS01 hash is computed from that text (it equals the one rosidl generates).
@@ -78,6 +108,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import rclpy
+from rclpy.event_handler import QoSSubscriptionEventType, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -87,13 +118,25 @@ from rcl_interfaces.msg import ParameterDescriptor
 
 from redlink.analysis.bag import BagError, installed_typestore, message_definition
 
-QOS_DEPTH = 1000
+#: Default history depth of the recorder's subscriptions: ten seconds of a 1 kHz topic.
+QOS_DEPTH = 10_000
+#: ``custom_data`` key of metadata.yaml with the losses (JSON, see the module docstring).
+LOSSES_KEY = "redlink.recorder.losses"
+#: Missing sequence ranges listed per topic (the count is always complete).
+MAX_RANGES = 20
+#: Seconds between two takes of everything waiting (see Recorder._take_all): at 1 kHz
+#: five messages a topic, far inside the history depth.
+TAKE_PERIOD = 0.005
+
+
+def _never_called(_msg) -> None:   # the recording subscriptions are taken from, not spun
+    raise AssertionError("recording subscription dispatched by an executor")
 
 
 def recorder_qos(reliability: ReliabilityPolicy = ReliabilityPolicy.RELIABLE,
-                 durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
-    """QoS of the recorder's subscriptions: keep-last 1000, reliable, volatile by default."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH,
+                 durability: DurabilityPolicy = DurabilityPolicy.VOLATILE, depth: int = QOS_DEPTH) -> QoSProfile:
+    """QoS of the recorder's subscriptions: keep-last ``depth``, reliable, volatile by default."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=reliability, durability=durability)
 
 
@@ -160,6 +203,49 @@ class _Topic:
     first_ns: int | None = None
     last_ns: int | None = None
     checked: bool = False
+    transient_local: bool = False
+    # Loss accounting (module docstring, "Losses")
+    first_seq: int | None = None
+    last_seq: int | None = None
+    gap_count: int = 0
+    gaps: list = field(default_factory=list)     # (first, last) missing sequence numbers
+    restarts: int = 0                             # sequence went backwards (a new or another publisher)
+    dds_lost: int = 0
+    publishers: int = 0                           # most publishers seen at once
+    write: Any = None                             # (data, info) -> None: the bag writer
+    lost_event: Any = None                        # the subscription's message-lost handler
+
+    def note_sequence(self, seq: int | None) -> None:
+        """Account for a message with publication sequence number ``seq``."""
+        if not seq:
+            return                                   # the middleware did not say
+        last = self.last_seq
+        if last is None:
+            self.first_seq = seq
+        elif seq > last + 1:
+            self.gap_count += seq - last - 1
+            if len(self.gaps) < MAX_RANGES:
+                self.gaps.append((last + 1, seq - 1))
+        elif seq <= last:
+            self.restarts += 1
+        self.last_seq = seq
+
+    def losses(self) -> dict:
+        """This topic's entry of :data:`LOSSES_KEY`."""
+        out = {"received": self.count, "dds_lost": self.dds_lost, "publishers": self.publishers}
+        sequential = self.publishers <= 1 and not self.restarts
+        if self.first_seq is not None and sequential:
+            before = self.first_seq - 1 if self.transient_local else 0
+            out.update(first_seq=self.first_seq, last_seq=self.last_seq, sequence_gaps=self.gap_count,
+                       before_first=before, missing_ranges=[list(g) for g in self.gaps],
+                       lost=self.gap_count + before, counted_by="sequence numbers")
+            if self.gap_count > 0 and len(self.gaps) >= MAX_RANGES:
+                out["missing_ranges_truncated"] = True
+        else:
+            why = (f"{self.publishers} publishers" if self.publishers > 1 else
+                   "the sequence restarted" if self.restarts else "no sequence numbers")
+            out.update(lost=self.dds_lost, counted_by=f"DDS message-lost events ({why})")
+        return out
 
 
 @dataclass
@@ -169,6 +255,7 @@ class RecordingSummary:
     path: str
     topics: dict[str, tuple[str, int]] = field(default_factory=dict)  # topic -> (type, count)
     dropped_after_close: int = 0
+    lost: dict[str, int] = field(default_factory=dict)   # topic -> messages lost (see "Losses")
 
     @property
     def message_count(self) -> int:
@@ -178,7 +265,8 @@ class RecordingSummary:
         lines = [f"recorder: {self.message_count} message(s) on {len(self.topics)} "
                  f"topic(s) written to {self.path}"]
         for topic, (msgtype, count) in sorted(self.topics.items()):
-            lines.append(f"  {topic:<32} {msgtype:<40} {count}")
+            lost = self.lost.get(topic)
+            lines.append(f"  {topic:<32} {msgtype:<40} {count}" + (f"  (lost {lost})" if lost else ""))
         if self.dropped_after_close:
             lines.append(f"  ({self.dropped_after_close} message(s) arrived after closing "
                          f"and were not written)")
@@ -234,6 +322,11 @@ class Recorder(Node):
             "flush_period", 1.0, ParameterDescriptor(
                 description="seconds between flushes of the pending MCAP chunk "
                             "(0 = only at close)", read_only=True))
+        self.declare_parameter(
+            "depth", QOS_DEPTH, ParameterDescriptor(
+                description="history depth of every subscription (messages, >= 1): how far the "
+                            "writing thread may lag behind a topic before DDS overwrites a message",
+                read_only=True))
 
         self.declare_parameter(
             "types", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
@@ -278,6 +371,9 @@ class Recorder(Node):
             raise ValueError(f"parameter discovery_period must be > 0 s, got {discovery_period}")
         if flush_period < 0:
             raise ValueError(f"parameter flush_period must be >= 0 s, got {flush_period}")
+        self.depth = self.get_parameter("depth").value
+        if not isinstance(self.depth, int) or isinstance(self.depth, bool) or self.depth < 1:
+            raise ValueError(f"parameter depth must be an integer >= 1 (messages), got {self.depth!r}")
 
         from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -286,8 +382,13 @@ class Recorder(Node):
         self._topics: dict[str, _Topic] = {}
         self._warned: set[str] = set()
         self._dropped = 0
+        self._lost: dict[str, int] = {}
         self._closed = False
         self._summary: RecordingSummary | None = None
+        #: Owns the recording subscriptions; never added to an executor (see _take_all).
+        self._taker = rclpy.create_node(f"_{self.get_name()}_taker", namespace=self.get_namespace(),
+                                        context=self.context, use_global_arguments=False,
+                                        start_parameter_services=False, enable_rosout=False)
         self._writer = Writer(self.output, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
 
@@ -300,6 +401,7 @@ class Recorder(Node):
             self._subscribe(self._resolve(topic.strip()), msgtype.strip(), known=True)
         self._discover()
         self._discovery_timer = self.create_timer(discovery_period, self._discover)
+        self._take_timer = self.create_timer(TAKE_PERIOD, self._take_all)
         self._flush_timer = (self.create_timer(flush_period, self.flush)
                              if flush_period > 0 else None)
 
@@ -341,17 +443,19 @@ class Recorder(Node):
         with self._lock:
             if self._summary is not None:
                 return self._summary
+            self._take_all()   # what DDS already holds still goes into the bag
             self._closed = True
-            for timer in (self._discovery_timer, self._flush_timer):
+            for timer in (self._discovery_timer, self._flush_timer, self._take_timer):
                 if timer is not None:
                     timer.cancel()
+            self._write_losses()
             try:
                 self._writer.close()
             finally:
                 self._summary = RecordingSummary(
                     path=str(self.output),
                     topics={n: (t.msgtype, t.count) for n, t in self._topics.items()},
-                    dropped_after_close=self._dropped)
+                    dropped_after_close=self._dropped, lost=dict(self._lost))
             self.get_logger().info(
                 f"closed {self.output}: {self._summary.message_count} message(s) on "
                 f"{len(self._topics)} topic(s)")
@@ -360,7 +464,62 @@ class Recorder(Node):
     def destroy_node(self) -> None:
         if not self._closed:
             self.close()
+        self._taker.destroy_node()
         super().destroy_node()
+
+    def _take_all(self) -> None:
+        """Take every message waiting in every subscription's history and write it, with its
+        publication sequence number; read the DDS message-lost counts (the take timer,
+        every :data:`TAKE_PERIOD` s, and once more when closing).
+
+        Taking in batches also saves the per-message dispatch of the executor. The
+        message-lost status is read directly (the event handler is not in an executor):
+        ``total_count`` is the topic's count so far.
+        """
+        for entry in list(self._topics.values()):
+            sub = entry.subscription
+            if sub is None:
+                continue
+            take, cls, write = sub.handle.take_message, sub.msg_type, entry.write
+            try:
+                with sub.handle:
+                    while (got := take(cls, True)) is not None:
+                        write(*got)
+            except Exception as exc:   # the subscription is being destroyed
+                self._warn_once(entry.name + "#take", f"{entry.name}: cannot take messages: {exc}")
+                continue
+            h = entry.lost_event
+            if h is not None:
+                h._ready_to_take_data = True   # poll: no wait set marks it ready here
+                status = h.take_data()
+                if status is not None:
+                    entry.dds_lost = int(status.total_count)
+
+    def losses(self) -> dict[str, dict]:
+        """Per topic: what was received and what was lost (module docstring, "Losses")."""
+        with self._lock:
+            self._count_publishers()
+            return {name: t.losses() for name, t in sorted(self._topics.items())}
+
+    def _count_publishers(self) -> None:
+        for name, t in self._topics.items():
+            try:
+                t.publishers = max(t.publishers, self.count_publishers(name))
+            except Exception:   # the node is being torn down
+                pass
+
+    def _write_losses(self) -> None:
+        """The losses into metadata.yaml's ``custom_data`` (written when the writer closes)."""
+        import json
+        try:
+            losses = self.losses()
+            self._writer.set_custom_data(LOSSES_KEY, json.dumps(losses, sort_keys=True))
+            self._lost = {k: v["lost"] for k, v in losses.items() if v["lost"]}
+            if self._lost:
+                self.get_logger().warning("lost " + ", ".join(f"{n} of {v['received'] + v['lost']} on {k}"
+                                                              for k, v in losses.items() if (n := v["lost"])))
+        except Exception as exc:   # never let the accounting cost the bag
+            self.get_logger().error(f"could not write the losses into metadata.yaml: {exc}")
 
     # ----------------------------------------------------------------- internals
     def _string_list(self, name: str) -> list[str]:
@@ -389,6 +548,8 @@ class Recorder(Node):
     def _discover(self) -> None:
         if self._closed:
             return
+        with self._lock:
+            self._count_publishers()   # several publishers: sequence gaps cannot be counted
         wanted = set(self._wanted)
         if wanted and wanted.issubset(self._topics):
             return
@@ -448,11 +609,18 @@ class Recorder(Node):
             connection = self._writer.add_connection(
                 topic, msgtype, msgdef=definition.text, rihs01=definition.rihs01,
                 offered_qos_profiles=[_to_rosbags_qos(q) for q in offered])
-            entry = _Topic(topic, msgtype, connection, None)
+            entry = _Topic(topic, msgtype, connection, None,
+                           transient_local=durability == DurabilityPolicy.TRANSIENT_LOCAL)
             self._topics[topic] = entry
-        entry.subscription = self.create_subscription(
-            msg_class, topic, self._make_callback(entry), recorder_qos(reliability, durability),
-            raw=True)
+
+        # On the taker node, which no executor spins: _take_all takes its messages with
+        # their info (the EventsExecutor cannot pass a message info to a callback).
+        entry.subscription = self._taker.create_subscription(
+            msg_class, topic, _never_called, recorder_qos(reliability, durability, self.depth),
+            raw=True, event_callbacks=SubscriptionEventCallbacks(message_lost=lambda _info: None))
+        entry.write = self._make_callback(entry)
+        entry.lost_event = next((h for h in entry.subscription.event_handlers
+                                 if h.event_type == QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST), None)
         self.get_logger().info(f"subscribed {topic} [{msgtype}]")
 
     def _make_callback(self, entry: _Topic) -> Callable[[bytes], None]:
@@ -464,7 +632,9 @@ class Recorder(Node):
         sim_time = self.get_parameter("use_sim_time").value
         now_ns = (lambda: clock.now().nanoseconds) if sim_time else time.time_ns
 
-        def callback(data: bytes) -> None:
+        note_sequence = entry.note_sequence
+
+        def callback(data: bytes, info: dict) -> None:
             t_ns = now_ns()
             with lock:
                 if self._closed:
@@ -472,6 +642,7 @@ class Recorder(Node):
                     return
                 writer.write(entry.connection, t_ns, data)
                 entry.count += 1
+                note_sequence(info.get("publication_sequence_number"))
                 if entry.first_ns is None:
                     entry.first_ns = t_ns
                 entry.last_ns = t_ns

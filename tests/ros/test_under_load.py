@@ -98,3 +98,65 @@ def test_parameter_services_answer_while_the_resolver_is_busy(procs, probe):
     print(f"set answered with state {seen_at_answer} in; new objective from target {min(changed)} of {BURST}")
     assert min(changed) < BURST // 2, (min(changed), seen_at_answer)
     assert resolver.stop(timeout=30) == 0, resolver.output()
+
+
+# ------------------------------------------------------ 3. the recorder says what it lost
+FLOOD = 3000
+
+
+def test_recorder_counts_what_it_lost(procs, probe, run_dir):
+    """A recorder with a 5-message history under a flood of FLOOD messages, then stopped
+    (SIGSTOP) through another flood while the publisher keeps only 50: it loses messages
+    both ways (its own history overwritten: seen only as sequence gaps; the writer's
+    dropped: also DDS message-lost events). Its metadata.yaml says, for the topic,
+    lost = published - kept, exactly, with the missing sequence ranges; rosbags still
+    reads the bag."""
+    import json
+    import yaml
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+
+    from redlink.analysis.bag import read_bag
+    from redlink_nodes.recorder import LOSSES_KEY
+
+    bag = run_dir / "flood_bag"
+    recorder = procs.start_python(["-m", "redlink_nodes.recorder", "--ros-args", "-p", f"output:={bag}",
+                                   "-p", "topics:=['/flood']", "-p", "types:=['/flood=std_msgs/msg/Float64MultiArray']", "-p", "depth:=5"],
+                                  name="recorder")
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pub = probe.node.create_publisher(Float64MultiArray, "/flood", qos)
+    wait_matched(probe, pub, recorder, "the recorder's /flood subscription")
+    published = 0
+
+    def flood(count):
+        nonlocal published
+        for _ in range(count):
+            published += 1
+            pub.publish(Float64MultiArray(data=[float(published)]))
+
+    flood(FLOOD)                                   # faster than the recorder takes them
+    recorder.signal_group(signal.SIGSTOP)          # stalled: not even DDS's threads run
+    try:
+        flood(FLOOD)
+    finally:
+        recorder.signal_group(signal.SIGCONT)
+    flood(1)
+    assert pub.wait_for_all_acked(Duration(seconds=30)), "the recorder never acknowledged the last message"
+    assert recorder.stop(timeout=60) == 0, recorder.output()
+
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    losses = json.loads(meta["custom_data"][LOSSES_KEY])["/flood"]
+    kept = [m.data[0] for _, m in read_bag(bag)["/flood"]]
+    print(f"published {published}, kept {len(kept)}, losses {json.dumps(losses)[:300]}")
+    assert 0 < len(kept) < published
+    assert losses["received"] == len(kept)
+    assert losses["lost"] == published - len(kept)
+    assert losses["counted_by"] == "sequence numbers" and losses["last_seq"] == published
+    assert losses["dds_lost"] > 0                 # the stall: the writer dropped what it could not deliver
+    assert kept[-1] == published                  # keep-last keeps the newest
+    missing = {s for a, b in losses["missing_ranges"] for s in range(a, b + 1)}
+    assert not missing & {int(v) for v in kept}
+    if not losses.get("missing_ranges_truncated"):
+        assert len(missing) == losses["lost"]
