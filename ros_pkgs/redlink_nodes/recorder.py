@@ -117,11 +117,13 @@ from rclpy.task import Future
 from rcl_interfaces.msg import ParameterDescriptor
 
 from redlink.analysis.bag import BagError, installed_typestore, message_definition
+from redlink.analysis.loaders import RECORDER_LOSSES_KEY
 
 #: Default history depth of the recorder's subscriptions: ten seconds of a 1 kHz topic.
 QOS_DEPTH = 10_000
-#: ``custom_data`` key of metadata.yaml with the losses (JSON, see the module docstring).
-LOSSES_KEY = "redlink.recorder.losses"
+#: ``custom_data`` key of metadata.yaml with the losses (JSON, see the module docstring);
+#: :mod:`redlink.analysis.loaders` reads it.
+LOSSES_KEY = RECORDER_LOSSES_KEY
 #: Missing sequence ranges listed per topic (the count is always complete).
 MAX_RANGES = 20
 #: Seconds between two takes of everything waiting (see Recorder._take_all): at 1 kHz

@@ -39,6 +39,7 @@ FROZEN_KEYS = [
     "torque_rms_Nm", "time_at_torque_limit_s", "time_at_torque_limit_ratio", "solve_time_median_s",
     "solve_time_p99_s", "solve_time_max_s", "resolver_iterations_mean", "resolver_status_counts",
     "sim_mode", "sim_status", "commands_in_time", "missed_periods", "missed_period_ratio",
+    "recorder_lost_messages",
 ]
 
 

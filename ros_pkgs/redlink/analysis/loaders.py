@@ -30,6 +30,11 @@ ROS stack (a bag) or from the one-process runner.
                                 ``commands_in_time`` and ``missed_periods`` (real-time runs)
   ============================  ==========================================================
 
+  ``metadata.yaml`` gives what the recorder lost (``custom_data``, key
+  :data:`RECORDER_LOSSES_KEY`, written by ``redlink_nodes.recorder``): per topic the
+  messages received and lost and how they were counted; a note names every topic
+  with a loss, since the metrics only see what was kept.
+
 * :func:`from_run_result` converts a runner result.
 * :func:`load` accepts either.
 * :func:`write_run_bag` writes a :class:`RunData` as a bag with the topics and message
@@ -56,6 +61,9 @@ __all__ = ["RunData", "LoadError", "load", "load_bag", "from_run_result", "write
 
 NS = 1_000_000_000
 SIM_STATUS = "redlink/manipulator_sim"
+#: ``custom_data`` key of metadata.yaml where the recorder writes its losses (a JSON object
+#: topic -> {received, lost, counted_by, ...}; see redlink_nodes.recorder, "Losses").
+RECORDER_LOSSES_KEY = "redlink.recorder.losses"
 
 #: Topics :func:`load_bag` reads (``/joint_states`` only as a fallback).
 ANALYSIS_TOPICS = ("/controller_state", "/joint_setpoint", "/cp_target", "/ee_pose",
@@ -140,6 +148,8 @@ class RunData:
     sim_mode: str = ""
     tau_max: np.ndarray | None = None
     truncated: bool = False
+    #: What the recorder lost, per topic (metadata.yaml); None: the bag does not say.
+    recorder_losses: dict | None = None
     notes: list = field(default_factory=list)
     problems: list = field(default_factory=list)
     missing: list = field(default_factory=list)
@@ -311,8 +321,31 @@ def _new_run(path: Path, notes: list[str], truncated: bool) -> tuple[RunData, bo
         if run.mechanism is not None:
             tm = np.asarray(getattr(run.mechanism, "tau_max", []), dtype=float)
             run.tau_max = tm if tm.size else None
+    run.recorder_losses = recorder_losses(path)
+    lost = {t: e for t, e in (run.recorder_losses or {}).items() if e.get("lost")}
+    if lost:
+        run.notes.append("the recorder lost " + ", ".join(
+            f"{e['lost']} of {e['lost'] + e.get('received', 0)} messages on {t} ({e.get('counted_by', '?')})"
+            for t, e in sorted(lost.items())) + "; the metrics use what it kept")
     joint_space = bool(run.cfg and run.cfg.get("trajectory.kind") == "demand_filter")
     return run, joint_space
+
+
+def recorder_losses(path: str | os.PathLike[str]) -> dict | None:
+    """What the recorder of the bag at ``path`` lost, per topic (:data:`RECORDER_LOSSES_KEY`
+    in its metadata.yaml), or None when the bag does not say (no metadata, an older bag)."""
+    import json
+
+    import yaml
+    meta = Path(path) / "metadata.yaml"
+    if not meta.is_file():
+        return None
+    try:
+        info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        text = (info.get("custom_data") or {}).get(RECORDER_LOSSES_KEY)
+        return None if text is None else dict(json.loads(text))
+    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+        return None
 
 
 def _sim_final(run: RunData, diagnostics: list) -> None:

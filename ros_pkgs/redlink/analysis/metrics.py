@@ -41,6 +41,9 @@ Real-time runs
     ``commands_in_time`` and ``missed_periods`` from the simulator's final
     ``/diagnostics`` status; missed_period_ratio = missed / (missed + in time). Not
     applicable to lockstep runs or to the runner (null).
+Recorder losses
+    messages the recorder counted as lost (metadata.yaml, see
+    :data:`~.loaders.RECORDER_LOSSES_KEY`), per topic with a loss; ``{}`` when none.
 """
 
 from __future__ import annotations
@@ -116,6 +119,8 @@ METRICS: tuple[tuple[str, str, str], ...] = (
     ("commands_in_time", "", "real-time runs: control periods with a fresh command"),
     ("missed_periods", "", "real-time runs: control periods without a fresh command"),
     ("missed_period_ratio", "", "missed / (missed + in time)"),
+    ("recorder_lost_messages", "", "messages the recorder lost, per topic with a loss (mapping; "
+     "null when the bag does not say)"),
 )
 METRIC_KEYS = tuple(k for k, _, _ in METRICS)
 UNITS = {k: u for k, u, _ in METRICS}
@@ -413,6 +418,15 @@ def compute_metrics(data: RunData, *, tolerance: float = DEFAULT_TOLERANCE,
     elif data.sim_mode == "realtime":
         skipped.append("missed control periods: real-time run without commands_in_time/missed_periods "
                        "in the simulator's final /diagnostics")
+
+    # --- recorder
+    losses = data.recorder_losses
+    if losses is None:
+        v["recorder_lost_messages"] = None
+        if data.kind == "bag":
+            skipped.append("recorder losses: the bag's metadata.yaml does not say (recorded before they were counted)")
+    else:
+        v["recorder_lost_messages"] = {t: int(e["lost"]) for t, e in sorted(losses.items()) if e.get("lost")}
 
     problems = list(data.problems)
     return Metrics(source=data.source, kind=data.kind, name=data.name, values=v, skipped=skipped,
