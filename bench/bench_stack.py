@@ -10,8 +10,12 @@
   separate processes with normal scheduling (``sim.realtime_priority = 0``) and under
   SCHED_FIFO; then ``--realtime-runs`` times the default (composed in one process, under
   SCHED_FIFO), once composed with the recorder on ``/diagnostics`` only (the recorder's
-  share), and once more with a bare SCHED_FIFO sleeper alongside (the machine's floor
-  under the stack's load, next to the floor measured alone);
+  share). Every real-time run has a bare SCHED_FIFO sleeper alongside, from before its
+  start to its end (:func:`start_sleeper`): the floor this host allows in that same
+  minute. The target of issue 12: the loop misses at most twice as many periods as the
+  sleeper wakes more than a period late (compared per period, since the sleeper also
+  covers the start-up); the table says for each run whether it holds. The floor alone
+  (no stack) is measured too;
 * a 20-link arm in lockstep, multi-process.
 
 The real-time factor is the simulated time over the wall time of the control loop, as the
@@ -44,22 +48,26 @@ def stack_run(cfg, single, bags, topics=None):
     return result, s, values
 
 
-def start_sleeper(periods: int, fifo: bool, period: float = 1e-3):
+def start_sleeper(periods: int | None, fifo: bool, period: float = 1e-3):
     """The machine's own floor for real time: a child process whose one thread only sleeps
     to absolute 1 ms deadlines (SCHED_FIFO 51 if ``fifo`` and permitted; this process keeps
-    normal scheduling). Returns the Popen; :func:`sleeper_result` reads it."""
+    normal scheduling), for ``periods`` periods or, None, until :func:`sleeper_result`
+    stops it (SIGTERM). Returns the Popen; :func:`sleeper_result` reads it."""
     import subprocess
     import sys
     code = f"""
-import json, os, time
+import json, os, signal, time
 sched = "normal"
 if {fifo!r}:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(51)); sched = "SCHED_FIFO 51"
     except PermissionError:
         sched = "normal (SCHED_FIFO not permitted)"
-late, d = [], time.monotonic()
-for _ in range({periods}):
+stop = []
+signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+late, d, left = [], time.monotonic(), {periods if periods is not None else -1}
+while left != 0 and not stop:
+    left -= 1
     d += {period}
     dl = d - time.monotonic()
     if dl > 0:
@@ -70,20 +78,31 @@ print(json.dumps([sched, late]))
     return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
 
 
-def sleeper_result(proc, period: float = 1e-3) -> tuple[str, float, int, float]:
+def sleeper_result(proc, period: float = 1e-3, stop: bool = False) -> tuple[str, float, int, float, int, int]:
     """(scheduling, % of wake-ups within the period, wake-ups more than half a period
-    late, p99.9 lateness in ms) of a :func:`start_sleeper` process."""
+    late, p99.9 lateness in ms, wake-ups more than a period late, periods) of a
+    :func:`start_sleeper` process (``stop``: end an open-ended one first)."""
     import json
+    import signal
+    if stop:
+        proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate()
     sched, late = json.loads(out)
     late.sort()
     within = 100.0 * sum(1 for v in late if v < period) / len(late)
     half = sum(1 for v in late if v > 0.5 * period)
-    return sched, within, half, 1e3 * late[min(len(late) - 1, int(0.999 * len(late)))]
+    over = sum(1 for v in late if v > period)
+    return sched, within, half, 1e3 * late[min(len(late) - 1, int(0.999 * len(late)))], over, len(late)
 
 
-def bare_sleeper(periods: int, fifo: bool) -> tuple[str, float, int, float]:
+def bare_sleeper(periods: int, fifo: bool) -> tuple[str, float, int, float, int, int]:
     return sleeper_result(start_sleeper(periods, fifo))
+
+
+def meets_floor(missed: int, periods: int, sleeper_late: int, sleeper_periods: int) -> bool:
+    """The loop missed at most twice as many periods as the sleeper woke more than a
+    period late, per period (the sleeper's window is longer: it covers the start-up)."""
+    return missed / max(periods, 1) <= 2.0 * sleeper_late / max(sleeper_periods, 1)
 
 
 def main(argv=None):
@@ -120,14 +139,13 @@ def main(argv=None):
     plans += [("composed (default)", {}, None)] * args.realtime_runs
     plans += [("composed, recorder on /diagnostics only", {}, ["/diagnostics"])]
     for label, sets, topics in plans:
-        rt_result, _, rt_values = stack_run(dict(cfg, **sets), False, bags, topics)
-        realtime.append((label, rt_result, rt_values))
-    # The floor under load: a bare SCHED_FIFO sleeper alongside one more composed run (its
-    # start-up included: the sleeper covers the whole run).
-    alongside = start_sleeper(int(args.duration * 1000) + 3000, True)
-    rt_result, _, rt_values = stack_run(cfg, False, bags)
-    realtime.append(("composed (default), a bare sleeper alongside", rt_result, rt_values))
-    alongside = sleeper_result(alongside)
+        # The floor in the same minute: a bare SCHED_FIFO sleeper from before the start to the end.
+        sleeper = start_sleeper(None, True)
+        try:
+            rt_result, _, rt_values = stack_run(dict(cfg, **sets), False, bags, topics)
+        finally:
+            floor = sleeper_result(sleeper, stop=True)
+        realtime.append((label, rt_result, rt_values, floor))
     if not args.only_realtime:
         cfg20 = load_scenario("lecture_4r_B", dict(short, **{
             "mechanism.preset": "uniform", "mechanism.n": 20, "resolver.method": "gradient_projection",
@@ -150,30 +168,33 @@ def main(argv=None):
         cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(result, "cpu_seconds", {}).items()) or "–"
         print(f"| {what} | {procs} | {rtf:.2f} | {total:.2f} | {rrtf:.2f} | {ratio:.2f} | {lat} | {cpu} |")
     print()
-    print("The machine's floor, measured in the same run: a bare thread sleeping to 1 ms deadlines")
-    print("| scheduling | wake-ups within the period | more than 0.5 ms late | lateness p99.9 (ms) |")
-    print("| --- | --- | --- | --- |")
+    print("The machine's floor alone (no stack): a bare thread sleeping to 1 ms deadlines")
+    print("| scheduling | wake-ups within the period | more than 0.5 ms late | more than a period late | "
+          "lateness p99.9 (ms) |")
+    print("| --- | --- | --- | --- | --- |")
     n_periods = int(args.duration * 1000)
     for fifo in (False, True):
-        sched, within, half, p999 = bare_sleeper(n_periods, fifo)
-        print(f"| {sched}, {n_periods} periods, alone | {within:.2f} % | {half} | {p999:.3f} |")
-    sched, within, half, p999 = alongside
-    print(f"| {sched}, {n_periods + 3000} periods, alongside the last real-time run | {within:.2f} % | {half} | "
-          f"{p999:.3f} |")
+        sched, within, half, p999, over, count = bare_sleeper(n_periods, fifo)
+        print(f"| {sched}, {count} periods, alone | {within:.2f} % | {half} | {over} | {p999:.3f} |")
     print()
+    print("Each real-time run with a bare SCHED_FIFO sleeper alongside (the same minute). Target: missed "
+          "periods <= 2 x the sleeper's wake-ups more than a period late, per period")
     print("| real time, 4R, gradient_projection | scheduling | periods | in time | missed (late) | overruns | "
-          "latency median / p99 / largest (ms) | CPU s per process |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-    for label, rt_result, rt_values in realtime:
+          "latency median / p99 / largest (ms) | sleeper: late > 1 period / periods | missed <= 2 x sleeper | "
+          "CPU s per process |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for label, rt_result, rt_values, floor in realtime:
         in_time = int(rt_values.get("commands_in_time", 0))
         missed = int(rt_values.get("missed_periods", 0))
         share = 100.0 * in_time / max(in_time + missed, 1)
+        _, _, _, _, over, count = floor
+        ok = meets_floor(missed, in_time + missed, over, count)
         cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(rt_result, "cpu_seconds", {}).items()) or "–"
         print(f"| {label} | {rt_values.get('realtime_scheduling', '–')} | "
               f"{in_time + missed} | {in_time} ({share:.2f} %) | {missed} ({rt_values.get('late_commands', 0)}) | "
               f"{rt_values.get('overruns', 0)} | "
               f"{rt_values.get('latency_median_ms', '–')} / {rt_values.get('latency_p99_ms', '–')} / "
-              f"{rt_values.get('latency_max_ms', '–')} | {cpu} |")
+              f"{rt_values.get('latency_max_ms', '–')} | {over} / {count} | {'yes' if ok else 'no'} | {cpu} |")
 
 if __name__ == "__main__":
     main()

@@ -160,3 +160,79 @@ def test_recorder_counts_what_it_lost(procs, probe, run_dir):
     assert not missing & {int(v) for v in kept}
     if not losses.get("missing_ranges_truncated"):
         assert len(missing) == losses["lost"]
+
+
+# ------------------------------------------------- 2. a failure in real time re-plans
+#: Real time, 4R on trajectory B in 6 s, gradient projection (w): joint 2 is locked
+#: through /manipulator_sim/fail_joint once the simulator reports step 1000.
+REALTIME_LOCK = {"sim.mode": "realtime", "resolver.method": "gradient_projection",
+                 "resolver.objective": "manipulability", "resolver.gain": 5.0,
+                 "trajectory.duration": 6.0, "trajectory.hold": 0.0, "scenario.name": "realtime_lock"}
+
+
+def test_fail_joint_in_real_time_replans_as_in_lockstep(procs, probe, run_dir, domain_id):
+    """A lock requested while a real-time run goes on: the request is answered, the run
+    finishes (no divergence), /joint_modes says where; the plant's joint stays at its
+    locked angle; the resolver re-plans once, at the first target it resolves after
+    the lock (its message's arrival: up to trajectory.lookahead targets after the lock's
+    step, as in lockstep), and from then on every setpoint holds joint 2 exactly at the locked angle
+    and puts the end effector on the path (within 1 mm, the resolver's own tolerance is
+    1e-3 reach): the plan is the locked arm's, as in lockstep; the controller sends joint
+    2 no torque from the lock's step. (How closely the plant follows the plan in real time
+    depends on the machine's load, and is the subject of the resolver's and controller's
+    handling of late inputs, not of this test.)"""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from redlink_msgs.srv import FailJoint
+
+    from redlink.analysis.bag import read_bag
+    from redlink_nodes.base import DIAGNOSTICS_QOS
+    from stack_runs import cli_args, find_bag
+
+    bags = run_dir / "bags"
+    launcher = procs.start_python(cli_args(SCENARIO, REALTIME_LOCK, bags, domain_id), name="redlink")
+    steps = []
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name == "redlink/manipulator_sim":
+                steps.extend(int(kv.value) for kv in st.values if kv.key == "step")
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, DIAGNOSTICS_QOS)
+    client = probe.node.create_client(FailJoint, "/manipulator_sim/fail_joint")
+
+    def running(step):
+        if not launcher.alive():
+            pytest.fail(f"redlink run ended early\n{launcher.output()}")
+        return max(steps, default=-1) >= step
+    probe.spin_until(lambda: running(1000), timeout=120.0, message="the real-time run to reach step 1000")
+    answer = probe.call(client, FailJoint.Request(joint=2, mode="locked"), "fail_joint(2, locked)")
+    assert answer.success, answer.message
+    assert launcher.wait(timeout=180) == 0, launcher.output()
+
+    data = read_bag(find_bag(bags))
+    cfg = load_scenario(SCENARIO, REALTIME_LOCK)
+    mech = sc.build_mechanism(cfg)
+    [(_, modes)] = data["/joint_modes"]
+    k = modes.index
+    assert list(modes.modes) == [0, 0, 1, 0] and k >= 1000
+    q_lock = modes.position[2]
+
+    def step_of(m):
+        return round((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) / sc.stamp_ns(1, cfg["sim.dt"]))
+    q = {step_of(m): m.position for _, m in data["/joint_states"]}
+    assert all(q[s][2] == q_lock for s in q if s >= k)
+    states = [m for _, m in data["/resolver_state"]]
+    replans = [m.index for m in states if "re-planned" in m.status_text]
+    # At the first target resolved after the message came: the resolver runs up to
+    # trajectory.lookahead targets ahead of the clock (behind it under load: then at k).
+    assert len(replans) == 1 and k <= replans[0] <= k + cfg["trajectory.lookahead"], (replans, k)
+    targets = {step_of(m): (m.x, m.y) for _, m in data["/cp_target"]}
+    after = [(step_of(m), m.points[0].positions) for _, m in data["/joint_setpoint"] if step_of(m) >= replans[0]]
+    assert len(after) > 100
+    for s, p in after:
+        assert p[2] == q_lock, (s, p)
+        x, y, _ = sc.end_effector_pose(mech, np.asarray(p))
+        assert math.dist((x, y), targets[s]) < 1e-3, (s, x, y, targets[s])
+        assert all(abs(v) <= math.pi for v in p)
+    outputs = [(step_of(m), m.output[2]) for _, m in data["/controller_state"]]
+    assert outputs and all(tau == 0.0 for s, tau in outputs if s >= k)
+    assert any(tau != 0.0 for s, tau in outputs if s < k)
