@@ -15,7 +15,7 @@ under the helper.
 Thread safety: a request now runs beside the node's own callbacks. ``RedlinkNode`` holds
 ``callback_lock`` around each of its subscription and timer callbacks and around a
 parameter change (``_on_set_parameters``), so a change is applied between two messages,
-never in the middle of a step; reading parameters needs no lock. The lock costs ~0.3 µs
+never in the middle of a step; reading parameters needs no lock. The lock costs ~0.13 µs
 per message. Python's GIL still serialises the two threads, but the interpreter hands
 it over every 5 ms at the latest (``sys.getswitchinterval``) and whenever the node's
 thread waits, so a request waits for at most one callback, not for the whole queue
