@@ -78,6 +78,12 @@ def measure(run, every: float) -> dict[str, list[float]]:
     from rclpy.parameter import Parameter
     from redlink_msgs.srv import FailJoint
 
+    # The client is the measuring instrument: under SCHED_FIFO (where permitted), so that
+    # the figures are the servers' delays, not this process waiting for a core.
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (PermissionError, AttributeError):
+        print("client: SCHED_FIFO not permitted, its own delays are in the figures")
     rclpy.init()
     node = rclpy.create_node("bench_services")
     executor = SingleThreadedExecutor()

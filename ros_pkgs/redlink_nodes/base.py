@@ -66,12 +66,10 @@ class RedlinkNode(Node):
     sections: tuple[str, ...] = ()
 
     def __init__(self, node_name: str, *, sections: Iterable[str], use_sim_time: bool = True, **kwargs):
-        import threading
-
-        from .services import ServiceThread
+        from .services import CallbackLock, ServiceThread
         #: Held around every subscription/timer callback and every parameter change: the
         #: services run on a thread of their own (redlink_nodes.services).
-        self.callback_lock = threading.RLock()
+        self.callback_lock = CallbackLock()
         # The simulator owns time: every other node follows /clock. Parameter services:
         # on the service thread (below), answered even while this node's queue is long.
         super().__init__(node_name, parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)],
@@ -122,7 +120,7 @@ class RedlinkNode(Node):
 
     # ------------------------------------------------------------- params
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        with self.callback_lock:   # between two messages, never inside a step
+        with self.callback_lock.request():   # between two messages, never inside a step
             return self._set_parameters_locked(params)
 
     def _set_parameters_locked(self, params: list[Parameter]) -> SetParametersResult:

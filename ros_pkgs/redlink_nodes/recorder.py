@@ -238,8 +238,9 @@ class _Topic:
         sequential = self.publishers <= 1 and not self.restarts
         if self.first_seq is not None and sequential:
             before = self.first_seq - 1 if self.transient_local else 0
+            ranges = ([[1, before]] if before else []) + [list(g) for g in self.gaps]
             out.update(first_seq=self.first_seq, last_seq=self.last_seq, sequence_gaps=self.gap_count,
-                       before_first=before, missing_ranges=[list(g) for g in self.gaps],
+                       before_first=before, missing_ranges=ranges,
                        lost=self.gap_count + before, counted_by="sequence numbers")
             if self.gap_count > 0 and len(self.gaps) >= MAX_RANGES:
                 out["missing_ranges_truncated"] = True

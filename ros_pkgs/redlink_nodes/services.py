@@ -13,9 +13,10 @@ daemon thread. The services keep their usual names (``/<node>/get_parameters``, 
 under the helper.
 
 Thread safety: a request now runs beside the node's own callbacks. ``RedlinkNode`` holds
-``callback_lock`` around each of its subscription and timer callbacks and around a
-parameter change (``_on_set_parameters``), so a change is applied between two messages,
-never in the middle of a step; reading parameters needs no lock. The lock costs ~0.13 µs
+``callback_lock`` (a :class:`CallbackLock`) around each of its subscription and timer
+callbacks and around a parameter change (``_on_set_parameters``), so a change is applied
+between two messages, never in the middle of a step, and before the node's next
+message; reading parameters needs no lock. The lock costs ~0.13 µs
 per message. Python's GIL still serialises the two threads, but the interpreter hands
 it over every 5 ms at the latest (``sys.getswitchinterval``) and whenever the node's
 thread waits, so a request waits for at most one callback, not for the whole queue
@@ -24,6 +25,7 @@ thread waits, so a request waits for at most one callback, not for the whole que
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import inspect
 import threading
@@ -33,9 +35,60 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.parameter_service import ParameterService
 
 
-def locked(lock, callback: Callable) -> Callable:
-    """``callback`` run under ``lock``, with the same arity (rclpy passes the message info
-    to a subscription callback that takes two arguments)."""
+class CallbackLock:
+    """The lock between a node's callbacks and its service thread, with the service first.
+
+    A node working through a queue releases the lock after one callback and takes it
+    again for the next at once, still holding the GIL; Python's locks are not fair, so a
+    waiting parameter change lost that race for hundreds of milliseconds
+    (bench/bench_services.py). Here a waiting request is let in first: the node's
+    thread, before its next callback, waits until the request is done (at most
+    :attr:`YIELD_TIMEOUT` s, so that a stuck request cannot stall the node). ``with
+    lock:`` is the node's side (reentrant), ``with lock.request():`` the service's.
+    """
+
+    #: Longest the node's thread waits for a service request before its next callback (s).
+    YIELD_TIMEOUT = 0.5
+
+    def __init__(self):
+        self.rlock = threading.RLock()
+        self.requests = 0            # service requests waiting or running (one service thread)
+        self._clear = threading.Event()
+        self._clear.set()
+
+    def let_requests_in(self) -> None:
+        """The node's thread, before a callback, while ``requests``: wait for them (unless
+        this thread holds the lock already, in a nested callback)."""
+        if not self.rlock._is_owned():
+            self._clear.wait(self.YIELD_TIMEOUT)
+
+    def __enter__(self):
+        if self.requests:
+            self.let_requests_in()
+        return self.rlock.__enter__()
+
+    def __exit__(self, *exc) -> None:
+        self.rlock.__exit__(*exc)
+
+    @contextlib.contextmanager
+    def request(self):
+        """A service request's turn: taken before the node's next callback."""
+        self.requests += 1
+        self._clear.clear()
+        try:
+            with self.rlock:
+                yield self
+        finally:
+            self.requests -= 1
+            if not self.requests:
+                self._clear.set()
+
+
+def locked(lock: CallbackLock, callback: Callable) -> Callable:
+    """``callback`` run under ``lock`` (:class:`CallbackLock`), with the same arity (rclpy
+    passes the message info to a subscription callback that takes two arguments). Inlined
+    for speed: this wraps every message of the 1 kHz path (~0.2 µs)."""
+    rlock = lock.rlock
     try:
         inspect.signature(callback).bind(object(), object())
         two = True
@@ -43,7 +96,9 @@ def locked(lock, callback: Callable) -> Callable:
         two = False
     if two:
         def with_info(msg, info):
-            with lock:
+            if lock.requests:
+                lock.let_requests_in()
+            with rlock:
                 return callback(msg, info)
         return functools.wraps(callback)(with_info)
     try:
@@ -53,12 +108,16 @@ def locked(lock, callback: Callable) -> Callable:
         none = False
     if none:   # a timer callback
         def without_args():
-            with lock:
+            if lock.requests:
+                lock.let_requests_in()
+            with rlock:
                 return callback()
         return functools.wraps(callback)(without_args)
 
     def with_msg(msg):
-        with lock:
+        if lock.requests:
+            lock.let_requests_in()
+        with rlock:
             return callback(msg)
     return functools.wraps(callback)(with_msg)
 
@@ -75,6 +134,21 @@ class _ServiceHost:
 
     def __getattr__(self, name: str):
         return getattr(self._node, name)
+
+
+#: Nice value of the service thread: a request wakes it ahead of the normal threads of a
+#: loaded machine (CFS weight ~10x that of nice 0). Needs CAP_SYS_NICE; without it the
+#: thread stays at the process's value. A thread under SCHED_FIFO (the real-time
+#: processes put all their threads there) is not affected by nice.
+SERVICE_NICE = -10
+
+
+def _raise_priority() -> None:
+    import os
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), SERVICE_NICE)
+    except (OSError, AttributeError):
+        pass
 
 
 class ServiceThread:
@@ -104,6 +178,7 @@ class ServiceThread:
         return self.helper.create_service(srv_type, full, callback, **kwargs)
 
     def _spin(self) -> None:
+        _raise_priority()
         try:
             self.executor.spin()    # blocks in rcl's wait; shutdown() wakes it
         except (ExternalShutdownException, RuntimeError):
