@@ -16,7 +16,7 @@ Thread safety: a request now runs beside the node's own callbacks. ``RedlinkNode
 ``callback_lock`` (a :class:`CallbackLock`) around each of its subscription and timer
 callbacks and around a parameter change (``_on_set_parameters``), so a change is applied
 between two messages, never in the middle of a step, and before the node's next
-message; reading parameters needs no lock. The lock costs ~0.13 µs
+message; reading parameters needs no lock. The lock costs 0.1–0.3 µs
 per message. Python's GIL still serialises the two threads, but the interpreter hands
 it over every 5 ms at the latest (``sys.getswitchinterval``) and whenever the node's
 thread waits, so a request waits for at most one callback, not for the whole queue
