@@ -109,6 +109,9 @@ class RedlinkNode(Node):
 
     def _fail_start(self, err: Exception):
         print(f"{self.get_name()}: invalid parameter: {err}", file=sys.stderr, flush=True)
+        if getattr(self, "service_thread", None) is not None:
+            self.service_thread.stop()   # the node is never spun nor destroyed: no thread may outlive it
+            self.service_thread = None
         raise ConfigError(2)
 
     def build(self, what: str, factory: Callable[[], Any]):

@@ -483,14 +483,17 @@ class Recorder(Node):
             sub = entry.subscription
             if sub is None:
                 continue
-            take, cls, write = sub.handle.take_message, sub.msg_type, entry.write
-            try:
-                with sub.handle:
-                    while (got := take(cls, True)) is not None:
-                        write(*got)
-            except Exception as exc:   # the subscription is being destroyed
-                self._warn_once(entry.name + "#take", f"{entry.name}: cannot take messages: {exc}")
-                continue
+            handle, cls, write = sub.handle, sub.msg_type, entry.write
+            while True:
+                try:
+                    with handle:
+                        got = handle.take_message(cls, True)
+                except Exception as exc:   # the subscription is being destroyed
+                    self._warn_once(entry.name + "#take", f"{entry.name}: cannot take messages: {exc}")
+                    break
+                if got is None:
+                    break
+                write(*got)            # an error writing the bag goes up, as from a callback
             h = entry.lost_event
             if h is not None:
                 h._ready_to_take_data = True   # poll: no wait set marks it ready here
