@@ -44,6 +44,15 @@ Recording details
   at once, and the Python thread that writes the bag may lag by up to ``depth``
   messages per topic before the oldest unread one is overwritten. (With 1000, a 300 s
   real-time run on a loaded machine kept only half of /joint_states.)
+- Taking: the subscriptions belong to a helper node no executor spins; a timer takes
+  everything waiting every ``TAKE_PERIOD`` s, each message with its info (the
+  EventsExecutor cannot hand a message info to a callback: rclpy raises
+  ``SystemError``), which also saves a dispatch per message.
+- Message definitions: the installed ``.msg`` texts *with their comments* (the units
+  of every redlink_msgs field travel inside every bag), concatenated as rosbag2 does;
+  the RIHS01 hash is computed from that text (it equals the one rosidl generates).
+  The rosbags typestore (``Stores.ROS2_JAZZY`` + redlink_msgs read from
+  ``share/redlink_msgs/msg/*.msg``) is the fallback for types without a ``.msg`` file.
 
 Losses
 ------
@@ -68,20 +77,16 @@ kind of loss:
 What is not seen by either: messages published after the last one received when the
 publisher is gone before it could repair them (the launcher stops the recorder last for
 that reason).
-- Message definitions: the installed ``.msg`` texts *with their comments* (the units
-  of every redlink_msgs field travel inside every bag), concatenated as rosbag2 does;
-  the RIHS01 hash is computed from that text (it equals the one rosidl generates).
-  The rosbags typestore (``Stores.ROS2_JAZZY`` + redlink_msgs read from
-  ``share/redlink_msgs/msg/*.msg``) is the fallback for types without a ``.msg`` file.
 
 Timestamps
 ----------
 Two choices exist for the bag (log) timestamp of a message:
 
-1. *Receive time* (what rosbag2 does, **the default here**): the node clock when the
-   callback runs. With ``use_sim_time:=true`` the node clock follows ``/clock`` (the
-   simulator is the time source), so the same scenario gives the same timestamps;
-   messages received before the first ``/clock`` get timestamp 0.
+1. *Receive time* (what rosbag2 does, **the default here**): when DDS received the
+   message (its message info, wall clock), since it is taken up to ``TAKE_PERIOD``
+   later. With ``use_sim_time:=true`` the node clock when it is taken, which follows
+   ``/clock`` (the simulator is the time source), so the same scenario gives the same
+   timestamps; messages received before the first ``/clock`` get timestamp 0.
 2. *Header stamp*: ``header.stamp`` of messages that have one. It would need every
    message deserialized, fails for header-less types and lets publishers put the bag
    out of order; analysis code can read the stamps from the messages anyway.
@@ -127,8 +132,8 @@ LOSSES_KEY = RECORDER_LOSSES_KEY
 #: Missing sequence ranges listed per topic (the count is always complete).
 MAX_RANGES = 20
 #: Seconds between two takes of everything waiting (see Recorder._take_all): at 1 kHz
-#: five messages a topic, far inside the history depth.
-TAKE_PERIOD = 0.005
+#: 20 messages a topic, far inside the history depth; 50 wake-ups a second.
+TAKE_PERIOD = 0.02
 
 
 def _never_called(_msg) -> None:   # the recording subscriptions are taken from, not spun
@@ -641,7 +646,8 @@ class Recorder(Node):
         note_sequence = entry.note_sequence
 
         def callback(data: bytes, info: dict) -> None:
-            t_ns = now_ns()
+            # Wall clock: when DDS received it (the take comes up to TAKE_PERIOD later).
+            t_ns = (info.get("received_timestamp") or now_ns()) if not sim_time else now_ns()
             with lock:
                 if self._closed:
                     self._dropped += 1
