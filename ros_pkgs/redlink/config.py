@@ -178,6 +178,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
        dynamic=True),
     _p("resolver.objective_terms", "str[]", [], "Terms of a weighted_sum objective.", dynamic=True),
     _p("resolver.objective_weights", "float[]", [], "Weights of the weighted_sum terms.", dynamic=True),
+    _p("resolver.blend_time", "float", 0.5, "Run-time changes of the objective (resolver.objective*) or of "
+       "resolver.gain: the setpoint moves from the old solution to the new one over this time along a quintic "
+       "(position, velocity and acceleration stay continuous); 0: at once.", "s", low=0.0, high=60.0, dynamic=True),
     _p("resolver.mode", "str", "continuation", "Optimum configuration: continuation (warm start) or global "
        "(multi-start at every point).", choices=("continuation", "global")),
     _p("resolver.elbow", "int", 1, "2R branch of the first two joints: 1 (lecture) or -1.", low=-1, high=1),
@@ -197,6 +200,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
        low=0.0, dynamic=True),
     _p("controller.kd", "float[]", [], "Per-joint velocity gains overriding omega_n (empty: 2 wn).", "1/s",
        low=0.0, dynamic=True),
+    _p("controller.blend_time", "float", 0.2, "Run-time gain changes move from the old gains to the new ones "
+       "over this time along a quintic, so the torque stays continuous; 0: at once.", "s", low=0.0, high=60.0,
+       dynamic=True),
     _p("controller.model_tip_mass", "float", -1.0, "Tip mass the controller's model assumes; negative: the "
        "true one (a different value studies model error).", "kg"),
     # --- simulator
@@ -231,6 +237,11 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "(the launcher sets it to every node that listens, recorder included).", low=0, high=100),
     _p("sim.command_timeout", "float", 10.0, "Wall time to wait for a command before reporting the pipeline "
        "stalled (lockstep: every command; real time: the first one, which starts the clock).", "s", low=0.01),
+    _p("sim.tracking_error_max", "float", 0.05, "Tracking impossible: an end-effector error from the path "
+       "above this while some joint torque is at its limit (mechanism.tau_max) for sim.saturation_time stops "
+       "the run with an error status and exit code 6 (CP paths; 0: never).", "m", low=0.0),
+    _p("sim.saturation_time", "float", 0.2, "How long the torque must stay saturated with the error above "
+       "sim.tracking_error_max before the run stops as tracking impossible.", "s", low=0.0, high=3600.0),
     _p("sim.failures", "str[]", [], "Scheduled actuator failures, entries 'JOINT:MODE@TIME' (e.g. '2:locked@2.0': "
        "joint 2 locks at t = 2.0 s; MODE locked, limp or healthy), from the first step at or after TIME; every "
        "node reads the same schedule (empty: none)."),
@@ -289,13 +300,47 @@ def validate(values: Mapping[str, Any], *, strict: bool = True) -> dict[str, Any
         out[name] = spec.check(value)
     if out["sim.clock_every"] == 0:
         out["sim.clock_every"] = CLOCK_EVERY_LOCKSTEP if out["sim.mode"] == "lockstep" else 1
+    check_combined(out)
+    return out
+
+
+def check_combined(out: Mapping[str, Any]) -> None:
+    """The checks that involve several parameters (at start and, from the nodes'
+    parameter callback, for every run-time change); raises :class:`ParameterError`."""
     if out["trajectory.lookahead"] < out["sim.clock_every"]:
         # The generator publishes up to lookahead targets past the newest /clock it saw: with
         # fewer than one clock period of targets the simulator would wait for one forever.
         raise ParameterError("trajectory.lookahead", out["trajectory.lookahead"],
                              f"an integer >= sim.clock_every = {out['sim.clock_every']} (the generator learns "
                              f"the simulated time only every sim.clock_every periods)")
-    return out
+    check_loop_gains(out)
+
+
+def check_loop_gains(cfg: Mapping[str, Any]) -> None:
+    """Refuse controller gains the sampled loop cannot keep stable at ``sim.dt`` with a gain
+    margin of 2 (:mod:`redlink.control.stability`: omega_n*dt <= 0.5, or per joint
+    kd*dt <= 1 and kp*dt <= kd), naming the parameter that sets the failing gain."""
+    from .control.stability import gain_problem, omega_n_max
+    dt, wn = cfg["sim.dt"], cfg["controller.omega_n"]
+    kp_list, kd_list = list(cfg["controller.kp"]), list(cfg["controller.kd"])
+    if kp_list and kd_list and len(kp_list) != len(kd_list):
+        return  # scenario.build_controller refuses lengths that differ from the joint count
+    m = max(len(kp_list), len(kd_list), 1)
+    kp = kp_list or [wn * wn] * m
+    kd = kd_list or [2.0 * wn] * m
+    problem = gain_problem(kp, kd, dt)
+    if problem is None:
+        return
+    j, reason = problem
+    if not kp_list and not kd_list:
+        raise ParameterError("controller.omega_n", wn,
+                             f"a number in [0, {omega_n_max(dt):g}] (rad/s) at sim.dt = {dt:g} s: the sampled "
+                             f"critically damped loop is unstable from omega_n*dt = 1, and redlink keeps a gain "
+                             f"margin of 2 (omega_n*dt <= 0.5)")
+    if reason.startswith("kd") and not kd_list:
+        raise ParameterError("controller.omega_n", wn, f"a value with 2*omega_n = kd satisfying {reason}")
+    name, values = ("controller.kd", kd_list) if reason.startswith("kd") or not kp_list else ("controller.kp", kp_list)
+    raise ParameterError(f"{name}[{j}]", values[j], reason)
 
 
 def parse_ros_parameters_yaml(text: str, node_name: str | None = None) -> dict[str, Any]:

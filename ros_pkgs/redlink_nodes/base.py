@@ -21,7 +21,7 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from redlink.config import SPECS, ParamSpec, specs_for, validate
+from redlink.config import SPECS, ParamSpec, check_combined, specs_for, validate
 from redlink.validation import ParameterError
 
 from . import conversions as cv
@@ -44,7 +44,9 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
                             additional_constraints="allowed: " + spec.allowed(),
                             read_only=False, dynamic_typing=True)
     # Ranges are shown by `ros2 param describe`; validation itself is the schema's, which
-    # also accepts an integer where a float is expected (YAML `omega_n: 30`).
+    # also accepts an integer where a float is expected (YAML `omega_n: 30`). Values given
+    # at start are checked against the schema before they are declared (RedlinkNode), so
+    # rclpy's own range check never turns a bad value into a traceback.
     if spec.kind == "float" and spec.low is not None and spec.high is not None:
         d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
     if spec.kind == "int" and spec.low is not None and spec.high is not None:
@@ -54,6 +56,76 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
 
 class ConfigError(SystemExit):
     """Raised at start when a parameter is invalid; the process exits with code 2."""
+
+
+#: Parameters rclpy itself (or ROS tools) may hand to any node.
+ROS_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def unknown_parameter(node: Node, known: Iterable[str]) -> str | None:
+    """The one-line message for the first parameter given to ``node`` (a params file, ``-p``,
+    ``parameter_overrides``) that is neither in ``known`` nor a redlink or ROS parameter,
+    naming the nearest valid name; None when every given name is known.
+
+    rclpy ignores overrides that are never declared, so without this a misspelt
+    ``controller.omega`` would silently run with the default gain.
+    """
+    import difflib
+    known = set(known)
+    valid = sorted(known | set(SPECS) | set(ROS_PARAMETERS))
+    for name, param in getattr(node, "_parameter_overrides", {}).items():
+        if name in valid or name.startswith("qos_overrides."):
+            continue
+        nearest = difflib.get_close_matches(name, sorted(known) or valid, n=1, cutoff=0.6) \
+            or difflib.get_close_matches(name, valid, n=1, cutoff=0.6)
+        hint = f"did you mean {nearest[0]}?" if nearest else "no parameter has a similar name"
+        return (f"{name} = {param.value!r} is not allowed: expected a parameter this node knows ({hint} every "
+                f"parameter is listed in docs/interfaces.md)")
+    return None
+
+
+def params_file_problem(argv) -> str | None:
+    """What is wrong with the first ``--params-file`` of ``argv`` that is not a readable
+    YAML mapping (one line: path, reason and where), or None."""
+    import yaml
+    argv = list(argv)
+    for i, arg in enumerate(argv[:-1]):
+        if arg != "--params-file":
+            continue
+        path = argv[i + 1]
+        try:
+            with open(path, encoding="utf-8") as fh:
+                doc = yaml.safe_load(fh)
+        except OSError as err:
+            return f"{path}: {err.strerror} (expected a readable ros__parameters YAML file)"
+        except yaml.YAMLError as err:
+            mark = getattr(err, "problem_mark", None)
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+            return (f"{path} is not valid YAML ({getattr(err, 'problem', None) or 'syntax error'}{where}); "
+                    f"expected a ros__parameters YAML file")
+        if not isinstance(doc, dict):
+            return f"{path} holds a {type(doc).__name__}; expected a mapping of node names to ros__parameters"
+    return None
+
+
+def init_ros(args, program: str) -> int | None:
+    """``rclpy.init`` for a node's ``main``; a malformed command line or params file (bad
+    YAML, a value ROS cannot type) gives one line on stderr and 2 instead of rcl's traceback."""
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy._rclpy_pybind11 import RCLError
+    problem = params_file_problem(sys.argv if args is None else args)
+    if problem is not None:   # before rcl, which would log its own error line first
+        print(f"{program}: invalid params file: {problem}", file=sys.stderr, flush=True)
+        return 2
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as err:
+        text = " ".join(str(err).split())
+        text = text.split(", at /")[0]   # the C source locations mean nothing to a user
+        print(f"{program}: invalid arguments or params file: {text} (expected a ros__parameters YAML file "
+              f"and -p NAME:=VALUE)", file=sys.stderr, flush=True)
+        return 2
+    return None
 
 
 class RedlinkNode(Node):
@@ -71,8 +143,18 @@ class RedlinkNode(Node):
         self.counters: dict[str, int] = {}
         self.status_values: dict[str, str] = {}   # reported in every /diagnostics status
         self._specs = specs_for(sections)
+        problem = unknown_parameter(self, ())
+        if problem is not None:
+            self._fail_start(problem)
+        overrides = self._parameter_overrides
         values: dict[str, Any] = {}
         for spec in self._specs:
+            given = overrides.get(spec.name)
+            if given is not None and given.type_ != Parameter.Type.NOT_SET:
+                try:   # the schema's message, before rclpy's range check would raise
+                    spec.check(list(given.value) if spec.kind.endswith("[]") else given.value)
+                except ParameterError as err:
+                    self._fail_start(err)
             default = spec.default
             # An empty list has no ROS type: declare it unset (dynamic typing), default [].
             initial = None if isinstance(default, list) and not default else default
@@ -115,6 +197,7 @@ class RedlinkNode(Node):
             return SetParametersResult(successful=True)
         new_cfg = dict(self.cfg, **changes)
         try:
+            check_combined(new_cfg)   # e.g. the gains' stability bound at sim.dt
             self.apply_parameters(new_cfg, changes)
         except ParameterError as err:
             return SetParametersResult(successful=False, reason=str(err))
@@ -274,14 +357,16 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
     ``run(executor, nodes, stopped)``, if given, replaces the spinning loop and returns
     when the run is over; ``stopped()`` turns True at SIGINT/SIGTERM.
     """
+    import os
     from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
 
     # rclpy's own handlers would shut the context down at the first signal, before the
     # node could flush its last messages. While the node is built, SIGINT and SIGTERM raise
     # KeyboardInterrupt; once it spins they only ask the loop to stop (never raising inside
     # a callback), and the node then flushes its publishers and exits.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    failed = init_ros(args, os.path.basename(sys.argv[0]).removesuffix(".py"))
+    if failed is not None:
+        return failed
     nodes: list[Node] = []
     code = 0
     stop: list[int] = []

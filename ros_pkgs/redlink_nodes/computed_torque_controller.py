@@ -75,9 +75,14 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.get_logger().info(f"computed torque, Kp = {self.controller.kp.tolist()}, Kd = {self.controller.kd.tolist()}")
 
     def apply_parameters(self, cfg, changes):
+        # The stability bound at sim.dt was checked by base (config.check_combined); the
+        # new gains come in over controller.blend_time so the torque does not jump.
+        if not any(k in changes for k in ("controller.omega_n", "controller.kp", "controller.kd")):
+            return
         kp = cfg["controller.kp"] or None
         kd = cfg["controller.kd"] or None
-        self.controller.set_gains(omega_n=cfg["controller.omega_n"], kp=kp, kd=kd)
+        steps = int(round(cfg["controller.blend_time"] / self.dt))
+        self.controller.set_gains(omega_n=cfg["controller.omega_n"], kp=kp, kd=kd, blend_steps=steps)
 
     def _on_setpoint(self, data: bytes) -> None:
         decoded = wire.decode_setpoint(data, self.n)

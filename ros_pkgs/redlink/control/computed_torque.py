@@ -29,7 +29,9 @@ import numpy as np
 from ..dynamics.closed_chain_dynamics import make_dynamics  # serial or closed chains
 from ..dynamics.serial_dynamics import checked_vector
 from ..mechanisms.serial_chain import SerialChain
-from ..validation import finite_array
+from ..validation import ParameterError, finite_array
+from ..trajectory.time_scaling import Quintic
+from .stability import gain_problem
 
 __all__ = ["ComputedTorqueController", "ControlOutput", "DEFAULT_OMEGA_N"]
 
@@ -81,6 +83,9 @@ class ComputedTorqueController:
         ``kp = (kd / 2)²``.
     backend : str
         Dynamics backend for ``M_hat``, ``h_hat`` (:func:`~redlink.dynamics.make_dynamics`).
+    dt : float, optional
+        Control period (s). Given, gains the sampled loop cannot keep stable at it with a
+        gain margin of 2 are refused (:mod:`redlink.control.stability`).
 
     With no gains at all, ``omega_n = DEFAULT_OMEGA_N`` (10 rad/s). (The scenario
     config has ``controller.omega_n`` plus optional per-joint ``kp``/``kd`` overrides.)
@@ -93,11 +98,14 @@ class ComputedTorqueController:
     ([16.0, 16.0], [8.0, 8.0])
     """
 
-    def __init__(self, model_chain: SerialChain, omega_n=None, kp=None, kd=None, backend: str = "auto"):
+    def __init__(self, model_chain: SerialChain, omega_n=None, kp=None, kd=None, backend: str = "auto",
+                 dt: float | None = None):
         self.model = make_dynamics(model_chain, backend)
         self.chain = model_chain
         self.n = model_chain.n
         self._tau_max = model_chain.tau_max
+        self.dt = dt
+        self._blend = None   # a gain change in progress (set_gains with blend_steps)
         self.set_gains(omega_n=omega_n, kp=kp, kd=kd)
 
     # ----------------------------------------------------------------- gains
@@ -105,9 +113,13 @@ class ComputedTorqueController:
         arr = np.full(self.n, value, dtype=object) if np.ndim(value) == 0 else value
         return finite_array(f"controller.{name}", arr, size=self.n, low=0.0, unit=unit)
 
-    def set_gains(self, omega_n=None, kp=None, kd=None) -> None:
+    def set_gains(self, omega_n=None, kp=None, kd=None, blend_steps: int = 0) -> None:
         """Replace the gains (same rules as the constructor); takes effect at the next ``compute``.
 
+        ``blend_steps`` > 0 moves from the current gains to the new ones over that many
+        ``compute`` calls along a quintic smoothstep, so the torque changes continuously
+        (a gain jump with a non-zero error is a torque jump); both ends passing the
+        stability check, every gain on the way does too (the conditions are linear).
         On a bad value nothing changes and :class:`~redlink.validation.ParameterError`
         names the parameter.
         """
@@ -124,7 +136,34 @@ class ComputedTorqueController:
             new_kd = 2.0 * np.sqrt(new_kp)       # critically damped for the given kp
         elif new_kp is None:
             new_kp = 0.25 * new_kd * new_kd      # critically damped for the given kd
+        if self.dt is not None:
+            problem = gain_problem(new_kp, new_kd, self.dt)
+            if problem is not None:
+                j, reason = problem
+                name = "controller.kd" if reason.startswith("kd") else "controller.kp"
+                value = (new_kd if reason.startswith("kd") else new_kp)[j]
+                raise ParameterError(f"{name}[{j}]", float(value), reason)
+        if blend_steps > 0 and hasattr(self, "_kp"):
+            self._blend = [self._kp, self._kd, new_kp, new_kd, Quintic(float(blend_steps)), 0]
+            return
+        self._blend = None
         self._kp, self._kd = new_kp, new_kd
+
+    def _advance_blend(self) -> None:
+        kp0, kd0, kp1, kd1, scaling, i = self._blend
+        i += 1
+        if i >= scaling.duration:
+            self._kp, self._kd, self._blend = kp1, kd1, None
+            return
+        self._blend[5] = i
+        s = scaling(float(i))[0]
+        self._kp = kp0 + s * (kp1 - kp0)
+        self._kd = kd0 + s * (kd1 - kd0)
+
+    @property
+    def blending(self) -> bool:
+        """True while a gain change is being blended in."""
+        return self._blend is not None
 
     @property
     def kp(self) -> np.ndarray:
@@ -159,6 +198,8 @@ class ComputedTorqueController:
         q_des = checked_vector("q_des", q_des, n, "rad")
         qd_des = np.zeros(n) if qd_des is None else checked_vector("qd_des", qd_des, n, "rad/s")
         qdd_des = np.zeros(n) if qdd_des is None else checked_vector("qdd_des", qdd_des, n, "rad/s²")
+        if self._blend is not None:
+            self._advance_blend()
         e = q_des - q
         ed = qd_des - qd
         v = qdd_des + self._kd * ed + self._kp * e
