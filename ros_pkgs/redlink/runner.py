@@ -136,7 +136,7 @@ def run(cfg: Mapping[str, Any], progress: Callable[[int, int], None] | None = No
             x_des[k] = mech.forward_kinematics(js.q)[:2]
         else:
             target = traj.sample(tk, index=k, final=(k == steps - 1))
-            rs = resolver.step(target, dt)
+            rs = resolver.resolve(target, dt)   # step + the joint-limit guarantee
             if rs.has_setpoint:
                 setpoint = (rs.q, rs.qd, rs.qdd)
             x_des[k] = target.x

@@ -70,12 +70,23 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
                                + (f", {len(schedule)} scheduled failure(s)" if schedule else ""))
 
     def apply_parameters(self, cfg, changes):
-        if any(k.startswith("resolver.objective") for k in changes):
-            self.resolver.set_objective(sc.build_objective(cfg))
-        if "resolver.gain" in changes and hasattr(self.resolver, "gain"):
-            self.resolver.gain = changes["resolver.gain"]
-        if "resolver.tau_threshold" in changes:
-            self.resolver.tau_threshold = changes["resolver.tau_threshold"]
+        # Built (and so checked) before anything changes; the setpoint then blends from the
+        # old solution to the new one over resolver.blend_time (RedundancyResolver.change).
+        objective = sc.build_objective(cfg) if any(k.startswith("resolver.objective") for k in changes) else None
+        gain = changes.get("resolver.gain") if hasattr(self.resolver, "gain") else None
+
+        def mutate(resolver):
+            if objective is not None:
+                resolver.set_objective(objective)
+            if gain is not None:
+                resolver.gain = gain
+            if "resolver.tau_threshold" in changes:
+                resolver.tau_threshold = changes["resolver.tau_threshold"]
+
+        blend = objective is not None or gain is not None
+        self.resolver.change(mutate, cfg["resolver.blend_time"] if blend else 0.0)
+        if blend and self.resolver.blending:
+            self.get_logger().info(f"blending the change in over {cfg['resolver.blend_time']:g} s")
 
     # ---------------------------------------------------------- inputs
     def _follow_states(self) -> None:
@@ -132,7 +143,7 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
             # The core reports it as an invalid target and keeps the last setpoint.
             sample = CartesianSample(t=stamp / cv.NS, x=np.full(2, np.nan), xd=np.zeros(2),
                                      xdd=np.zeros(2), index=msg.index, final=msg.final)
-        step = self.resolver.step(sample, self.dt)
+        step = self.resolver.resolve(sample, self.dt)   # step + run-time blends + joint limits
         self.count("targets")
         if step.status != ResolverStatus.OK:
             self.count(f"status_{step.status.name.lower()}")

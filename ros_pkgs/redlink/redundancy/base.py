@@ -15,6 +15,21 @@ setpoints are made consistent with the task (lecture §2: θ̇ = J⁺ṙ + (I �
 so ``J q̇ = ẋ`` and ``J q̈ + J̇ q̇ = ẍ`` hold exactly away from singularities; only the
 null-space (self-motion) part comes from differences.
 
+What leaves the resolver: :meth:`RedundancyResolver.resolve` (the node and the runner call
+it; ``step`` is the method's own solve). It adds two guarantees to ``step``:
+
+* run-time changes blend (:meth:`~RedundancyResolver.change`, e.g. a new objective from
+  a ROS parameter): a copy of the resolver keeps following the old solution while the
+  resolver follows the new one, and the setpoint moves from the old to the new along the
+  quintic s(t) over ``blend_time``: ``q = q_a + s (q_b − q_a)`` with its exact first and
+  second time derivatives, projected back onto the task by two Newton corrections and the
+  task-consistent rates; so position, velocity and acceleration stay continuous (s, ṡ, s̈
+  vanish at both ends: at s = 1 the output is the new solution itself). A new objective
+  whose optimum lies 0.9 rad away otherwise jumps the setpoint by 0.9 rad in one period.
+* joint limits: no setpoint beyond ``[q_min, q_max]`` is published; a joint beyond is
+  clamped to its limit with zero rate and acceleration, and the status (AT_LIMIT) says
+  which joint and by how much.
+
 Failed joints (:mod:`redlink.redundancy.failures`): after ``set_failed_joints(locked,
 limp)`` the failed joints' columns are removed from J (``J W``, W = diag(healthy)), so
 their rates are zero and the task is carried by the others; with fewer healthy joints than
@@ -23,9 +38,10 @@ task coordinates the step holds with status TOO_FEW_JOINTS.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 
 import numpy as np
@@ -82,6 +98,15 @@ class ResolverStep:
         """True when the target was not met and the last feasible setpoint was kept."""
         return self.status in (ResolverStatus.UNREACHABLE, ResolverStatus.INVALID_TARGET,
                                ResolverStatus.LOW_TRANSMISSION, ResolverStatus.TOO_FEW_JOINTS)
+
+
+@dataclass
+class _Blend:
+    """A run-time change in progress: the resolver before it, the quintic, the time so far (s)."""
+
+    old: "RedundancyResolver"
+    scaling: object
+    elapsed: float = 0.0
 
 
 def pseudo_inverse(J: np.ndarray, damping: float = 0.0) -> np.ndarray:
@@ -149,6 +174,7 @@ class RedundancyResolver:
         self.tau_threshold = finite_float("resolver.tau_threshold", tau_threshold, low=0.0, high=1.0)
         self.has_posture = hasattr(mechanism, "jacobian_posture")
         self._speed_limited = bool(np.isfinite(mechanism.qd_max).any())
+        self._blend = None       # a run-time change being blended in (change / resolve)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -184,6 +210,8 @@ class RedundancyResolver:
         """
         from .failures import FailedJoints  # noqa: PLC0415  (failures imports the subclasses)
 
+        if self._blend is not None:   # the old solution being blended out fails alike
+            self._blend.old.set_failed_joints(locked, limp, q=q)
         new = FailedJoints.from_masks(self.mechanism.n, locked, limp)
         was = self._failed
         self._failed = new
@@ -207,6 +235,8 @@ class RedundancyResolver:
         """
         if self._failed is None or self.q is None:
             return
+        if self._blend is not None:
+            self._blend.old.update_failed_positions(q)
         q = finite_array("q", q, size=self.mechanism.n, unit="rad")
         failed = self._failed.failed
         new = self.q.copy()
@@ -235,6 +265,93 @@ class RedundancyResolver:
     def uses_posture(self, target: CartesianSample) -> bool:
         """Whether the posture φ is part of this step's task (needs n >= 3 and a serial arm)."""
         return bool(target.phi_specified and self.has_posture and self.mechanism.n >= 3)
+
+    # ------------------------------------------------------- run-time changes
+    def change(self, mutate, blend_time: float) -> None:
+        """Apply a run-time change ``mutate(self)`` (a new objective, gain, ...) and blend the
+        setpoint from the old solution to the new one over ``blend_time`` s (module
+        docstring; 0 or no setpoint yet: at once). ``mutate`` raising leaves the resolver
+        as it was. A change during a blend blends from the blend in progress.
+        """
+        blend_time = finite_float("resolver.blend_time", blend_time, low=0.0, unit="s")
+        old = copy.deepcopy(self) if blend_time > 0.0 and self.q is not None else None
+        mutate(self)
+        if old is not None:
+            from ..trajectory.time_scaling import Quintic  # noqa: PLC0415  (trajectory imports no resolver)
+            self._blend = _Blend(old, Quintic(blend_time))
+
+    @property
+    def blending(self) -> bool:
+        """True while a run-time change is being blended in."""
+        return self._blend is not None
+
+    def resolve(self, target: CartesianSample, dt: float) -> ResolverStep:
+        """:meth:`step` plus the blend of a run-time change and the joint-limit guarantee
+        (module docstring): what a node publishes and the runner applies."""
+        b = self._blend
+        out = self.step(target, dt)
+        if b is not None:
+            old = b.old.resolve(target, dt)
+            b.elapsed += dt
+            if b.elapsed >= b.scaling.duration or not (out.has_setpoint and old.has_setpoint) \
+                    or out.held or old.held:
+                # Done, or one side has no solution: the resolver's own from here on.
+                self._blend = None
+            else:
+                out = self._blended(target, dt, old, out, *b.scaling(b.elapsed))
+        return self._within_limits(out)
+
+    def _blended(self, target, dt, a: ResolverStep, b: ResolverStep, s: float, sd: float, sdd: float):
+        """The setpoint ``a + s (b − a)`` with its exact derivatives, back on the task."""
+        dq = np.remainder(b.q - a.q + math.pi, 2.0 * math.pi) - math.pi   # the short way round
+        dqd = b.qd - a.qd
+        q = a.q + s * dq
+        qd = a.qd + s * dqd + sd * dq
+        qdd = a.qdd + s * (b.qdd - a.qdd) + 2.0 * sd * dqd + sdd * dq
+        mech = self.mechanism
+        posture = self.uses_posture(target)
+        jac = mech.jacobian_posture if posture else mech.jacobian
+        for _ in range(2):       # Newton: a convex combination of two solutions is near the task
+            pose = mech.forward_kinematics(q)
+            err = target.x - pose[:2]
+            if posture:
+                err = np.append(err, math.remainder(target.phi - pose[2], 2.0 * math.pi))
+            J = self._mask(jac(q))
+            q = q + J.T @ _solve_small(J @ J.T, err)
+        J = self._mask(jac(q))
+        G = J @ J.T
+        xd = np.append(target.xd, target.phid) if posture else target.xd
+        xdd = np.append(target.xdd, target.phidd) if posture else target.xdd
+        qd = qd + J.T @ _solve_small(G, xd - J @ qd)
+        qdd = qdd + J.T @ _solve_small(G, xdd - jdot_qd(mech, q, qd, posture) - J @ qdd)
+        if not (np.isfinite(q).all() and np.isfinite(qd).all() and np.isfinite(qdd).all()):
+            self._blend = None   # cannot happen away from singularities; never send NaN
+            return b
+        text = f"blending a run-time change in ({100.0 * s:.0f} %)"
+        return replace(b, q=q, qd=qd, qdd=qdd,
+                       status_text=text if b.status == ResolverStatus.OK else f"{b.status_text}; {text}")
+
+    def _within_limits(self, out: ResolverStep) -> ResolverStep:
+        """``out`` with every joint inside ``[q_min, q_max]``: a joint beyond is clamped to its
+        limit with zero rate and acceleration, and the status says so."""
+        if not out.has_setpoint:
+            return out
+        mech = self.mechanism
+        lo, hi = mech.q_min, mech.q_max
+        q = out.q
+        if (q >= lo).all() and (q <= hi).all():
+            return out
+        over = (q < lo) | (q > hi)
+        joints = np.flatnonzero(over)
+        j = int(joints[0])
+        text = (f"setpoint of joint(s) {', '.join(map(str, joints.tolist()))} beyond the joint limits (joint {j}: "
+                f"{q[j]:.4g} rad, allowed [{lo[j]:.4g}, {hi[j]:.4g}]): clamped to the limit")
+        qd, qdd = out.qd.copy(), out.qdd.copy()
+        qd[over] = 0.0
+        qdd[over] = 0.0
+        status = ResolverStatus.AT_LIMIT if out.status in (ResolverStatus.OK, ResolverStatus.AT_LIMIT) else out.status
+        return replace(out, q=np.clip(q, lo, hi), qd=qd, qdd=qdd, status=status,
+                       status_text=text if status == ResolverStatus.AT_LIMIT else f"{out.status_text}; {text}")
 
     # ------------------------------------------------------------------- step
     def step(self, target: CartesianSample, dt: float) -> ResolverStep:
