@@ -345,7 +345,13 @@ def check_loop_gains(cfg: Mapping[str, Any]) -> None:
 
 def parse_ros_parameters_yaml(text: str, node_name: str | None = None) -> dict[str, Any]:
     """Flat parameters from a ``ros__parameters`` YAML (``/**`` first, then the node's own section)."""
-    doc = yaml.safe_load(text) or {}
+    try:
+        doc = yaml.safe_load(text) or {}
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "somewhere"
+        raise ParameterError("scenario file", where,
+                             f"valid YAML ({getattr(err, 'problem', None) or 'a syntax error'} there)") from None
     if not isinstance(doc, Mapping):
         raise ParameterError("scenario file", type(doc).__name__, "a mapping of node names to ros__parameters")
     merged: dict[str, Any] = {}
@@ -382,7 +388,13 @@ def shipped_scenarios() -> list[str]:
 def load_scenario(name_or_path: str | pathlib.Path, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Validated flat parameters of a scenario (shipped name or YAML path) plus overrides."""
     path = scenario_path(name_or_path)
-    values = parse_ros_parameters_yaml(path.read_text())
+    try:
+        values = parse_ros_parameters_yaml(path.read_text())
+    except ParameterError as err:
+        if not err.name.startswith("scenario file"):
+            raise
+        raise ParameterError(err.name.replace("scenario file", f"scenario file {path}", 1), err.value,
+                             err.allowed) from None
     if overrides:
         values.update(overrides)
     cfg = validate(values)

@@ -62,8 +62,8 @@ class ConfigError(SystemExit):
 ROS_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
-def unknown_parameter(node: Node, known: Iterable[str]) -> str | None:
-    """The one-line message for the first parameter given to ``node`` (a params file, ``-p``,
+def unknown_parameter(node: Node, known: Iterable[str]) -> ParameterError | None:
+    """The error (one line) for the first parameter given to ``node`` (a params file, ``-p``,
     ``parameter_overrides``) that is neither in ``known`` nor a redlink or ROS parameter,
     naming the nearest valid name; None when every given name is known.
 
@@ -79,8 +79,8 @@ def unknown_parameter(node: Node, known: Iterable[str]) -> str | None:
         nearest = difflib.get_close_matches(name, sorted(known) or valid, n=1, cutoff=0.6) \
             or difflib.get_close_matches(name, valid, n=1, cutoff=0.6)
         hint = f"did you mean {nearest[0]}?" if nearest else "no parameter has a similar name"
-        return (f"{name} = {param.value!r} is not allowed: expected a parameter this node knows ({hint} every "
-                f"parameter is listed in docs/interfaces.md)")
+        return ParameterError(name, param.value, f"a parameter this node knows ({hint} every parameter is listed "
+                                                 f"in docs/interfaces.md)")
     return None
 
 

@@ -25,13 +25,31 @@ import yaml
 DEFAULT_SCENARIO = "lecture_4r_B_posture"  # the lecture's improved method (§4.5): smooth joints
 
 
+def _bad_input(err) -> SystemExit:
+    """Every bad input of the CLI: one line on stderr, exit code 2."""
+    print(f"redlink: invalid parameter: {' '.join(str(err).split())}", file=sys.stderr)
+    return SystemExit(2)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage block), exit code 2 as argparse's."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def _overrides(pairs):
+    from redlink.validation import ParameterError
     out = {}
     for pair in pairs or []:
         if "=" not in pair:
-            raise SystemExit(f"redlink: --set expects KEY=VALUE, got {pair!r}")
+            raise _bad_input(ParameterError("--set", pair, "KEY=VALUE, e.g. controller.omega_n=20"))
         key, value = pair.split("=", 1)
-        out[key.strip()] = yaml.safe_load(value)
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as err:
+            raise _bad_input(ParameterError(key.strip(), value, f"a YAML value, e.g. 1.5, [1, 2] or a name "
+                                                                f"({getattr(err, 'problem', None) or 'not YAML'})"))
     return out
 
 
@@ -41,8 +59,9 @@ def _load(args):
     try:
         return load_scenario(args.scenario, _overrides(args.set))
     except ParameterError as err:
-        print(f"redlink: invalid parameter: {err}", file=sys.stderr)
-        raise SystemExit(2)
+        raise _bad_input(err)
+    except OSError as err:   # an unreadable scenario file
+        raise _bad_input(ParameterError("scenario", args.scenario, f"a readable YAML file ({err.strerror})"))
 
 
 def _print_summary(summary: dict) -> None:
@@ -59,6 +78,14 @@ def cmd_run(args) -> int:
 
     from .launcher import composed_realtime, launch
     cfg = _load(args)
+    if args.domain_id is not None:
+        from redlink.validation import ParameterError
+
+        from .ros_env import DOMAIN_ID_MAX, DOMAIN_ID_MIN
+        if not DOMAIN_ID_MIN <= args.domain_id <= DOMAIN_ID_MAX:
+            raise _bad_input(ParameterError("--domain-id", args.domain_id,
+                                            f"an integer in [{DOMAIN_ID_MIN}, {DOMAIN_ID_MAX}] (the ROS_DOMAIN_IDs "
+                                            f"whose Fast DDS ports do not collide on Linux)"))
     mode = "one process" if args.single_process else "separate processes"
     if not args.single_process and composed_realtime(cfg):
         mode += ", simulator + controller in one"
@@ -291,7 +318,7 @@ def main(argv=None) -> int:
     if argv[:1] == ["play"]:     # everything after `play` belongs to the player (its own --help)
         from .player import main as player_main
         return player_main(argv[1:])
-    parser = argparse.ArgumentParser(prog="redlink", description="Optimum motion control of redundant planar arms.")
+    parser = _Parser(prog="redlink", description="Optimum motion control of redundant planar arms.")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run a scenario through the ROS 2 stack and record a bag")
     p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help="shipped scenario name or YAML file")

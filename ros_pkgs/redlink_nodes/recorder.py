@@ -78,6 +78,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -85,6 +86,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.task import Future
 from rcl_interfaces.msg import ParameterDescriptor
 
+from redlink.validation import ParameterError
 from redlink.analysis.bag import BagError, installed_typestore, message_definition
 
 QOS_DEPTH = 1000
@@ -275,9 +277,13 @@ class Recorder(Node):
         discovery_period = float(self.get_parameter("discovery_period").value)
         flush_period = float(self.get_parameter("flush_period").value)
         if discovery_period <= 0:
-            raise ValueError(f"parameter discovery_period must be > 0 s, got {discovery_period}")
+            raise ParameterError("discovery_period", discovery_period, "a number > 0 (s)")
         if flush_period < 0:
-            raise ValueError(f"parameter flush_period must be >= 0 s, got {flush_period}")
+            raise ParameterError("flush_period", flush_period, "a number >= 0 (s; 0: only at close)")
+        from .base import unknown_parameter
+        problem = unknown_parameter(self, self._parameters)   # rclpy ignores a misspelt name
+        if problem is not None:
+            raise problem
 
         from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -296,7 +302,7 @@ class Recorder(Node):
         for pair in self._string_list("types"):
             topic, sep, msgtype = pair.partition("=")
             if not sep or not msgtype:
-                raise ValueError(f"parameter types: {pair!r} is not 'topic=package/msg/Type'")
+                raise ParameterError("types", pair, "entries 'topic=package/msg/Type'")
             self._subscribe(self._resolve(topic.strip()), msgtype.strip(), known=True)
         self._discover()
         self._discovery_timer = self.create_timer(discovery_period, self._discover)
@@ -558,9 +564,11 @@ def drain(executor: Any, recorder: Recorder, idle: float = 0.05, timeout: float 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``python -m redlink_nodes.recorder`` / ``ros2 run redlink recorder``."""
     from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    from .base import init_ros
+    failed = init_ros(args, "recorder")
+    if failed is not None:
+        return failed
     executor = EventsExecutor()
     stop = GracefulStop().install()   # after the EventsExecutor: replaces its handlers
     recorder = None
@@ -579,6 +587,9 @@ def main(args: list[str] | None = None) -> int:
                 drain(executor, recorder)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ParameterError, ParameterException) as exc:   # a bad parameter: one line, exit 2
+        sys.stderr.write(f"recorder: invalid parameter: {' '.join(str(exc).split())}\n")
+        status = 2
     except Exception as exc:  # e.g. the output directory exists already
         sys.stderr.write(f"recorder: {exc}\n")
         status = 1

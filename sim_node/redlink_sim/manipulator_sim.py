@@ -23,7 +23,10 @@ applies ``/effort_command``.
 
 A non-finite command is dropped and counted (the previous command is held). A diverging
 simulation (non-finite state, speeds far beyond the limits) stops with an error status
-and exit code 3; the launcher then closes the bag.
+and exit code 3; the launcher then closes the bag. A torque limit that makes the path
+impossible to follow (saturated for ``sim.saturation_time`` with the end effector more
+than ``sim.tracking_error_max`` from the path: redlink.control.tracking) stops with an
+error status and exit code 6, "tracking impossible", instead of running to "finished".
 
 Closed chains (five-bar, 6-DOF closed chain) are integrated in their actuated coordinates;
 ``/ee_pose`` carries the pin P with the identity orientation (a closed chain has no
@@ -55,6 +58,7 @@ from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Float64MultiArray
 
 from redlink import scenario as sc
+from redlink.control.tracking import TrackingMonitor
 from redlink.dynamics import JointModes as CoreJointModes
 from redlink.validation import ParameterError
 from redlink_nodes import conversions as cv
@@ -101,6 +105,12 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.total = sc.step_count(cfg, self.trajectory)
         self.schedule = list(self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism,
                                                                                      self.total)))
+        # A torque limit the path cannot be followed with stops the run (exit code 6).
+        self.tracking = None if sc.is_joint_space(cfg) else TrackingMonitor(
+            lambda q: sc.end_effector_pose(self.mechanism, q), self.trajectory.sample,
+            cfg["sim.tracking_error_max"], cfg["sim.saturation_time"], cfg["sim.dt"], self.mechanism.tau_max)
+        if self.tracking is not None and not self.tracking.enabled:
+            self.tracking = None     # no torque limit: nothing to watch per period
         self.requests: list[tuple[int, str, str]] = []   # service requests for the next step
         self.last_published = -1
         self.closed_chain = sc.is_closed_chain(self.mechanism)
@@ -196,6 +206,11 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         if new.diverged:
             self._stop("error", f"simulation diverged at t = {new.t:.6g} s: {new.reason}", code=3)
             return False
+        if self.tracking is not None:
+            impossible = self.tracking.update(new.t, new.q, new.tau_applied)
+            if impossible is not None:
+                self._stop("error", impossible, code=6)
+                return False
         if self.k >= self.total:
             self._stop("ok", "finished")
             return False
