@@ -241,6 +241,9 @@ def test_parameters_through_services(procs, probe, cfg):
     before = control(1)
     np.testing.assert_allclose(before, expected(30.0), rtol=1e-12, atol=1e-12)
     assert probe.get_parameter("computed_torque_controller", "controller.omega_n") == 30.0
+    # Gain changes blend over controller.blend_time (0.2 s by default); at 0 they take
+    # effect at the next torque, which is what this test checks.
+    assert probe.set_parameter("computed_torque_controller", "controller.blend_time", 0.0).successful
     res = probe.set_parameter("computed_torque_controller", "controller.omega_n", 50.0)
     assert res.successful, res.reason
     assert probe.get_parameter("computed_torque_controller", "controller.omega_n") == 50.0

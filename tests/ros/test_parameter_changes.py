@@ -1,0 +1,125 @@
+"""Issue 12's parameter trials against real processes.
+
+* a node started with a bad value (two-sided ranges rclpy used to check itself, a misspelt
+  name, a malformed params file, a gain beyond the stability bound) exits 2 with one line;
+* a parameter client in its own process (this test) changes ``resolver.objective`` on the
+  running stack's /redundancy_resolver: the setpoints blend (no jump) and the run
+  finishes; ``controller.omega_n = 1e6`` is refused with the stability bound as reason;
+* ``mechanism.tau_max`` too small with gravity: the run stops "tracking impossible" with
+  the simulator's exit code 6 instead of "finished".
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from redlink.analysis.bag import read_bag
+from redlink.config import SCENARIO_DIR
+from stack_runs import RUN_TIMEOUT, cli_args, find_bag, final_status
+from test_node_behaviour import Probe, probe  # noqa: F401  (the probe fixture: the test's own rclpy node)
+
+PARAMS = SCENARIO_DIR / "lecture_4r_B.yaml"
+
+
+@pytest.mark.parametrize("module, args, name", [
+    ("computed_torque_controller", ["-p", "sim.dt:=0.0"], "sim.dt"),
+    ("redundancy_resolver", ["-p", "mechanism.n:=1001", "-p", "mechanism.preset:=uniform"], "mechanism.n"),
+    ("redundancy_resolver", ["-p", "resolver.elbow:=2"], "resolver.elbow"),
+    ("computed_torque_controller", ["-p", "controller.omega_n:=1e6"], "controller.omega_n"),
+    ("computed_torque_controller", ["-p", "controller.omega:=20.0"], "controller.omega"),
+    ("trajectory_generator", ["-p", "trajectory.duraton:=2.0"], "trajectory.duraton"),
+])
+def test_bad_start_parameter_is_one_line_and_exit_2(procs, module, args, name):
+    p = procs.start_python(["-m", f"redlink_nodes.{module}", "--ros-args", "--params-file", str(PARAMS), *args])
+    assert p.wait(timeout=120) == 2, p.output()
+    lines = [line for line in p.stderr().splitlines() if line.strip()]
+    assert len(lines) == 1 and f"{name} = " in lines[0] and "expected" in lines[0], lines
+    assert "Traceback" not in p.output()
+    if name.endswith(("omega", "duraton")):         # the nearest valid name is given
+        assert "did you mean controller.omega_n?" in lines[0] or "did you mean trajectory.duration?" in lines[0]
+
+
+def test_malformed_params_file_is_one_line_and_exit_2(procs, run_dir):
+    bad = run_dir / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    sim: {dt: [\n")
+    p = procs.start_python(["-m", "redlink_sim.manipulator_sim",
+                            "--ros-args", "--params-file", str(bad)])
+    assert p.wait(timeout=120) == 2, p.output()
+    lines = [line for line in p.stderr().splitlines() if line.strip()]
+    assert len(lines) == 1 and str(bad) in lines[0] and "line 4" in lines[0], lines
+
+
+@pytest.mark.parametrize("argv, what", [
+    (["run", "lecture_4r_B", "--domain-id", "200"], "--domain-id = 200"),
+    (["run", "BAD_YAML"], "not allowed: expected valid YAML"),
+    (["run", "lecture_4r_B", "--set", "sim.dt=[1,"], "sim.dt = '[1,'"),
+    (["run", "lecture_4r_B", "--set", "controller.omega_n=1e6"], "omega_n*dt"),
+    (["record", "-o", "BAGDIR"], None),
+])
+def test_cli_bad_input_is_one_line_and_exit_2(run_dir, ros_env, argv, what):
+    bad = run_dir / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    sim: {dt: [\n")
+    argv = [str(bad) if a == "BAD_YAML" else a for a in argv]
+    if argv[0] == "record":   # the recorder's own parameters: a misspelt one through --ros-args
+        cmd = [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args", "-p", f"output:={run_dir / 'bag'}",
+               "-p", "discovery_perod:=1.0"]
+        what = "did you mean discovery_period?"
+    else:
+        cmd = [sys.executable, "-m", "redlink_nodes.cli", *argv]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=ros_env, cwd=run_dir, timeout=120)
+    lines = [line for line in out.stderr.splitlines() if line.strip()]
+    assert out.returncode == 2, (out.returncode, out.stdout, out.stderr)
+    assert len(lines) == 1 and what in lines[0], lines
+
+
+def _setpoints(bag):
+    msgs = read_bag(bag, ["/joint_setpoint", "/resolver_state"])
+    q = np.array([np.asarray(m.points[0].positions) for _, m in msgs["/joint_setpoint"]])
+    return q, [m for _, m in msgs["/resolver_state"]]
+
+
+def test_run_time_objective_change_blends_and_unstable_gain_is_refused(procs, probe, run_dir, domain_id):
+    """The trial: `ros2 param set /redundancy_resolver resolver.objective manipulability`
+    while lecture_4r_B runs jumped the setpoints 0.9 rad in one step and diverged."""
+    from rosgraph_msgs.msg import Clock
+
+    from redlink_nodes.base import PIPELINE_QOS
+    bags = run_dir / "bags"
+    run = procs.start_python(cli_args("lecture_4r_B", {}, bags, domain_id), name="redlink")
+    clock = probe.listen(Clock, "/clock", PIPELINE_QOS)
+    probe.spin_until(lambda: clock and clock[-1].clock.sec >= 2 or not run.alive(), timeout=RUN_TIMEOUT,
+                     message="2 s of simulated time")
+    assert run.alive(), run.output()
+    res = probe.set_parameter("computed_torque_controller", "controller.omega_n", 1e6)
+    assert not res.successful and "controller.omega_n" in res.reason and "omega_n*dt" in res.reason, res.reason
+    assert probe.get_parameter("computed_torque_controller", "controller.omega_n") == 30.0
+    res = probe.set_parameter("redundancy_resolver", "resolver.objective", "manipulability")
+    assert res.successful, res.reason
+    changed_at = clock[-1].clock.sec + 1e-9 * clock[-1].clock.nanosec
+    assert changed_at < 4.0, "the change came too late to be seen in the run"
+    assert run.wait(timeout=RUN_TIMEOUT) == 0, run.output()
+    q, states = _setpoints(find_bag(bags))
+    assert [s.objective for s in states[-5:]] == ["manipulability"] * 5
+    blended = [s for s in states if "blending" in s.status_text]
+    assert 400 <= len(blended) <= 501                # resolver.blend_time 0.5 s at 1 ms
+    k = next(i for i, s in enumerate(states) if "blending" in s.status_text)
+    step = np.abs(np.diff(q, axis=0)).max(axis=1)
+    # Without the blend the change is a 0.37 rad step in one period (the unit test shows it);
+    # the path itself moves at most 0.08 rad per period (its own lecture discontinuity).
+    assert step[k - 2:k + 600].max() < 0.03, step[k - 2:k + 600].max()
+
+
+def test_too_small_torque_limit_is_tracking_impossible(procs, run_dir, domain_id):
+    bags = run_dir / "bags"
+    run = procs.start_python(cli_args("lecture_4r_B", {"mechanism.tau_max": [0.001] * 4, "mechanism.gravity": 9.81},
+                                      bags, domain_id), name="redlink")
+    rc = run.wait(timeout=RUN_TIMEOUT)
+    assert rc != 0, run.output()
+    assert "manipulator_sim exited with code 6" in run.stdout(), run.output()
+    data = read_bag(find_bag(bags), ["/diagnostics"])
+    status = final_status(data)
+    assert status.message.startswith("tracking impossible at t = ") and "sim.tracking_error_max" in status.message
