@@ -195,10 +195,12 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("resolver.seed", "int", 0, "Seed of the global mode's random starts.", low=0),
     # --- controller
     _p("controller.omega_n", "float", 30.0, "Natural frequency of the critically damped error dynamics "
-       "(Kp = wn^2, Kd = 2 wn).", "rad/s", low=0.0, dynamic=True),
+       "(Kp = wn^2, Kd = 2 wn); at most 0.5/sim.dt, the sampled loop's stability bound with a gain margin of 2 "
+       "(redlink.control.stability).", "rad/s", low=0.0, dynamic=True),
     _p("controller.kp", "float[]", [], "Per-joint position gains overriding omega_n (empty: wn^2).", "1/s^2",
        low=0.0, dynamic=True),
-    _p("controller.kd", "float[]", [], "Per-joint velocity gains overriding omega_n (empty: 2 wn).", "1/s",
+    _p("controller.kd", "float[]", [], "Per-joint velocity gains overriding omega_n (empty: 2 wn); each with kd*dt <= 1 and kp*dt <= kd "
+       "(the stability bound, as for omega_n).", "1/s",
        low=0.0, dynamic=True),
     _p("controller.blend_time", "float", 0.2, "Run-time gain changes move from the old gains to the new ones "
        "over this time along a quintic, so the torque stays continuous; 0: at once.", "s", low=0.0, high=60.0,

@@ -175,6 +175,7 @@ class RedundancyResolver:
         self.has_posture = hasattr(mechanism, "jacobian_posture")
         self._speed_limited = bool(np.isfinite(mechanism.qd_max).any())
         self._blend = None       # a run-time change being blended in (change / resolve)
+        self._limits = None      # (mechanism, q_min, q_max as floats) for _within_limits
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -337,10 +338,17 @@ class RedundancyResolver:
         if not out.has_setpoint:
             return out
         mech = self.mechanism
+        lim = self._limits
+        if lim is None or lim[0] is not mech:
+            # Plain floats: on this per-period path, four numpy calls cost more than the loop.
+            lim = self._limits = (mech, mech.q_min.tolist(), mech.q_max.tolist())
+        for x, a, b in zip(out.q.tolist(), lim[1], lim[2]):
+            if x < a or x > b:
+                break
+        else:
+            return out
         lo, hi = mech.q_min, mech.q_max
         q = out.q
-        if (q >= lo).all() and (q <= hi).all():
-            return out
         over = (q < lo) | (q > hi)
         joints = np.flatnonzero(over)
         j = int(joints[0])
