@@ -35,6 +35,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from . import scenario as sc
+from .control.tracking import TrackingMonitor
 from .redundancy import ResolverStatus
 
 
@@ -115,6 +116,11 @@ def run(cfg: Mapping[str, Any], progress: Callable[[int, int], None] | None = No
     t = np.arange(steps) * dt
     ok, reason = True, ""
     setpoint = (q0, np.zeros(n), np.zeros(n))
+    tracking = None if joint_space else TrackingMonitor(
+        lambda q: sc.end_effector_pose(mech, q), traj.sample, cfg["sim.tracking_error_max"],
+        cfg["sim.saturation_time"], dt, mech.tau_max)
+    if tracking is not None and not tracking.enabled:
+        tracking = None
     for k in range(steps):
         tk = sc.stamp_ns(k, dt) / sc.NS_PER_S
         changed = False
@@ -150,8 +156,10 @@ def run(cfg: Mapping[str, Any], progress: Callable[[int, int], None] | None = No
         x[k] = px, py
         new = plant.step(ctl.tau)
         out["tau"][k] = new.tau_applied
-        if new.diverged:
-            ok, reason = False, new.reason
+        stop = new.reason if new.diverged else (
+            tracking.update(new.t, new.q, new.tau_applied) if tracking is not None else None)
+        if stop is not None:    # diverged, or tracking impossible (as the simulator node stops)
+            ok, reason = False, stop
             keep = k + 1
             t = t[:keep]
             out = {kk: v[:keep] for kk, v in out.items()}

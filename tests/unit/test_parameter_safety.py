@@ -216,25 +216,16 @@ def test_tracking_monitor_needs_saturation_and_error_for_the_whole_time():
     assert not TrackingMonitor(None, None, 0.05, 0.01, DT, [math.inf, math.inf]).enabled
 
 
-def test_tracking_impossible_with_the_trial_torque_limit():
-    """The trial: tau_max 0.001 N·m with gravity finished with the tip 0.9 m off; the
-    runner's loop (the same core objects as the nodes) meets the monitor's condition, and
-    the default torque limits of the same path never do."""
+def test_runner_stops_tracking_impossible_with_the_trial_torque_limit():
+    """The trial: tau_max 0.001 N·m with gravity "finished" with the tip 0.9 m off; the
+    runner (the same monitor as the simulator node) stops with the reason, and the same
+    path with torque to spare finishes."""
     from redlink.runner import run
-
-    def first_reason(sets):
-        cfg = load_scenario("lecture_4r_B", {"trajectory.duration": 1.0, "trajectory.hold": 0.0, **sets})
-        result = run(cfg)
-        mech = sc.build_mechanism(cfg)
-        mon = TrackingMonitor(lambda q: sc.end_effector_pose(mech, q), sc.build_trajectory(cfg).sample,
-                              cfg["sim.tracking_error_max"], cfg["sim.saturation_time"], cfg["sim.dt"],
-                              mech.tau_max)
-        # tau[k] is held over period k, which ends at t[k + 1] in state q[k + 1]
-        return next((r for t, q, tau in zip(result.t[1:], result.q[1:], result.tau[:-1])
-                     if (r := mon.update(t, q, tau)) is not None), None)
-
-    assert "tracking impossible" in first_reason({"mechanism.tau_max": [0.001] * 4, "mechanism.gravity": 9.81})
-    assert first_reason({"mechanism.tau_max": [50.0] * 4, "mechanism.gravity": 9.81}) is None
+    short = {"trajectory.duration": 1.0, "trajectory.hold": 0.0, "mechanism.gravity": 9.81}
+    result = run(load_scenario("lecture_4r_B", {"mechanism.tau_max": [0.001] * 4, **short}))
+    assert not result.ok and result.reason.startswith("tracking impossible at t = ")
+    assert result.steps < 1000
+    assert run(load_scenario("lecture_4r_B", {"mechanism.tau_max": [50.0] * 4, **short})).ok
 
 
 # ----------------------------------------------------------- one line
