@@ -285,10 +285,13 @@ def defaults() -> dict[str, Any]:
     return {s.name: (list(s.default) if isinstance(s.default, list) else s.default) for s in SCHEMA}
 
 
-def validate(values: Mapping[str, Any], *, strict: bool = True) -> dict[str, Any]:
+def validate(values: Mapping[str, Any], *, strict: bool = True,
+             sections: Iterable[str] | None = None) -> dict[str, Any]:
     """Complete ``values`` with the defaults and check every entry against :data:`SCHEMA`.
 
     Unknown names raise (``strict``) with the list of the section's known names.
+    ``sections``: those the caller was given (a node: the ones it declares); the checks
+    across sections skip the sections it does not have (their values are defaults here).
     """
     out = defaults()
     for name, value in values.items():
@@ -302,20 +305,22 @@ def validate(values: Mapping[str, Any], *, strict: bool = True) -> dict[str, Any
         out[name] = spec.check(value)
     if out["sim.clock_every"] == 0:
         out["sim.clock_every"] = CLOCK_EVERY_LOCKSTEP if out["sim.mode"] == "lockstep" else 1
-    check_combined(out)
+    check_combined(out, sections)
     return out
 
 
-def check_combined(out: Mapping[str, Any]) -> None:
+def check_combined(out: Mapping[str, Any], sections: Iterable[str] | None = None) -> None:
     """The checks that involve several parameters (at start and, from the nodes'
-    parameter callback, for every run-time change); raises :class:`ParameterError`."""
+    parameter callback, for every run-time change); raises :class:`ParameterError`.
+    ``sections`` as for :func:`validate` (None: all)."""
     if out["trajectory.lookahead"] < out["sim.clock_every"]:
         # The generator publishes up to lookahead targets past the newest /clock it saw: with
         # fewer than one clock period of targets the simulator would wait for one forever.
         raise ParameterError("trajectory.lookahead", out["trajectory.lookahead"],
                              f"an integer >= sim.clock_every = {out['sim.clock_every']} (the generator learns "
                              f"the simulated time only every sim.clock_every periods)")
-    check_loop_gains(out)
+    if sections is None or "controller" in set(sections):
+        check_loop_gains(out)
 
 
 def check_loop_gains(cfg: Mapping[str, Any]) -> None:

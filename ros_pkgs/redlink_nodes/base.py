@@ -142,6 +142,8 @@ class RedlinkNode(Node):
         super().__init__(node_name, parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)], **kwargs)
         self.counters: dict[str, int] = {}
         self.status_values: dict[str, str] = {}   # reported in every /diagnostics status
+        sections = tuple(sections)
+        self._sections = sections
         self._specs = specs_for(sections)
         problem = unknown_parameter(self, ())
         if problem is not None:
@@ -162,7 +164,7 @@ class RedlinkNode(Node):
             value = declared.value if declared.type_ != Parameter.Type.NOT_SET else default
             values[spec.name] = [] if value is None else (list(value) if spec.kind.endswith("[]") else value)
         try:
-            self.cfg = validate(values)
+            self.cfg = validate(values, sections=sections)
         except ParameterError as err:
             self._fail_start(err)
         self.diagnostics_pub = self.create_publisher(cv.DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
@@ -197,7 +199,7 @@ class RedlinkNode(Node):
             return SetParametersResult(successful=True)
         new_cfg = dict(self.cfg, **changes)
         try:
-            check_combined(new_cfg)   # e.g. the gains' stability bound at sim.dt
+            check_combined(new_cfg, self._sections)   # e.g. the gains' stability bound at sim.dt
             self.apply_parameters(new_cfg, changes)
         except ParameterError as err:
             return SetParametersResult(successful=False, reason=str(err))

@@ -435,10 +435,12 @@ def test_dead_controller_stops_the_run(procs, run_dir, domain_id, wait_until):
 
 # ------------------------------------------------------------- 8. divergence
 def test_diverging_simulation_stops_with_an_error(runs):
-    # RK4 at dt = 0.05 s with wn = 2000 rad/s (wn*dt = 100): redlink.runner reports
+    # RK4 at dt = 0.05 s, wn = 10 rad/s (wn*dt = 0.5, the largest the stability bound
+    # accepts) with a controller model whose tip mass is 100 kg (the arm's is ~0.5 kg): the
+    # gain margin of 2 covers a model off by a factor 2, not this; redlink.runner reports
     # "state became NaN" after 3 steps; the stack must stop the same way.
     from redlink.runner import run
-    extra = {"sim.dt": 0.05, "controller.omega_n": 2000.0}
+    extra = {"sim.dt": 0.05, "controller.omega_n": 10.0, "controller.model_tip_mass": 100.0}
     ref = run(load_scenario("report_two_link", dict(SHORT, **extra)))
     assert not ref.ok
     r = runs.get("report_two_link", extra=extra)
