@@ -11,7 +11,8 @@ ends, or a large error with torque to spare (a transient the loop is correcting)
 not count. The simulator then stops with an error status and exit code 6.
 
 The error is only computed in saturated periods (one forward kinematics and one path
-sample), so an unsaturated run pays a boolean test per period.
+sample), so an unsaturated period costs one comparison per joint (about 1 µs; none at all
+without a finite ``tau_max``: the simulator and the runner then build no monitor).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ class TrackingMonitor:
         # At the limit, not beyond it: the controller clips at its model's tau_max itself,
         # so the plant receives exactly tau_max (a relative 1e-9 below it counts).
         self.tau_limit = np.asarray(tau_max, dtype=float) * (1.0 - 1e-9)
+        self._limits = self.tau_limit.tolist()
         self.pose = pose
         self.path = path
         self.error_max = float(error_max)
@@ -56,10 +58,14 @@ class TrackingMonitor:
         """After the period that ended at ``t`` (s) with state ``q`` and the torque
         ``tau_applied`` (N·m) held over it. Returns the one-line reason once tracking is
         impossible, else None."""
-        saturated = np.abs(tau_applied) >= self.tau_limit
-        if not saturated.any():
+        # Plain floats first: this runs every period, and numpy's calls cost more than the loop.
+        for tau, limit in zip(tau_applied.tolist(), self._limits):
+            if abs(tau) >= limit:
+                break
+        else:
             self.run = 0
             return None
+        saturated = np.abs(tau_applied) >= self.tau_limit
         x, y = self.pose(q)[:2]
         target = self.path(t).x
         self.error = math.hypot(x - target[0], y - target[1])
