@@ -181,6 +181,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
        dynamic=True),
     _p("resolver.objective_terms", "str[]", [], "Terms of a weighted_sum objective.", dynamic=True),
     _p("resolver.objective_weights", "float[]", [], "Weights of the weighted_sum terms.", dynamic=True),
+    _p("resolver.blend_time", "float", 0.5, "Run-time changes of the objective (resolver.objective*) or of "
+       "resolver.gain: the setpoint moves from the old solution to the new one over this time along a quintic "
+       "(position, velocity and acceleration stay continuous); 0: at once.", "s", low=0.0, high=60.0, dynamic=True),
     _p("resolver.mode", "str", "continuation", "Optimum configuration: continuation (warm start) or global "
        "(multi-start at every point).", choices=("continuation", "global")),
     _p("resolver.elbow", "int", 1, "2R branch of the first two joints: 1 (lecture) or -1.", low=-1, high=1),
@@ -196,11 +199,16 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "parameters).", low=0),
     # --- controller
     _p("controller.omega_n", "float", 30.0, "Natural frequency of the critically damped error dynamics "
-       "(Kp = wn^2, Kd = 2 wn).", "rad/s", low=0.0, dynamic=True),
+       "(Kp = wn^2, Kd = 2 wn); at most 0.5/sim.dt, the sampled loop's stability bound with a gain margin of 2 "
+       "(redlink.control.stability).", "rad/s", low=0.0, dynamic=True),
     _p("controller.kp", "float[]", [], "Per-joint position gains overriding omega_n (empty: wn^2).", "1/s^2",
        low=0.0, dynamic=True),
-    _p("controller.kd", "float[]", [], "Per-joint velocity gains overriding omega_n (empty: 2 wn).", "1/s",
+    _p("controller.kd", "float[]", [], "Per-joint velocity gains overriding omega_n (empty: 2 wn); each with kd*dt <= 1 and kp*dt <= kd "
+       "(the stability bound, as for omega_n).", "1/s",
        low=0.0, dynamic=True),
+    _p("controller.blend_time", "float", 0.2, "Run-time gain changes move from the old gains to the new ones "
+       "over this time along a quintic, so the torque stays continuous; 0: at once.", "s", low=0.0, high=60.0,
+       dynamic=True),
     _p("controller.model_tip_mass", "float", -1.0, "Tip mass the controller's model assumes; negative: the "
        "true one (a different value studies model error).", "kg"),
     # --- simulator
@@ -235,6 +243,11 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "(the launcher sets it to every node that listens, recorder included).", low=0, high=100),
     _p("sim.command_timeout", "float", 10.0, "Wall time to wait for a command before reporting the pipeline "
        "stalled (lockstep: every command; real time: the first one, which starts the clock).", "s", low=0.01),
+    _p("sim.tracking_error_max", "float", 0.05, "Tracking impossible: an end-effector error from the path "
+       "above this while some joint torque is at its limit (mechanism.tau_max) for sim.saturation_time stops "
+       "the run with an error status and exit code 6 (CP paths; 0: never).", "m", low=0.0),
+    _p("sim.saturation_time", "float", 0.2, "How long the torque must stay saturated with the error above "
+       "sim.tracking_error_max before the run stops as tracking impossible.", "s", low=0.0, high=3600.0),
     _p("sim.failures", "str[]", [], "Scheduled actuator failures, entries 'JOINT:MODE@TIME' (e.g. '2:locked@2.0': "
        "joint 2 locks at t = 2.0 s; MODE locked, limp or healthy), from the first step at or after TIME; every "
        "node reads the same schedule (empty: none)."),
@@ -276,10 +289,13 @@ def defaults() -> dict[str, Any]:
     return {s.name: (list(s.default) if isinstance(s.default, list) else s.default) for s in SCHEMA}
 
 
-def validate(values: Mapping[str, Any], *, strict: bool = True) -> dict[str, Any]:
+def validate(values: Mapping[str, Any], *, strict: bool = True,
+             sections: Iterable[str] | None = None) -> dict[str, Any]:
     """Complete ``values`` with the defaults and check every entry against :data:`SCHEMA`.
 
     Unknown names raise (``strict``) with the list of the section's known names.
+    ``sections``: those the caller was given (a node: the ones it declares); the checks
+    across sections skip the sections it does not have (their values are defaults here).
     """
     out = defaults()
     for name, value in values.items():
@@ -293,18 +309,60 @@ def validate(values: Mapping[str, Any], *, strict: bool = True) -> dict[str, Any
         out[name] = spec.check(value)
     if out["sim.clock_every"] == 0:
         out["sim.clock_every"] = CLOCK_EVERY_LOCKSTEP if out["sim.mode"] == "lockstep" else 1
+    check_combined(out, sections)
+    return out
+
+
+def check_combined(out: Mapping[str, Any], sections: Iterable[str] | None = None) -> None:
+    """The checks that involve several parameters (at start and, from the nodes'
+    parameter callback, for every run-time change); raises :class:`ParameterError`.
+    ``sections`` as for :func:`validate` (None: all)."""
     if out["trajectory.lookahead"] < out["sim.clock_every"]:
         # The generator publishes up to lookahead targets past the newest /clock it saw: with
         # fewer than one clock period of targets the simulator would wait for one forever.
         raise ParameterError("trajectory.lookahead", out["trajectory.lookahead"],
                              f"an integer >= sim.clock_every = {out['sim.clock_every']} (the generator learns "
                              f"the simulated time only every sim.clock_every periods)")
-    return out
+    if sections is None or "controller" in set(sections):
+        check_loop_gains(out)
+
+
+def check_loop_gains(cfg: Mapping[str, Any]) -> None:
+    """Refuse controller gains the sampled loop cannot keep stable at ``sim.dt`` with a gain
+    margin of 2 (:mod:`redlink.control.stability`: omega_n*dt <= 0.5, or per joint
+    kd*dt <= 1 and kp*dt <= kd), naming the parameter that sets the failing gain."""
+    from .control.stability import gain_problem, omega_n_max
+    dt, wn = cfg["sim.dt"], cfg["controller.omega_n"]
+    kp_list, kd_list = list(cfg["controller.kp"]), list(cfg["controller.kd"])
+    if kp_list and kd_list and len(kp_list) != len(kd_list):
+        return  # scenario.build_controller refuses lengths that differ from the joint count
+    m = max(len(kp_list), len(kd_list), 1)
+    kp = kp_list or [wn * wn] * m
+    kd = kd_list or [2.0 * wn] * m
+    problem = gain_problem(kp, kd, dt)
+    if problem is None:
+        return
+    j, reason = problem
+    if not kp_list and not kd_list:
+        raise ParameterError("controller.omega_n", wn,
+                             f"a number in [0, {omega_n_max(dt):g}] (rad/s) at sim.dt = {dt:g} s: the sampled "
+                             f"critically damped loop is unstable from omega_n*dt = 1, and redlink keeps a gain "
+                             f"margin of 2 (omega_n*dt <= 0.5)")
+    if reason.startswith("kd") and not kd_list:
+        raise ParameterError("controller.omega_n", wn, f"a value with 2*omega_n = kd satisfying {reason}")
+    name, values = ("controller.kd", kd_list) if reason.startswith("kd") or not kp_list else ("controller.kp", kp_list)
+    raise ParameterError(f"{name}[{j}]", values[j], reason)
 
 
 def parse_ros_parameters_yaml(text: str, node_name: str | None = None) -> dict[str, Any]:
     """Flat parameters from a ``ros__parameters`` YAML (``/**`` first, then the node's own section)."""
-    doc = yaml.safe_load(text) or {}
+    try:
+        doc = yaml.safe_load(text) or {}
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "somewhere"
+        raise ParameterError("scenario file", where,
+                             f"valid YAML ({getattr(err, 'problem', None) or 'a syntax error'} there)") from None
     if not isinstance(doc, Mapping):
         raise ParameterError("scenario file", type(doc).__name__, "a mapping of node names to ros__parameters")
     merged: dict[str, Any] = {}
@@ -341,7 +399,13 @@ def shipped_scenarios() -> list[str]:
 def load_scenario(name_or_path: str | pathlib.Path, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Validated flat parameters of a scenario (shipped name or YAML path) plus overrides."""
     path = scenario_path(name_or_path)
-    values = parse_ros_parameters_yaml(path.read_text())
+    try:
+        values = parse_ros_parameters_yaml(path.read_text())
+    except ParameterError as err:
+        if not err.name.startswith("scenario file"):
+            raise
+        raise ParameterError(err.name.replace("scenario file", f"scenario file {path}", 1), err.value,
+                             err.allowed) from None
     if overrides:
         values.update(overrides)
     cfg = validate(values)
