@@ -234,6 +234,13 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.failures", "str[]", [], "Scheduled actuator failures, entries 'JOINT:MODE@TIME' (e.g. '2:locked@2.0': "
        "joint 2 locks at t = 2.0 s; MODE locked, limp or healthy), from the first step at or after TIME; every "
        "node reads the same schedule (empty: none)."),
+    # --- provenance (who may write the control path's inputs; redlink_nodes.provenance)
+    _p("provenance.key_file", "str", "", "File holding the run key (hex) that authenticates every per-period "
+       "message (an HMAC in its frame_id or label); empty: the key in $REDLINK_RUN_KEY, which redlink run sets, "
+       "or none (samples are then not authenticated)."),
+    _p("provenance.writers", "str[]", [], "Expected publisher of each input, entries '/topic=node' (e.g. "
+       "'/effort_command=computed_torque_controller'); any other publisher is reported once in /diagnostics "
+       "(intruder_<topic>); empty: redlink run's plan."),
 )
 
 SPECS: dict[str, ParamSpec] = {s.name: s for s in SCHEMA}

@@ -18,6 +18,19 @@ state at or after a scheduled change (``sim.failures``) waits for the change's m
 it is applied at exactly its step (:mod:`redlink_nodes.joint_modes`); in real time and for
 changes requested at run time, from the first state answered after the message arrived.
 A closed chain is controlled in its actuated coordinates.
+
+Inputs are claims to check (issue 12). A state counts only when it carries the run's MAC
+(with a run key, :mod:`redlink_nodes.provenance`), is finite, has a stamp k·dt and comes
+after the last state answered; a setpoint only when authenticated, finite, with
+``frame_id`` ``step:<k>`` and stamp k·dt, and the first for its step. The rest is dropped
+and counted (``dropped_states_<why>``, ``dropped_setpoints_<why>``); unexpected publishers
+are named once (``intruder_joint_states``, ``intruder_joint_setpoint``). Each command says
+which step it answers: ``layout.dim[0].label`` = ``step:<k>`` (and the MAC).
+
+Real time, when the setpoints fall behind (:class:`redlink.control.setpoint_hold.SetpointHold`):
+a setpoint more than a few periods older than the state is held at rest (zero velocity and
+acceleration; ``held_setpoint_periods``), and when fresh ones come back the reference
+approaches them over a stated time instead of jumping (``approached_setpoints``).
 """
 
 from __future__ import annotations
@@ -26,13 +39,17 @@ import functools
 
 from rclpy.qos import HistoryPolicy, QoSProfile
 
+from rclpy.event_handler import SubscriptionEventCallbacks
+
 from redlink import scenario as sc
+from redlink.control.setpoint_hold import SetpointHold
 from redlink_msgs.msg import ControllerState
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from . import conversions as cv
+from . import provenance
 from . import wire
 from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, realtime_scheduling, spin_node
 from .joint_modes import ModeFollower
@@ -43,7 +60,8 @@ DIAGNOSTICS_EVERY = 1000  # control periods
 class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
     def __init__(self, **kwargs):
         super().__init__("computed_torque_controller",
-                         sections=("scenario", "mechanism", "trajectory", "resolver", "controller", "sim"), **kwargs)
+                         sections=("scenario", "mechanism", "trajectory", "resolver", "controller", "sim",
+                                   "provenance"), **kwargs)
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.controller = self.build("controller", lambda: sc.build_controller(cfg, self.mechanism))
@@ -57,21 +75,30 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.setpoints: dict[int, tuple] = {}
         self.latest_setpoint = None
         self.pending_state = None
+        self.step_ns = sc.stamp_ns(1, self.dt)
+        self.last_answered = -1            # stamp of the last state answered (ns)
+        self.hold = SetpointHold(self.dt)
+        self.reference_mode = "live"
         #: None: the rest of an answer (:meth:`_after_effort`) follows the torque at once.
         #: Composed with the simulator in one real-time thread (redlink_sim.control_loop),
         #: a function that queues it until the simulator has taken the torque in.
         self.defer = None
         self.modes = ModeFollower(self, self.n, self.dt, schedule, self._try_pending)
+        self.guard = provenance.InputGuard(self, ["/joint_setpoint", "/joint_states"])
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, PIPELINE_QOS, raw=True)
+        self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, PIPELINE_QOS, raw=True,
+                                 event_callbacks=SubscriptionEventCallbacks(
+                                     matched=self.guard.on_matched("/joint_setpoint")))
         # Realtime: only the newest state is worth an answer; a deep queue would turn a busy
         # moment into a growing delay between the state and the torque that answers it.
         state_qos = PIPELINE_QOS if self.lockstep else QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=PIPELINE_QOS.reliability,
             durability=PIPELINE_QOS.durability)
-        self.create_subscription(JointState, "/joint_states", self._on_state, state_qos, raw=True)
+        self.create_subscription(JointState, "/joint_states", self._on_state, state_qos, raw=True,
+                                 event_callbacks=SubscriptionEventCallbacks(
+                                     matched=self.guard.on_matched("/joint_states")))
         self.get_logger().info(f"computed torque, Kp = {self.controller.kp.tolist()}, Kd = {self.controller.kd.tolist()}")
 
     def apply_parameters(self, cfg, changes):
@@ -79,12 +106,30 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         kd = cfg["controller.kd"] or None
         self.controller.set_gains(omega_n=cfg["controller.omega_n"], kp=kp, kd=kd)
 
+    def _drop(self, what: str, why: str) -> None:
+        """Count an input that is not acted on; say it once per reason."""
+        self.count(f"dropped_{what}")
+        key = f"dropped_{what}_{why}"
+        if key not in self.counters:
+            topic = "/joint_setpoint" if what == "setpoints" else "/joint_states"
+            self.get_logger().warning(f"{topic}: dropped a sample ({why}); publishers: "
+                                      f"{self.guard.describe_publishers(topic)}")
+        self.count(key)
+
     def _on_setpoint(self, data: bytes) -> None:
-        decoded = wire.decode_setpoint(data, self.n)
-        if decoded is None or not wire.finite(*decoded[2:]):
-            self.count("dropped_setpoints")
+        if not self.guard.accepts(data, "/joint_setpoint", "setpoints"):
             return
-        stamp, _frame_id, q_des, qd_des, qdd_des = decoded
+        decoded = wire.decode_setpoint(data, self.n)
+        if decoded is None:
+            return self._drop("setpoints", "malformed")
+        if not wire.finite(*decoded[2:]):
+            return self._drop("setpoints", "non_finite")
+        stamp, frame_id, q_des, qd_des, qdd_des = decoded
+        step = provenance.parse_step(frame_id)
+        if step is None or stamp != step * self.step_ns:
+            return self._drop("setpoints", "wrong_step")       # frame_id step:<k> and stamp k·dt disagree
+        if stamp in self.setpoints or (self.lockstep and stamp <= self.last_answered):
+            return self._drop("setpoints", "duplicate")        # the first setpoint of a step stands
         sp = (stamp, q_des, qd_des, qdd_des)
         self.setpoints[stamp] = sp
         if self.latest_setpoint is None or stamp >= self.latest_setpoint[0]:
@@ -117,11 +162,18 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
                                      f"joint(s)", modes=",".join(self.controller.joint_modes))
 
     def _on_state(self, data: bytes) -> None:
-        decoded = wire.decode_joint_state(data, self.n)
-        if decoded is None or not wire.finite(decoded[1], decoded[2]):
-            self.count("dropped_states")
+        if not self.guard.accepts(data, "/joint_states", "states"):
             return
+        decoded = wire.decode_joint_state(data, self.n)
+        if decoded is None:
+            return self._drop("states", "malformed")
+        if not wire.finite(decoded[1], decoded[2]):
+            return self._drop("states", "non_finite")
         st = decoded[:3]                  # (stamp_ns, q, qd)
+        if st[0] % self.step_ns:
+            return self._drop("states", "wrong_step")          # not a step's stamp k·dt
+        if st[0] <= self.last_answered or (self.pending_state is not None and st[0] < self.pending_state[0]):
+            return self._drop("states", "stale")               # answered already, or older than the waiting one
         if self.lockstep:
             self.pending_state = st  # answered as soon as its setpoint (and a scheduled change) arrived
             self._try_pending()
@@ -149,13 +201,33 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         stamp, q, qd = state
         sp_stamp, q_des, qd_des, qdd_des = setpoint
         self._apply_modes(stamp)
+        k = stamp // self.step_ns
+        self.last_answered = stamp
+        if not self.lockstep:     # real time: hold a stale setpoint, approach fresh ones after a hold
+            q_des, qd_des, qdd_des, mode = self.hold.reference(k, sp_stamp // self.step_ns, q_des, qd_des, qdd_des)
+            setpoint = (sp_stamp, q_des, qd_des, qdd_des)
+            if mode != self.reference_mode:
+                self._reference_changed(mode, stamp, k)
         out = self.controller.compute(q, qd, q_des, qd_des, qdd_des)
-        self.effort_pub.publish(wire.encode_effort(out.tau))
+        self.effort_pub.publish(self.guard.seal(wire.encode_effort(out.tau, dim_label=self.guard.tag(f"step:{k}")),
+                                                "/effort_command"))
         after = functools.partial(self._after_effort, state, setpoint, out)
         if self.defer is None:
             after()
         else:
             self.defer(after)
+
+    def _reference_changed(self, mode: str, stamp: int, k: int) -> None:
+        """Real time: the setpoints fell behind (held) or came back (approach, live)."""
+        old, self.reference_mode = self.reference_mode, mode
+        if mode == "approach" or (mode == "live" and old == "held"):
+            self.count("approached_setpoints")
+        if mode == "held" and "held_setpoint_periods" not in self.counters:
+            self.get_logger().warning(f"step {k}: the setpoints fell more than {self.hold.hold_after} periods "
+                                      f"behind; holding the last one at rest")
+        if mode == "held":
+            self.publish_diagnostics(stamp, "warn", f"setpoints behind at step {k}: holding the last one at rest",
+                                     index=k)
 
     def _after_effort(self, state, setpoint, out) -> None:
         """What answers a state besides the torque: ``/controller_state``, the counters,
@@ -165,6 +237,8 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         k = int(round(stamp / (self.dt * cv.NS)))
         self.state_pub.publish(wire.encode_controller_state(stamp, self.names, q_des, qd_des, qdd_des, q, qd, out, k))
         self.count("commands")
+        if self.reference_mode == "held":
+            self.count("held_setpoint_periods")
         if out.saturated.any():
             self.count("saturated_periods")
         # Keep the setpoint just used (realtime holds it until a newer one is due).

@@ -43,6 +43,7 @@ from redlink.validation import ParameterError
 
 from redlink.analysis.loaders import RUN_TOPIC_TYPES
 
+from . import provenance
 from .ros_env import ros_environment
 
 #: Topics of a redlink run (all recorded): the pipeline topics the analysis knows, plus
@@ -214,9 +215,15 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     if unknown:
         raise ParameterError("topics", unknown, "topics of a redlink run: " + ", ".join(TOPICS))
     cfg = dict(cfg, **wiring(record and "/joint_states" in topics))
+    if not cfg.get("provenance.writers"):   # who publishes each input: this plan's nodes
+        cfg["provenance.writers"] = provenance.plan_writers(cfg)
     params_file = work / "scenario.yaml"
     params_file.write_text(to_ros_parameters_yaml(cfg))
     env = ros_environment(work, domain_id)
+    # The run key reaches the nodes through their environment only (the params file goes into
+    # the bag); a key in the caller's environment is used as it is (two runs with one key give
+    # identical bags).
+    env[provenance.KEY_ENV] = os.environ.get(provenance.KEY_ENV) or provenance.new_key()
     trajectory = sc.build_trajectory(cfg)
     simulated = sc.step_count(cfg, trajectory) * cfg["sim.dt"]
     start = time.monotonic()
@@ -340,7 +347,7 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
     from .recorder import Recorder
 
     keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "OPENBLAS_NUM_THREADS", "AMENT_PREFIX_PATH",
-            "FASTRTPS_DEFAULT_PROFILES_FILE")
+            "FASTRTPS_DEFAULT_PROFILES_FILE", provenance.KEY_ENV)
     saved = {k: os.environ.get(k) for k in keys}
     os.environ.update({k: env[k] for k in keys})
     context = rclpy.Context()

@@ -17,6 +17,20 @@ zero velocity (status TOO_FEW_JOINTS). Targets at or after a scheduled change
 target k waits for ``/joint_states`` k (the limp joint's measured angle, which the healthy
 joints then absorb), exactly as :mod:`redlink.runner` does; elsewhere targets are
 resolved as soon as they arrive (ahead of the simulated clock).
+
+Targets are claims to check (issue 12): before a target touches the resolver's state it
+must carry the run's MAC (with a run key, :mod:`redlink_nodes.provenance`) and pass the
+:class:`redlink.trajectory.continuity.TargetGate`: in sequence (index after the last
+accepted one, stamp = index·dt) and within the path's own speed and acceleration of the
+last accepted target. Refused targets are counted (``dropped_targets_<why>``) and said once
+in the log and /diagnostics; the continuation state only moves on an accepted target.
+Unexpected publishers of ``/cp_target`` are named once (``intruder_cp_target``).
+
+Real time: a target whose stamp is already behind the simulator's clock cannot be
+tracked any more; the resolver skips it without solving (``skipped_late_targets``, and a
+warning the first time it falls behind), and the next target it solves is given the time
+since the last one solved, so the rates stay consistent. Setpoints carry the MAC in their
+frame_id (``step:<k> mac:…``).
 """
 
 from __future__ import annotations
@@ -28,11 +42,15 @@ from redlink_msgs.msg import CartesianTarget, ResolverState
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from rclpy.event_handler import SubscriptionEventCallbacks
+
 from redlink.redundancy import ResolverStatus
 from redlink.trajectory import CartesianSample
+from redlink.trajectory.continuity import TargetGate, path_limits
 import numpy as np
 
 from . import conversions as cv
+from . import provenance
 from . import wire
 from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 from .joint_modes import ModeFollower
@@ -42,8 +60,8 @@ DIAGNOSTICS_EVERY = 500  # targets
 
 class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
     def __init__(self, **kwargs):
-        super().__init__("redundancy_resolver", sections=("scenario", "mechanism", "trajectory", "resolver", "sim"),
-                         **kwargs)
+        super().__init__("redundancy_resolver", sections=("scenario", "mechanism", "trajectory", "resolver", "sim",
+                                                          "provenance"), **kwargs)
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
@@ -53,6 +71,14 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         schedule = self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism, steps))
         self.resolver.reset(q0)
         self.dt = cfg["sim.dt"]
+        self.step_ns = sc.stamp_ns(1, self.dt)
+        self.lockstep = cfg["sim.mode"] == "lockstep"
+        # Targets lost on the way (a reader history overrun) may be skipped, at most as many
+        # as the generator runs ahead; a forged far index is refused.
+        self.gate = TargetGate(path_limits(self.trajectory, self.dt, steps), self.dt, steps,
+                               self.trajectory.sample(0.0, index=0), max_gap=cfg["trajectory.lookahead"])
+        self.last_resolved = -1            # index of the last target solved
+        self.guard = provenance.InputGuard(self, ["/cp_target"])
         self.n = self.mechanism.n
         self.names = cv.joint_names(self.n)
         self.setpoint_pub = self.create_publisher(JointTrajectory, "/joint_setpoint", PIPELINE_QOS)
@@ -64,7 +90,9 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         if any(f.mode == "limp" for f in schedule):
             self._follow_states()            # before the run starts: no state is missed
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.sub = self.create_subscription(CartesianTarget, "/cp_target", self._on_target, PIPELINE_QOS, raw=True)
+        self.sub = self.create_subscription(CartesianTarget, "/cp_target", self._on_target, PIPELINE_QOS, raw=True,
+                                            event_callbacks=SubscriptionEventCallbacks(
+                                                matched=self.guard.on_matched("/cp_target")))
         self.last_status = ResolverStatus.OK
         self.get_logger().info(f"{self.resolver.method} resolver, objective {self.resolver.objective.name}"
                                + (f", {len(schedule)} scheduled failure(s)" if schedule else ""))
@@ -81,24 +109,45 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
     def _follow_states(self) -> None:
         """Subscribe to /joint_states (transient-local: the recent history comes too)."""
         if self.state_sub is None:
+            self.guard.topics.append("/joint_states")
+            self.guard.expected["/joint_states"] = {provenance.PLAN_WRITERS["/joint_states"]}
             self.state_sub = self.create_subscription(JointState, "/joint_states", self._on_state, PIPELINE_QOS,
-                                                      raw=True)
+                                                      raw=True, event_callbacks=SubscriptionEventCallbacks(
+                                                          matched=self.guard.on_matched("/joint_states")))
 
     def _on_state(self, data: bytes) -> None:
+        if not self.guard.accepts(data, "/joint_states", "states"):
+            return
         st = wire.decode_joint_state(data, self.n)
-        if st is None or not wire.finite(st[1], st[2]):
+        if st is None or not wire.finite(st[1], st[2]) or st[0] % self.step_ns:
             self.count("dropped_states")
             return
         self.states[st[0]] = st[1]
         self._drain()
 
     def _on_target(self, data: bytes) -> None:
+        if not self.guard.accepts(data, "/cp_target", "targets"):
+            return
         target = wire.decode_target(data)
         if target is None:
-            self.count("dropped_malformed")
-            return
+            return self._refused("malformed", "not a CartesianTarget")
+        why = self.gate.refuse(target.index, target.stamp_ns, self.step_ns, wire.target_sample(target))
+        if why is not None:
+            return self._refused("jump" if "beyond what the path allows" in why else "out_of_sequence",
+                                 f"target {target.index}: {why}")
         self.pending.append(target)
         self._drain()
+
+    def _refused(self, kind: str, text: str) -> None:
+        """Count a refused target; the first of each kind is said in the log and /diagnostics."""
+        self.count("dropped_targets")
+        key = f"dropped_targets_{kind}"
+        first = key not in self.counters
+        self.count(key)
+        if first:
+            text = f"{text}: refused; publishers of /cp_target: {self.guard.describe_publishers('/cp_target')}"
+            self.get_logger().warning(text)
+            self.publish_diagnostics(self.get_clock().now().nanoseconds, "warn", text)
 
     def _drain(self) -> None:
         """Resolve the waiting targets in order, as far as modes and states allow."""
@@ -126,13 +175,26 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
 
     # ------------------------------------------------------------ solve
     def _resolve(self, msg: wire.TargetData, stamp: int, replanned: list) -> None:
+        if not self.lockstep and not replanned and not msg.final and stamp < self.get_clock().now().nanoseconds:
+            # Real time: the simulator is past this target already; solving it would only
+            # delay the ones still ahead.
+            if "skipped_late_targets" not in self.counters:
+                text = (f"falling behind: target {msg.index} (t = {stamp / cv.NS:.6g} s) is behind the clock; "
+                        f"skipping late targets")
+                self.get_logger().warning(text)
+                self.publish_diagnostics(stamp, "warn", text, index=msg.index)
+            self.count("skipped_late_targets")
+            return
         sample = wire.target_sample(msg)
         if sample is None:
             self.count("dropped_non_finite")
             # The core reports it as an invalid target and keeps the last setpoint.
             sample = CartesianSample(t=stamp / cv.NS, x=np.full(2, np.nan), xd=np.zeros(2),
                                      xdd=np.zeros(2), index=msg.index, final=msg.final)
-        step = self.resolver.step(sample, self.dt)
+        # The time since the last target solved (more than dt after skipped or lost targets).
+        gap = msg.index - self.last_resolved if self.last_resolved >= 0 else 1
+        self.last_resolved = msg.index
+        step = self.resolver.step(sample, self.dt * max(gap, 1))
         self.count("targets")
         if step.status != ResolverStatus.OK:
             self.count(f"status_{step.status.name.lower()}")
@@ -141,7 +203,9 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
             text = self._replan_text(replanned)
             step.status_text = text if step.status == ResolverStatus.OK else f"{text}; {step.status_text}"
         if step.has_setpoint:
-            self.setpoint_pub.publish(wire.encode_setpoint(step.q, step.qd, step.qdd, stamp, self.names, msg.index))
+            self.setpoint_pub.publish(self.guard.seal(wire.encode_setpoint(
+                step.q, step.qd, step.qdd, stamp, self.names, msg.index,
+                frame_id=self.guard.tag(f"step:{msg.index}")), "/joint_setpoint"))
         self.state_pub.publish(wire.encode_resolver_state(step, stamp))
         changed = step.status != self.last_status
         self.last_status = step.status

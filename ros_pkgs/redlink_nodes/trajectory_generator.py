@@ -6,7 +6,9 @@ the joint setpoints on ``/joint_setpoint`` directly (there is no redundancy to r
 Targets do not depend on the arm's state, so the generator runs ahead of the simulated
 clock by up to ``trajectory.lookahead`` samples (it learns the clock from ``/clock``,
 read as raw bytes: only the stamp is needed, so nothing is deserialized): the pipeline stays full and the only round trip per control period
-is simulator ↔ controller. Target k carries the stamp k·dt exactly.
+is simulator ↔ controller. Target k carries the stamp k·dt exactly, and with a run key
+its frame_id ends with a MAC (``base mac:…``, :mod:`redlink_nodes.provenance`), as does a
+joint-space setpoint's (``step:<k> mac:…``).
 """
 
 from __future__ import annotations
@@ -20,14 +22,15 @@ from trajectory_msgs.msg import JointTrajectory
 from redlink_msgs.msg import CartesianTarget
 
 from . import conversions as cv
+from . import provenance
 from . import wire
 from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 
 
 class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
     def __init__(self, **kwargs):
-        super().__init__("trajectory_generator", sections=("scenario", "mechanism", "trajectory", "resolver", "sim"),
-                         **kwargs)
+        super().__init__("trajectory_generator", sections=("scenario", "mechanism", "trajectory", "resolver", "sim",
+                                                           "provenance"), **kwargs)
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
@@ -40,6 +43,8 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
         self.total = sc.step_count(cfg, self.trajectory)
         self.lookahead = cfg["trajectory.lookahead"]
         self.names = cv.joint_names(self.mechanism.n)
+        self.guard = provenance.InputGuard(self, [])     # signs; /clock is its only input
+        self.target_tag = self.guard.tag("base")
         if self.joint_space:
             self.pub = self.create_publisher(JointTrajectory, "/joint_setpoint", PIPELINE_QOS)
         else:
@@ -65,9 +70,11 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
             final = k == self.total - 1
             sample = self.trajectory.sample(stamp / cv.NS, index=k, final=final)
             if self.joint_space:
-                self.pub.publish(wire.encode_setpoint(sample.q, sample.qd, sample.qdd, stamp, self.names, k))
+                self.pub.publish(self.guard.seal(wire.encode_setpoint(
+                    sample.q, sample.qd, sample.qdd, stamp, self.names, k, frame_id=self.guard.tag(f"step:{k}")),
+                    "/joint_setpoint"))
             else:
-                self.pub.publish(wire.encode_target(sample, stamp))
+                self.pub.publish(self.guard.seal(wire.encode_target(sample, stamp, self.target_tag), "/cp_target"))
             self.count("published")
             self.next_index += 1
             if final:

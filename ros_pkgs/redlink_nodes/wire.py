@@ -424,11 +424,14 @@ def encode_effort(data, dim_label: str = "joint") -> bytes:
     return s.pack(ENCAPSULATION, 1, len(lb) + 1, lb, n, n, 0, n, *data)
 
 
-def decode_effort(buf, n: int | None = None):
-    """The data of a Float64MultiArray as a float64 array (n entries if ``n``), or None.
+def decode_effort(buf, n: int | None = None, with_label: bool = False):
+    """The data of a Float64MultiArray as a float64 array (n entries if ``n``), or None;
+    with ``with_label``, (first dimension's label or "", data).
 
     The dimensions are walked (to find the data) but not interpreted, nor is
-    data_offset, as in ``conversions.msg_to_effort``."""
+    data_offset, as in ``conversions.msg_to_effort``. The controller's label says which
+    step the command answers (``"step:<k>"``, :mod:`redlink_nodes.provenance`)."""
+    label = ""
     try:
         _check_encapsulation(buf)
         (c,) = _U32.unpack_from(buf, 4)
@@ -437,12 +440,14 @@ def decode_effort(buf, n: int | None = None):
             raise _Malformed("dimension count")
         unpack = _U32.unpack_from
         size = len(buf)
-        for _ in range(c):
+        for i in range(c):
             p += -p & 3
             (L,) = unpack(buf, p)
             p += 4 + L
             if L < 1 or p > size or buf[p - 1] != 0:
                 raise _Malformed("label")
+            if i == 0 and with_label:
+                label = str(buf[p - L:p - 1], "utf-8")
             p += (-p & 3) + 8                    # size, stride
         p += -p & 3
         if p + 4 > size:
@@ -453,7 +458,7 @@ def decode_effort(buf, n: int | None = None):
         return None
     if n is not None and len(data) != n:
         return None
-    return data
+    return (label, data) if with_label else data
 
 
 # =============================================================== trajectory_msgs/JointTrajectory
@@ -477,12 +482,13 @@ def _jt_layout(key) -> struct.Struct:
     return f.struct()
 
 
-def encode_setpoint(q, qd, qdd, stamp_ns: int, names: Sequence[str], index: int = 0) -> bytes:
+def encode_setpoint(q, qd, qdd, stamp_ns: int, names: Sequence[str], index: int = 0,
+                    frame_id: str | None = None) -> bytes:
     """trajectory_msgs/msg/JointTrajectory as ``conversions.setpoint_to_msg``: frame_id
-    ``"step:<index>"``, one point (positions, velocities, accelerations, no effort,
-    time_from_start 0)."""
+    ``"step:<index>"`` (or ``frame_id``: the same with a MAC, :mod:`redlink_nodes.provenance`),
+    one point (positions, velocities, accelerations, no effort, time_from_start 0)."""
     sec, nsec = _stamp(stamp_ns)
-    fb = f"step:{int(index)}".encode()
+    fb = (f"step:{int(index)}" if frame_id is None else frame_id).encode()
     nb = _string_seq(names)
     q, qd, qdd = _floats(q), _floats(qd), _floats(qdd)
     key = (len(fb) + 1, len(nb), len(q), len(qd), len(qdd))

@@ -21,7 +21,16 @@ applies ``/effort_command``.
   ``/ee_pose`` and the periodic status go out then, so that only the state itself is
   published at the deadline.
 
-A non-finite command is dropped and counted (the previous command is held). A diverging
+Commands are answers, by their step (issue 12): the controller's command carries the step
+it answers (``layout.dim[0].label`` = ``"step:<k>"``) and, with a run key, a MAC
+(:mod:`redlink_nodes.provenance`). Only the command that answers the published state k,
+authenticated, of the right size and finite, is applied; every other one is dropped and
+counted (``dropped_commands`` and ``dropped_commands_<why>``: ``unauthenticated``,
+``malformed``, ``unstepped``, ``non_finite``, ``stale`` (an earlier step: late in real time, or
+a replay), ``duplicate`` (a second answer to k), ``future``), and a dropped command never
+advances the step: lockstep keeps waiting for the real answer, real time holds the last
+applied one. Publishers of ``/effort_command`` other than the expected controller are
+named once in /diagnostics (``intruder_effort_command``). A diverging
 simulation (non-finite state, speeds far beyond the limits) stops with an error status
 and exit code 3; the launcher then closes the bag.
 
@@ -58,10 +67,12 @@ from redlink import scenario as sc
 from redlink.dynamics import JointModes as CoreJointModes
 from redlink.validation import ParameterError
 from redlink_nodes import conversions as cv
+from redlink_nodes import provenance
 from redlink_nodes import wire
 from redlink_nodes.base import (PIPELINE_QOS, RedlinkNode, ShutdownMixin, normal_scheduling, realtime_scheduling,
                                 spin_node)
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.task import Future
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from rclpy.qos import DurabilityPolicy
@@ -87,7 +98,8 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
     that spins the executor, once :attr:`realtime_started` completes."""
 
     def __init__(self, *, loop_in_thread: bool = True, **kwargs):
-        super().__init__("manipulator_sim", sections=("scenario", "mechanism", "trajectory", "resolver", "sim"),
+        super().__init__("manipulator_sim", sections=("scenario", "mechanism", "trajectory", "resolver", "sim",
+                                                      "provenance"),
                          use_sim_time=False, **kwargs)
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
@@ -127,8 +139,12 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.pose_pub = self.create_publisher(PoseStamped, "/ee_pose", PIPELINE_QOS)
         self.modes_pub = self.create_publisher(JointModes, "/joint_modes", PIPELINE_QOS)
         self.create_service(FailJoint, "~/fail_joint", self._on_fail_joint)
+        self.guard = provenance.InputGuard(self, ["/effort_command"])
+        self.state_tag = self.guard.tag("")    # frame_id of /joint_states: the MAC alone (the stamp is k·dt)
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, PIPELINE_QOS, raw=True)
+        self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, PIPELINE_QOS, raw=True,
+                                 event_callbacks=SubscriptionEventCallbacks(
+                                     matched=self.guard.on_matched("/effort_command")))
         self.start_timer = self.create_timer(0.01, self._try_start)
         self.watchdog = self.create_timer(0.25, self._watch)
         self.get_logger().info(f"{self.mechanism.name}: {self.total} periods of {self.dt} s, {cfg['sim.mode']}")
@@ -165,7 +181,8 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             self._change_modes(stamp)
         s = self.plant.state
         self.last_published = self.k
-        self.state_pub.publish(wire.encode_joint_state(stamp, "", self.names, s.q, s.qd, self.applied))
+        self.state_pub.publish(self.guard.seal(wire.encode_joint_state(stamp, self.state_tag, self.names, s.q, s.qd,
+                                                                       self.applied), "/joint_states"))
         self.published_at = time.monotonic()
         self.awaiting = True
         self.wait_since = self.published_at
@@ -254,21 +271,39 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         return response
 
     # ----------------------------------------------------------- lockstep
+    def _drop(self, why: str) -> None:
+        """Count a command that is not applied (and never advances the step); say it once per reason."""
+        self.count("dropped_commands")
+        key = f"dropped_commands_{why}"
+        if key not in self.counters and why not in ("stale", "unauthenticated"):   # those say it themselves
+            self.get_logger().warning(f"/effort_command: dropped a command ({why}) while at step {self.k}; "
+                                      f"publishers: {self.guard.describe_publishers('/effort_command')}")
+        self.count(key)
+
     def _on_command(self, data: bytes) -> None:
-        tau = wire.decode_effort(data, self.n)
-        if tau is not None and not wire.finite(tau):
-            tau = None
         now = time.monotonic()
+        if not self.guard.accepts(data, "/effort_command", "commands"):
+            return
+        decoded = wire.decode_effort(data, self.n, with_label=True)
+        if decoded is None:
+            return self._drop("malformed")
+        label, tau = decoded
+        step = provenance.parse_step(label)
+        if step is None:
+            return self._drop("unstepped")
+        if not wire.finite(tau):
+            return self._drop("non_finite")
         with self.lock:
-            if tau is None:
-                self.count("dropped_commands")
-                tau = self.last_tau  # hold the last valid command
-            else:
-                self.last_tau = tau
+            if self.done:
+                return
+            if step != self.last_published or not self.awaiting:
+                # Real time: an answer that came after its period was stepped past. Else a
+                # replay, a second answer or a command for a state not published yet.
+                return self._drop("stale" if step < self.last_published else
+                                  "duplicate" if step == self.last_published else "future")
+            self.last_tau = tau
             if self.published_at and (self.lockstep or self.realtime_running):
                 self.latencies.add(now - self.published_at)
-            if not self.awaiting or self.done:
-                return          # real time: a late answer to a state already stepped past
             if self.lockstep:
                 self.awaiting = False
                 self.count("commands")
@@ -372,6 +407,10 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
                 deadline += period
                 self.deadline = deadline   # for the answer to the state published now
                 self._publish_state()
+
+    def diagnostics_stamp(self) -> int:
+        """The stamp of a status sent between steps (the provenance guard's reports)."""
+        return sc.stamp_ns(self.k, self.dt)
 
     # ------------------------------------------------------------ the end
     def _timing(self, recent: bool = False) -> dict:

@@ -177,12 +177,28 @@ class Run:
         return {kv.key: kv.value for kv in self.final(name).values}
 
 
-def run_cli(folder: Path, scenario: str, sets: dict, single: bool = False, timeout: float = RUN_TIMEOUT) -> Run:
-    """``redlink run`` to completion in ``folder`` with a domain id leased for the run."""
+#: The run key of the tests' runs: runs with one key give bit-identical bags (the MACs in
+#: the frame_ids and labels depend on it); ``key=None`` lets the launcher draw one.
+TEST_RUN_KEY = "0123456789abcdef" * 4
+
+
+def run_cli(folder: Path, scenario: str, sets: dict, single: bool = False, timeout: float = RUN_TIMEOUT,
+            key: str | None = TEST_RUN_KEY, domain_id: int | None = None) -> Run:
+    """``redlink run`` to completion in ``folder`` with a domain id leased for the run (or
+    ``domain_id``, leased by the caller, who shares it with processes of its own)."""
+    import contextlib
+    from types import SimpleNamespace
+
+    from redlink_nodes.provenance import KEY_ENV
     folder.mkdir(parents=True, exist_ok=True)
     bags = folder / "bags"
-    with lease_domain_id(os.getpid() + len(str(folder)) + int(time.monotonic_ns() // 1000) % 89) as lease:
+    lease_cm = (contextlib.nullcontext(SimpleNamespace(domain_id=domain_id)) if domain_id is not None else
+                lease_domain_id(os.getpid() + len(str(folder)) + int(time.monotonic_ns() // 1000) % 89))
+    with lease_cm as lease:
         env = ros_environment(folder, domain_id=lease.domain_id)
+        env.pop(KEY_ENV, None)
+        if key:
+            env[KEY_ENV] = key
         proc = subprocess.Popen([sys.executable, *cli_args(scenario, sets, bags, lease.domain_id, single)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                                 cwd=str(folder), stdin=subprocess.DEVNULL, start_new_session=True)

@@ -1,0 +1,67 @@
+"""What a real-time controller tracks when the setpoints stop arriving in time (issue 12).
+
+In real time the controller answers state k with the newest setpoint stamped at or before
+t_k. When the resolver falls behind, that setpoint gets old, and tracking it as it is
+(position and velocity of a moment long past) drives the arm with a velocity that no
+longer belongs to its position; when the setpoints resume, the newest one can be far
+from where the arm was held. :class:`SetpointHold` defines what is consistent:
+
+* a setpoint at most ``hold_after`` periods old is tracked as it is ("live");
+* an older one is **held**: its position (or the last reference, if an approach was under
+  way) with zero velocity and acceleration;
+* when fresh setpoints come back after a hold, the reference **approaches** them over
+  ``blend`` seconds instead of jumping: q_ref = q_sp + (1 − s(u)) e0, with e0 the offset
+  between the held position and the first fresh setpoint, u the elapsed fraction of
+  ``blend`` and s the quintic 10u³ − 15u⁴ + 6u⁵ (s, s', s'' = 0 at u = 0; s = 1, s' = s'' = 0
+  at u = 1), and the velocity and acceleration references differentiated alike, so the
+  reference is continuous in position and reaches the live setpoint with its velocity.
+
+Lockstep never needs it: every state is answered with the setpoint of its own step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+HOLD_AFTER = 5      # periods: an older setpoint is held at rest
+BLEND = 0.05        # s: the approach from a held position to the live setpoints
+
+
+class SetpointHold:
+    """``reference(k, j, q, qd, qdd)`` -> (q_ref, qd_ref, qdd_ref, mode) for state k and the
+    newest setpoint j ≤ k; mode is "live", "held" or "approach"."""
+
+    def __init__(self, dt: float, hold_after: int = HOLD_AFTER, blend: float = BLEND):
+        self.dt = dt
+        self.hold_after = hold_after
+        self.blend = max(blend, dt)
+        self.held: np.ndarray | None = None     # the held position while holding
+        self.offset: np.ndarray | None = None   # e0 of the approach under way
+        self.approach_start = 0
+        self.last_q: np.ndarray | None = None
+
+    def reference(self, k: int, j: int, q, qd, qdd):
+        if k - j > self.hold_after:
+            if self.held is None:
+                self.held = np.array(q if self.last_q is None else self.last_q, dtype=float)
+                self.offset = None
+            zero = np.zeros_like(self.held)
+            return self.held, zero, zero, "held"
+        if self.held is not None:                  # fresh again: approach from the held position
+            self.offset = self.held - q
+            self.approach_start = k
+            self.held = None
+        if self.offset is not None:
+            u = (k - self.approach_start) * self.dt / self.blend
+            if u >= 1.0:
+                self.offset = None
+            else:
+                s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+                s1 = 30.0 * u * u * (1.0 - u) ** 2 / self.blend
+                s2 = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / self.blend ** 2
+                e0 = self.offset
+                ref = (q + (1.0 - s) * e0, qd - s1 * e0, qdd - s2 * e0)
+                self.last_q = ref[0]
+                return (*ref, "approach")
+        self.last_q = q
+        return q, qd, qdd, "live"

@@ -1,0 +1,279 @@
+"""Who wrote a control-path message, as far as a receiver can tell (issue 12).
+
+Two mechanisms, because rclpy's message info in Jazzy carries timestamps and sequence
+numbers but no publisher GID, and the Fast DDS of the wheels has no DDS Security:
+
+* **A per-run key authenticates every per-period message.** ``redlink run`` draws a
+  256-bit key (:func:`new_key`) and hands it to its child processes in the environment
+  (``REDLINK_RUN_KEY``, hex), never in a parameter file (those are copied into the bag).
+  A user of ``ros2 run`` exports the same variable or names a file holding it
+  (``provenance.key_file``), or runs without one. The writer ends the message's tag string
+  (``/effort_command``: ``layout.dim[0].label``; ``/joint_setpoint``, ``/joint_states``,
+  ``/cp_target``: ``header.frame_id``) with ``mac:<16 hex digits>``: HMAC-SHA256 (truncated
+  to 64 bits) of the topic name and *every other byte of the serialized message* (stamp,
+  step, names, numbers, flags; trailing zero padding left out). A receiver with the key drops, and counts, every sample whose
+  tag does not verify: it acts on nothing that a process without the key wrote, and a
+  replayed sample of this run is refused by the step checks of the nodes (each step is
+  answered once). Any ROS tool still reads the messages; only the tag text is new.
+* **The graph says who else publishes.** Each node knows the expected writer of each of
+  its inputs (the launcher's plan, :func:`plan_writers`, or ``provenance.writers``) and
+  checks the topic's publishers (``get_publishers_info_by_topic``: node name, namespace,
+  endpoint GID) whenever a publisher matches its subscription and every few seconds of
+  wall time: an unexpected one is reported once (``intruder_<topic>`` in /diagnostics, its
+  identity in the status and a warning in the log). This is detection, not filtering: it
+  cannot tell which sample came from whom.
+
+What this protects against: a careless or hostile process on the same domain without the
+key (a stray ``ros2 topic pub``, a second stack on the same domain id, a replay of a
+recorded bag): none of its samples is acted on, and it is named. What it does not: a
+process that can read the key (same user: ``/proc/<pid>/environ``, the key file), a
+flood that starves the nodes of CPU (each refused sample costs a few µs), and without a
+key only the step and continuity checks of the nodes stand between a forged sample and
+the arm. The key proves that a node of this run wrote the sample, not which one; the
+graph check covers the "which".
+"""
+
+from __future__ import annotations
+
+import hmac
+import os
+import pathlib
+import secrets
+import struct
+from typing import Iterable
+
+KEY_ENV = "REDLINK_RUN_KEY"
+MAC_HEX = 16                      # hex digits of the tag: 64 bits of HMAC-SHA256
+_MARK = b"mac:"
+PLACEHOLDER = "0" * MAC_HEX
+_U32 = struct.Struct("<I")
+
+#: Offset of the tag's first character in the serialized message: after the encapsulation
+#: and a Header's stamp and string length (16), or, for a Float64MultiArray, after the
+#: encapsulation, the dimension count and the first label's length (12).
+TAG_OFFSET = {"/effort_command": 12, "/joint_setpoint": 16, "/joint_states": 16, "/cp_target": 16}
+
+#: Who writes each control-path input in the standard plan (``redlink run``).
+PLAN_WRITERS = {"/cp_target": "trajectory_generator", "/joint_setpoint": "redundancy_resolver",
+                "/joint_states": "manipulator_sim", "/effort_command": "computed_torque_controller"}
+
+#: How often (wall time, s) the graph is read besides at each new match.
+GRAPH_CHECK_PERIOD = 2.0
+
+
+# ------------------------------------------------------------------ key
+def new_key() -> str:
+    """A fresh run key, 64 hex digits (256 bits)."""
+    return secrets.token_hex(32)
+
+
+def load_key(key_file: str = "", environ=os.environ) -> tuple[bytes | None, str]:
+    """(key, where it came from): ``key_file`` if given, else ``$REDLINK_RUN_KEY``, else
+    (None, why). Raises ValueError with a sentence for a key that is not hex."""
+    if key_file:
+        text, where = pathlib.Path(key_file).read_text().strip(), f"key file {key_file}"
+    elif environ.get(KEY_ENV):
+        text, where = environ[KEY_ENV].strip(), f"${KEY_ENV}"
+    else:
+        return None, f"no run key (neither provenance.key_file nor ${KEY_ENV}): samples are not authenticated"
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise ValueError(f"the run key in {where} is not hexadecimal") from None
+    if len(key) < 16:
+        raise ValueError(f"the run key in {where} has {len(key)} bytes: at least 16 (32 hex digits) expected")
+    return key, where
+
+
+# -------------------------------------------------------------- tagging
+def tag_text(prefix: str, keyed: bool) -> str:
+    """The tag string a writer encodes: ``prefix`` and, with a key, a MAC placeholder that
+    :func:`seal` overwrites (``"step:7 mac:0000…"``; ``"mac:0000…"`` for an empty prefix)."""
+    if not keyed:
+        return prefix
+    return f"{prefix} mac:{PLACEHOLDER}" if prefix else f"mac:{PLACEHOLDER}"
+
+
+def _mac(key: bytes, topic: bytes, buf, a: int) -> bytes:
+    # Trailing zeros are left out: a message that crosses the wire is padded with zeros to
+    # a multiple of 4 bytes, one delivered inside the process is not (either way the
+    # decoders read the same values).
+    tail = bytes(buf[a + MAC_HEX:]).rstrip(b"\0")
+    return hmac.digest(key, b"".join((topic, buf[:a], tail)), "sha256")[:MAC_HEX // 2].hex().encode()
+
+
+def seal(buf: bytes, key: bytes, topic: str) -> bytes:
+    """Write the MAC over the placeholder at the end of the tag of ``buf`` (a message
+    encoded with :func:`tag_text`); returns the new bytes."""
+    start = TAG_OFFSET[topic]
+    (length,) = _U32.unpack_from(buf, start - 4)
+    a = start + length - 1 - MAC_HEX
+    return b"".join((buf[:a], _mac(key, topic.encode(), buf, a), buf[a + MAC_HEX:]))
+
+
+def verify(buf, key: bytes, topic: str) -> str | None:
+    """None when the tag of ``buf`` verifies under ``key``; else the reason (``"no MAC"``,
+    ``"bad MAC"``, ``"malformed"``). Never raises."""
+    start = TAG_OFFSET[topic]
+    try:
+        if start == 12 and _U32.unpack_from(buf, 4)[0] < 1:
+            return "no MAC"                         # a Float64MultiArray without dimensions
+        (length,) = _U32.unpack_from(buf, start - 4)
+        end = start + length - 1                    # the NUL
+        a = end - MAC_HEX
+        if length < MAC_HEX + len(_MARK) + 1 or end >= len(buf) or buf[a - 4:a] != _MARK:
+            return "no MAC"
+        mac = bytes(buf[a:end])
+    except struct.error:
+        return "malformed"
+    return None if hmac.compare_digest(mac, _mac(key, topic.encode(), buf, a)) else "bad MAC"
+
+
+def strip_tag(text: str) -> str:
+    """The tag without its MAC: ``"step:7 mac:…"`` -> ``"step:7"``."""
+    i = text.rfind("mac:")
+    return text if i < 0 else text[:i].rstrip()
+
+
+def parse_step(text: str) -> int | None:
+    """k of a tag ``"step:<k>[ mac:…]"``, or None."""
+    if not text.startswith("step:"):
+        return None
+    digits = text[5:].split(" ", 1)[0]
+    return int(digits) if digits.isdigit() else None
+
+
+# -------------------------------------------------------------- writers
+def plan_writers(cfg: dict) -> list[str]:
+    """``topic=node`` for each control-path topic in the standard plan of ``cfg`` (a
+    joint-space demand's setpoints come from the generator)."""
+    from redlink import scenario as sc
+    writers = dict(PLAN_WRITERS)
+    if sc.is_joint_space(cfg):
+        writers["/joint_setpoint"] = "trajectory_generator"
+    return [f"{t}={n}" for t, n in writers.items()]
+
+
+def parse_writers(entries: Iterable[str]) -> dict[str, set[str]]:
+    """``["/effort_command=computed_torque_controller", ...]`` -> {topic: {node, ...}}
+    (``a,b`` lists several); raises ValueError naming the entry."""
+    out: dict[str, set[str]] = {}
+    for e in entries:
+        topic, sep, nodes = e.partition("=")
+        names = {n.strip() for n in nodes.split(",") if n.strip()}
+        if not sep or not topic.startswith("/") or not names:
+            raise ValueError(f"provenance.writers entry {e!r}: expected '/topic=node' or '/topic=node_a,node_b'")
+        out.setdefault(topic.strip(), set()).update(names)
+    return out
+
+
+def _full_name(name: str, namespace: str) -> str:
+    return namespace.rstrip("/") + "/" + name
+
+
+class InputGuard:
+    """A node's view of the writers of its inputs: the key (sign and verify), and the
+    graph watch that names unexpected publishers once each.
+
+    ``topics``: the inputs this node subscribes to. Counters go to the node's
+    ``count``; the intruders' identities to ``status_values["intruders"]``.
+    """
+
+    def __init__(self, node, topics: Iterable[str]):
+        self.node = node
+        cfg = node.cfg
+        try:
+            self.key, self.key_source = load_key(cfg.get("provenance.key_file", ""))
+        except (OSError, ValueError) as err:
+            from redlink.validation import ParameterError
+            node._fail_start(ParameterError("provenance.key_file", cfg.get("provenance.key_file", ""),
+                                            f"a readable file with the run key in hex ({err})"))
+        try:
+            writers = parse_writers(cfg.get("provenance.writers") or plan_writers(cfg))
+        except ValueError as err:
+            from redlink.validation import ParameterError
+            node._fail_start(ParameterError("provenance.writers", cfg.get("provenance.writers"), str(err)))
+        self.topics = list(topics)
+        self.expected = {t: writers.get(t, {PLAN_WRITERS.get(t, "")}) for t in self.topics}
+        self.seen: set[bytes] = set()                 # endpoint GIDs already judged
+        self.intruders: list[str] = []
+        self._topic_bytes = {t: t.encode() for t in TAG_OFFSET}
+        node.status_values["authentication"] = ("HMAC-SHA256/64 with the run key from " + self.key_source
+                                                if self.key else self.key_source)
+        if self.key is None:
+            node.get_logger().warning(self.key_source)
+        if self.topics:
+            from rclpy.clock import Clock, ClockType
+            # Wall time: in lockstep the simulated clock runs much faster or slower.
+            self.timer = node.create_timer(GRAPH_CHECK_PERIOD, self.check_graph,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    # ------------------------------------------------------------- key
+    def tag(self, prefix: str) -> str:
+        return tag_text(prefix, self.key is not None)
+
+    def seal(self, buf: bytes, topic: str) -> bytes:
+        return buf if self.key is None else seal(buf, self.key, topic)
+
+    def accepts(self, buf, topic: str, what: str) -> bool:
+        """True when ``buf`` may be acted on; else counts ``dropped_<what>``,
+        ``dropped_<what>_unauthenticated`` and says it once in the log."""
+        if self.key is None:
+            return True
+        why = verify(buf, self.key, topic)
+        if why is None:
+            return True
+        self.node.count(f"dropped_{what}")
+        key = f"dropped_{what}_unauthenticated"
+        if key not in self.node.counters:
+            self.node.get_logger().warning(f"{topic}: dropped a sample that does not carry this run's MAC ({why}); "
+                                           f"publishers: {self.describe_publishers(topic)}")
+            self.check_graph()
+        self.node.count(key)
+        return False
+
+    # ----------------------------------------------------------- graph
+    def describe_publishers(self, topic: str) -> str:
+        try:
+            infos = self.node.get_publishers_info_by_topic(topic)
+        except Exception:  # the node is going away
+            return "unknown"
+        return ", ".join(f"{_full_name(i.node_name, i.node_namespace)} (gid {bytes(i.endpoint_gid).hex()[:24]})"
+                         for i in infos) or "none matched"
+
+    def on_matched(self, topic: str):
+        """A subscription ``matched`` event callback: judge the new publisher now."""
+        def callback(info) -> None:
+            if getattr(info, "current_count_change", 1) > 0:
+                self.check_graph(only=topic)
+        return callback
+
+    def check_graph(self, only: str | None = None) -> None:
+        """Report every publisher of our inputs that is not an expected writer, once per GID."""
+        for topic in ([only] if only else self.topics):
+            try:
+                infos = self.node.get_publishers_info_by_topic(topic)
+            except Exception:
+                return
+            for info in infos:
+                gid = bytes(info.endpoint_gid)
+                if gid in self.seen:
+                    continue
+                self.seen.add(gid)
+                full = _full_name(info.node_name, info.node_namespace)
+                if info.node_name in self.expected[topic] or full in self.expected[topic]:
+                    continue
+                self._report(topic, full, gid)
+
+    def _report(self, topic: str, full: str, gid: bytes) -> None:
+        node = self.node
+        key = "intruder_" + topic.strip("/").replace("/", "_")
+        node.count(key)
+        expected = ", ".join(sorted(self.expected[topic]))
+        text = f"{topic}: unexpected publisher {full} (gid {gid.hex()[:24]}), expected {expected}"
+        self.intruders.append(text)
+        node.status_values["intruders"] = "; ".join(self.intruders[-8:])
+        node.get_logger().warning(text + (": its samples are dropped (no run key)" if self.key else
+                                          ": without a run key its samples cannot be told apart"))
+        stamp = getattr(node, "diagnostics_stamp", lambda: node.get_clock().now().nanoseconds)()
+        node.publish_diagnostics(stamp, "warn", text)

@@ -1,0 +1,104 @@
+"""An outside publisher for tests/ros/test_intruders.py: a process of its own on the run's
+domain, as a careless or hostile peer on the same machine would be (issue 12).
+
+    python intruder.py KIND AT_SECONDS REPORT_FILE
+
+It follows the run's ``/clock``; once the simulated time reaches AT_SECONDS it publishes
+what KIND says, writes REPORT_FILE (``<kind> <messages> <simulated time>``) and waits for
+SIGINT. It builds its messages with the project's own codec, so that they are exactly
+what a node would send, except for what the trial changes. With ``$REDLINK_RUN_KEY`` set
+it seals them with that key (an insider sending garbage); without, it is an outsider.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+
+
+def main() -> int:
+    kind, at, report = sys.argv[1], float(sys.argv[2]), sys.argv[3]
+    import rclpy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from redlink_msgs.msg import CartesianTarget
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64MultiArray
+
+    from redlink import scenario as sc
+    from redlink.config import load_scenario
+    from redlink.trajectory import CartesianSample
+    from redlink_nodes import provenance, wire
+
+    rclpy.init()
+    node = rclpy.create_node("intruder")
+    key = bytes.fromhex(os.environ[provenance.KEY_ENV]) if os.environ.get(provenance.KEY_ENV) else None
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE)
+    topic = "/cp_target" if kind.startswith("target") else "/effort_command"
+    pub = node.create_publisher(CartesianTarget if topic == "/cp_target" else Float64MultiArray, topic, qos)
+    now = [-1]
+    node.create_subscription(Clock, "/clock", lambda m: now.__setitem__(0, m.clock.sec * 10**9 + m.clock.nanosec),
+                             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    cfg = load_scenario("lecture_4r_B")
+    dt = cfg["sim.dt"]
+    path = sc.build_trajectory(cfg)
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    while not stop and now[0] < at * 1e9:
+        rclpy.spin_once(node, timeout_sec=0.01)
+    if stop:
+        return 0
+    k = int(now[0] // sc.stamp_ns(1, dt))
+
+    def seal(buf: bytes) -> bytes:
+        return provenance.seal(buf, key, topic) if key else buf
+
+    def target(x, y, index, stamp):
+        s = CartesianSample(t=stamp / 1e9, x=np.array([x, y]), xd=np.zeros(2), xdd=np.zeros(2), index=index)
+        return seal(wire.encode_target(s, stamp, provenance.tag_text("base", key is not None)))
+
+    def effort(values, step):
+        return seal(wire.encode_effort(values, dim_label=provenance.tag_text(f"step:{step}", key is not None)))
+
+    out: list[bytes] = []
+    if kind == "target_far":           # the issue's trial: reachable, stamp 6 s while the run is at 3 s
+        out = [target(-0.3, 0.1, 6000, sc.stamp_ns(6000, dt))]
+    elif kind == "target_nan_huge":    # NaN with a huge index
+        out = [target(math.nan, 0.1, 2**32 - 1, sc.stamp_ns(6000, dt))]
+    elif kind == "target_flood":       # 10,000 in a second: the path's own targets from now on, re-sent
+        for i in range(10_000):
+            j = k + 1 + i % 1000
+            s = path.sample(sc.stamp_ns(j, dt) / 1e9, index=j)
+            out.append(seal(wire.encode_target(s, sc.stamp_ns(j, dt), provenance.tag_text("base", key is not None))))
+    elif kind == "effort_huge":        # 1e9 N·m, labelled with the step the simulator is at
+        out = [effort([1e9] * 4, k + 1)]
+    elif kind == "effort_zeros":       # zeros, which used to shift the pairing for the rest of the run
+        out = [effort([0.0] * 4, k + 1)]
+    elif kind == "effort_garbage":     # sealed with the run key: NaN, wrong size, stale, far future
+        out = [effort([math.nan] * 4, k + 1), effort([0.0] * 3, k + 1), effort([0.0] * 4, k - 1),
+               effort([0.0] * 4, k + 500)]
+    else:
+        print(f"intruder: unknown kind {kind!r}", file=sys.stderr)
+        return 2
+    start = time.monotonic()
+    for i, buf in enumerate(out):
+        pub.publish(buf)
+        if kind == "target_flood" and i % 100 == 99:     # spread over about a second
+            while time.monotonic() < start + (i + 1) / len(out):
+                rclpy.spin_once(node, timeout_sec=0.001)
+    with open(report, "w") as fh:
+        fh.write(f"{kind} {len(out)} {now[0] / 1e9}\n")
+    while not stop:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,154 @@
+"""Nothing on the domain can knock the arm over (issue 12): the trials of the issue, each
+against a real ``redlink run`` (five processes over DDS) with an outside rclpy publisher
+in a process of its own (``intruder.py``), on the same domain.
+
+Each run must finish (exit code 0) and give exactly what ``redlink.runner`` gives for the
+scenario, as if nobody had interfered (the setpoints, the torques and the states to
+1e-12), and the node the intruder aimed at must have counted what it dropped and named
+the intruder once in /diagnostics. The intruder fires at a simulated time (3 s of the
+4.5 s run) and writes a report file when it did; a trial whose intruder never fired
+fails.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from redlink.config import load_scenario
+
+from stack_runs import TEST_RUN_KEY, run_cli
+
+HERE = Path(__file__).resolve().parent
+SCENARIO = "lecture_4r_B"
+AT = 3.0          # s of simulated time at which the intruder publishes
+
+
+@functools.lru_cache(maxsize=None)
+def oracle():
+    from redlink.runner import run
+    return run(load_scenario(SCENARIO))
+
+
+def assert_equals_runner(r) -> None:
+    """The run is the runner's, bit for bit up to 1e-12: no step was shifted, no state corrupted."""
+    ref = oracle()
+    d = r.data
+    tol = dict(rtol=1e-12, atol=1e-12)
+    q = np.array([m.position for _, m in d["/joint_states"]])
+    tau = np.array([m.data for _, m in d["/effort_command"]])
+    sp = np.array([m.points[0].positions for _, m in d["/joint_setpoint"]])
+    assert q.shape == ref.q.shape and tau.shape == ref.tau.shape and sp.shape == ref.q_des.shape
+    np.testing.assert_allclose(q, ref.q, **tol, err_msg="/joint_states vs runner")
+    np.testing.assert_allclose(tau, ref.tau, **tol, err_msg="/effort_command vs runner")
+    np.testing.assert_allclose(sp, ref.q_des, **tol, err_msg="/joint_setpoint vs runner")
+    # Every command names the step it answers.
+    labels = [m.layout.dim[0].label for _, m in d["/effort_command"]]
+    assert [lb.split()[0] for lb in labels] == [f"step:{k}" for k in range(len(labels))]
+
+
+def intruded_run(procs, run_dir, domain_id, kind: str, key: str | None = None, intruder_key: str | None = None):
+    """A run of SCENARIO with the intruder ``kind`` on its domain; (run, intruder report)."""
+    from redlink_nodes.provenance import KEY_ENV
+    report = run_dir / "intruder.txt"
+    env = dict(procs.env)
+    env.pop(KEY_ENV, None)
+    if intruder_key:
+        env[KEY_ENV] = intruder_key
+    intruder = procs.start_python([HERE / "intruder.py", kind, AT, report], name="intruder", env=env)
+    r = run_cli(run_dir / "stack", SCENARIO, {}, key=key, domain_id=domain_id)
+    assert intruder.alive(), intruder.output()
+    intruder.stop()
+    assert report.exists(), f"the intruder never published (it follows /clock)\n{intruder.output()}"
+    return r, report.read_text().split()
+
+
+def values(r, node: str) -> dict:
+    """The counters of ``node``'s last /diagnostics status."""
+    return r.values(f"redlink/{node}")
+
+
+def intruder_statuses(r, node: str) -> list[str]:
+    return [st.message for _, m in r.data["/diagnostics"] for st in m.status
+            if st.name == f"redlink/{node}" and "unexpected publisher /intruder" in st.message]
+
+
+# ------------------------------------------------------------------ targets
+@pytest.mark.parametrize("kind", ["target_far", "target_nan_huge", "target_flood"])
+def test_stray_targets_leave_the_run_untouched(procs, run_dir, domain_id, kind):
+    """A reachable target far ahead (x = -0.3, y = 0.1, stamp 6 s while the run is at 3 s),
+    a NaN target with a huge index, 10,000 targets in a second: the resolver refuses them
+    before they touch its continuation (no run key on them), the run is the runner's."""
+    r, (what, sent, t_sent) = intruded_run(procs, run_dir, domain_id, kind)
+    assert r.returncode == 0, r.explain()
+    assert float(t_sent) < 4.5, "the intruder fired after the run"
+    assert_equals_runner(r)
+    v = values(r, "redundancy_resolver")
+    assert int(v["dropped_targets_unauthenticated"]) >= 1, v
+    if kind != "target_flood":
+        assert int(v["dropped_targets_unauthenticated"]) == int(sent) == 1, v
+    else:   # the reader may overrun under the flood, but never at our own targets' expense
+        assert int(sent) == 10_000
+    assert v["intruder_cp_target"] == "1", v
+    assert len(intruder_statuses(r, "redundancy_resolver")) == 1
+    assert "HMAC" in v["authentication"], v
+
+
+# ------------------------------------------------------------------ commands
+@pytest.mark.parametrize("kind", ["effort_huge", "effort_zeros"])
+def test_stray_commands_are_not_applied(procs, run_dir, domain_id, kind):
+    """One command of 1e9 N·m, or of zeros, from another process: not applied, the pairing
+    of states and commands not shifted; dropped, counted, the intruder named."""
+    r, _ = intruded_run(procs, run_dir, domain_id, kind)
+    assert r.returncode == 0, r.explain()
+    assert_equals_runner(r)
+    v = values(r, "manipulator_sim")
+    assert v["dropped_commands_unauthenticated"] == "1" and v["dropped_commands"] == "1", v
+    assert v["intruder_effort_command"] == "1" and "/intruder" in v["intruders"], v
+    assert len(intruder_statuses(r, "manipulator_sim")) == 1
+
+
+def test_dropped_commands_never_advance_the_step(procs, run_dir, domain_id):
+    """An insider with the run key sends a NaN command, a wrong-size one, one for the step
+    before and one 500 steps ahead: all four dropped for their reason, none advances the
+    step, and the run is still the runner's."""
+    r, (_, sent, _) = intruded_run(procs, run_dir, domain_id, "effort_garbage", key=TEST_RUN_KEY,
+                                   intruder_key=TEST_RUN_KEY)
+    assert r.returncode == 0, r.explain()
+    assert_equals_runner(r)
+    v = values(r, "manipulator_sim")
+    assert v["dropped_commands"] == sent == "4", v
+    assert v["dropped_commands_non_finite"] == "1" and v["dropped_commands_malformed"] == "1", v
+    assert v["dropped_commands_stale"] == "1" and v["dropped_commands_future"] == "1", v
+    assert "dropped_commands_unauthenticated" not in v
+    assert v["intruder_effort_command"] == "1", v
+
+
+def test_launcher_draws_a_key_and_bags_carry_macs(tmp_path):
+    """Without a key of the caller's, ``redlink run`` draws one per run: every per-period
+    message carries a MAC, and two runs' MACs differ (while their numbers are equal)."""
+    runs = [run_cli(tmp_path / f"r{i}", SCENARIO, {"trajectory.duration": 0.2, "trajectory.hold": 0.0}, key=None)
+            for i in range(2)]
+    for r in runs:
+        assert r.returncode == 0, r.explain()
+    a, b = (r.data for r in runs)
+    for topic, tag in (("/effort_command", lambda m: m.layout.dim[0].label),
+                       ("/joint_setpoint", lambda m: m.header.frame_id),
+                       ("/joint_states", lambda m: m.header.frame_id),
+                       ("/cp_target", lambda m: m.header.frame_id)):
+        ta, tb = [tag(m) for _, m in a[topic]], [tag(m) for _, m in b[topic]]
+        assert all(" mac:" in t or t.startswith("mac:") for t in ta), (topic, ta[:3])
+        assert ta != tb, topic
+    assert [list(m.data) for _, m in a["/effort_command"]] == [list(m.data) for _, m in b["/effort_command"]]
+    # The key never lands in the bag: it travels in the nodes' environment only.
+    for r in runs:
+        saved = load_scenario(r.bag / "scenario.yaml")
+        assert saved["provenance.key_file"] == "" and "/effort_command=computed_torque_controller" in \
+            saved["provenance.writers"]
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([__file__, "-x", "-v"]))
