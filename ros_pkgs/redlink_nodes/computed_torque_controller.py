@@ -88,12 +88,12 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, PIPELINE_QOS, raw=True,
+        self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, provenance.input_qos(), raw=True,
                                  event_callbacks=SubscriptionEventCallbacks(
                                      matched=self.guard.on_matched("/joint_setpoint")))
         # Realtime: only the newest state is worth an answer; a deep queue would turn a busy
         # moment into a growing delay between the state and the torque that answers it.
-        state_qos = PIPELINE_QOS if self.lockstep else QoSProfile(
+        state_qos = provenance.input_qos() if self.lockstep else QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=PIPELINE_QOS.reliability,
             durability=PIPELINE_QOS.durability)
         self.create_subscription(JointState, "/joint_states", self._on_state, state_qos, raw=True,

@@ -57,6 +57,21 @@ TAG_OFFSET = {"/effort_command": 12, "/joint_setpoint": 16, "/joint_states": 16,
 PLAN_WRITERS = {"/cp_target": "trajectory_generator", "/joint_setpoint": "redundancy_resolver",
                 "/joint_states": "manipulator_sim", "/effort_command": "computed_torque_controller"}
 
+def input_qos():
+    """QoS of a node's control-path subscriptions: the pipeline's (reliable, transient-local)
+    but KEEP_ALL. A keyless topic's reader history is shared by all writers: with KEEP_LAST
+    1000, a flood of 10,000 samples from another process evicted our own writer's samples
+    before the node took them, and a lockstep run stalled for the lost target. With KEEP_ALL
+    a full history makes reliable writers wait and resend instead: a flood delays, it does
+    not take anything away."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+#: The name the graph gives an endpoint whose node is not discovered yet.
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
 #: How often (wall time, s) the graph is read besides at each new match.
 GRAPH_CHECK_PERIOD = 2.0
 
@@ -259,6 +274,8 @@ class InputGuard:
                 gid = bytes(info.endpoint_gid)
                 if gid in self.seen:
                     continue
+                if info.node_name == UNKNOWN_NODE:
+                    continue          # matched before its participant's node names arrived: judged later
                 self.seen.add(gid)
                 full = _full_name(info.node_name, info.node_namespace)
                 if info.node_name in self.expected[topic] or full in self.expected[topic]:
@@ -273,7 +290,7 @@ class InputGuard:
         text = f"{topic}: unexpected publisher {full} (gid {gid.hex()[:24]}), expected {expected}"
         self.intruders.append(text)
         node.status_values["intruders"] = "; ".join(self.intruders[-8:])
-        node.get_logger().warning(text + (": its samples are dropped (no run key)" if self.key else
+        node.get_logger().warning(text + (": samples without this run's MAC are dropped" if self.key else
                                           ": without a run key its samples cannot be told apart"))
         stamp = getattr(node, "diagnostics_stamp", lambda: node.get_clock().now().nanoseconds)()
         node.publish_diagnostics(stamp, "warn", text)

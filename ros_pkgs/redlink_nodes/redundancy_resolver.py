@@ -90,7 +90,7 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         if any(f.mode == "limp" for f in schedule):
             self._follow_states()            # before the run starts: no state is missed
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.sub = self.create_subscription(CartesianTarget, "/cp_target", self._on_target, PIPELINE_QOS, raw=True,
+        self.sub = self.create_subscription(CartesianTarget, "/cp_target", self._on_target, provenance.input_qos(), raw=True,
                                             event_callbacks=SubscriptionEventCallbacks(
                                                 matched=self.guard.on_matched("/cp_target")))
         self.last_status = ResolverStatus.OK
@@ -111,7 +111,7 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         if self.state_sub is None:
             self.guard.topics.append("/joint_states")
             self.guard.expected["/joint_states"] = {provenance.PLAN_WRITERS["/joint_states"]}
-            self.state_sub = self.create_subscription(JointState, "/joint_states", self._on_state, PIPELINE_QOS,
+            self.state_sub = self.create_subscription(JointState, "/joint_states", self._on_state, provenance.input_qos(),
                                                       raw=True, event_callbacks=SubscriptionEventCallbacks(
                                                           matched=self.guard.on_matched("/joint_states")))
 

@@ -142,7 +142,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.guard = provenance.InputGuard(self, ["/effort_command"])
         self.state_tag = self.guard.tag("")    # frame_id of /joint_states: the MAC alone (the stamp is k·dt)
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, PIPELINE_QOS, raw=True,
+        self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, provenance.input_qos(), raw=True,
                                  event_callbacks=SubscriptionEventCallbacks(
                                      matched=self.guard.on_matched("/effort_command")))
         self.start_timer = self.create_timer(0.01, self._try_start)

@@ -24,7 +24,7 @@ import numpy as np
 def main() -> int:
     kind, at, report = sys.argv[1], float(sys.argv[2]), sys.argv[3]
     import rclpy
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from redlink_msgs.msg import CartesianTarget
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64MultiArray
@@ -37,7 +37,9 @@ def main() -> int:
     rclpy.init()
     node = rclpy.create_node("intruder")
     key = bytes.fromhex(os.environ[provenance.KEY_ENV]) if os.environ.get(provenance.KEY_ENV) else None
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE)
+    # Transient-local like the pipeline's readers (a volatile writer does not even match them).
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
     topic = "/cp_target" if kind.startswith("target") else "/effort_command"
     pub = node.create_publisher(CartesianTarget if topic == "/cp_target" else Float64MultiArray, topic, qos)
     now = [-1]

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from redlink.config import load_scenario
+from redlink_nodes import provenance, wire
 
 from stack_runs import TEST_RUN_KEY, run_cli
 
@@ -35,23 +36,31 @@ def oracle():
 
 
 def assert_equals_runner(r) -> None:
-    """The run is the runner's, bit for bit up to 1e-12: no step was shifted, no state corrupted."""
+    """The run is the runner's to 1e-12 (in practice bit for bit): no step was shifted, no
+    state corrupted. The torque compared is the one the simulator *applied* (``effort`` of
+    /joint_states: the torque over the previous period), and the controller's output; the
+    bag's /effort_command holds the intruder's messages too."""
     ref = oracle()
     d = r.data
     tol = dict(rtol=1e-12, atol=1e-12)
     q = np.array([m.position for _, m in d["/joint_states"]])
-    tau = np.array([m.data for _, m in d["/effort_command"]])
+    applied = np.array([m.effort for _, m in d["/joint_states"]])
+    out = np.array([m.output for _, m in d["/controller_state"]])
     sp = np.array([m.points[0].positions for _, m in d["/joint_setpoint"]])
-    assert q.shape == ref.q.shape and tau.shape == ref.tau.shape and sp.shape == ref.q_des.shape
+    assert q.shape == ref.q.shape and out.shape == ref.tau.shape and sp.shape == ref.q_des.shape
     np.testing.assert_allclose(q, ref.q, **tol, err_msg="/joint_states vs runner")
-    np.testing.assert_allclose(tau, ref.tau, **tol, err_msg="/effort_command vs runner")
+    np.testing.assert_allclose(applied[1:], ref.tau[:-1], **tol, err_msg="applied torque vs runner")
+    np.testing.assert_allclose(out, ref.tau, **tol, err_msg="/controller_state output vs runner")
     np.testing.assert_allclose(sp, ref.q_des, **tol, err_msg="/joint_setpoint vs runner")
-    # Every command names the step it answers.
-    labels = [m.layout.dim[0].label for _, m in d["/effort_command"]]
-    assert [lb.split()[0] for lb in labels] == [f"step:{k}" for k in range(len(labels))]
+    # The controller's commands, those with the run's MAC and the controller's size, name their steps.
+    key = bytes.fromhex(TEST_RUN_KEY)
+    labels = [wire.decode_effort(b, with_label=True)[0] for b in r.raw["/effort_command"]
+              if provenance.verify(b, key, "/effort_command") is None and wire.decode_effort(b, 4) is not None]
+    steps = [provenance.parse_step(label) for label in labels]
+    assert set(range(len(ref.tau))) <= set(steps), "a step without its command"
 
 
-def intruded_run(procs, run_dir, domain_id, kind: str, key: str | None = None, intruder_key: str | None = None):
+def intruded_run(procs, run_dir, domain_id, kind: str, key: str = TEST_RUN_KEY, intruder_key: str | None = None):
     """A run of SCENARIO with the intruder ``kind`` on its domain; (run, intruder report)."""
     from redlink_nodes.provenance import KEY_ENV
     report = run_dir / "intruder.txt"
@@ -116,8 +125,7 @@ def test_dropped_commands_never_advance_the_step(procs, run_dir, domain_id):
     """An insider with the run key sends a NaN command, a wrong-size one, one for the step
     before and one 500 steps ahead: all four dropped for their reason, none advances the
     step, and the run is still the runner's."""
-    r, (_, sent, _) = intruded_run(procs, run_dir, domain_id, "effort_garbage", key=TEST_RUN_KEY,
-                                   intruder_key=TEST_RUN_KEY)
+    r, (_, sent, _) = intruded_run(procs, run_dir, domain_id, "effort_garbage", intruder_key=TEST_RUN_KEY)
     assert r.returncode == 0, r.explain()
     assert_equals_runner(r)
     v = values(r, "manipulator_sim")
