@@ -122,14 +122,19 @@ def cfg():
 
 
 # ---------------------------------------------------------------- resolver
-def test_resolver_reports_invalid_and_unreachable_targets(procs, probe, cfg):
+def test_resolver_reports_invalid_and_refuses_jumping_targets(procs, probe, cfg):
+    """A NaN target in sequence is reported as invalid (its setpoint held at rest); a target
+    5 m away, beyond what the path can do in a period, is refused before it touches the
+    resolver (issue 12): no state, no setpoint, counted in /diagnostics."""
+    from diagnostic_msgs.msg import DiagnosticArray
     from redlink_msgs.msg import CartesianTarget, ResolverState
     from trajectory_msgs.msg import JointTrajectory
 
     from redlink_nodes import conversions as cv
-    from redlink_nodes.base import PIPELINE_QOS
+    from redlink_nodes.base import DIAGNOSTICS_QOS, PIPELINE_QOS
 
     resolver = start_node(procs, "redlink_nodes.redundancy_resolver")
+    diagnostics = probe.listen(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
     states = probe.listen(ResolverState, "/resolver_state", PIPELINE_QOS)
     setpoints = probe.listen(JointTrajectory, "/joint_setpoint", PIPELINE_QOS)
     pub = probe.node.create_publisher(CartesianTarget, "/cp_target", PIPELINE_QOS)
@@ -145,31 +150,36 @@ def test_resolver_reports_invalid_and_unreachable_targets(procs, probe, cfg):
     nan = target(5)
     nan.x = math.nan                      # non-finite: INVALID_TARGET
     far = target(6)
-    far.x, far.y = 5.0, 0.0               # 5 m: the 4R arm reaches 0.5 m, UNREACHABLE
+    far.x, far.y = 5.0, 0.0               # 5 m away: refused, never resolved
     far.x_dot = far.y_dot = far.x_ddot = far.y_ddot = 0.0
     msgs += [nan, far, target(7), target(8)]
     for m in msgs:
         pub.publish(m)
-    probe.spin_until(lambda: len(states) >= len(msgs) and len(setpoints) >= len(msgs),
-                     message=f"{len(msgs)} resolver states and setpoints")
+    resolved = [0, 1, 2, 3, 4, 5, 7, 8]
+    probe.spin_until(lambda: len(states) >= len(resolved) and len(setpoints) >= len(resolved),
+                     message=f"{len(resolved)} resolver states and setpoints")
 
     by_index = {s.index: s for s in states}
-    assert sorted(by_index) == list(range(len(msgs)))
+    assert sorted(by_index) == resolved
     status = {k: by_index[k].status for k in by_index}
     assert status[5] == ResolverState.STATUS_INVALID_TARGET == 4, by_index[5]
-    assert status[6] == ResolverState.STATUS_UNREACHABLE == 1, by_index[6]
     for k in (0, 1, 2, 3, 4, 7, 8):
         assert status[k] == ResolverState.STATUS_OK, by_index[k]
-    assert by_index[5].status_text and by_index[6].status_text
+    assert by_index[5].status_text
+
+    def refused():
+        return [st for m in diagnostics for st in m.status if "target 6: position" in st.message
+                and "refused" in st.message]
+    [status6] = probe.spin_until(refused, message="the refusal of target 6")
+    assert dict((kv.key, kv.value) for kv in status6.values)["dropped_targets_jump"] == "1"
 
     # NaN never leaves the node; a rejected target keeps the last feasible setpoint, at rest.
     sp = {int(m.header.frame_id.split(":")[1]): m.points[0] for m in setpoints}
-    assert sorted(sp) == list(range(len(msgs)))
+    assert sorted(sp) == resolved
     for k, p in sp.items():
         assert all(math.isfinite(v) for v in (*p.positions, *p.velocities, *p.accelerations)), (k, p)
-    for k in (5, 6):
-        assert list(sp[k].positions) == list(sp[4].positions), k
-        assert not any(sp[k].velocities) and not any(sp[k].accelerations), k
+    assert list(sp[5].positions) == list(sp[4].positions)
+    assert not any(sp[5].velocities) and not any(sp[5].accelerations)
     assert list(sp[7].positions) != list(sp[4].positions)   # tracking resumes
     assert resolver.stop(timeout=30) == 0, resolver.output()   # SIGINT: a clean exit
 
@@ -228,9 +238,9 @@ def test_parameters_through_services(procs, probe, cfg):
 
     def control(k: int):
         stamp = 10**9 + sc.stamp_ns(k, dt)     # after the resolver's stamps: ours alone
-        sp_pub.publish(cv.setpoint_to_msg(q_des, qd_des, qdd_des, stamp, names, k))
-        js_pub.publish(cv.joint_state_to_msg(stamp, names, q, qd, np.zeros(mech.n)))
         index = int(round(stamp / (dt * 1e9)))
+        sp_pub.publish(cv.setpoint_to_msg(q_des, qd_des, qdd_des, stamp, names, index))
+        js_pub.publish(cv.joint_state_to_msg(stamp, names, q, qd, np.zeros(mech.n)))
         probe.spin_until(lambda: any(m.index == index for m in ctl_states), message=f"controller answer {index}")
         return np.array(next(m for m in ctl_states if m.index == index).output)
 
