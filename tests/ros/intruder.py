@@ -1,13 +1,15 @@
 """An outside publisher for tests/ros/test_intruders.py: a process of its own on the run's
 domain, as a careless or hostile peer on the same machine would be (issue 12).
 
-    python intruder.py KIND AT_SECONDS REPORT_FILE
+    python intruder.py KIND AT_SECONDS REPORT_FILE [PID SECONDS]
 
 It follows the run's ``/clock``; once the simulated time reaches AT_SECONDS it publishes
 what KIND says, writes REPORT_FILE (``<kind> <messages> <simulated time>``) and waits for
 SIGINT. It builds its messages with the project's own codec, so that they are exactly
 what a node would send, except for what the trial changes. With ``$REDLINK_RUN_KEY`` set
-it seals them with that key (an insider sending garbage); without, it is an outsider.
+it seals them with that key (an insider sending garbage); without, it is an outsider. KIND ``freeze`` publishes
+nothing: it stops process PID (SIGSTOP) for SECONDS of wall time, as a busy machine
+would starve it, and lets it go on (SIGCONT).
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ def main() -> int:
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
     topic = "/cp_target" if kind.startswith("target") else "/effort_command"
-    pub = node.create_publisher(CartesianTarget if topic == "/cp_target" else Float64MultiArray, topic, qos)
+    if kind != "freeze":
+        pub = node.create_publisher(CartesianTarget if topic == "/cp_target" else Float64MultiArray, topic, qos)
     now = [-1]
     node.create_subscription(Clock, "/clock", lambda m: now.__setitem__(0, m.clock.sec * 10**9 + m.clock.nanosec),
                              QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
@@ -56,6 +59,16 @@ def main() -> int:
     if stop:
         return 0
     k = int(now[0] // sc.stamp_ns(1, dt))
+    if kind == "freeze":
+        pid, seconds = int(sys.argv[4]), float(sys.argv[5])
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(seconds)
+        os.kill(pid, signal.SIGCONT)
+        with open(report, "w") as fh:
+            fh.write(f"{kind} {seconds} {now[0] / 1e9}\n")
+        while not stop:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        return 0
 
     def seal(buf: bytes) -> bytes:
         return provenance.seal(buf, key, topic) if key else buf

@@ -13,6 +13,7 @@ fails.
 from __future__ import annotations
 
 import functools
+import math
 import sys
 from pathlib import Path
 
@@ -157,6 +158,59 @@ def test_launcher_draws_a_key_and_bags_carry_macs(tmp_path):
         saved = load_scenario(r.bag / "scenario.yaml")
         assert saved["provenance.key_file"] == "" and "/effort_command=computed_torque_controller" in \
             saved["provenance.writers"]
+
+# ------------------------------------------------------------ falling behind
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wait_until):
+    """Real time, the resolver starved for 0.4 s of wall time (SIGSTOP, as a busy machine
+    would): it says it fell behind and skips the targets the clock has passed, counting
+    each; the controller holds the last setpoint at rest, then approaches the fresh ones;
+    the run finishes, no joint beyond its limits, and the end is tracked as closely as in
+    an undisturbed run's."""
+    from stack_runs import cli_args, find_bag, Run
+    sets = {"sim.mode": "realtime"}
+    bags = run_dir / "bags"
+    launcher = procs.start_python(cli_args(SCENARIO, sets, bags, domain_id), name="launcher")
+
+    def resolver_pid():
+        for c in _children(launcher.pid):
+            if "redundancy_resolver" in Path(f"/proc/{c}/cmdline").read_text(errors="replace"):
+                return c
+        return None
+    pid = wait_until(resolver_pid, timeout=60, message="the resolver process")
+    report = run_dir / "freeze.txt"
+    freezer = procs.start_python([HERE / "intruder.py", "freeze", 1.5, report, pid, 0.4], name="freezer")
+    code = launcher.wait(timeout=240)
+    freezer.stop()
+    assert report.exists(), f"the freeze never happened\n{freezer.output()}\n{launcher.output()}"
+    r = Run(SCENARIO, sets, code, launcher.stdout(), launcher.stderr(), bags)
+    assert code == 0, r.explain()
+    assert r.final().message == "finished"
+    res = values(r, "redundancy_resolver")
+    assert int(res["skipped_late_targets"]) >= 100, res        # 0.4 s at 1 kHz, less the lookahead
+    assert [st for _, m in r.data["/diagnostics"] for st in m.status
+            if st.name == "redlink/redundancy_resolver" and st.message.startswith("falling behind")]
+    ctl = {}
+    for _, m in r.data["/diagnostics"]:
+        for st in m.status:
+            if st.name == "redlink/computed_torque_controller":
+                ctl.update({kv.key: kv.value for kv in st.values})
+    assert int(ctl["held_setpoint_periods"]) >= 100 and int(ctl["approached_setpoints"]) >= 1, ctl
+    q = np.array([m.position for _, m in r.data["/joint_states"]])
+    assert np.isfinite(q).all() and np.abs(q).max() <= math.pi + 1e-6
+    # The reference the controller tracked never jumps from the held position to the fresh
+    # setpoints: its largest step per period stays near the undisturbed path's own (0.078
+    # rad: this objective's ridge, docs/architecture.md) plus the approach's share.
+    ref = np.array([m.reference for _, m in r.data["/controller_state"]])
+    own = np.abs(np.diff(oracle().q_des, axis=0)).max()
+    assert np.abs(np.diff(ref, axis=0)).max() < 1.5 * own + 0.05, (np.abs(np.diff(ref, axis=0)).max(), own)
+
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-x", "-v"]))

@@ -490,15 +490,19 @@ def test_realtime_mode_reports_timing(runs, loop):
 
 def test_realtime_with_the_optimum_resolver_follows_the_path(runs):
     """The default scenario in real time, its optimum resolver in the loop: every target
-    resolved, every period counted, the end effector on the path. The shortened path is
+    resolved or counted as skipped, every period counted, the end effector on the path. The shortened path is
     fast (0.5 s), and computed torque tracks it to ~1 mm, in lockstep as in real time when
     the periods are in time; the bound is ten times that, for missed periods (the
     simulator holds the torque)."""
     r = runs.get("lecture_4r_B_posture", extra={"sim.mode": "realtime"})
     assert r.returncode == 0, r.explain()
     counts = r.counts()
-    for topic in ("/cp_target", "/joint_setpoint", "/resolver_state", "/joint_states"):
+    for topic in ("/cp_target", "/joint_states"):
         assert counts[topic] == r.steps, (topic, counts)
+    # A target the clock has passed is skipped and counted (issue 12), not solved late.
+    skipped = int(r.values("redlink/redundancy_resolver").get("skipped_late_targets", 0))
+    for topic in ("/joint_setpoint", "/resolver_state"):
+        assert counts[topic] + skipped == r.steps, (topic, counts, skipped)
     values = r.values()
     assert int(values["commands_in_time"]) + int(values["missed_periods"]) == r.steps, values
     summary = bag_run_summary(r.bag)

@@ -6,13 +6,17 @@ t_k. When the resolver falls behind, that setpoint gets old, and tracking it as 
 longer belongs to its position; when the setpoints resume, the newest one can be far
 from where the arm was held. :class:`SetpointHold` defines what is consistent:
 
-* a setpoint at most ``hold_after`` periods old is tracked as it is ("live");
+* a setpoint at most ``hold_after`` periods old is tracked ("live"): as it is for its own
+  step, without its acceleration feed-forward for a later one (an acceleration belongs to
+  its own period: applied over several, it drove the arm to speeds that RK4 at 1 ms could
+  not integrate, and a real-time run under load diverged);
 * an older one is **held**: its position (or the last reference, if an approach was under
   way) with zero velocity and acceleration;
 * when fresh setpoints come back after a hold, the reference **approaches** them over
-  ``blend`` seconds instead of jumping: q_ref = q_sp + (1 − s(u)) e0, with e0 the offset
-  between the held position and the first fresh setpoint, u the elapsed fraction of
-  ``blend`` and s the quintic 10u³ − 15u⁴ + 6u⁵ (s, s', s'' = 0 at u = 0; s = 1, s' = s'' = 0
+  T = max(``blend``, 1.875 |e0|∞ / ``approach_speed``) seconds instead of jumping:
+  q_ref = q_sp + (1 − s(u)) e0, with e0 the offset between the held position and the first
+  fresh setpoint, u the elapsed fraction of T (the approach adds at most
+  ``approach_speed`` to the setpoints' own speed) and s the quintic 10u³ − 15u⁴ + 6u⁵ (s, s', s'' = 0 at u = 0; s = 1, s' = s'' = 0
   at u = 1), and the velocity and acceleration references differentiated alike, so the
   reference is continuous in position and reaches the live setpoint with its velocity.
 
@@ -24,17 +28,21 @@ from __future__ import annotations
 import numpy as np
 
 HOLD_AFTER = 5      # periods: an older setpoint is held at rest
-BLEND = 0.05        # s: the approach from a held position to the live setpoints
+BLEND = 0.05        # s: the shortest approach from a held position to the live setpoints
+APPROACH_SPEED = 2.0  # rad/s: the approach's own peak joint speed (it lasts longer for a larger offset)
 
 
 class SetpointHold:
     """``reference(k, j, q, qd, qdd)`` -> (q_ref, qd_ref, qdd_ref, mode) for state k and the
     newest setpoint j ≤ k; mode is "live", "held" or "approach"."""
 
-    def __init__(self, dt: float, hold_after: int = HOLD_AFTER, blend: float = BLEND):
+    def __init__(self, dt: float, hold_after: int = HOLD_AFTER, blend: float = BLEND,
+                 approach_speed: float = APPROACH_SPEED):
         self.dt = dt
         self.hold_after = hold_after
-        self.blend = max(blend, dt)
+        self.min_blend = max(blend, dt)
+        self.blend = self.min_blend
+        self.approach_speed = approach_speed
         self.held: np.ndarray | None = None     # the held position while holding
         self.offset: np.ndarray | None = None   # e0 of the approach under way
         self.approach_start = 0
@@ -47,9 +55,12 @@ class SetpointHold:
                 self.offset = None
             zero = np.zeros_like(self.held)
             return self.held, zero, zero, "held"
+        if k > j:
+            qdd = np.zeros_like(qdd)              # no acceleration feed-forward beyond its own step
         if self.held is not None:                  # fresh again: approach from the held position
             self.offset = self.held - q
             self.approach_start = k
+            self.blend = max(self.min_blend, 1.875 * float(np.abs(self.offset).max()) / self.approach_speed)
             self.held = None
         if self.offset is not None:
             u = (k - self.approach_start) * self.dt / self.blend
