@@ -7,7 +7,8 @@ numbers but no publisher GID, and the Fast DDS of the wheels has no DDS Security
   256-bit key (:func:`new_key`) and hands it to its child processes in the environment
   (``REDLINK_RUN_KEY``, hex), never in a parameter file (those are copied into the bag).
   A user of ``ros2 run`` exports the same variable or names a file holding it
-  (``provenance.key_file``), or runs without one. The writer ends the message's tag string
+  (``provenance.key_file``), or runs without one (``REDLINK_RUN_KEY=none`` makes
+  ``redlink run`` do the same: benchmarks compare the two). The writer ends the message's tag string
   (``/effort_command``: ``layout.dim[0].label``; ``/joint_setpoint``, ``/joint_states``,
   ``/cp_target``: ``header.frame_id``) with ``mac:<16 hex digits>``: HMAC-SHA256 (truncated
   to 64 bits) of the topic name and *every other byte of the serialized message* (stamp,
@@ -43,6 +44,7 @@ import struct
 from typing import Iterable
 
 KEY_ENV = "REDLINK_RUN_KEY"
+NO_KEY = "none"                   # REDLINK_RUN_KEY=none: run without authentication (benchmarks)
 MAC_HEX = 16                      # hex digits of the tag: 64 bits of HMAC-SHA256
 _MARK = b"mac:"
 PLACEHOLDER = "0" * MAC_HEX
@@ -87,6 +89,8 @@ def load_key(key_file: str = "", environ=os.environ) -> tuple[bytes | None, str]
     (None, why). Raises ValueError with a sentence for a key that is not hex."""
     if key_file:
         text, where = pathlib.Path(key_file).read_text().strip(), f"key file {key_file}"
+    elif environ.get(KEY_ENV, "").strip() == NO_KEY:
+        return None, f"${KEY_ENV} = {NO_KEY}: samples are not authenticated"
     elif environ.get(KEY_ENV):
         text, where = environ[KEY_ENV].strip(), f"${KEY_ENV}"
     else:
