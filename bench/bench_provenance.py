@@ -6,8 +6,8 @@
   verified once; the setpoint and the target are off that path, the generator and the
   resolver run ahead);
 * the lockstep real-time factor of the 4R stack (multi-process, gradient projection) with
-  the run key and without (``REDLINK_RUN_KEY=none``), alternating runs in one bench run so
-  that both see the same machine.
+  the run key and without (``REDLINK_RUN_KEY=none``), alternating runs (ABBA...) in one
+  bench run so that both see the same machine.
 
 Run::
 
@@ -101,9 +101,9 @@ def main(argv=None):
                                          "resolver.method": "gradient_projection"})
     bags = pathlib.Path(tempfile.mkdtemp(prefix="redlink-bench-provenance-"))
     keyed, plain = [], []
-    for _ in range(args.pairs):
-        keyed.append(stack_rtf(cfg, bags, True))
-        plain.append(stack_rtf(cfg, bags, False))
+    for i in range(args.pairs):          # the order alternates: a trend in the machine's load cancels
+        for with_key in ((True, False) if i % 2 == 0 else (False, True)):
+            (keyed if with_key else plain).append(stack_rtf(cfg, bags, with_key))
     print("| 4R lockstep, gradient projection, multi-process | real-time factor of the loop (each run) | median |")
     print("| --- | --- | --- |")
     print(f"| with the run key (MACs) | {', '.join(f'{v:.2f}' for v in keyed)} | {statistics.median(keyed):.2f} |")
