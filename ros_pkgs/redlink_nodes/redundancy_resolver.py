@@ -26,8 +26,10 @@ last accepted target. Refused targets are counted (``dropped_targets_<why>``) an
 in the log and /diagnostics; the continuation state only moves on an accepted target.
 Unexpected publishers of ``/cp_target`` are named once (``intruder_cp_target``).
 
-Real time: a target whose stamp is already behind the simulator's clock cannot be
-tracked any more; the resolver skips it without solving (``skipped_late_targets``, and a
+Real time: a target whose setpoint would be out of the controller's window by the time it
+is out (more than ``setpoint_hold.HOLD_AFTER`` periods behind the clock plus the running
+mean of a solve's wall time: the controller would hold it at rest) is not worth solving;
+the resolver skips it (``skipped_late_targets``, and a
 warning the first time it falls behind), and the next target it solves is given the time
 since the last one solved, so the rates stay consistent. Setpoints carry the MAC in their
 frame_id (``step:<k> mac:…``).
@@ -35,6 +37,7 @@ frame_id (``step:<k> mac:…``).
 
 from __future__ import annotations
 
+import time
 from collections import deque
 
 from redlink import scenario as sc
@@ -46,6 +49,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 
 from redlink.redundancy import ResolverStatus
 from redlink.trajectory import CartesianSample
+from redlink.control.setpoint_hold import HOLD_AFTER
 from redlink.trajectory.continuity import TargetGate, path_limits
 import numpy as np
 
@@ -78,6 +82,8 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.gate = TargetGate(path_limits(self.trajectory, self.dt, steps), self.dt, steps,
                                self.trajectory.sample(0.0, index=0), max_gap=cfg["trajectory.lookahead"])
         self.last_resolved = -1            # index of the last target solved
+        self.solve_lead_ns = 0.0           # real time: running mean of a solve's wall time (ns)
+        self.stale_ns = HOLD_AFTER * self.step_ns   # the controller's window (redlink.control.setpoint_hold)
         self.guard = provenance.InputGuard(self, ["/cp_target"])
         self.n = self.mechanism.n
         self.names = cv.joint_names(self.n)
@@ -175,16 +181,19 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
 
     # ------------------------------------------------------------ solve
     def _resolve(self, msg: wire.TargetData, stamp: int, replanned: list) -> None:
-        if not self.lockstep and not replanned and not msg.final and stamp < self.get_clock().now().nanoseconds:
-            # Real time: the simulator is past this target already; solving it would only
-            # delay the ones still ahead.
+        if (not self.lockstep and not replanned and not msg.final
+                and stamp + self.stale_ns < self.get_clock().now().nanoseconds + self.solve_lead_ns):
+            # Real time: by the time its setpoint could be out (the clock plus what a solve
+            # takes) it would be older than the controller tracks (it holds it at rest):
+            # solving it would only delay the targets still ahead.
             if "skipped_late_targets" not in self.counters:
-                text = (f"falling behind: target {msg.index} (t = {stamp / cv.NS:.6g} s) is behind the clock; "
-                        f"skipping late targets")
+                text = (f"falling behind: target {msg.index} (t = {stamp / cv.NS:.6g} s) is more than "
+                        f"{HOLD_AFTER} periods behind the clock; skipping late targets")
                 self.get_logger().warning(text)
                 self.publish_diagnostics(stamp, "warn", text, index=msg.index)
             self.count("skipped_late_targets")
             return
+        started = time.monotonic()
         sample = wire.target_sample(msg)
         if sample is None:
             self.count("dropped_non_finite")
@@ -207,6 +216,9 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
                 step.q, step.qd, step.qdd, stamp, self.names, msg.index,
                 frame_id=self.guard.tag(f"step:{msg.index}")), "/joint_setpoint"))
         self.state_pub.publish(wire.encode_resolver_state(step, stamp))
+        if not self.lockstep:   # real time: how far ahead of the clock a target must be to be solved in time
+            took = (time.monotonic() - started) * cv.NS
+            self.solve_lead_ns += 0.1 * (took - self.solve_lead_ns)
         changed = step.status != self.last_status
         self.last_status = step.status
         if replanned:

@@ -16,6 +16,7 @@ from __future__ import annotations
 from redlink import scenario as sc
 import struct
 
+from rclpy.qos import HistoryPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
@@ -50,7 +51,13 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
         else:
             self.pub = self.create_publisher(CartesianTarget, "/cp_target", PIPELINE_QOS)
         self.next_index = 0
-        self.sub = self.create_subscription(Clock, "/clock", self._on_clock, PIPELINE_QOS, raw=True)
+        # Only the newest tick paces the generator: a queue of ticks (the pipeline's depth of
+        # 1000) made a starved generator work through stale ones in real time, releasing
+        # target k only when the clock was at k already. Transient-local still hands a late
+        # joiner the last tick.
+        clock_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=PIPELINE_QOS.reliability,
+                               durability=PIPELINE_QOS.durability)
+        self.sub = self.create_subscription(Clock, "/clock", self._on_clock, clock_qos, raw=True)
         # The first window goes out as soon as the node is up; the rest follows the clock.
         self._publish_until(self.lookahead)
         self.get_logger().info(f"{self.total} targets, dt = {self.dt} s, lookahead {self.lookahead}")

@@ -94,7 +94,7 @@ def test_a_small_gap_is_allowed_within_the_scaled_limits(path):
 
 def test_hold_and_approach():
     dt = 0.001
-    hold = SetpointHold(dt, hold_after=5, blend=0.05)
+    hold = SetpointHold(dt, hold_after=5, blend=0.05)   # shorter than the default, for a short test
     q0, v = np.array([0.1, 0.2]), np.array([1.0, -1.0])
     # Live: setpoint k for state k.
     for k in range(10):

@@ -27,7 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 
-HOLD_AFTER = 5      # periods: an older setpoint is held at rest
+#: Periods after which a setpoint is held at rest: 50, the generator's default lead
+#: (trajectory.lookahead), i.e. 50 ms at 1 kHz. With 5, a loaded machine (the resolver's
+#: process starved for tens of ms) held the arm at rest for most of a fast 0.5 s path.
+HOLD_AFTER = 50
 BLEND = 0.05        # s: the shortest approach from a held position to the live setpoints
 APPROACH_SPEED = 2.0  # rad/s: the approach's own peak joint speed (it lasts longer for a larger offset)
 
