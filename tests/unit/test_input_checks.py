@@ -122,3 +122,12 @@ def test_hold_and_approach():
     jump = np.abs(q0 + v * 30 * dt - last).max()
     assert max(steps) < np.abs(v).max() * dt + 1.875 * jump * dt / 0.05 + 1e-12, (max(steps), jump)
     assert math.isfinite(max(steps))
+
+
+def test_a_live_jump_is_approached():
+    hold = SetpointHold(0.001, hold_after=50)
+    q0, zero = np.zeros(2), np.zeros(2)
+    for k in range(5):
+        assert hold.reference(k, k, q0, zero, zero)[3] == "live"
+    q, _, _, mode = hold.reference(5, 5, q0 + 0.5, zero, zero)     # 0.5 rad in one period
+    assert mode == "approach" and np.allclose(q, q0)

@@ -12,7 +12,9 @@ from where the arm was held. :class:`SetpointHold` defines what is consistent:
   not integrate, and a real-time run under load diverged);
 * an older one is **held**: its position (or the last reference, if an approach was under
   way) with zero velocity and acceleration;
-* when fresh setpoints come back after a hold, the reference **approaches** them over
+* when fresh setpoints come back after a hold, or a live one lands more than ``JUMP`` from
+  where the last reference was heading (q + q̇ dt: targets skipped in between), the
+  reference **approaches** them over
   T = max(``blend``, 1.875 |e0|∞ / ``approach_speed``) seconds instead of jumping:
   q_ref = q_sp + (1 − s(u)) e0, with e0 the offset between the held position and the first
   fresh setpoint, u the elapsed fraction of T (the approach adds at most
@@ -33,6 +35,9 @@ import numpy as np
 HOLD_AFTER = 50
 BLEND = 0.05        # s: the shortest approach from a held position to the live setpoints
 APPROACH_SPEED = 2.0  # rad/s: the approach's own peak joint speed (it lasts longer for a larger offset)
+#: rad: a live setpoint farther than this from where the last reference was heading
+#: (q + q̇ dt) is a jump (setpoints skipped by a resolver that fell behind) and is approached
+JUMP = 0.05
 
 
 class SetpointHold:
@@ -50,6 +55,7 @@ class SetpointHold:
         self.offset: np.ndarray | None = None   # e0 of the approach under way
         self.approach_start = 0
         self.last_q: np.ndarray | None = None
+        self.last_qd: np.ndarray | None = None
 
     def reference(self, k: int, j: int, q, qd, qdd):
         if k - j > self.hold_after:
@@ -57,9 +63,13 @@ class SetpointHold:
                 self.held = np.array(q if self.last_q is None else self.last_q, dtype=float)
                 self.offset = None
             zero = np.zeros_like(self.held)
+            self.last_qd = zero
             return self.held, zero, zero, "held"
         if k > j:
             qdd = np.zeros_like(qdd)              # no acceleration feed-forward beyond its own step
+        if self.held is None and self.offset is None and self.last_q is not None and \
+                np.abs(q - (self.last_q + self.last_qd * self.dt)).max() > JUMP:
+            self.held = self.last_q               # a jump: approach it from the last reference
         if self.held is not None:                  # fresh again: approach from the held position
             self.offset = self.held - q
             self.approach_start = k
@@ -75,7 +85,7 @@ class SetpointHold:
                 s2 = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / self.blend ** 2
                 e0 = self.offset
                 ref = (q + (1.0 - s) * e0, qd - s1 * e0, qdd - s2 * e0)
-                self.last_q = ref[0]
+                self.last_q, self.last_qd = ref[0], ref[1]
                 return (*ref, "approach")
-        self.last_q = q
+        self.last_q, self.last_qd = q, qd
         return q, qd, qdd, "live"
