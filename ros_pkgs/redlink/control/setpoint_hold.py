@@ -1,0 +1,91 @@
+"""What a real-time controller tracks when the setpoints stop arriving in time (issue 12).
+
+In real time the controller answers state k with the newest setpoint stamped at or before
+t_k. When the resolver falls behind, that setpoint gets old, and tracking it as it is
+(position and velocity of a moment long past) drives the arm with a velocity that no
+longer belongs to its position; when the setpoints resume, the newest one can be far
+from where the arm was held. :class:`SetpointHold` defines what is consistent:
+
+* a setpoint at most ``hold_after`` periods old is tracked ("live"): as it is for its own
+  step, without its acceleration feed-forward for a later one (an acceleration belongs to
+  its own period: applied over several, it drove the arm to speeds that RK4 at 1 ms could
+  not integrate, and a real-time run under load diverged);
+* an older one is **held**: its position (or the last reference, if an approach was under
+  way) with zero velocity and acceleration;
+* when fresh setpoints come back after a hold, or a live one lands more than ``JUMP`` from
+  where the last reference was heading (q + q̇ dt: targets skipped in between), the
+  reference **approaches** them over
+  T = max(``blend``, 1.875 |e0|∞ / ``approach_speed``) seconds instead of jumping:
+  q_ref = q_sp + (1 − s(u)) e0, with e0 the offset between the held position and the first
+  fresh setpoint, u the elapsed fraction of T (the approach adds at most
+  ``approach_speed`` to the setpoints' own speed) and s the quintic 10u³ − 15u⁴ + 6u⁵ (s, s', s'' = 0 at u = 0; s = 1, s' = s'' = 0
+  at u = 1), and the velocity and acceleration references differentiated alike, so the
+  reference is continuous in position and reaches the live setpoint with its velocity.
+
+Lockstep never needs it: every state is answered with the setpoint of its own step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Periods after which a setpoint is held at rest: 50, the generator's default lead
+#: (trajectory.lookahead), i.e. 50 ms at 1 kHz. With 5, a loaded machine (the resolver's
+#: process starved for tens of ms) held the arm at rest for most of a fast 0.5 s path.
+HOLD_AFTER = 50
+BLEND = 0.05        # s: the shortest approach from a held position to the live setpoints
+APPROACH_SPEED = 2.0  # rad/s: the approach's own peak joint speed (it lasts longer for a larger offset)
+#: rad: a live setpoint farther than this from where the last reference was heading
+#: (q + q̇ dt) is a jump (setpoints skipped by a resolver that fell behind) and is approached
+JUMP = 0.05
+
+
+class SetpointHold:
+    """``reference(k, j, q, qd, qdd)`` -> (q_ref, qd_ref, qdd_ref, mode) for state k and the
+    newest setpoint j ≤ k; mode is "live", "held" or "approach"."""
+
+    def __init__(self, dt: float, hold_after: int = HOLD_AFTER, blend: float = BLEND,
+                 approach_speed: float = APPROACH_SPEED):
+        self.dt = dt
+        self.hold_after = hold_after
+        self.min_blend = max(blend, dt)
+        self.blend = self.min_blend
+        self.approach_speed = approach_speed
+        self.held: np.ndarray | None = None     # the held position while holding
+        self.offset: np.ndarray | None = None   # e0 of the approach under way
+        self.approach_start = 0
+        self.last_q: np.ndarray | None = None
+        self.last_qd: np.ndarray | None = None
+
+    def reference(self, k: int, j: int, q, qd, qdd):
+        if k - j > self.hold_after:
+            if self.held is None:
+                self.held = np.array(q if self.last_q is None else self.last_q, dtype=float)
+                self.offset = None
+            zero = np.zeros_like(self.held)
+            self.last_qd = zero
+            return self.held, zero, zero, "held"
+        if k > j:
+            qdd = np.zeros_like(qdd)              # no acceleration feed-forward beyond its own step
+        if self.held is None and self.offset is None and self.last_q is not None and \
+                np.abs(q - (self.last_q + self.last_qd * self.dt)).max() > JUMP:
+            self.held = self.last_q               # a jump: approach it from the last reference
+        if self.held is not None:                  # fresh again: approach from the held position
+            self.offset = self.held - q
+            self.approach_start = k
+            self.blend = max(self.min_blend, 1.875 * float(np.abs(self.offset).max()) / self.approach_speed)
+            self.held = None
+        if self.offset is not None:
+            u = (k - self.approach_start) * self.dt / self.blend
+            if u >= 1.0:
+                self.offset = None
+            else:
+                s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+                s1 = 30.0 * u * u * (1.0 - u) ** 2 / self.blend
+                s2 = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / self.blend ** 2
+                e0 = self.offset
+                ref = (q + (1.0 - s) * e0, qd - s1 * e0, qdd - s2 * e0)
+                self.last_q, self.last_qd = ref[0], ref[1]
+                return (*ref, "approach")
+        self.last_q, self.last_qd = q, qd
+        return q, qd, qdd, "live"
