@@ -141,7 +141,10 @@ def test_a_stalled_pipeline_exits_4(procs, run_dir, domain_id, wait_until):
 
 def test_a_divergence_in_one_process_exits_3(run_dir):
     r = run_cli(run_dir / "single", "report_two_link",
-                {"trajectory.duration": 0.5, "trajectory.hold": 0.1, "sim.dt": 0.05, "controller.omega_n": 2000.0},
+                # Within the gains' stability bound (omega_n*dt = 0.5) but with a controller model
+                # whose tip mass is 100 kg, as test_stack's divergence test: NaN after 3 steps.
+                {"trajectory.duration": 0.5, "trajectory.hold": 0.1, "sim.dt": 0.05, "controller.omega_n": 10.0,
+                 "controller.model_tip_mass": 100.0},
                 single=True)
     assert r.returncode == 3, r.explain()
     final = final_status(r.data)

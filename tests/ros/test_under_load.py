@@ -20,33 +20,10 @@ import pytest
 
 from redlink import scenario as sc
 from redlink.config import SCENARIO_DIR, load_scenario
-from test_node_behaviour import Probe, wait_matched
+from test_node_behaviour import Probe, probe, wait_matched  # noqa: F401  (probe: the test's own rclpy node)
 
 SCENARIO = "lecture_4r_B"
 PARAMS = SCENARIO_DIR / f"{SCENARIO}.yaml"
-
-
-@pytest.fixture
-def probe(monkeypatch, run_dir, domain_id):
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_LOG_DIR", str(run_dir / "probe_log"))
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("test_load_probe", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        yield Probe(node, executor)
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown(context=context)
 
 
 # ------------------------------------------------------------ 1. services while busy

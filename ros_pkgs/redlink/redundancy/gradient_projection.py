@@ -576,52 +576,10 @@ def serial_rates(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tyd
 
     Failed joints: ``C`` masked (:func:`_masked_config`) and ``weights`` diag(W) as a list,
     so that the posture row is W 1 and q̈_null = W (q̇ − q̇_prev)/dt, as in the base class.
+    ``None`` (every joint healthy) weighs each joint 1.0, which changes no bit of the result
+    (x · 1.0 = x exactly): one loop serves both.
     """
-    if weights is not None:
-        return _serial_rates_masked(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tydd, dt, weights)
-    _, cs, sn, rx, ry, _, _, _, _, _, _ = C
-    if qd_null is not None:
-        qd = qd_null
-        e0 = txd + sum(map(mul, ry, qd))
-        e1 = tyd - sum(map(mul, rx, qd))
-        e2 = target.phid - sum(qd) if posture else 0.0
-    else:
-        qd = [0.0] * len(rx)
-        e0, e1, e2 = txd, tyd, target.phid
-    if posture:
-        a0, a1, a2 = _solve3(S, e0, e1, e2)
-    else:
-        _, i00, i01, i11 = S
-        a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
-    qd = [v + (a1 * x - a0 * y + a2) for v, x, y in zip(qd, rx, ry)]
-    # q̈_null = (q̇ − q̇_prev)/dt, J q̈_null and −J̇q̇ = Σ ω_i² L_i (cos φ_i, sin φ_i) (ω: cumulative rates).
-    qdd = []
-    jx = jy = om = r0 = r1 = r2 = 0.0
-    for v, p, x, y, li, c, sv in zip(qd, qd_prev, rx, ry, L, cs, sn):
-        dn = (v - p) / dt
-        qdd.append(dn)
-        r0 += y * dn
-        r1 += x * dn
-        r2 += dn
-        om += v
-        w2 = om * om * li
-        jx += w2 * c
-        jy += w2 * sv
-    e0 = txdd + jx + r0
-    e1 = tydd + jy - r1
-    if posture:
-        a0, a1, a2 = _solve3(S, e0, e1, target.phidd - r2)
-    else:
-        a0, a1, a2 = i00 * e0 + i01 * e1, i01 * e0 + i11 * e1, 0.0
-    qdd = [v + (a1 * x - a0 * y + a2) for v, x, y in zip(qdd, rx, ry)]
-    if not math.isfinite(sum(qdd)):
-        return None
-    return qd, qdd
-
-
-def _serial_rates_masked(L, C, S, posture, qd_null, qd_prev, target, txd, tyd, txdd, tydd, dt, wts):
-    """:func:`serial_rates` with failed joints (``wts`` = diag(W)); kept apart so that the
-    healthy arm's loop carries no weights."""
+    wts = [1.0] * len(L) if weights is None else weights
     _, cs, sn, rx, ry, _, _, _, _, _, _ = C
     if qd_null is not None:
         qd = qd_null
