@@ -408,6 +408,12 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
         for make_node in makers:
             nodes.append(make_node())
         node = nodes[0]
+        # Everything built so far (numpy, scipy, rclpy, the core objects: ~10^5 objects)
+        # out of the collector's reach: a full collection over them stopped a node for tens
+        # of milliseconds, and a real-time resolver stopped for that long falls behind the
+        # clock (its setpoints are then held, issue 12). Later garbage is still collected.
+        import gc
+        gc.freeze()
         executor = EventsExecutor()
         for sig in (signal.SIGINT, signal.SIGTERM):  # after the EventsExecutor, which installs its own
             signal.signal(sig, lambda signum, frame: stop.append(signum))

@@ -55,6 +55,8 @@ from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, realtime_scheduling,
 from .joint_modes import ModeFollower
 
 DIAGNOSTICS_EVERY = 1000  # control periods
+#: s: the longest the first real-time answer waits for the resolver to get its lead.
+PRIME_WAIT = 1.0
 
 
 class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
@@ -78,6 +80,14 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.step_ns = sc.stamp_ns(1, self.dt)
         self.last_answered = -1            # stamp of the last state answered (ns)
         self.hold = SetpointHold(self.dt)
+        # Real time: state 0's answer starts the simulator's wall clock. It waits until the
+        # resolver is a generator's lead ahead (the setpoint of step min(lookahead, last)),
+        # or PRIME_WAIT s after the first setpoint: a resolver still warming up (its first
+        # solves, the other processes' start-up on two cores) otherwise began the run behind
+        # the clock, and its late setpoints were held (SetpointHold).
+        self.prime_ns = sc.stamp_ns(min(cfg["trajectory.lookahead"], steps - 1), self.dt)
+        self.first_setpoint_at: float | None = None
+        self.prime_timer = None if self.lockstep else self.create_timer(0.02, self._try_pending)
         self.reference_mode = "live"
         #: None: the rest of an answer (:meth:`_after_effort`) follows the torque at once.
         #: Composed with the simulator in one real-time thread (redlink_sim.control_loop),
@@ -154,10 +164,23 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
                 return
         else:
             sp = self._newest_setpoint_until(stamp)
-            if sp is None:
+            if sp is None or not self._primed():
                 return
         state, self.pending_state = self.pending_state, None
         self._control(state, sp)
+
+    def _primed(self) -> bool:
+        """Real time: may the first state be answered (see ``prime_ns``)? Always after it."""
+        if self.prime_timer is None:
+            return True
+        import time
+        if self.first_setpoint_at is None:
+            self.first_setpoint_at = time.monotonic()
+        if self.latest_setpoint[0] >= self.prime_ns or time.monotonic() - self.first_setpoint_at > PRIME_WAIT:
+            self.prime_timer.cancel()
+            self.prime_timer = None
+            return True
+        return False
 
     def _apply_modes(self, stamp: int) -> None:
         for _, locked, limp, _q, reason in self.modes.due(stamp):
