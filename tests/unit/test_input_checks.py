@@ -100,14 +100,10 @@ def test_hold_and_approach():
     for k in range(10):
         q, qd, qdd, mode = hold.reference(k, k, q0 + v * k * dt, v, np.zeros(2))
         assert mode == "live" and np.array_equal(qd, v)
-    # The setpoints stop at 9: live for five periods more, extrapolated along the setpoint's
-    # own velocity (a second-order hold), then held from the sixth on, at rest, where the
-    # reference was.
+    last = q
+    # The setpoints stop at 9: held from six periods on, at rest, where the reference was.
     modes = [hold.reference(k, 9, q0 + v * 9 * dt, v, np.zeros(2)) for k in range(10, 30)]
     assert [m[3] for m in modes[:5]] == ["live"] * 5 and all(m[3] == "held" for m in modes[5:])
-    for k, (q, qd, _, _) in zip(range(10, 15), modes[:5]):
-        assert np.allclose(q, q0 + v * k * dt, atol=1e-15) and np.array_equal(qd, v)
-    last = modes[4][0]
     for q, qd, qdd, _ in modes[5:]:
         assert np.array_equal(q, last) and not qd.any() and not qdd.any()
     # Fresh again, 20 periods of motion ahead: approached over 50 periods, continuous in position.

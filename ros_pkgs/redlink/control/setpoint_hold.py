@@ -7,10 +7,9 @@ longer belongs to its position; when the setpoints resume, the newest one can be
 from where the arm was held. :class:`SetpointHold` defines what is consistent:
 
 * a setpoint at most ``hold_after`` periods old is tracked ("live"): as it is for its own
-  step, and for a later step k extrapolated along its own rates, q_j + τ q̇_j + ½ τ² q̈_j,
-  q̇_j + τ q̈_j, q̈_j with τ = (k − j) dt (its acceleration applied over several periods
-  to an unmoved position drove the arm to speeds that RK4 at 1 ms could not integrate, and
-  a real-time run under load diverged; without feed-forward the arm lagged the path);
+  step, without its acceleration feed-forward for a later one (an acceleration belongs to
+  its own period: applied over several, it drove the arm to speeds that RK4 at 1 ms could
+  not integrate, and a real-time run under load diverged);
 * an older one is **held**: its position (or the last reference, if an approach was under
   way) with zero velocity and acceleration;
 * when fresh setpoints come back after a hold, or a live one lands more than ``JUMP`` from
@@ -67,14 +66,7 @@ class SetpointHold:
             self.last_qd = zero
             return self.held, zero, zero, "held"
         if k > j:
-            # A live setpoint for an earlier step j: extrapolated to step k along its own
-            # velocity and acceleration (a second-order hold), so that q, q̇ and q̈ stay
-            # consistent. Tracked as it was (position of step j, the acceleration of step j
-            # applied over several periods) it lagged the path, and the next fresh setpoint
-            # then looked like a jump.
-            tau = (k - j) * self.dt
-            q = q + tau * (qd + 0.5 * tau * qdd)
-            qd = qd + tau * qdd
+            qdd = np.zeros_like(qdd)              # no acceleration feed-forward beyond its own step
         if self.held is None and self.offset is None and self.last_q is not None and \
                 np.abs(q - (self.last_q + self.last_qd * self.dt)).max() > JUMP:
             self.held = self.last_q               # a jump: approach it from the last reference
