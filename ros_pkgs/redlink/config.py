@@ -232,7 +232,7 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.duration", "float", 0.0, "Simulated time; 0: the trajectory's duration.", "s", low=0.0),
     _p("sim.realtime_priority", "int", 50, "Realtime mode: SCHED_FIFO priority of the simulator's and the "
        "controller's threads while the loop runs (the simulator's clock thread one above), as ros2_control does; "
-       "0: normal scheduling. Needs CAP_SYS_NICE (root, or an rtprio limit): without it both keep normal "
+       "the generator's and the resolver's 5 below (they are on the control path too). 0: normal scheduling. Needs CAP_SYS_NICE (root, or an rtprio limit): without it both keep normal "
        "scheduling and /diagnostics says why (realtime_scheduling).", low=0, high=98),
     _p("sim.realtime_loop", "str", "composed", "Realtime mode, under `redlink run`: composed runs the simulator "
        "and the controller in one process whose one real-time thread runs each period (state, answer, "

@@ -34,6 +34,10 @@ PIPELINE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabili
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+#: Real time: how far under ``sim.realtime_priority`` the generator's and the resolver's
+#: threads run (SCHED_FIFO): on the control path, but after the simulator and controller.
+PIPELINE_PRIORITY_BELOW = 5
+
 _TYPES = {"float": ParameterType.PARAMETER_DOUBLE, "int": ParameterType.PARAMETER_INTEGER,
           "bool": ParameterType.PARAMETER_BOOL, "str": ParameterType.PARAMETER_STRING,
           "float[]": ParameterType.PARAMETER_DOUBLE_ARRAY, "str[]": ParameterType.PARAMETER_STRING_ARRAY}
@@ -249,6 +253,20 @@ class RedlinkNode(Node):
         merged.update(self.status_values)
         merged.update(values)
         self.diagnostics_pub.publish(cv.diagnostics_msg(stamp_ns, self.get_name(), level, message, merged))
+
+    # -------------------------------------------------------- real time
+    def enter_realtime(self, below: int = 0) -> None:
+        """Real time, once: this process's threads under SCHED_FIFO ``sim.realtime_priority``
+        − ``below`` (:func:`realtime_scheduling`); what was done goes into /diagnostics
+        (``realtime_scheduling``) and the log. Called at a node's first input of the run,
+        not at start-up: a FIFO process importing numpy would hold a core from the nodes
+        still starting."""
+        if "realtime_scheduling" in self.status_values:
+            return
+        priority = self.cfg["sim.realtime_priority"]
+        priority = max(priority - below, 1) if priority > 0 else 0
+        self.status_values["realtime_scheduling"] = realtime_scheduling(priority)
+        self.get_logger().info(f"real time: {self.status_values['realtime_scheduling']}")
 
 
 def _sigterm_as_interrupt(signum, frame):

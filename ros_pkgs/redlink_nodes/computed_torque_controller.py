@@ -15,8 +15,10 @@ Actuator failures (``/joint_modes``): the controller is a
 joint is healthy); from the step of a change on it sends zero torque to the failed joints
 and the torque that is exact for the failed arm to the others. In lockstep the answer to a
 state at or after a scheduled change (``sim.failures``) waits for the change's message, so
-it is applied at exactly its step (:mod:`redlink_nodes.joint_modes`); in real time and for
-changes requested at run time, from the first state answered after the message arrived.
+it is applied at exactly its step (:mod:`redlink_nodes.joint_modes`); a state produced
+after any change (its ``frame_id`` says ``modes:<m>``) waits until the controller has m
+``/joint_modes`` messages, so a change requested at run time, or one in real time, is
+applied at exactly its step too.
 A closed chain is controlled in its actuated coordinates.
 
 Inputs are claims to check (issue 12). A state counts only when it carries the run's MAC
@@ -51,7 +53,7 @@ from trajectory_msgs.msg import JointTrajectory
 from . import conversions as cv
 from . import provenance
 from . import wire
-from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, realtime_scheduling, spin_node
+from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 from .joint_modes import ModeFollower
 
 DIAGNOSTICS_EVERY = 1000  # control periods
@@ -94,6 +96,7 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         #: a function that queues it until the simulator has taken the torque in.
         self.defer = None
         self.modes = ModeFollower(self, self.n, self.dt, schedule, self._try_pending)
+        self.pending_modes = 0             # /joint_modes messages the waiting state was produced under
         self.guard = provenance.InputGuard(self, ["/joint_setpoint", "/joint_states"])
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
@@ -158,6 +161,8 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         if self.pending_state is None:
             return
         stamp = self.pending_state[0]
+        if self.modes.received < self.pending_modes:
+            return                      # the state was produced under a change not here yet
         if self.lockstep:
             sp = self.setpoints.get(stamp)
             if sp is None or not self.modes.ready(stamp):
@@ -198,19 +203,17 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         if not wire.finite(decoded[1], decoded[2]):
             return self._drop("states", "non_finite")
         st = decoded[:3]                  # (stamp_ns, q, qd)
+        modes = provenance.parse_modes(provenance.read_tag(data, "/joint_states"))
         if st[0] % self.step_ns:
             return self._drop("states", "wrong_step")          # not a step's stamp k·dt
         if st[0] <= self.last_answered or (self.pending_state is not None and st[0] < self.pending_state[0]):
             return self._drop("states", "stale")               # answered already, or older than the waiting one
+        self.pending_modes = modes
         if self.lockstep:
             self.pending_state = st  # answered as soon as its setpoint (and a scheduled change) arrived
             self._try_pending()
             return
-        if "realtime_scheduling" not in self.status_values:
-            # At the first state, not at start-up: a FIFO process importing numpy would
-            # hold a core from the nodes still starting.
-            self.status_values["realtime_scheduling"] = realtime_scheduling(self.cfg["sim.realtime_priority"])
-            self.get_logger().info(f"real time: {self.status_values['realtime_scheduling']}")
+        self.enter_realtime()
         # Zero-order hold: the newest setpoint stamped at or before t_k (the generator
         # runs ahead of the clock, so the newest one received may be for the future).
         self.pending_state = st   # replaces an older unanswered one: only the newest counts

@@ -7,8 +7,10 @@ controller for state k) asks :meth:`ModeFollower.ready` first: a step at or afte
 *scheduled* change (``sim.failures``, which every node parses identically) is not ready
 until the change's message has arrived, so lockstep runs stay deterministic and equal the
 runner's. A change requested at run time (``/manipulator_sim/fail_joint``) cannot be
-foreseen: it is applied when its message arrives, at the first step not earlier than its
-stamp that the node handles after that.
+foreseen: the resolver applies it when its message arrives, at the first step not earlier
+than its stamp that it handles after that; the controller answers no state before it has
+every change the state was produced under (the state's ``modes:<m>`` tag), so it applies
+the change at exactly its step, in real time too.
 """
 
 from __future__ import annotations
@@ -46,6 +48,11 @@ class ModeFollower:
         self.seen.add(parsed[0])
         self.waiting[parsed[0]] = parsed + (msg.reason,)
         self.on_message()
+
+    @property
+    def received(self) -> int:
+        """How many distinct ``/joint_modes`` messages (one per step with a change) arrived."""
+        return len(self.seen)
 
     def ready(self, stamp: int) -> bool:
         """True when every scheduled change at or before ``stamp`` (ns) has arrived."""

@@ -189,12 +189,21 @@ def wiring(record_joint_states: bool) -> dict:
     return {"sim.wait_for_subscribers": 1 + (1 if record_joint_states else 0)}
 
 
-def recorder_parameters(bag: str | os.PathLike, topics: list[str] = TOPICS) -> dict:
+#: Real time: how far under ``sim.realtime_priority`` the recorder's threads run.
+RECORDER_PRIORITY_BELOW = 10
+
+
+def recorder_parameters(bag: str | os.PathLike, topics: list[str] = TOPICS, cfg: dict | None = None) -> dict:
     """The recorder's parameters for a run: the bag to create and the topics with their
     types (so it subscribes at once instead of waiting to discover each type); the wall
-    clock stamps what it receives."""
-    return {"output": str(bag), "topics": list(topics), "types": [f"{t}={TOPIC_TYPES[t]}" for t in topics],
-            "use_sim_time": False}
+    clock stamps what it receives. In a real-time run (``cfg``) it runs under SCHED_FIFO
+    below the control path: once the generator and the resolver are FIFO too, a recorder at
+    normal priority on a busy machine lost 60 % of a run's messages (counted, but lost)."""
+    params = {"output": str(bag), "topics": list(topics), "types": [f"{t}={TOPIC_TYPES[t]}" for t in topics],
+              "use_sim_time": False}
+    if cfg is not None and cfg["sim.mode"] == "realtime" and cfg["sim.realtime_priority"] > 0:
+        params["realtime_priority"] = max(cfg["sim.realtime_priority"] - RECORDER_PRIORITY_BELOW, 1)
+    return params
 
 
 def _parameter_arguments(parameters: dict) -> list[str]:
@@ -348,7 +357,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
     try:
         if record:
             start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args",
-                               *_parameter_arguments(recorder_parameters(bag, topics))])
+                               *_parameter_arguments(recorder_parameters(bag, topics, cfg))])
             deadline = time.monotonic() + 30.0
             while not bag.exists():
                 if procs["recorder"].poll() is not None:

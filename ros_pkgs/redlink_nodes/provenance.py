@@ -154,6 +154,26 @@ def strip_tag(text: str) -> str:
     return text if i < 0 else text[:i].rstrip()
 
 
+def read_tag(buf, topic: str) -> str:
+    """The tag string of ``buf`` (a message of ``topic`` in :data:`TAG_OFFSET`), with its
+    MAC if any; "" when it cannot be read. Never raises."""
+    start = TAG_OFFSET[topic]
+    try:
+        (length,) = _U32.unpack_from(buf, start - 4)
+        return bytes(buf[start:start + length - 1]).decode("ascii") if length else ""
+    except (struct.error, UnicodeDecodeError):
+        return ""
+
+
+def parse_modes(text: str) -> int:
+    """m of a ``/joint_states`` tag ``"modes:<m>[ mac:…]"``: how many ``/joint_modes``
+    messages the simulator had published when it published the state (0 when absent)."""
+    if not text.startswith("modes:"):
+        return 0
+    digits = text[6:].split(" ", 1)[0]
+    return int(digits) if digits.isdigit() else 0
+
+
 def parse_step(text: str) -> int | None:
     """k of a tag ``"step:<k>[ mac:…]"``, or None."""
     if not text.startswith("step:"):

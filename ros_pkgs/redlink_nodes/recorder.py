@@ -374,6 +374,11 @@ class Recorder(Node):
                             "reports 'finished' or an error, the recorder drains and stops by itself",
                 read_only=True))
         self.declare_parameter(
+            "realtime_priority", 0, ParameterDescriptor(
+                description="SCHED_FIFO priority of the recorder's threads once recording (0: normal "
+                            "scheduling); a real-time run sets it below its control path's",
+                read_only=True))
+        self.declare_parameter(
             "quiet_period", 0.3, ParameterDescriptor(
                 description="after finish_on fired: stop once no message arrived for this long (s)",
                 read_only=True))
@@ -406,6 +411,10 @@ class Recorder(Node):
         if flush_period < 0:
             raise ParameterError("flush_period", flush_period, "a number >= 0 (s; 0: only at close)")
         self.depth = self.get_parameter("depth").value
+        realtime_priority = self.get_parameter("realtime_priority").value
+        if not isinstance(realtime_priority, int) or isinstance(realtime_priority, bool) \
+                or not 0 <= realtime_priority <= 98:
+            raise ParameterError("realtime_priority", realtime_priority, "an integer in [0, 98] (0: normal)")
         if not isinstance(self.depth, int) or isinstance(self.depth, bool) or self.depth < 1:
             raise ParameterError("depth", self.depth, "an integer >= 1 (messages)")
         from .base import unknown_parameter
@@ -447,6 +456,10 @@ class Recorder(Node):
         self._flush_timer = (self.create_timer(flush_period, self.flush)
                              if flush_period > 0 else None)
         self._space_timer = self.create_timer(SPACE_CHECK_PERIOD, self._check_space)
+        if realtime_priority:
+            # Every thread made so far (the DDS ones too) and those made later.
+            from .base import realtime_scheduling
+            self.get_logger().info(f"real time: {realtime_scheduling(realtime_priority)}")
 
     # ----------------------------------------------------------------- public API
     @property

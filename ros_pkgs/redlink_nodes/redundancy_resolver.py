@@ -56,7 +56,7 @@ import numpy as np
 from . import conversions as cv
 from . import provenance
 from . import wire
-from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+from .base import PIPELINE_PRIORITY_BELOW, PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 from .joint_modes import ModeFollower
 
 DIAGNOSTICS_EVERY = 500  # targets
@@ -204,6 +204,12 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
                 self.publish_diagnostics(stamp, "warn", text, index=msg.index)
             self.count("skipped_late_targets")
             return
+        if not self.lockstep:
+            # On the control path (one setpoint a period), so under SCHED_FIFO too, below the
+            # simulator and the controller, whose periods come first. At normal priority, on a
+            # busy machine it waited for a core behind every other process: 12-37 % of the
+            # targets solved, the rest skipped late, the arm 0.6-0.8 m off the path.
+            self.enter_realtime(below=PIPELINE_PRIORITY_BELOW)
         started = time.monotonic()
         sample = wire.target_sample(msg)
         if sample is None:

@@ -25,7 +25,7 @@ from redlink_msgs.msg import CartesianTarget
 from . import conversions as cv
 from . import provenance
 from . import wire
-from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+from .base import PIPELINE_PRIORITY_BELOW, PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 
 
 class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
@@ -43,6 +43,7 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
         self.dt = cfg["sim.dt"]
         self.total = sc.step_count(cfg, self.trajectory)
         self.lookahead = cfg["trajectory.lookahead"]
+        self.lockstep = cfg["sim.mode"] == "lockstep"
         self.names = cv.joint_names(self.mechanism.n)
         self.guard = provenance.InputGuard(self, [])     # signs; /clock is its only input
         self.target_tag = self.guard.tag("base")
@@ -67,6 +68,8 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
         little = data[1] == 1
         sec, nanosec = struct.unpack("<iI" if little else ">iI", data[4:12])
         k = int(round((sec * cv.NS + nanosec) / (self.dt * cv.NS)))
+        if not self.lockstep:
+            self.enter_realtime(below=PIPELINE_PRIORITY_BELOW)   # as the resolver it feeds
         self._publish_until(k + self.lookahead)
 
     def _publish_until(self, last: int) -> None:

@@ -48,7 +48,8 @@ Actuator failures: ``sim.failures`` (scheduled, e.g. ``"2:locked@2.0"``) and the
 "healthy") change joint modes at a step boundary: the change is applied to the plant
 before the state of that step is published (a lock is an impact: the state's velocities
 change), and ``/joint_modes`` (``redlink_msgs/JointModes``, transient-local) announces it,
-stamped with that step, before ``/joint_states``. A service request applies from the next
+stamped with that step, before ``/joint_states``; from then on every state's ``frame_id``
+says how many such messages preceded it (``modes:<m>``). A service request applies from the next
 step; a bad one (no such joint, unknown mode, already in that mode, the run is over) gets
 ``success = false`` with a message naming the joint and what is allowed, and the run goes on.
 """
@@ -152,7 +153,12 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         # On the service thread (redlink_nodes.services): answered while the loop is busy.
         self.service_thread.create_service(FailJoint, "~/fail_joint", self._on_fail_joint)
         self.guard = provenance.InputGuard(self, ["/effort_command"])
-        self.state_tag = self.guard.tag("")    # frame_id of /joint_states: the MAC alone (the stamp is k·dt)
+        # frame_id of /joint_states: the MAC alone (the stamp is k·dt), after the first mode
+        # change "modes:<m>" too: how many /joint_modes messages came before this state, so a
+        # controller answers a state only under the modes it was produced with (a change
+        # requested at run time is applied at its step in real time as in lockstep).
+        self.modes_published = 0
+        self.state_tag = self.guard.tag("")
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
         self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, provenance.input_qos(), raw=True,
                                  event_callbacks=SubscriptionEventCallbacks(
@@ -258,6 +264,8 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         reason = "; ".join(reasons)
         s = self.plant.state
         self.modes_pub.publish(cv.joint_modes_to_msg(stamp, self.names, self.plant.joint_modes, s.q, self.k, reason))
+        self.modes_published += 1
+        self.state_tag = self.guard.tag(f"modes:{self.modes_published}")
         self.publish_diagnostics(stamp, "warn", f"joint modes changed at step {self.k}: {reason}", step=self.k,
                                  joint_modes=",".join(self.plant.joint_modes))
         self.get_logger().warning(f"step {self.k}: {reason}")

@@ -205,7 +205,9 @@ def test_fail_joint_in_real_time_replans_as_in_lockstep(procs, probe, run_dir, d
     # At the first target resolved after the message came: the resolver runs up to
     # trajectory.lookahead targets ahead of the clock (behind it under load: then at k).
     assert len(replans) == 1 and k <= replans[0] <= k + cfg["trajectory.lookahead"], (replans, k)
-    targets = {step_of(m): (m.x, m.y) for _, m in data["/cp_target"]}
+    # The path itself, not the bag's /cp_target: on a machine busier than the run can bear
+    # the recorder may lose messages (it counts them), the targets are the path's anyway.
+    path = sc.build_trajectory(cfg)
     after = [(step_of(m), m.points[0].positions) for _, m in data["/joint_setpoint"] if step_of(m) >= replans[0]]
     assert len(after) > 100
     # A resolver that fell behind skipped targets (counted), and gradient projection's next
@@ -219,7 +221,8 @@ def test_fail_joint_in_real_time_replans_as_in_lockstep(procs, probe, run_dir, d
         assert all(abs(v) <= math.pi for v in p)
         if not skipped:
             x, y, _ = sc.end_effector_pose(mech, np.asarray(p))
-            assert math.dist((x, y), targets[s]) < 1e-3, (s, x, y, targets[s])
+            target = path.sample(sc.stamp_ns(s, cfg["sim.dt"]) / 1e9, index=s).x
+            assert math.dist((x, y), target) < 1e-3, (s, x, y, target)
     outputs = [(step_of(m), m.output[2]) for _, m in data["/controller_state"]]
     assert outputs and all(tau == 0.0 for s, tau in outputs if s >= k)
     assert any(tau != 0.0 for s, tau in outputs if s < k)

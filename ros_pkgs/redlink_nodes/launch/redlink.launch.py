@@ -27,7 +27,7 @@ def _run(context):
     cfg = load_scenario(scenario)       # a bad scenario stops here, naming the parameter
     params_file = str(scenario_path(scenario))
     recorder = Node(package="redlink", executable="recorder", output="screen",
-                    parameters=[recorder_parameters(LaunchConfiguration("bag").perform(context), TOPICS)])
+                    parameters=[recorder_parameters(LaunchConfiguration("bag").perform(context), TOPICS, cfg)])
     # No `name=`: it would rename every node of a process, and realtime_control_loop has two.
     nodes = [Node(package="redlink", executable=exe, output="screen",
                   parameters=[params_file, wiring(record_joint_states=True)])
