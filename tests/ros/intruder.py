@@ -38,6 +38,14 @@ def main() -> int:
 
     rclpy.init()
     node = rclpy.create_node("intruder")
+    if kind == "freeze":
+        # Above the stack's SCHED_FIFO threads (the loop's 51): a starved freezer on a busy
+        # machine stopped the resolver at 4.49 s instead of 1.5 s, near the run's end.
+        try:
+            for tid in os.listdir("/proc/self/task"):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(60))
+        except (PermissionError, OSError):
+            pass
     key = bytes.fromhex(os.environ[provenance.KEY_ENV]) if os.environ.get(provenance.KEY_ENV) else None
     # Transient-local like the pipeline's readers (a volatile writer does not even match them).
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE,

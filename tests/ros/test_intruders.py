@@ -167,9 +167,6 @@ def _children(pid: int) -> list[int]:
         return []
 
 
-@pytest.mark.xfail(strict=False, reason="known defect (issue 12, open): when fresh setpoints resume after the "
-                   "resolver was stopped for 0.4 s, the controller's reference stepped up to 0.19 rad in one period "
-                   "in some runs (bound 0.17); the rest of the trial holds")
 def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wait_until):
     """Real time, the resolver starved for 0.4 s of wall time (SIGSTOP, as a busy machine
     would): it says it fell behind and skips the targets too late to be tracked, counting
@@ -191,6 +188,8 @@ def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wa
     code = launcher.wait(timeout=240)
     freezer.stop()
     assert report.exists(), f"the freeze never happened\n{freezer.output()}\n{launcher.output()}"
+    frozen_at = float(report.read_text().split()[2])
+    assert frozen_at < 2.0, f"the freezer came late (at t = {frozen_at} s, asked for 1.5 s): nothing to judge"
     r = Run(SCENARIO, sets, code, launcher.stdout(), launcher.stderr(), bags)
     assert code == 0, r.explain()
     assert r.final().message == "finished"
@@ -211,9 +210,12 @@ def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wa
     # The reference the controller tracked never jumps from the held position to the fresh
     # setpoints: its largest step per period stays near the undisturbed path's own (0.078
     # rad: this objective's ridge, docs/architecture.md) plus the approach's share.
-    ref = np.array([m.reference for _, m in r.data["/controller_state"]])
+    # (Between consecutive steps only: on a machine busier than the run can bear the
+    # recorder may lose messages, and counts them.)
+    ref = {m.index: np.asarray(m.reference) for _, m in r.data["/controller_state"]}
+    steps = [np.abs(ref[k + 1] - ref[k]).max() for k in ref if k + 1 in ref]
     own = np.abs(np.diff(oracle().q_des, axis=0)).max()
-    assert np.abs(np.diff(ref, axis=0)).max() < 1.5 * own + 0.05, (np.abs(np.diff(ref, axis=0)).max(), own)
+    assert len(steps) > 1000 and max(steps) < 1.5 * own + 0.05, (len(steps), max(steps), own)
 
 
 if __name__ == "__main__":

@@ -124,6 +124,27 @@ def test_hold_and_approach():
     assert math.isfinite(max(steps))
 
 
+def test_a_jump_during_an_approach_is_approached_from_the_reference():
+    """A resolver catching up skips targets while the reference still approaches: each jump
+    of the setpoints restarts the approach from where the reference is, so the reference
+    never steps by more than JUMP in one period (the issue-12 trial stepped 0.19 rad)."""
+    from redlink.control.setpoint_hold import JUMP
+    dt = 0.001
+    hold = SetpointHold(dt, hold_after=50)
+    zero = np.zeros(2)
+    refs = [hold.reference(k, k, zero, zero, zero)[0] for k in range(5)]
+    # Setpoints jump 0.5 rad (approach starts), then twice more by 0.3 rad mid-approach.
+    for k in range(5, 1500):
+        q_sp = zero + 0.5 + (0.3 if k >= 20 else 0.0) + (0.3 if k >= 60 else 0.0)
+        q, _, _, mode = hold.reference(k, k, q_sp, zero, zero)
+        refs.append(q)
+        if k in (5, 20, 60):
+            assert mode == "approach", k
+    steps = np.abs(np.diff(np.array(refs), axis=0)).max(axis=1)
+    assert steps.max() <= JUMP, steps.max()
+    assert mode == "live" and np.array_equal(refs[-1], zero + 1.1)
+
+
 def test_a_live_jump_is_approached():
     hold = SetpointHold(0.001, hold_after=50)
     q0, zero = np.zeros(2), np.zeros(2)

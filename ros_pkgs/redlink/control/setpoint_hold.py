@@ -12,9 +12,9 @@ from where the arm was held. :class:`SetpointHold` defines what is consistent:
   not integrate, and a real-time run under load diverged);
 * an older one is **held**: its position (or the last reference, if an approach was under
   way) with zero velocity and acceleration;
-* when fresh setpoints come back after a hold, or a live one lands more than ``JUMP`` from
-  where the last reference was heading (q + q̇ dt: targets skipped in between), the
-  reference **approaches** them over
+* when fresh setpoints come back after a hold, or the reference would land more than
+  ``JUMP`` from where the last one was heading (q + q̇ dt: targets skipped in between,
+  during an approach too), the reference **approaches** them over
   T = max(``blend``, 1.875 |e0|∞ / ``approach_speed``) seconds instead of jumping:
   q_ref = q_sp + (1 − s(u)) e0, with e0 the offset between the held position and the first
   fresh setpoint, u the elapsed fraction of T (the approach adds at most
@@ -67,14 +67,26 @@ class SetpointHold:
             return self.held, zero, zero, "held"
         if k > j:
             qdd = np.zeros_like(qdd)              # no acceleration feed-forward beyond its own step
-        if self.held is None and self.offset is None and self.last_q is not None and \
-                np.abs(q - (self.last_q + self.last_qd * self.dt)).max() > JUMP:
-            self.held = self.last_q               # a jump: approach it from the last reference
         if self.held is not None:                  # fresh again: approach from the held position
-            self.offset = self.held - q
-            self.approach_start = k
-            self.blend = max(self.min_blend, 1.875 * float(np.abs(self.offset).max()) / self.approach_speed)
+            self._approach(k, self.held - q)
             self.held = None
+        ref = self._blended(k, q, qd, qdd)
+        if self.last_q is not None and np.abs(ref[0] - (self.last_q + self.last_qd * self.dt)).max() > JUMP:
+            # A jump (targets skipped by a resolver catching up), during an approach too:
+            # approach the new setpoints from the last reference instead.
+            self._approach(k, self.last_q - q)
+            ref = self._blended(k, q, qd, qdd)
+        self.last_q, self.last_qd = ref[0], ref[1]
+        return ref
+
+    def _approach(self, k: int, offset: np.ndarray) -> None:
+        """Start an approach at state k: e0 = ``offset``, over T (module docstring)."""
+        self.offset = offset
+        self.approach_start = k
+        self.blend = max(self.min_blend, 1.875 * float(np.abs(offset).max()) / self.approach_speed)
+
+    def _blended(self, k: int, q, qd, qdd):
+        """The reference for state k: the setpoint plus what is left of the approach's offset."""
         if self.offset is not None:
             u = (k - self.approach_start) * self.dt / self.blend
             if u >= 1.0:
@@ -84,8 +96,5 @@ class SetpointHold:
                 s1 = 30.0 * u * u * (1.0 - u) ** 2 / self.blend
                 s2 = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / self.blend ** 2
                 e0 = self.offset
-                ref = (q + (1.0 - s) * e0, qd - s1 * e0, qdd - s2 * e0)
-                self.last_q, self.last_qd = ref[0], ref[1]
-                return (*ref, "approach")
-        self.last_q, self.last_qd = q, qd
+                return q + (1.0 - s) * e0, qd - s1 * e0, qdd - s2 * e0, "approach"
         return q, qd, qdd, "live"
