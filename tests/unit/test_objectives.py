@@ -107,26 +107,22 @@ def test_transmission_objective_refuses_a_serial_arm():
 
 @pytest.mark.parametrize("posture", [False, True])
 @pytest.mark.parametrize("n", [2, 3, 4, 10, 100])
-def test_serial_gradient_variants_agree(n, posture):
-    # The resolvers' fused step uses the plain-float and the reversed (work-array) forms of
-    # the analytic gradient; all three equal each other and finite differences.
-    from redlink.objectives.manipulability import (SerialGradientWork, serial_gradient, serial_gradient_lists,
-                                                   serial_gradient_reversed)
+def test_serial_gradient_agrees_with_finite_differences(n, posture):
+    # The analytic O(n) gradient (one compiled kernel, also run as Python) against finite
+    # differences of the objective's value.
+    from redlink.jit import python
+    from redlink.objectives.manipulability import serial_gradient, serial_gradient_arms
     m = make_mechanism("uniform", n=n)
     obj = make_objective("posture_manipulability" if posture else "manipulability")
-    work = SerialGradientWork(n, posture)
     rng = np.random.default_rng(7 + n)
     for scale in (1.0, 1.0, 1e-3):  # 1e-3: nearly stretched, close to singular
         q = rng.uniform(-2, 2, n) * scale
         J = m.jacobian(q)
         g = serial_gradient(J, posture)
         np.testing.assert_array_equal(g, obj.gradient(m, q))
-        lists = serial_gradient_lists(J[1].tolist(), (-J[0]).tolist(), posture)
-        out = np.empty(n)
-        serial_gradient_reversed(J[:, ::-1], posture, out, work)
-        tol = 1e-12 * max(1.0, np.abs(g).max())
-        np.testing.assert_allclose(lists, g, rtol=0, atol=tol)
-        np.testing.assert_allclose(out[::-1], g, rtol=0, atol=tol)
+        interpreted = np.empty(n)
+        python(serial_gradient_arms)(J[1].copy(), -J[0], posture, interpreted)
+        np.testing.assert_allclose(interpreted, g, rtol=0, atol=1e-12 * max(1.0, np.abs(g).max()))
         if posture and n < 3:
             assert not g.any()  # w_p = 0 for a 2R arm
         elif scale == 1.0:

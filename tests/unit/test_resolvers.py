@@ -287,28 +287,23 @@ def test_closed_chain_pushed_to_its_singular_configuration_never_raises_or_retur
         assert np.all(np.isfinite(step.q)) and np.all(np.isfinite(step.qd)) and np.all(np.isfinite(step.qdd))
 
 
-# ------------------------------------------------- fused gradient-projection step
-# GradientProjectionResolver.step has a fused path for serial chains (plain floats for
-# n <= float_max_n, numpy above); ``fast_path = False`` forces the general path
-# (_solve + the base class). They must give the same ResolverStep.
+# ------------------------------------------------- gradient-projection step of a serial chain
+# GradientProjectionResolver.step runs serial chains through one compiled kernel
+# (serial_kernels.gradient_projection_step, "python": the same source interpreted);
+# ``fast_path = False`` forces the general path (_solve + the base class). They must give
+# the same ResolverStep.
 
 STEP_FIELDS = ("q", "qd", "qdd", "w", "w_p", "condition_number", "objective_value")
 
 
-def _pair(m, objective, implementation="auto", **params):
+def _pair(m, objective, implementation="compiled", **params):
     """(fused, general) resolvers; the fused one fails the test if it takes the general path."""
+    from redlink.jit import python
     fused = make_resolver("gradient_projection", m, make_objective(objective), **params)
     general = make_resolver("gradient_projection", m, make_objective(objective), **params)
     general.fast_path = False
-    if implementation == "floats":
-        fused.float_max_n = 10 ** 6
-    elif implementation == "numpy":
-        fused.float_max_n = 0
-    elif implementation == "numpy_calls":  # the numpy fused path without the compiled pass
-        from redlink.redundancy.gradient_projection import _Plan
-        fused.float_max_n = 0
-        fused._plan = _Plan(m)
-        fused._plan.kernel = None
+    if implementation == "python":
+        fused.kernel = python(fused.kernel)
 
     def general_path_taken(*args):
         raise AssertionError("the fused step fell back to the general path")
@@ -359,7 +354,7 @@ def test_fused_step_equals_the_general_path(n, posture, damped):
     q0 = np.full(n, 0.5 * math.pi / n) + 0.02
     # singular_epsilon above every singular value of this arm: damping in every step.
     params = dict(gain=2.0, damping=0.05, singular_epsilon=1.0) if damped else dict(gain=2.0)
-    for implementation in ("floats", "numpy", "numpy_calls"):
+    for implementation in ("compiled", "python"):
         for objective in ("manipulability", "posture_manipulability"):
             fused, general = _pair(m, objective, implementation, **params)
             fused.reset(q0)
@@ -381,7 +376,7 @@ def test_fused_step_with_failed_joints_equals_the_general_path(failure, posture)
     locked, limp = {"locked_first": ([0], None), "locked_middle": ([2], None), "limp_last": (None, [5]),
                     "two_failed": ([1], [4])}[failure]
     for objective in ("manipulability", "posture_manipulability"):
-        fused, general = _pair(m, objective, "floats", gain=2.0)
+        fused, general = _pair(m, objective, gain=2.0)
         for res in (fused, general):
             res.reset(q0)
             for s in _wavy_path(m, q0, 30, posture):   # moving when the joint fails
@@ -411,7 +406,7 @@ def test_fused_step_equals_the_general_path_out_of_a_singularity(n):
     # are 1e-3 cond(J)² times the ones away from singularities.
     cond0 = np.linalg.cond(m.jacobian(q0))
     factor = max(1.0, 1e-3 * cond0 ** 2)
-    for implementation in ("floats", "numpy"):
+    for implementation in ("compiled", "python"):
         fused, general = _pair(m, "manipulability", implementation, gain=2.0, singular_epsilon=0.03)
         fused.reset(q0)
         general.reset(q0)
@@ -419,7 +414,7 @@ def test_fused_step_equals_the_general_path_out_of_a_singularity(n):
         assert statuses[0] == ResolverStatus.NEAR_SINGULAR and statuses[-1] == ResolverStatus.OK
 
 
-@pytest.mark.parametrize("implementation", ["floats", "numpy"])
+@pytest.mark.parametrize("implementation", ["compiled", "python"])
 @pytest.mark.parametrize("case", ["limits", "speed_limits", "condition_limit", "no_gain", "one_newton_pass",
                                   "three_newton_passes", "other_objective"])
 def test_fused_step_equals_the_general_path_in_every_status(case, implementation):
@@ -501,16 +496,16 @@ def test_fused_step_survives_copies_and_outside_changes_of_the_setpoint():
         np.testing.assert_allclose(res.step(s, DT).q, general.step(s, DT).q, rtol=0, atol=1e-13)
 
 
-# The optimum resolver's fused finish (indices, rates and limits in plain floats for a
-# serial chain, gradient_projection.serial_rates) against the base class's numpy finish.
+# The optimum resolver's fused finish (indices, rates and limits of a serial chain in the
+# compiled serial_kernels.finish) against the base class's numpy finish.
 
 @pytest.mark.parametrize("case", ["plain", "speed_limits", "condition_limit", "other_objective"])
 @pytest.mark.parametrize("n", [3, 4, 5])
 def test_optimum_fused_finish_equals_the_base_class(n, case, monkeypatch):
     from redlink.redundancy import optimum
     calls = []
-    rates = optimum.serial_rates
-    monkeypatch.setattr(optimum, "serial_rates", lambda *a: calls.append(1) or rates(*a))
+    kernel = optimum.sk.finish
+    monkeypatch.setattr(optimum.sk, "finish", lambda *a: calls.append(1) or kernel(*a))
     mech = {"speed_limits": {"qd_max": [0.05] + [0.5] * (n - 1)}}.get(case, {})
     m = make_mechanism("uniform", n=n, reach=0.5, **mech)
     params = {"condition_limit": {"condition_limit": 3.0}}.get(case, {})

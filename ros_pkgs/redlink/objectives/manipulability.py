@@ -17,11 +17,8 @@ complement gives ``det(J_p J_pᵀ) = n det(S - v vᵀ / n)`` with ``v = Σ_j r_j
 ``∂v/∂q_k = R((k+1) r_k + Σ_{j>k} r_j)``.
 
 Expanded, ``∂Φ/∂q_k`` is one fixed linear combination — coefficients from the totals S and
-v only (:func:`_gradient_coefficients`) — of ``r_k ⊗ p_k`` (``p_k = Σ_{j<=k} r_j``), the
-prefix sums of ``r rᵀ``, and for w_p also ``p_k``, ``(k+1) r_k`` and 1: so the numpy form
-(:func:`serial_gradient`) is one stacked cumulative sum, one outer product and one
-vector-matrix product whatever n, and the plain-float form (:func:`serial_gradient_lists`,
-small n) one loop.
+v only — of ``r_k ⊗ p_k`` (``p_k = Σ_{j<=k} r_j``), the prefix sums of ``r rᵀ``, and for
+w_p also ``p_k``, ``(k+1) r_k`` and 1: one loop (:func:`serial_gradient_arms`, compiled).
 
 References: T. Yoshikawa, "Manipulability of robotic mechanisms", IJRR 4(2), 1985;
 the lecture (../shared/seeds/000), §4.2 and §5.
@@ -30,161 +27,89 @@ the lecture (../shared/seeds/000), §4.2 and §5.
 from __future__ import annotations
 
 import math
-from operator import mul
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from ..jit import jit
 from ..mechanisms.serial_chain import SerialChain
 from ..validation import ParameterError, finite_float
 from .base import OBJECTIVES, Objective, make_objective
 from .indices import condition_number, manipulability_from_jacobian
 
 
-def _gradient_coefficients(sxx, syy, sxy, vx, vy, n, posture):
-    """Coefficients of the closed-form gradient (see the module docstring), or None where
-    the determinant vanishes (the gradient is then zero).
+@jit
+def serial_gradient_arms(rx, ry, posture, out):
+    """∂w/∂q (``posture``: ∂w_p/∂q) into ``out`` (n,) from the lever arms ``r_j = p_n − p_j``
+    (``rx``, ``ry`` (n,) in m; ``J = [−r_y; r_x]``), O(n), compiled with numba
+    (:func:`redlink.jit.jit`).
 
-    Returns ``(A, B, C, cu_x, cu_y, const, scale)`` with, for every joint k,
+    With the totals ``S = Σ r rᵀ`` and ``v = Σ r`` (module docstring), for every joint k
 
-        ∂Φ/∂q_k = scale · [ r_xk (B p_yk − C p_xk) + r_yk (C p_yk − A p_xk)
-                            + (A − B) P_xy,k + C (P_xx,k − P_yy,k)
-                            + cu_x (p_xk − (k+1) r_xk) + cu_y (p_yk − (k+1) r_yk) + const ]
+        ∂Φ/∂q_k = s · [ r_xk (B p_yk − C p_xk) + r_yk (C p_yk − A p_xk)
+                        + (A − B) P_xy,k + C (P_xx,k − P_yy,k)
+                        + c_x (p_xk − (k+1) r_xk) + c_y (p_yk − (k+1) r_yk) + c₀ ]
 
-    ``p`` the prefix sums of ``r``, ``P_ab`` those of ``r_a r_b``.
+    ``p`` the prefix sums of ``r``, ``P_ab`` those of ``r_a r_b``; (A, B, C) = (S_yy, S_xx,
+    S_xy) and s = 1/w for w; for w_p the same of ``S − v vᵀ/n`` with the posture terms
+    (c_x, c_y, c₀) and s = n/w_p. Zero where the determinant vanishes (and for w_p of a 2R arm).
     """
-    if not posture:
+    n = rx.shape[0]
+    sxx = syy = sxy = vx = vy = 0.0
+    for j in range(n):
+        x = rx[j]
+        y = ry[j]
+        sxx += x * x
+        syy += y * y
+        sxy += x * y
+        vx += x
+        vy += y
+    cu_x = cu_y = const = 0.0
+    if posture:
+        if n < 3:
+            out[:] = 0.0
+            return
+        cxx = sxx - vx * vx / n
+        cyy = syy - vy * vy / n
+        cxy = sxy - vx * vy / n
+        det = n * (cxx * cyy - cxy * cxy)
+        if det <= 1e-300:
+            out[:] = 0.0
+            return
+        cu_x = (cxx * vy - cxy * vx) / n
+        cu_y = (cxy * vy - cyy * vx) / n
+        const = (cxx - cyy) * sxy - cxy * (sxx - syy) - (cu_x * vx + cu_y * vy)
+        a, b, c, s = cyy, cxx, cxy, n / math.sqrt(det)
+    else:
         det = sxx * syy - sxy * sxy
         if det <= 1e-300:
-            return None
-        return syy, sxx, sxy, 0.0, 0.0, 0.0, 1.0 / math.sqrt(det)
-    cxx = sxx - vx * vx / n
-    cyy = syy - vy * vy / n
-    cxy = sxy - vx * vy / n
-    det = n * (cxx * cyy - cxy * cxy)
-    if det <= 1e-300:
-        return None
-    cu_x = (cxx * vy - cxy * vx) / n
-    cu_y = (cxy * vy - cyy * vx) / n
-    const = (cxx - cyy) * sxy - cxy * (sxx - syy) - (cu_x * vx + cu_y * vy)
-    return cyy, cxx, cxy, cu_x, cu_y, const, n / math.sqrt(det)
-
-
-def serial_gradient(J: np.ndarray, posture: bool = False) -> np.ndarray:
-    """∂w/∂q (``posture``: ∂w_p/∂q) of a planar serial chain from its Jacobian J (2, n).
-
-    O(n) in a fixed number of numpy calls, whatever n: one cumulative sum over the stacked
-    (5, n) array of ``r`` and the products ``r rᵀ``, one product ``r_k ⊗ p_k`` and one
-    vector-matrix product for the combination. Zero where the determinant vanishes (and
-    for w_p of a 2R arm).
-    """
-    n = J.shape[1]
-    g = np.empty(n)
-    serial_gradient_reversed(J[:, ::-1], posture, g[::-1])
-    return g
-
-
-class SerialGradientWork:
-    """Work arrays (and their views) of :func:`serial_gradient_reversed` for one n, to
-    reuse from call to call (one caller at a time)."""
-
-    def __init__(self, n: int, posture: bool):
-        self.n, self.posture = n, posture
-        # W: a, b, aa, bb, ab (a = J[0], b = J[1], joints last to first).
-        W = self.W = np.empty((5, n))
-        self.W2, self.W23, self.W0, self.W1, self.W4 = W[:2], W[2:4], W[0], W[1], W[4]
-        self.Wr = W[:, ::-1]
-        self.W2b = W[:2, None, :]
-        # M: a P_a, a P_b, b P_a, b P_b, P_a, P_b, P_aa, P_bb, P_ab [, (k+1) a, (k+1) b, 1].
-        M = self.M = np.empty((12 if posture else 9, n))
-        self.MPr = M[4:9, ::-1]
-        self.Mtot = M[4:9, 0]
-        self.MPb = M[None, 4:6, :]
-        self.M4 = M[:4].reshape(2, 2, n)
-        if posture:
-            self.Mk = M[9:11]
-            self.k1 = np.arange(float(n), 0.0, -1.0)  # k + 1, last joint first
-            M[11] = 1.0
-
-
-def serial_gradient_reversed(Z: np.ndarray, posture: bool, out: np.ndarray,
-                             work: SerialGradientWork | None = None) -> None:
-    """:func:`serial_gradient` with the joints last to first: ``Z = J[:, ::-1]``, and the
-    gradient (last joint first) written into ``out`` (n,); ``work`` from
-    :class:`SerialGradientWork` saves the allocations.
-
-    (:meth:`SerialChain.jacobian` is itself a reversed cumulative sum, so ``Z`` is usually
-    the contiguous array behind J.)
-    """
-    n = Z.shape[1]
-    if posture and n < 3:
-        out[:] = 0.0
-        return
-    w = SerialGradientWork(n, posture) if work is None else work
-    w.W2[:] = Z
-    np.multiply(w.W2, w.W2, out=w.W23)
-    np.multiply(w.W0, w.W1, out=w.W4)
-    # Prefix sums over k (= suffix sums over m = n-1-k): P_a, P_b, P_aa, P_bb, P_ab.
-    _accumulate(w.Wr, axis=1, out=w.MPr)
-    va, vx, syy, sxx, sab = w.Mtot.tolist()
-    coef = _gradient_coefficients(sxx, syy, -sab, vx, -va, n, posture)
-    if coef is None:
-        out[:] = 0.0
-        return
-    A, B, C, cu_x, cu_y, const, s = coef
-    C, A, B = C * s, A * s, B * s
-    np.multiply(w.W2b, w.MPb, out=w.M4)  # a P_a, a P_b, b P_a, b P_b
-    # a (C P_a + A P_b) + b (−B P_a − C P_b) − C P_aa + C P_bb + (B − A) P_ab [+ posture terms]
-    if posture:
-        np.multiply(w.W2, w.k1, out=w.Mk)
-        cu_x, cu_y = cu_x * s, cu_y * s
-        c = (C, A, -B, -C, -cu_y, cu_x, -C, C, B - A, cu_y, -cu_x, const * s)
-    else:
-        c = (C, A, -B, -C, 0.0, 0.0, -C, C, B - A)
-    np.matmul(np.array(c), w.M, out=out)
-
-
-def serial_gradient_lists(rx: list, ry: list, posture: bool = False, sums=None) -> list:
-    """:func:`serial_gradient` in plain floats from the lever arms ``r_j = p_n - p_j``
-    (lists, e.g. :meth:`SerialChain.lever_arms_small`), for small n where numpy's call
-    overhead dominates. ``sums`` = (Σ r_x², Σ r_y², Σ r_x r_y, Σ r_x, Σ r_y) if known."""
-    n = len(rx)
-    if posture and n < 3:
-        return [0.0] * n
-    if sums is None:
-        sums = (sum(map(mul, rx, rx)), sum(map(mul, ry, ry)), sum(map(mul, rx, ry)), sum(rx), sum(ry))
-    coef = _gradient_coefficients(*sums, n, posture)
-    if coef is None:
-        return [0.0] * n
-    A, B, C, cu_x, cu_y, const, s = coef
-    A, B, C = A * s, B * s, C * s
-    AB = A - B
-    out = []
-    px = py = pxx = pyy = pxy = 0.0
-    if not posture:
-        for x, y in zip(rx, ry):
-            px += x
-            py += y
-            pxx += x * x
-            pyy += y * y
-            pxy += x * y
-            out.append(x * (B * py - C * px) + y * (C * py - A * px) + AB * pxy + C * (pxx - pyy))
-        return out
+            out[:] = 0.0
+            return
+        a, b, c, s = syy, sxx, sxy, 1.0 / math.sqrt(det)
+    a, b, c = a * s, b * s, c * s
+    ab = a - b
     cu_x, cu_y, const = cu_x * s, cu_y * s, const * s
-    k = 0.0
-    for x, y in zip(rx, ry):
-        k += 1.0
+    px = py = pxx = pyy = pxy = 0.0
+    for k in range(n):
+        x = rx[k]
+        y = ry[k]
         px += x
         py += y
         pxx += x * x
         pyy += y * y
         pxy += x * y
-        out.append(x * (B * py - C * px) + y * (C * py - A * px) + AB * pxy + C * (pxx - pyy)
-                   + cu_x * (px - k * x) + cu_y * (py - k * y) + const)
-    return out
+        out[k] = (x * (b * py - c * px) + y * (c * py - a * px) + ab * pxy + c * (pxx - pyy)
+                  + cu_x * (px - (k + 1.0) * x) + cu_y * (py - (k + 1.0) * y) + const)
 
 
-_accumulate = np.add.accumulate  # np.cumsum without its dispatch overhead
+def serial_gradient(J: np.ndarray, posture: bool = False) -> np.ndarray:
+    """∂w/∂q (``posture``: ∂w_p/∂q) of a planar serial chain from its Jacobian J (2, n):
+    :func:`serial_gradient_arms` with ``r_x = J[1]``, ``r_y = −J[0]``."""
+    g = np.empty(J.shape[1])
+    serial_gradient_arms(np.ascontiguousarray(J[1], dtype=float), np.ascontiguousarray(-J[0], dtype=float),
+                         bool(posture), g)
+    return g
+
 
 @OBJECTIVES.register("manipulability")
 class Manipulability(Objective):

@@ -118,7 +118,7 @@ def pseudo_inverse(J: np.ndarray, damping: float = 0.0) -> np.ndarray:
     return np.linalg.solve(G, J).T
 
 
-def _solve_small(G: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+def solve_small(G: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """G⁻¹ rhs for the 2×2 (or 3×3) Gram matrix of a planar task, written out for 2×2."""
     if G.shape[0] == 2:
         a, b, c, d = G[0, 0], G[0, 1], G[1, 0], G[1, 1]
@@ -318,13 +318,13 @@ class RedundancyResolver:
             if posture:
                 err = np.append(err, math.remainder(target.phi - pose[2], 2.0 * math.pi))
             J = self._mask(jac(q))
-            q = q + J.T @ _solve_small(J @ J.T, err)
+            q = q + J.T @ solve_small(J @ J.T, err)
         J = self._mask(jac(q))
         G = J @ J.T
         xd = np.append(target.xd, target.phid) if posture else target.xd
         xdd = np.append(target.xdd, target.phidd) if posture else target.xdd
-        qd = qd + J.T @ _solve_small(G, xd - J @ qd)
-        qdd = qdd + J.T @ _solve_small(G, xdd - jdot_qd(mech, q, qd, posture) - J @ qdd)
+        qd = qd + J.T @ solve_small(G, xd - J @ qd)
+        qdd = qdd + J.T @ solve_small(G, xdd - jdot_qd(mech, q, qd, posture) - J @ qdd)
         if not (np.isfinite(q).all() and np.isfinite(qd).all() and np.isfinite(qdd).all()):
             self._blend = None   # cannot happen away from singularities; never send NaN
             return b
@@ -497,12 +497,12 @@ class RedundancyResolver:
         if self._failed is not None:  # failed joints: no self-motion either (W q̇_null)
             qd_null = qd_null * self._failed.weights
         # q̇ = J⁺ẋ + (I − J⁺J) q̇_null = q̇_null + Jᵀ G⁻¹ (ẋ − J q̇_null), never forming J⁺.
-        qd = qd_null + J.T @ _solve_small(G, xd - J @ qd_null)
+        qd = qd_null + J.T @ solve_small(G, xd - J @ qd_null)
         qdd_null = np.zeros_like(q) if self.q is None else (qd - self.qd) / dt
         if self._failed is not None:
             qdd_null = qdd_null * self._failed.weights
         rhs = xdd - jdot_qd(self.mechanism, q, qd, posture) - J @ qdd_null
-        qdd = qdd_null + J.T @ _solve_small(G, rhs)
+        qdd = qdd_null + J.T @ solve_small(G, rhs)
         return qd, qdd
 
     def _damping_squared(self, G: np.ndarray) -> float:

@@ -40,11 +40,7 @@ from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import choice, finite_float, positive_float
 from ._simplex import nelder_mead
 from .base import RESOLVERS, RedundancyResolver, ResolverStatus, ResolverStep
-from .gradient_projection import _Plan, _config_floats, _indices, _inverse2_damped, _schur3, serial_limits, \
-    serial_rates
-
-#: Methods the fused finish stands in for; a subclass overriding one gets the general path.
-_FINISH_STAGES = ("_finish", "_indices", "_task_consistent_rates", "_damping_squared", "_mask", "uses_posture")
+from . import serial_kernels as sk
 
 MODES = ("continuation", "global")
 #: Free parameters up to which the global search is a grid; beyond it, Sobol starts.
@@ -248,7 +244,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
     #: Python floats (to compare). Both give the same bits.
     compiled_simplex = True
     #: The step after the solve (indices, rates, limits) in plain floats for a serial
-    #: chain (gradient_projection.serial_rates, as the gradient-projection fused step);
+    #: chain (serial_kernels.finish, as the gradient-projection step);
     #: False: the base class's numpy path (to compare; equal to ~1e-12 of each field's size).
     fused_finish = True
     #: Warm simplex size = this × the last prediction's error (rad); see :meth:`_continue`.
@@ -288,11 +284,6 @@ class OptimumConfigurationResolver(RedundancyResolver):
         self.seed = int(seed)
         self.continuity_weight = finite_float("resolver.continuity_weight", continuity_weight, low=0.0)
         super().__init__(mechanism, objective, **kwargs)
-
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        if any(name in cls.__dict__ for name in _FINISH_STAGES):
-            cls.fused_finish = False
 
     def __getstate__(self):
         state = self.__dict__.copy()
@@ -372,37 +363,28 @@ class OptimumConfigurationResolver(RedundancyResolver):
 
     # ---------------------------------------------------------------- finish
     def _finish(self, target, dt, start, q, qd, iterations, status, text, params):
-        """The base class's finish for a healthy serial chain, in plain floats: the same
+        """The base class's finish for a healthy serial chain: the same
         indices (w, w_p, cond from J Jᵀ and u = J 1), rates (q̇_null = (q − q_prev)/dt)
-        and limits as :meth:`RedundancyResolver._finish`, without its ~40 small numpy
-        calls; anything else (another mechanism, failed joints, the first step, a singular
+        and limits as :meth:`RedundancyResolver._finish` in one compiled call
+        (:func:`serial_kernels.finish`); anything else (another mechanism, failed joints, the first step, a singular
         Gram matrix, a non-finite rate) takes the base class's path."""
+        if not (self.fused_finish and type(self.mechanism) is SerialChain and self._failed is None
+                and self.q is not None and qd is None and status == ResolverStatus.OK):
+            return super()._finish(target, dt, start, q, qd, iterations, status, text, params)
         plan = self._plan
         if plan is None or plan.mechanism is not self.mechanism:
-            plan = self._plan = _Plan(self.mechanism)
-        if not (self.fused_finish and plan.ok and self._failed is None and self.q is not None and qd is None
-                and status == ResolverStatus.OK):
-            return super()._finish(target, dt, start, q, qd, iterations, status, text, params)
+            plan = self._plan = sk.SerialPlan(self.mechanism)
         n = plan.n
-        posture = self.uses_posture(target)
-        qv = q.tolist()
-        C = _config_floats(plan.lengths, qv)
-        g00, g01, g11, u0, u1 = C[5:10]
-        S = _schur3(g00, g01, g11, u0, u1, n, 0.0) if posture else _inverse2_damped(g00, g01, g11, 0.0, 0.0)
-        if S is None:
+        tgt = np.array((*target.x.tolist(), *target.xd.tolist(), *target.xdd.tolist(),
+                        target.phi, target.phid, target.phidd))
+        rates = np.empty((3, n))
+        ok, w, w_p, cond, at_limit = sk.finish(
+            q, (q - self.q) / dt, self.qd, plan.lengths, plan.ones, n, self.uses_posture(target), 0.0, 0.0, tgt, dt,
+            plan.qd_max, self._speed_limited, plan.q_min, plan.q_max, rates[0], rates[1], rates[2])
+        if not ok:
             return super()._finish(target, dt, start, q, qd, iterations, status, text, params)
-        txd, tyd = target.xd.tolist()
-        txdd, tydd = target.xdd.tolist()
-        qd_null = [(a - b) / dt for a, b in zip(qv, self.q.tolist())]
-        rates = serial_rates(plan.lengths, C, S, posture, qd_null, self.qd.tolist(), target, txd, tyd, txdd, tydd,
-                             dt)
-        if rates is None:
-            return super()._finish(target, dt, start, q, qd, iterations, status, text, params)
-        qd, at_limit = serial_limits(plan, qv, rates[0], self._speed_limited)
-        w, w_p, cond = _indices(g00, g01, g11, u0, u1, n)
         status, text = self._final_status(status, text, at_limit, cond)
         value = self._reported_value(q, w, w_p)
-        rates = np.array((qd, rates[1]))
         self.q, self.qd = q, rates[0]
         self._last_index = target.index
         return ResolverStep(q=q, qd=rates[0], qdd=rates[1], objective=self.objective.name, objective_value=value,
