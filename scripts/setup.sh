@@ -148,11 +148,11 @@ else
 fi
 
 # ---------------------------------------------------------------- 5. numba kernels
-# The compiled dynamics backend, the resolvers' serial-chain kernels and the
-# optimum resolver's simplex cache their machine code beside their source; compiling them
+# The compiled dynamics backend and the resolvers' kernels (serial chain, small-chain
+# simplex) cache their machine code beside their source; compiling them
 # here once (~3 s, then ~0.3 s to load) keeps the nodes of the first run, which would all
 # compile at the same time, from paying it at start-up.
-if ! "$PY" -c "import sys; from redlink.dynamics.compiled import compiled_available; from redlink.redundancy.optimum import _simplex_kernel; from redlink.redundancy.serial_kernels import warm_up; sys.exit(0 if compiled_available() and _simplex_kernel() and warm_up() else 1)"; then
+if ! "$PY" -c "import sys; from redlink.dynamics.compiled import compiled_available; from redlink.redundancy import warm_up; sys.exit(0 if compiled_available() and warm_up() else 1)"; then
     say "warning: numba kernels did not compile; the dynamics fall back to the other backends"
 fi
 

@@ -225,7 +225,7 @@ def test_bad_resolver_parameters():
 @pytest.mark.parametrize("name", ["manipulability", "posture_manipulability"])
 @pytest.mark.parametrize("arm", ["2R", "3R", "4R", "5R"])
 def test_fused_small_chain_cost_equals_the_general_path(name, arm):
-    from redlink.redundancy.optimum import _small_serial_cost
+    from redlink.redundancy.small_chain import small_serial_cost as _small_serial_cost
     m = make_mechanism(arm, q_min=[-2.5] * {"2R": 2, "3R": 3, "4R": 4, "5R": 5}[arm])
     rng = np.random.default_rng(5)
     for _ in range(200):
@@ -247,7 +247,7 @@ def test_fused_small_chain_cost_equals_the_general_path(name, arm):
 def test_fused_cost_proximity_term_and_skipped_limits():
     """Continuation's proximity term inside the fused cost, and limits of ±π skipped
     (``limits`` False), give the same value as the plain cost plus λ Σ wrap(p − p_prev)²."""
-    from redlink.redundancy.optimum import _small_serial_cost
+    from redlink.redundancy.small_chain import small_serial_cost as _small_serial_cost
     m = make_mechanism("5R")
     L, pi, none = m.lengths, math.pi, np.zeros(0)
     rng = np.random.default_rng(7)

@@ -57,7 +57,7 @@ from scipy.optimize import minimize
 
 from ..validation import ParameterError, finite_array, finite_float, positive_float
 from .presets import MECHANISMS
-from .serial_chain import IKResult, joint_limits, solve_2r, unwrap_to, wrap_angle, wrist_angles_2r
+from .serial_chain import IKResult, joint_limits, redundant_wrist, solve_2r, unwrap_to, wrap_angle
 
 TWO_PI = 2.0 * math.pi
 LINK_DENSITY = 2.0  # kg/m: default mass per unit length (light aluminium links, as presets.py)
@@ -807,13 +807,8 @@ class ClosedChain:
             k = len(L)
             p_leg = plist[off:off + k - 1]
             off += k - 1
-            chain = list(L) + [ld]
-            wx, wy = x - bx, y - by
-            for li, p in zip(chain[2:], p_leg):
-                wx -= li * math.cos(p)
-                wy -= li * math.sin(p)
-            t0, t1, excess = wrist_angles_2r(wx, wy, chain[0], chain[1], e)
-            if t0 is None:
+            ok, t0, t1, excess = redundant_wrist(x - bx, y - by, list(L) + [ld], p_leg, e)
+            if not ok:
                 return None, excess
             phi = [t0, t0 + t1] + p_leg
             prev = 0.0

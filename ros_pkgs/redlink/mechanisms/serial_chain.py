@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from ..jit import jit
 from ..validation import ParameterError, finite_array, finite_float
 
 TWO_PI = 2.0 * math.pi
@@ -76,9 +77,10 @@ def unwrap_to(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     return q_ref + wrap_angle(q - q_ref)
 
 
-def solve_2r(dx: float, dy: float, l0: float, l1: float, elbow: int = 1,
-             tol: float = 1e-12) -> IKResult:
-    """Closed-form inverse kinematics of a planar 2R arm (lecture §2, "Ex. Planar 2R").
+@jit
+def wrist_angles_2r(dx, dy, l0, l1, elbow):
+    """Closed-form inverse kinematics of a planar 2R arm (lecture §2, "Ex. Planar 2R"):
+    ``(ok, θ0, θ1, excess)``.
 
     .. math::
         \\theta_0 = \\operatorname{atan2}(dy, dx) - e\\,\\beta,\\quad
@@ -88,7 +90,30 @@ def solve_2r(dx: float, dy: float, l0: float, l1: float, elbow: int = 1,
         L = \\sqrt{dx^2 + dy^2}
 
     with ``e = +1`` the lecture's branch (elbow turned counter-clockwise, θ1 ≥ 0) and
-    ``e = -1`` the mirror branch. ``(dx, dy)`` is the target relative to joint 0 (m).
+    ``e = -1`` the mirror branch; ``(dx, dy)`` the target relative to joint 0 (m). ok False
+    where the point lies outside the annulus ``|l0 − l1| <= L <= l0 + l1`` (1e-12 relative
+    tolerance) or on the base; ``excess`` (m) is then how far outside (a NaN target gives
+    1e6). Written in the subset numba compiles: the hot loops call it compiled.
+    """
+    d2 = dx * dx + dy * dy
+    dist = math.sqrt(d2)
+    rmax, rmin = l0 + l1, abs(l0 - l1)
+    tol = 1e-12 * (rmax if rmax > 1.0 else 1.0)
+    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:  # also catches NaN
+        excess = dist - rmax
+        excess = rmin - dist if rmin - dist > excess else excess
+        excess = 1e-15 if 1e-15 > excess else excess
+        return False, 0.0, 0.0, excess if math.isfinite(excess) else 1e6
+    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
+    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
+    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
+    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
+    e = 1 if elbow >= 0 else -1
+    return True, math.atan2(dy, dx) - e * beta, e * (math.pi - gamma), 0.0
+
+
+def solve_2r(dx: float, dy: float, l0: float, l1: float, elbow: int = 1) -> IKResult:
+    """:func:`wrist_angles_2r` with its report (:class:`IKResult`, a reason when unreachable).
 
     >>> r = solve_2r(1.0, 1.0, 1.0, 1.0)
     >>> [round(float(v), 6) for v in r.q]
@@ -98,41 +123,27 @@ def solve_2r(dx: float, dy: float, l0: float, l1: float, elbow: int = 1,
     rmin, rmax = abs(l0 - l1), l0 + l1
     if not (math.isfinite(dx) and math.isfinite(dy)):
         return IKResult(False, None, f"target ({dx}, {dy}) is not finite", dist, rmin, rmax)
-    scale = tol * max(1.0, rmax)
-    if dist > rmax + scale or dist < rmin - scale:
-        side = "beyond the reach" if dist > rmax else "inside the inner reach"
-        return IKResult(False, None,
-                        f"wrist target at distance {dist:.6g} m from joint 0 is {side}: "
-                        f"reachable distances are [{rmin:.6g}, {rmax:.6g}] m", dist, rmin, rmax)
-    if dist < 1e-15:  # l0 == l1 and target on the base: any theta0 works
+    ok, theta0, theta1, _ = wrist_angles_2r(float(dx), float(dy), float(l0), float(l1), 1 if elbow >= 0 else -1)
+    if ok:
+        return IKResult(True, np.array([theta0, theta1]), "", dist, rmin, rmax)
+    if dist < 1e-15 and rmin <= 1e-12 * max(1.0, rmax):  # l0 == l1 and target on the base: any θ0 works
         return IKResult(True, np.array([0.0, elbow * math.pi]), "", dist, rmin, rmax)
-    cb = (dist * dist + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
-    cg = (l0 * l0 + l1 * l1 - dist * dist) / (2.0 * l0 * l1)
-    beta = math.acos(min(1.0, max(-1.0, cb)))
-    gamma = math.acos(min(1.0, max(-1.0, cg)))
-    e = 1 if elbow >= 0 else -1
-    theta0 = math.atan2(dy, dx) - e * beta
-    theta1 = e * (math.pi - gamma)
-    return IKResult(True, np.array([theta0, theta1]), "", dist, rmin, rmax)
+    side = "beyond the reach" if dist > rmax else "inside the inner reach"
+    return IKResult(False, None,
+                    f"wrist target at distance {dist:.6g} m from joint 0 is {side}: "
+                    f"reachable distances are [{rmin:.6g}, {rmax:.6g}] m", dist, rmin, rmax)
 
 
-def wrist_angles_2r(dx: float, dy: float, l0: float, l1: float, elbow: int = 1):
-    """:func:`solve_2r` in plain floats for the hot loops: ``(θ0, θ1, 0.0)``, or
-    ``(None, None, excess)`` with the distance (m) by which the point lies outside the
-    annulus ``|l0 − l1| <= d <= l0 + l1`` (a NaN target gives a large excess)."""
-    d2 = dx * dx + dy * dy
-    dist = math.sqrt(d2)
-    rmax, rmin = l0 + l1, abs(l0 - l1)
-    tol = 1e-12 * max(1.0, rmax)
-    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:  # also catches NaN
-        excess = max(dist - rmax, rmin - dist, 1e-15)
-        return None, None, excess if math.isfinite(excess) else 1e6
-    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
-    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
-    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
-    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
-    e = 1 if elbow >= 0 else -1
-    return math.atan2(dy, dx) - e * beta, e * (math.pi - gamma), 0.0
+def redundant_wrist(x: float, y: float, lengths, params, elbow: int):
+    """The first two links' angles once the distal links (absolute angles ``params``, the
+    lecture's redundant parameters) are taken off the target: ``(ok, θ0, θ1, excess)`` of
+    :func:`wrist_angles_2r` at the wrist ``(x, y) − Σ_{i>=2} L_i (cos p_i, sin p_i)``,
+    with (x, y) relative to joint 0. Plain floats: the IK of the hot loops
+    (:meth:`SerialChain.ik_small`, each leg of :meth:`ClosedChain.ik_small`)."""
+    for li, p in zip(lengths[2:], params):
+        x -= li * math.cos(p)
+        y -= li * math.sin(p)
+    return wrist_angles_2r(x, y, lengths[0], lengths[1], elbow)
 
 
 @dataclass(frozen=True, eq=False)
@@ -355,13 +366,8 @@ class SerialChain:
         For small n the numpy call overhead dominates and the optimum-configuration
         resolver calls this about a hundred times per CP point.
         """
-        L = self._lengths_list
-        wx, wy = x - self._base_x, y - self._base_y
-        for li, p in zip(L[2:], params):
-            wx -= li * math.cos(p)
-            wy -= li * math.sin(p)
-        t0, t1, excess = wrist_angles_2r(wx, wy, L[0], L[1], elbow)
-        if t0 is None:
+        ok, t0, t1, excess = redundant_wrist(x - self._base_x, y - self._base_y, self._lengths_list, params, elbow)
+        if not ok:
             return None, excess
         q = [t0, t1]
         prev = t0 + t1

@@ -38,16 +38,13 @@ from ..mechanisms.closed_chain import ClosureError
 from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle
 from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import choice, finite_float, positive_float
-from ._simplex import nelder_mead
 from .base import RESOLVERS, RedundancyResolver, ResolverStatus, ResolverStep
 from . import serial_kernels as sk
+from .small_chain import MAX_FREE, PENALTY, argsort_table, nelder_mead_small, small_serial_cost
 
 MODES = ("continuation", "global")
 #: Free parameters up to which the global search is a grid; beyond it, Sobol starts.
 GRID_MAX_FREE = 3
-#: Free parameters up to which the small-chain path uses the float simplex (_simplex).
-FLOAT_SIMPLEX_MAX = 3
-_PENALTY = 1.0e3
 #: Closed chains: configurations with a transmission index below this count as singular.
 #: J carries a relative error ~ε/τ (it divides by det U), so det(J Jᵀ) ~ 1/τ² is computed
 #: with one ~ε/τ²: at τ = 1e-6 w keeps ~4 digits, at 1e-8 none (maximising w alone walks
@@ -105,100 +102,6 @@ class GlobalSearch:
                 f"best {self.best:.6g} reached by {self.hits} within {self.rtol:g}{other}: {verdict}")
 
 
-def _small_serial_cost(free, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam):
-    """−w (or −w_p) of the configuration IK(x, p) of a small serial chain, or a penalty.
-
-    ``p`` is ``free`` (the simplex's parameters) followed by ``tail`` (the posture φ when it
-    is fixed, else empty); ``(dx, dy)`` the target relative to the base, ``L`` the link
-    lengths. The same computation as SerialChain.ik_small (with serial_chain.
-    wrist_angles_2r inline) and the objective's value, fused into one function of floats
-    and 1-D float arrays, written so that numba compiles it unchanged
-    (:mod:`._simplex_kernel`, one call per solve); without numba it runs as it is.
-    ``limits`` False skips the joint-limit test (limits of ±π cannot be violated by
-    wrapped angles). A non-empty ``prox`` (the previous optimum's free parameters) adds
-    continuation's proximity term lam·Σ wrap(p_i − prox_i)². Tested against the general
-    path (the objective on SerialChain.ik_from_redundant).
-    """
-    two_pi = 2.0 * math.pi
-    k = free.shape[0]
-    m = k + tail.shape[0]
-    params = np.empty(m)
-    for i in range(k):
-        params[i] = free[i]
-    for i in range(k, m):
-        params[i] = tail[i - k]
-    extra = 0.0
-    if prox.shape[0] > 0:
-        for i in range(min(m, prox.shape[0])):
-            d = (params[i] - prox[i] + math.pi) % two_pi - math.pi
-            extra += d * d
-        extra *= lam
-    wx, wy = dx, dy
-    n = L.shape[0]
-    for i in range(min(n - 2, m)):
-        wx -= L[i + 2] * math.cos(params[i])
-        wy -= L[i + 2] * math.sin(params[i])
-    # The wrist by the 2R closed form (wrist_angles_2r); max(a, b) written as Python's.
-    l0, l1 = L[0], L[1]
-    d2 = wx * wx + wy * wy
-    dist = math.sqrt(d2)
-    rmax, rmin = l0 + l1, abs(l0 - l1)
-    tol = 1e-12 * (rmax if rmax > 1.0 else 1.0)
-    if not (rmin - tol <= dist <= rmax + tol) or dist < 1e-15:   # also catches NaN
-        excess = dist - rmax
-        excess = rmin - dist if rmin - dist > excess else excess
-        excess = 1e-15 if 1e-15 > excess else excess
-        if not math.isfinite(excess):
-            excess = 1e6
-        return _PENALTY * (1.0 + excess) + extra
-    cb = (d2 + l0 * l0 - l1 * l1) / (2.0 * dist * l0)
-    cg = (l0 * l0 + l1 * l1 - d2) / (2.0 * l0 * l1)
-    beta = math.acos(1.0 if cb > 1.0 else (-1.0 if cb < -1.0 else cb))
-    gamma = math.acos(1.0 if cg > 1.0 else (-1.0 if cg < -1.0 else cg))
-    e = 1 if elbow >= 0 else -1
-    t0 = math.atan2(wy, wx) - e * beta
-    t1 = e * (math.pi - gamma)
-    phis = np.empty(2 + m)
-    phis[0] = t0
-    phis[1] = t0 + t1
-    for i in range(m):
-        phis[2 + i] = params[i]
-    if limits:
-        # Joint limits on the wrapped relative angles.
-        over = 0.0
-        prev = 0.0
-        for i in range(min(phis.shape[0], qmin.shape[0])):
-            qi = (phis[i] - prev + math.pi) % two_pi - math.pi
-            prev = phis[i]
-            if qi > qmax[i]:
-                over += qi - qmax[i]
-            elif qi < qmin[i]:
-                over += qmin[i] - qi
-        if over > 0.0:
-            return _PENALTY * (1.0 + over) + extra
-    # r_j = p_n − p_j by reverse accumulation, then the Gram determinants.
-    rx = ry = 0.0
-    sxx = syy = sxy = vx = vy = 0.0
-    for j in range(n - 1, -1, -1):
-        rx += L[j] * math.cos(phis[j])
-        ry += L[j] * math.sin(phis[j])
-        sxx += rx * rx
-        syy += ry * ry
-        sxy += rx * ry
-        vx += rx
-        vy += ry
-    if posture:
-        if n < 3:
-            return extra
-        cxx = sxx - vx * vx / n
-        cyy = syy - vy * vy / n
-        cxy = sxy - vx * vy / n
-        det = n * (cxx * cyy - cxy * cxy)
-        return extra - math.sqrt(0.0 if 0.0 > det else det)
-    det = sxx * syy - sxy * sxy
-    return extra - math.sqrt(0.0 if 0.0 > det else det)
-
-
 @RESOLVERS.register("optimum")
 class OptimumConfigurationResolver(RedundancyResolver):
     """Downhill-simplex optimum configuration (see module docstring).
@@ -238,11 +141,9 @@ class OptimumConfigurationResolver(RedundancyResolver):
     """
 
     method = "optimum"
-    #: The small-chain path's simplex on floats (_simplex); False: SciPy's (to compare).
-    float_simplex = True
-    #: ... and compiled with its cost (_simplex_kernel) when numba is there; False: on
-    #: Python floats (to compare). Both give the same bits.
-    compiled_simplex = True
+    #: The small-chain path's own simplex (small_chain.nelder_mead_small, compiled); False:
+    #: SciPy's on the same cost (to compare).
+    own_simplex = True
     #: The step after the solve (indices, rates, limits) in plain floats for a serial
     #: chain (serial_kernels.finish, as the gradient-projection step);
     #: False: the base class's numpy path (to compare; equal to ~1e-12 of each field's size).
@@ -291,7 +192,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         return state
 
     def _objective_changed(self):
-        # The fused plain-float cost covers w and w_p of small serial arms (see _small_serial_cost).
+        # The fused cost covers w and w_p of small serial arms (small_chain.small_serial_cost).
         mech = self.mechanism
         self._small = isinstance(mech, SerialChain) and mech.n <= 8 and \
             type(self.objective) in (Manipulability, PostureManipulability)
@@ -336,29 +237,29 @@ class OptimumConfigurationResolver(RedundancyResolver):
         if self._closed_small:
             q, excess = self.mechanism.ik_small(x, y, params.tolist())
             if q is None:
-                return _PENALTY * (1.0 + excess)
+                return PENALTY * (1.0 + excess)
             q = np.array(q)
             mech = self.mechanism
             over = np.maximum(q - mech.q_max, 0.0) + np.maximum(mech.q_min - q, 0.0)
             if over.any():
-                return _PENALTY * (1.0 + float(over.sum()))
+                return PENALTY * (1.0 + float(over.sum()))
             try:
                 if mech.transmission_index(q) < CLOSED_TAU_FLOOR:
-                    return _PENALTY
+                    return PENALTY
                 return -float(self.objective.value(mech, q))
             except ClosureError:   # exactly singular (det U = 0): J, hence w, undefined
-                return _PENALTY
+                return PENALTY
         r = self._ik(x, y, params)
         if not r.ok:
             excess = 1.0
             if math.isfinite(r.distance):
                 excess += max(r.distance - r.reach_max, r.reach_min - r.distance, 0.0)
-            return _PENALTY * excess
+            return PENALTY * excess
         q = r.q
         mech = self.mechanism
         over = np.maximum(q - mech.q_max, 0.0) + np.maximum(mech.q_min - q, 0.0)
         if over.any():
-            return _PENALTY * (1.0 + float(over.sum()))
+            return PENALTY * (1.0 + float(over.sum()))
         return -float(self.objective.value(mech, q))
 
     # ---------------------------------------------------------------- finish
@@ -405,19 +306,17 @@ class OptimumConfigurationResolver(RedundancyResolver):
             return np.append(free, fixed) if fixed is not None else np.asarray(free, dtype=float)
 
         if self._small:
-            # The problem as _small_serial_cost's arguments after the free parameters.
+            # The problem as small_serial_cost's arguments after the free parameters.
             problem = (_EMPTY if fixed is None else np.array([fixed]), x - self._base[0], y - self._base[1],
                        self._lengths, self.elbow, *self._limit_arrays,
                        self.objective.name == "posture_manipulability")
-            small_cost = _compiled_cost() or _small_serial_cost
 
             def make_cost(prox=None, lam=0.0):
                 """The cost of the free parameters (+ lam |p − prox|² when prox is given)."""
                 args = problem + (_EMPTY if prox is None else np.array(prox, dtype=float), float(lam))
 
                 def cost(free):
-                    # A list from the float simplex (_simplex), an array from SciPy's.
-                    return small_cost(np.array(free, dtype=float), *args)
+                    return small_serial_cost(np.asarray(free, dtype=float), *args)
                 cost.compiled_args = args   # what the compiled simplex takes after its own arguments
                 return cost
         else:
@@ -520,26 +419,18 @@ class OptimumConfigurationResolver(RedundancyResolver):
 
     def _nelder_mead(self, cost, x0, step, xatol=None, fatol=None, max_iterations=None):
         """SciPy's Nelder–Mead from x0 with an initial simplex of edge ``step``; for the
-        fused small-chain cost the same algorithm compiled (:mod:`._simplex_kernel`) or, without
-        numba or where the kernel declines, on floats (:mod:`._simplex`), both equal to
-        SciPy's bit for bit and without its per-call overhead."""
+        fused small-chain cost the same algorithm compiled (:func:`small_chain.nelder_mead_small`),
+        which hands back to SciPy only where it would reach ``maxfev``."""
         k = x0.shape[0]
         xatol = self.xatol if xatol is None else xatol
         fatol = self.fatol if fatol is None else fatol
         maxiter = self.max_iterations if max_iterations is None else max_iterations
-        small = self._small and k <= FLOAT_SIMPLEX_MAX and self.float_simplex
-        kernel = _simplex_kernel() if small and self.compiled_simplex else None
-        if kernel is not None:
-            x, _, nit, _, ok = kernel(x0, float(step), xatol, fatol, maxiter, 4 * maxiter,
-                                      *cost.compiled_args, _ARGSORT_TABLE)
+        if self._small and k <= MAX_FREE and self.own_simplex:
+            x, _, nit, _, ok = nelder_mead_small(x0, float(step), xatol, fatol, maxiter, 4 * maxiter,
+                                                 *cost.compiled_args, _argsort_table())
             if ok:
                 return x, nit   # wrapped by the kernel
-            # Declined (maxfev): the float simplex decides.
         simplex = np.vstack([x0] + [x0 + step * e for e in np.eye(k)])
-        if small:
-            x, _, nit, _ = nelder_mead(cost, simplex.tolist(), xatol=xatol, fatol=fatol,
-                                       maxiter=maxiter, maxfev=4 * maxiter)
-            return wrap_angle(np.array(x)), nit
         res = minimize(cost, x0, method="Nelder-Mead",
                        options={"initial_simplex": simplex, "xatol": xatol, "fatol": fatol,
                                 "maxiter": maxiter, "maxfev": 4 * maxiter})
@@ -548,7 +439,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         x = wrap_angle(res.x)
         # An optimum at the edge of the feasible set (a leg at full stretch) can fall off it
         # by the wrap's rounding: keep the unwrapped point then.
-        off = res.fun < 0.5 * _PENALTY <= cost(x)
+        off = res.fun < 0.5 * PENALTY <= cost(x)
         return (res.x if off else x), int(res.nit)
 
     def _global(self, cost, k, fixed):
@@ -575,7 +466,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
             values.append(c)
             if c < best_cost:
                 best, best_cost = x, c
-        self.last_search = self._report("grid", starts.shape[0], int(np.sum(costs < 0.5 * _PENALTY)), values,
+        self.last_search = self._report("grid", starts.shape[0], int(np.sum(costs < 0.5 * PENALTY)), values,
                                         best_cost, 1)
         return best, total_it
 
@@ -605,11 +496,11 @@ class OptimumConfigurationResolver(RedundancyResolver):
         if self._params is not None:
             starts = np.vstack([self._free_part(self._params, fixed), starts])
         costs = np.array([cost(s) for s in starts])
-        while int(np.sum(costs < 0.5 * _PENALTY)) < self.min_feasible and starts.shape[0] < self.max_starts:
+        while int(np.sum(costs < 0.5 * PENALTY)) < self.min_feasible and starts.shape[0] < self.max_starts:
             more = (2.0 * sobol.random(starts.shape[0] - (self._params is not None)) - 1.0) * math.pi
             starts = np.vstack([starts, more])
             costs = np.concatenate([costs, [cost(s) for s in more]])
-        feasible = costs < 0.5 * _PENALTY   # penalties are >= _PENALTY; −Φ (+ a small proximity term) below
+        feasible = costs < 0.5 * PENALTY   # penalties are >= PENALTY; −Φ (+ a small proximity term) below
         chosen = []
         for i in np.argsort(costs, kind="stable"):
             if len(chosen) >= self.max_refine or not feasible[i]:
@@ -647,11 +538,11 @@ class OptimumConfigurationResolver(RedundancyResolver):
     def _report(self, kind, starts, feasible, values, best_cost, confirm):
         """:class:`GlobalSearch` of refined costs ``values`` (−Φ, or penalties)."""
         tol = self.rtol * abs(best_cost) + self.fatol
-        if best_cost >= 0.5 * _PENALTY:   # no refined start reached the target
+        if best_cost >= 0.5 * PENALTY:   # no refined start reached the target
             return GlobalSearch(kind, starts, feasible, len(values), 0, None, None, 0, confirm, self.rtol)
         hits = sum(1 for c in values if abs(c - best_cost) <= tol)
         optima = []   # distinct values, one per optimum
-        for c in sorted(c for c in values if c < 0.5 * _PENALTY):
+        for c in sorted(c for c in values if c < 0.5 * PENALTY):
             if not optima or abs(c - optima[-1]) > self.rtol * abs(optima[-1]) + self.fatol:
                 optima.append(c)
         others = [-c for c in optima if abs(c - best_cost) > tol]
@@ -663,26 +554,12 @@ class OptimumConfigurationResolver(RedundancyResolver):
                 "continuation_xatol": self.continuation_xatol}
 
 
-def _simplex_kernel():
-    """The compiled small-chain simplex (``_simplex_kernel.nelder_mead_small``), or None
-    without numba (imported once)."""
-    global _SIMPLEX_KERNEL, _COMPILED_COST, _ARGSORT_TABLE
-    if _SIMPLEX_KERNEL is False:
-        try:
-            from ._simplex_kernel import argsort_table, nelder_mead_small, small_serial_cost
-        except ImportError:
-            nelder_mead_small = small_serial_cost = None
-        else:
-            _ARGSORT_TABLE = argsort_table()
-        _SIMPLEX_KERNEL, _COMPILED_COST = nelder_mead_small, small_serial_cost
-    return _SIMPLEX_KERNEL
+def _argsort_table():
+    """numpy's argsort of every tie pattern (small_chain.argsort_table), built once."""
+    global _ARGSORT_TABLE
+    if _ARGSORT_TABLE is None:
+        _ARGSORT_TABLE = argsort_table()
+    return _ARGSORT_TABLE
 
 
-def _compiled_cost():
-    """:func:`_small_serial_cost` compiled (``_simplex_kernel``), or None without numba."""
-    _simplex_kernel()
-    return _COMPILED_COST
-
-
-_SIMPLEX_KERNEL = _COMPILED_COST = False  # not imported yet
-_ARGSORT_TABLE = None    # numpy's argsort of every tie pattern (_simplex_kernel.argsort_table)
+_ARGSORT_TABLE = None

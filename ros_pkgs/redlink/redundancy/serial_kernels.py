@@ -315,19 +315,3 @@ def gradient_projection_step(q0, qd_prev, L, bx, by, wts, nt, tgt, posture, dt, 
                                         speed_limited, q_min, q_max, out[1], out[2], phi)
     return ok, damped, w, w_p, cond, at_limit
 
-
-def warm_up() -> bool:
-    """Compile (or load from numba's cache) the kernels with the argument types the
-    resolvers pass; ``scripts/setup.sh`` calls it once so that no node compiles at start-up.
-    True when they are compiled (False without numba)."""
-    n = 3
-    L, z, ones = np.full(n, 0.3), np.zeros(n), np.ones(n)
-    tgt = np.array([0.5, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    q = np.array([0.3, 0.4, 0.5])
-    for posture in (False, True):
-        gradient_projection_step(q, z, L, 0.0, 0.0, ones, n, tgt, posture, 1e-3, 1.0, 0.01, 0.01, 2,
-                                 MANIPULABILITY, ones, 1e-3, ones, True, -ones, ones, np.empty((4, n)))
-        rates = np.empty((3, n))
-        finish(q, z, z, L, ones, n, posture, 0.0, 0.0, tgt, 1e-3, ones, True, -ones, ones, rates[0], rates[1],
-               rates[2])
-    return hasattr(gradient_projection_step, "signatures")

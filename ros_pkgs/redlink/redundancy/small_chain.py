@@ -1,21 +1,18 @@
-"""The optimum resolver's small-chain solve compiled (numba): the fused cost and the float
-Nelder–Mead of :mod:`._simplex` in one call.
+"""The optimum resolver's solve for small serial chains: its fused cost and Nelder–Mead,
+written once in the subset numba compiles (:func:`redlink.jit.jit`).
 
-A warm 4R solve takes ~17 iterations and ~30 cost evaluations. On Python floats
-(:func:`._simplex.nelder_mead` calling :func:`.optimum._small_serial_cost`) that is
-0.2–0.3 ms, nearly all of it interpreter overhead; compiled it is a few microseconds plus
-one call. The cost is :func:`.optimum._small_serial_cost` itself, compiled; the simplex
-is :func:`._simplex.nelder_mead` written again on arrays with the same operations in the
-same order (IEEE arithmetic and the same libm calls give the same bits; the tests compare
-the results bit for bit over whole trajectories). What the compiled loop does not
-reproduce it hands back: where it would reach ``maxfev`` (the float simplex stops in the
-middle of an iteration) it declines, returning ``ok = False``, and the caller runs the
-float simplex instead. Where costs tie when the simplex is sorted, SciPy's order is
-numpy's argsort, which is not stable (:func:`._simplex._sorted`); the kernel sorts with a
-table of numpy's own permutations (:func:`argsort_table`).
+A warm 4R solve takes ~17 iterations and ~30 cost evaluations; through SciPy's
+``minimize`` that is 0.2–0.3 ms, nearly all of it bookkeeping, compiled here a few
+microseconds. :func:`nelder_mead_small` is SciPy's ``_minimize_neldermead`` (``adaptive=False``,
+an initial simplex, no bounds) with its coefficients (reflection ρ = 1, expansion χ = 2,
+contraction ψ = 1/2, shrink σ = 1/2), its updates written with the same operations in the
+same order, its stopping rules (``xatol``, ``fatol``, ``maxiter``) and its sort by cost:
+numpy's argsort, which is not stable, reproduced by a table of numpy's own permutations
+(:func:`argsort_table`). The tests compare its configurations with SciPy's (1e-12).
+Where it would reach ``maxfev`` or meets a NaN cost it declines and the caller runs SciPy.
 
-Imported lazily by :mod:`.optimum`, which runs the float simplex without numba. Compiled
-eagerly for one signature with ``cache=True`` (``scripts/setup.sh`` warms the cache).
+Reference: Nelder, J. A. and Mead, R. (1965), A simplex method for function minimization,
+The Computer Journal 7(4), 308–313; Gao, F. and Han, L. (2012) for SciPy's variant.
 """
 
 from __future__ import annotations
@@ -24,34 +21,100 @@ import itertools
 import math
 
 import numpy as np
-from numba import njit, objmode, types
 
-from .optimum import FLOAT_SIMPLEX_MAX, _small_serial_cost
+from ..jit import jit
+from ..mechanisms.serial_chain import wrist_angles_2r
 
-if FLOAT_SIMPLEX_MAX > 3:
-    # argsort_table (and its base-3 keys) cover simplices of up to four vertices; without
-    # this module the optimum resolver runs the float simplex (an ImportError says so).
-    raise ImportError(f"optimum.FLOAT_SIMPLEX_MAX = {FLOAT_SIMPLEX_MAX}: the compiled simplex covers up to 3 "
-                      "free parameters")
-
-_V = types.Array(types.float64, 1, "C")
-_M = types.Array(types.float64, 2, "C")
-_TABLE = types.Array(types.int64, 3, "C")
-_COST_ARGS = (_V, _V, types.float64, types.float64, _V, types.int64, types.boolean, _V, _V, types.boolean, _V,
-              types.float64)
+#: The cost of an infeasible point (unreachable wrist, a joint limit): PENALTY (1 + excess).
+PENALTY = 1.0e3
+#: Free parameters up to which :func:`argsort_table` (and so the compiled simplex) reaches.
+MAX_FREE = 3
 
 
-@njit(cache=True, nogil=True)
+@jit
 def _pymax(a, b):
     """Python's ``max(a, b)``: ``a`` unless ``b > a`` (so a NaN first argument stays)."""
     return b if b > a else a
 
 
-#: The optimum resolver's fused cost, compiled from its source unchanged.
-small_serial_cost = njit(types.float64(*_COST_ARGS), cache=True, nogil=True)(_small_serial_cost)
+@jit
+def small_serial_cost(free, tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam):
+    """−w (or −w_p) of the configuration IK(x, p) of a small serial chain, or a penalty.
+
+    ``p`` is ``free`` (the simplex's parameters) followed by ``tail`` (the posture φ when it
+    is fixed, else empty); ``(dx, dy)`` the target relative to the base, ``L`` the link
+    lengths. The same computation as SerialChain.ik_small (serial_chain.wrist_angles_2r)
+    and the objective's value, fused into one function of floats and 1-D float arrays.
+    ``limits`` False skips the joint-limit test (limits of ±π cannot be violated by
+    wrapped angles). A non-empty ``prox`` (the previous optimum's free parameters) adds
+    continuation's proximity term lam·Σ wrap(p_i − prox_i)². Tested against the general
+    path (the objective on SerialChain.ik_from_redundant).
+    """
+    two_pi = 2.0 * math.pi
+    k = free.shape[0]
+    m = k + tail.shape[0]
+    params = np.empty(m)
+    for i in range(k):
+        params[i] = free[i]
+    for i in range(k, m):
+        params[i] = tail[i - k]
+    extra = 0.0
+    if prox.shape[0] > 0:
+        for i in range(min(m, prox.shape[0])):
+            d = (params[i] - prox[i] + math.pi) % two_pi - math.pi
+            extra += d * d
+        extra *= lam
+    wx, wy = dx, dy
+    n = L.shape[0]
+    for i in range(min(n - 2, m)):
+        wx -= L[i + 2] * math.cos(params[i])
+        wy -= L[i + 2] * math.sin(params[i])
+    ok, t0, t1, excess = wrist_angles_2r(wx, wy, L[0], L[1], elbow)
+    if not ok:
+        return PENALTY * (1.0 + excess) + extra
+    phis = np.empty(2 + m)
+    phis[0] = t0
+    phis[1] = t0 + t1
+    for i in range(m):
+        phis[2 + i] = params[i]
+    if limits:
+        # Joint limits on the wrapped relative angles.
+        over = 0.0
+        prev = 0.0
+        for i in range(min(phis.shape[0], qmin.shape[0])):
+            qi = (phis[i] - prev + math.pi) % two_pi - math.pi
+            prev = phis[i]
+            if qi > qmax[i]:
+                over += qi - qmax[i]
+            elif qi < qmin[i]:
+                over += qmin[i] - qi
+        if over > 0.0:
+            return PENALTY * (1.0 + over) + extra
+    # r_j = p_n − p_j by reverse accumulation, then the Gram determinants.
+    rx = ry = 0.0
+    sxx = syy = sxy = vx = vy = 0.0
+    for j in range(n - 1, -1, -1):
+        rx += L[j] * math.cos(phis[j])
+        ry += L[j] * math.sin(phis[j])
+        sxx += rx * rx
+        syy += ry * ry
+        sxy += rx * ry
+        vx += rx
+        vy += ry
+    if posture:
+        if n < 3:
+            return extra
+        cxx = sxx - vx * vx / n
+        cyy = syy - vy * vy / n
+        cxy = sxy - vx * vy / n
+        det = n * (cxx * cyy - cxy * cxy)
+        return extra - math.sqrt(0.0 if 0.0 > det else det)
+    det = sxx * syy - sxy * sxy
+    return extra - math.sqrt(0.0 if 0.0 > det else det)
 
 
-def _tie_key(fsim) -> int:
+@jit
+def tie_key(fsim):
     """The pattern of ``fsim`` (its pairwise comparisons, base 3: 0 less, 1 equal, 2 greater)."""
     key = 0
     m = len(fsim)
@@ -60,9 +123,6 @@ def _tie_key(fsim) -> int:
             a, b = fsim[i], fsim[j]
             key = 3 * key + (0 if a < b else (1 if a == b else 2))
     return key
-
-
-_tie_key_compiled = njit(cache=True, nogil=True)(_tie_key)
 
 
 def argsort_table() -> np.ndarray:
@@ -78,34 +138,31 @@ def argsort_table() -> np.ndarray:
     for m in range(1, 5):
         for ranks in itertools.product(range(m), repeat=m):
             f = np.array(ranks, dtype=float)
-            table[m, _tie_key(f), :m] = np.argsort(f)
+            table[m, tie_key(f), :m] = np.argsort(f)
     return table
 
 
-@njit(cache=True)   # not nogil: the object-mode block takes the GIL
+@jit
 def _sort(sim, fsim, table):
     """Sort the rows of ``sim`` by ``fsim`` in place, in SciPy's order ``np.argsort(fsim)``:
     the permutation from :func:`argsort_table` (numpy's own, ties included; ties are common
-    in the last iterations, where the simplex is below Φ's rounding noise). With a NaN cost
-    numpy's argsort itself is called, back in the interpreter."""
+    in the last iterations, where the simplex is below Φ's rounding noise). False, and
+    nothing sorted, with a NaN cost (numpy's order then is not the table's): the caller
+    declines."""
     m = fsim.shape[0]
-    nan = False
     for i in range(m):
         if fsim[i] != fsim[i]:
-            nan = True
-    if nan:
-        with objmode(order="intp[:]"):
-            order = np.argsort(fsim)
-    else:
-        order = table[m, _tie_key_compiled(fsim), :m]
+            return False
+    order = table[m, tie_key(fsim), :m]
     f = fsim.copy()
     s = sim.copy()
     for i in range(m):
         fsim[i] = f[order[i]]
         sim[i, :] = s[order[i], :]
+    return True
 
 
-@njit(cache=True, nogil=True)
+@jit
 def _along(out, xbar, worst, a, b):
     """out = a x̄ − b x_w, element by element: SciPy's reflection (2, 1), expansion (3, 2)
     and contractions (1.5, 0.5) and (0.5, −0.5), the last being its 0.5 x̄ + 0.5 x_w
@@ -114,21 +171,20 @@ def _along(out, xbar, worst, a, b):
         out[j] = a * xbar[j] - b * worst[j]
 
 
-@njit(cache=True, nogil=True)
+@jit
 def _declined(sim, calls):
     """What nelder_mead_small returns where it declines (ok False)."""
     return sim[0].copy(), 0.0, 0, calls, False
 
 
-@njit(types.Tuple((_V, types.float64, types.int64, types.int64, types.boolean))(
-    _V, types.float64, types.float64, types.float64, types.int64, types.int64, *_COST_ARGS[1:], _TABLE), cache=True)
+@jit
 def nelder_mead_small(x0, step, xatol, fatol, maxiter, maxfev, tail, dx, dy, L, elbow, limits, qmin, qmax, posture,
                       prox, lam, table):
-    """:func:`._simplex.nelder_mead` of :func:`small_serial_cost` from the simplex
-    ``x0, x0 + step e_1, …, x0 + step e_N`` (the optimum resolver's, built with the same
-    operations): ``(x wrapped to [−π, π), cost(x), iterations, evaluations, ok)``; ``ok``
-    False where it declines (``maxfev`` reached), and then the rest means nothing.
-    ``table`` is :func:`argsort_table`'s."""
+    """SciPy's Nelder–Mead (module docstring) of :func:`small_serial_cost` from the simplex
+    ``x0, x0 + step e_1, …, x0 + step e_N``: ``(x wrapped to [−π, π), cost(x), iterations,
+    evaluations, ok)``; ``ok`` False where it declines (``maxfev`` reached: SciPy stops in
+    the middle of an iteration; a NaN cost), and then the rest means nothing. ``table`` is
+    :func:`argsort_table`'s."""
     n = x0.shape[0]
     sim = np.empty((n + 1, n))
     sim[0, :] = x0
@@ -142,7 +198,8 @@ def nelder_mead_small(x0, step, xatol, fatol, maxiter, maxfev, tail, dx, dy, L, 
             return _declined(sim, calls)
         calls += 1
         fsim[k] = small_serial_cost(sim[k], tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam)
-    _sort(sim, fsim, table)
+    if not _sort(sim, fsim, table):
+        return _declined(sim, calls)
     iterations = 1
     xbar = np.empty(n)
     xr = np.empty(n)
@@ -204,7 +261,8 @@ def nelder_mead_small(x0, step, xatol, fatol, maxiter, maxfev, tail, dx, dy, L, 
                 calls += 1
                 fsim[r] = small_serial_cost(sim[r], tail, dx, dy, L, elbow, limits, qmin, qmax, posture, prox, lam)
         iterations += 1
-        _sort(sim, fsim, table)
+        if not _sort(sim, fsim, table):
+            return _declined(sim, calls)
     best = np.empty(n)
     for j in range(n):      # serial_chain.wrap_angle: (x + π) mod 2π − π, Python's (and numpy's) mod
         best[j] = (sim[0, j] + math.pi) % (2.0 * math.pi) - math.pi
