@@ -1,7 +1,8 @@
 """Actuator-failure experiment (lecture §1.1 (3), reliability: "no problem if a few
 actuators will be broken down").
 
-A redundant arm follows a CP path through the whole loop of the runner — resolver
+A redundant arm follows a CP path through the whole loop of the runner
+(:func:`redlink.runner.closed_loop`) — resolver
 (gradient projection on the remaining joints) → computed-torque controller (zero torque
 to the failed joints, :class:`~redlink.dynamics.failures.FaultTolerantController`) →
 plant (locked joint: reduced chain; limp joint: zero torque) — while joints fail during
@@ -28,6 +29,8 @@ from ..mechanisms import make_mechanism
 from ..objectives import make_objective
 from ..redundancy import ResolverStatus, make_resolver
 from ..redundancy.start import optimum_start
+from ..runner import PathSetpoints, closed_loop
+from ..scenario import ScheduledFailure
 from ..trajectory import trajectory_from_config
 from ..validation import ParameterError, choice, positive_float
 
@@ -109,55 +112,21 @@ def simulate_with_failures(mechanism, trajectory, events: Iterable[FailureEvent]
     """
     dt = positive_float("dt", dt, unit="s")
     obj = make_objective(objective)
-    n = mechanism.n
     resolver = make_resolver("gradient_projection", mechanism, obj, gain=gain)
     controller = FaultTolerantController(ComputedTorqueController(mechanism, omega_n=omega_n))
     plant = Plant(mechanism, dt=dt, damping=damping)
     q0 = _start_configuration(mechanism, obj, trajectory, dt) if q0 is None else np.asarray(q0, dtype=float)
-    plant.reset(q0)
-    resolver.reset(q0)
-    pending = sorted(events, key=lambda e: e.t)
-    for e in pending:
+    events = tuple(events)
+    for e in events:
         choice("mode", e.mode, ("healthy", "locked", "limp"))
     steps = int(round(trajectory.duration / dt))
-    t = np.arange(steps) * dt
-    out = {k: np.full((steps, n), np.nan) for k in ("q", "q_des", "tau")}
-    x = np.full((steps, 2), np.nan)
-    x_des = np.full((steps, 2), np.nan)
-    status = np.zeros(steps, dtype=int)
-    setpoint = (q0, np.zeros(n), np.zeros(n))
-    ok, reason, done = True, "", steps
-    for k in range(steps):
-        tk = k * dt
-        state = plant.state
-        changed = False
-        while pending and pending[0].t <= tk + 1e-12:
-            ev = pending.pop(0)
-            plant.set_joint_mode(ev.joint, ev.mode)
-            controller.set_joint_mode(ev.joint, ev.mode)
-            changed = True
-        state = plant.state
-        if changed:
-            resolver.set_failed_joints(plant.locked_mask, plant.limp_mask, q=state.q)
-        elif follow_limp and plant.limp_mask.any():
-            resolver.update_failed_positions(state.q)
-        target = trajectory.sample(tk, index=k, final=(k == steps - 1))
-        rs = resolver.step(target, dt)
-        if rs.has_setpoint:
-            setpoint = (rs.q, rs.qd, rs.qdd)
-        status[k] = int(rs.status)
-        ctl = controller.compute(state.q, state.qd, *setpoint)
-        out["q"][k], out["q_des"][k] = state.q, setpoint[0]
-        x[k] = mechanism.forward_kinematics(state.q)[:2]
-        x_des[k] = target.x
-        new = plant.step(ctl.tau)
-        out["tau"][k] = new.tau_applied
-        if new.diverged:
-            ok, reason, done = False, new.reason, k + 1
-            break
-    sl = slice(0, done)
-    return FailureRun(t=t[sl], q=out["q"][sl], q_des=out["q_des"][sl], tau=out["tau"][sl], x=x[sl],
-                      x_des=x_des[sl], status=status[sl], events=tuple(events), ok=ok, reason=reason)
+    # By time → by step: the first step with t_k >= t (the runner's schedule is in steps).
+    schedule = [ScheduledFailure(max(0, math.ceil((e.t - 1e-12) / dt)), e.t, e.joint, e.mode,
+                                 f"{e.t} {e.joint} {e.mode}", i) for i, e in enumerate(sorted(events, key=lambda e: e.t))]
+    r = closed_loop(mechanism, PathSetpoints(resolver, trajectory, steps, dt, follow_limp), controller, plant, steps,
+                    dt, q0, failures=[f for f in schedule if f.step < steps])
+    return FailureRun(t=r.t, q=r.q, q_des=r.q_des, tau=r.tau, x=r.x, x_des=r.x_des, status=r.status,
+                      events=events, ok=r.ok, reason=r.reason)
 
 
 def _case_row(run: FailureRun, t_fail: float, settle: float) -> dict:
