@@ -25,7 +25,7 @@ from .dynamics import JOINT_MODES, FaultTolerantController, JointModes, Plant
 from .mechanisms import ClosedChain, make_mechanism
 from .mechanisms.presets import LECTURE_RATIOS
 from .objectives import Objective, make_objective
-from .redundancy import RedundancyResolver, make_resolver
+from .redundancy import FaultTolerantResolver, RedundancyResolver, make_resolver
 from .redundancy.start import optimum_start
 from .trajectory import trajectory_from_config
 from .validation import ParameterError
@@ -100,7 +100,9 @@ def build_resolver(cfg: Mapping[str, Any], mechanism) -> RedundancyResolver:
     else:
         params = dict(gain=cfg["resolver.gain"], damping=cfg["resolver.damping"],
                       singular_epsilon=cfg["resolver.singular_epsilon"], **common)
-    return make_resolver(method, mechanism, build_objective(cfg), **params)
+    resolver = make_resolver(method, mechanism, build_objective(cfg), **params)
+    # Failed joints: the optimum method falls back to gradient projection (by composition).
+    return resolver if resolver.native_failed_joints else FaultTolerantResolver(resolver)
 
 
 def is_joint_space(cfg: Mapping[str, Any]) -> bool:

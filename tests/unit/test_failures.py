@@ -17,7 +17,7 @@ from redlink.control import ComputedTorqueController
 from redlink.dynamics import FaultTolerantController, JointModes, Plant, make_dynamics
 from redlink.mechanisms import SerialChain, make_mechanism
 from redlink.objectives import make_objective
-from redlink.redundancy import OptimumConfigurationResolver, ResolverStatus, make_resolver
+from redlink.redundancy import FaultTolerantResolver, OptimumConfigurationResolver, ResolverStatus, make_resolver
 from redlink.trajectory import CartesianSample, trajectory_from_config
 from redlink.validation import ParameterError
 
@@ -40,6 +40,7 @@ def run_loop(mech, traj, events=(), gain=5.0, omega_n=30.0, resolver="gradient_p
     (t, joint, mode) applied to all three; returns per-step arrays."""
     obj = make_objective("manipulability")
     res = make_resolver(resolver, mech, obj, **({"gain": gain} if resolver == "gradient_projection" else {}))
+    res = res if res.native_failed_joints else FaultTolerantResolver(res)   # as scenario.build_resolver
     ctl = FaultTolerantController(ComputedTorqueController(mech, omega_n=omega_n))
     plant = Plant(mech, dt=DT, damping=damping)
     q0 = start_configuration(mech, traj)

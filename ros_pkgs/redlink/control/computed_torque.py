@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..dynamics.closed_chain_dynamics import make_dynamics  # serial or closed chains
+from ..dynamics.backends import make_dynamics  # serial or closed chains
 from ..dynamics.serial_dynamics import checked_vector
 from ..mechanisms.serial_chain import SerialChain
 from ..validation import ParameterError, finite_array

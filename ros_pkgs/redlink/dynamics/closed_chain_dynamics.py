@@ -41,7 +41,7 @@ acceleration at zero joint accelerations), in closed form for a planar chain:
 Reduced dynamics
 ----------------
 With the open tree's dynamics ``M_tree(θ) θ̈ + h_tree(θ, θ̇) = τ_tree`` (block diagonal,
-one block per leg, from :func:`~redlink.dynamics.serial_dynamics.make_dynamics` on each
+one block per leg, from :func:`~redlink.dynamics.backends.make_dynamics` on each
 leg as a :class:`~redlink.mechanisms.serial_chain.SerialChain`; the rocker, a leg of a
 single link, in closed form) and the actuator torques acting on the actuated
 coordinates only (``τ_tree = [τ_a, 0, τ_b, 0] + Aᵀλ``, the loop force λ doing no work
@@ -77,9 +77,9 @@ from ..mechanisms.closed_chain import ClosedChain, ClosureError
 from ..mechanisms.serial_chain import SerialChain
 from ..validation import ParameterError, finite_float
 from .integrators import rk4_step
-from .serial_dynamics import make_dynamics as _make_serial_dynamics
+from .backends import MECHANISM_DYNAMICS, make_dynamics as _make_serial_dynamics
 
-__all__ = ["ClosedChainDynamics", "make_dynamics", "DEFAULT_SINGULAR_TAU"]
+__all__ = ["ClosedChainDynamics", "DEFAULT_SINGULAR_TAU"]
 
 #: Transmission index below which :meth:`ClosedChainDynamics.state_problem` reports the
 #: configuration as singular (the plant stops there instead of integrating through it).
@@ -420,19 +420,4 @@ class ClosedChainDynamics:
         return rk4_step(lambda x, v: self.forward_dynamics(x, v, tau), q, qd, dt)
 
 
-def make_dynamics(chain, backend: str = "auto"):
-    """Dynamics of a serial chain (see :func:`redlink.dynamics.serial_dynamics.make_dynamics`)
-    or of a closed chain (:class:`ClosedChainDynamics`, ``backend`` for its legs).
-
-    >>> from redlink.mechanisms import make_mechanism
-    >>> make_dynamics(make_mechanism("closed_6dof")).n
-    6
-    """
-    if isinstance(chain, ClosedChain):
-        if not isinstance(backend, str):
-            raise ParameterError("dynamics.backend", backend, "a backend name (str)")
-        return ClosedChainDynamics(chain, backend)
-    if not isinstance(chain, SerialChain):
-        raise ParameterError("chain", type(chain).__name__, "a redlink SerialChain or ClosedChain")
-    return _make_serial_dynamics(chain, backend)
-
+MECHANISM_DYNAMICS[ClosedChain] = ClosedChainDynamics

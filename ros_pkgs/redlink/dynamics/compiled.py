@@ -21,7 +21,7 @@ inertias kg·m², gravity m/s² along -y; angles rad, torques N·m).
 
 numba is imported lazily, on the first compiled model (or :func:`compiled_available`), so
 ``import redlink`` stays cheap and works without numba; then ``backend="auto"`` falls
-back to the previous choice (see :func:`redlink.dynamics.serial_dynamics.resolve_backend`).
+back to the previous choice (see :func:`redlink.dynamics.backends.resolve_backend`).
 The kernels are compiled with ``cache=True``: the first import on a machine compiles them
 (seconds), later ones load machine code from ``__pycache__``.
 
@@ -36,7 +36,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..mechanisms.serial_chain import SerialChain
-from .serial_dynamics import DYNAMICS_BACKENDS, DynamicsModel
+from .backends import DYNAMICS_BACKENDS, prefer
+from .serial_dynamics import DynamicsModel
 
 __all__ = ["CompiledDynamics", "compiled_available", "chain_parameters"]
 
@@ -90,6 +91,9 @@ def chain_parameters(chain: SerialChain) -> np.ndarray:
     P[-1, 3] += M * Ln * Ln
     P.setflags(write=False)
     return P
+
+
+prefer("compiled", 0, lambda n: compiled_available())   # the default wherever numba imports
 
 
 @DYNAMICS_BACKENDS.register("compiled")

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..mechanisms.serial_chain import SerialChain
 from ..validation import ParameterError, finite_array, finite_float, positive_float
-from .closed_chain_dynamics import make_dynamics
+from .backends import make_dynamics
 from .failures import JointModes, lock_impact, locked_forward_dynamics
 from .integrators import INTEGRATORS
 from .serial_dynamics import checked_vector
@@ -119,7 +119,7 @@ class Plant:
     damping : float or (n,)
         Viscous joint damping b >= 0 (N·m·s/rad).
     backend : str
-        Dynamics backend (:func:`~redlink.dynamics.serial_dynamics.make_dynamics`);
+        Dynamics backend (:func:`~redlink.dynamics.backends.make_dynamics`);
         ``"auto"`` = ``"compiled"`` (numba ABA, the whole RK4 step in one compiled call)
         when numba imports, else closed form for n = 2, Pinocchio for n >= 3 when
         installed, else numpy. All give the same trajectory to rounding. The fused RK4

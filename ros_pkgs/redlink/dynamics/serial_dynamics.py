@@ -46,7 +46,7 @@ lazily (numba). ``"pinocchio"`` (:class:`PinocchioDynamics`) builds the same cha
 Pinocchio model (revolute-Z joints, link inertias, the tip mass as a body on the last
 joint) and calls its C++ ABA/RNEA/CRBA; it is imported lazily too, so the core works
 without Pinocchio installed. ``"two_link"`` (:class:`~redlink.dynamics.two_link.TwoLinkDynamics`)
-is the closed form for n = 2 in plain Python floats. :func:`make_dynamics` with
+is the closed form for n = 2 in plain Python floats. :func:`.backends.make_dynamics` with
 ``backend="auto"`` picks ``compiled`` when numba imports, else (the previous default)
 ``two_link`` for n = 2, ``pinocchio`` when importable, ``numpy`` (see
 docs/performance.md, "Dynamics step", and bench/bench_dynamics.py).
@@ -60,18 +60,15 @@ import numpy as np
 from scipy.linalg import get_lapack_funcs
 
 from ..mechanisms.serial_chain import SerialChain
-from ..registry import Registry
-from ..validation import ParameterError, UnknownNameError, finite_array
+from ..validation import ParameterError, finite_array
+from .backends import DYNAMICS_BACKENDS, prefer
 from .integrators import rk4_step
 
 __all__ = [
-    "DynamicsModel", "PinocchioDynamics", "DYNAMICS_BACKENDS", "make_dynamics", "resolve_backend",
-    "pinocchio_available", "build_pinocchio_model", "checked_vector",
+    "DynamicsModel", "PinocchioDynamics", "pinocchio_available", "build_pinocchio_model", "checked_vector",
     "mass_matrix", "bias_forces", "coriolis_forces", "gravity_forces", "forward_dynamics",
     "inverse_dynamics", "kinetic_energy", "potential_energy", "total_energy",
 ]
-
-DYNAMICS_BACKENDS: Registry = Registry("dynamics.backend")
 
 _posv = get_lapack_funcs("posv", (np.zeros((2, 2)),))
 
@@ -282,6 +279,9 @@ def pinocchio_available() -> bool:
     return True
 
 
+prefer("pinocchio", 2, lambda n: pinocchio_available())   # without numba, for n >= 3
+
+
 def _import_pinocchio():
     try:
         import pinocchio  # noqa: PLC0415  (lazy: the core must import without it)
@@ -420,47 +420,6 @@ class PinocchioDynamics(DynamicsModel):
             self._rk_fn = self._make_rk4(dt)
             self._rk_dt = dt
         return self._rk_fn(q, qd, tau)
-
-
-# ------------------------------------------------------------------ factory
-def resolve_backend(backend: str, n: int) -> str:
-    """The backend name ``backend="auto"`` stands for at ``n`` joints.
-
-    ``compiled`` (numba ABA + fused RK4) when numba imports: the fastest RK4 step for
-    n = 2, 10 and 100 (bench/bench_dynamics.py), and its M, h and inverse dynamics are as
-    fast as the previous default's or faster (the controller uses those). Without numba,
-    the previous choice: ``two_link`` (closed form, plain floats) for n = 2;
-    ``pinocchio`` for n >= 3 when it is installed; else ``numpy``. Other names are
-    returned unchanged.
-    """
-    if backend != "auto":
-        return backend
-    from .compiled import compiled_available  # noqa: PLC0415  (compiled imports this module)
-    if compiled_available():
-        return "compiled"
-    if n == 2 and "two_link" in DYNAMICS_BACKENDS:
-        return "two_link"
-    return "pinocchio" if pinocchio_available() else "numpy"
-
-
-def make_dynamics(chain: SerialChain, backend: str = "auto") -> DynamicsModel:
-    """Build the dynamics of ``chain`` with a registered backend.
-
-    Parameters
-    ----------
-    chain : SerialChain
-    backend : {"auto", "compiled", "numpy", "pinocchio", "two_link"}
-        ``"auto"``: see :func:`resolve_backend`. An unknown name raises
-        :class:`~redlink.validation.UnknownNameError` listing the known ones.
-    """
-    if not isinstance(backend, str):
-        raise ParameterError("dynamics.backend", backend, "a backend name (str)")
-    if not isinstance(chain, SerialChain):
-        raise ParameterError("chain", type(chain).__name__, "a redlink SerialChain")
-    name = resolve_backend(backend, chain.n)
-    if name not in DYNAMICS_BACKENDS:
-        raise UnknownNameError("dynamics.backend", backend, list(DYNAMICS_BACKENDS.names()) + ["auto"])
-    return DYNAMICS_BACKENDS.create(name, chain=chain)
 
 
 # ------------------------------------------------ module-level functions

@@ -78,7 +78,8 @@ import numpy as np
 
 from ..mechanisms.serial_chain import SerialChain
 from ..validation import ParameterError, finite_float
-from .serial_dynamics import DYNAMICS_BACKENDS, DynamicsModel
+from .backends import DYNAMICS_BACKENDS, prefer
+from .serial_dynamics import DynamicsModel
 
 __all__ = ["TwoLinkDynamics", "report_chain", "report_mass_matrix", "report_bias_forces",
            "report_determinant", "report_absolute_matrix", "report_adjugate",
@@ -153,6 +154,9 @@ def report_delta_inverse(mu: float, q, qd, tau) -> np.ndarray:
     s = (mu + 0.5) * math.sin(q[1])
     rhs = np.asarray(tau, dtype=float) - s * np.array([w1 * w1 - w2 * w2, w1 * w1])
     return report_adjugate(mu, q[1]) @ rhs / report_determinant(mu, q[1])
+
+
+prefer("two_link", 1, lambda n: n == 2)   # without numba: the closed form for n = 2
 
 
 @DYNAMICS_BACKENDS.register("two_link")

@@ -2,6 +2,7 @@
 downhill simplex; gradient projection)."""
 
 from .base import RESOLVERS, RedundancyResolver, ResolverStatus, ResolverStep, jdot_qd, pseudo_inverse
+from .fault_tolerant import FaultTolerantResolver
 from .gradient_projection import GradientProjectionResolver
 from .optimum import OptimumConfigurationResolver
 
@@ -32,6 +33,7 @@ def warm_up() -> bool:
         for objective in ("manipulability", "posture_manipulability", "joint_limit_margin"):
             for method in ("optimum", "gradient_projection"):
                 res = make_resolver(method, mech, make_objective(objective))
+                res = res if res.native_failed_joints else FaultTolerantResolver(res)
                 res.reset(q0)
                 res.step(sample, 1e-3)
                 res.step(sample, 1e-3)
@@ -40,5 +42,5 @@ def warm_up() -> bool:
     return hasattr(gradient_projection_step, "signatures")
 
 
-__all__ = ["RESOLVERS", "RedundancyResolver", "ResolverStatus", "ResolverStep", "GradientProjectionResolver",
+__all__ = ["RESOLVERS", "RedundancyResolver", "FaultTolerantResolver", "ResolverStatus", "ResolverStep", "GradientProjectionResolver",
            "OptimumConfigurationResolver", "make_resolver", "pseudo_inverse", "jdot_qd", "warm_up"]

@@ -53,6 +53,7 @@ from ..objectives.manipulability import PostureManipulability as _PostureManipul
 from ..registry import Registry
 from ..trajectory import CartesianSample
 from ..validation import ParameterError, finite_array, finite_float
+from .failures import FailedJoints
 
 RESOLVERS: Registry = Registry("resolver.method")
 
@@ -158,13 +159,13 @@ class RedundancyResolver:
 
     method = "resolver"
     #: True when ``_solve`` itself works on the healthy columns (``_mask``); otherwise the
-    #: base class resolves with gradient projection while a joint is failed.
+    #: resolver holds while a joint is failed, and :class:`~redlink.redundancy.fault_tolerant.
+    #: FaultTolerantResolver` (what scenario.build_resolver builds) steps gradient projection.
     native_failed_joints = False
 
     def __init__(self, mechanism, objective: Objective, condition_limit: float = 1e3,
                  tau_threshold: float = 0.0):
         self._failed = None      # FailedJoints or None (redundancy/failures.py)
-        self._fallback = None    # gradient projection used while joints are failed
         self.mechanism = mechanism
         self.objective = objective
         if not objective.supports(mechanism):
@@ -209,8 +210,6 @@ class RedundancyResolver:
         support then resumes its own method from the current setpoint. Raises
         :class:`ParameterError` for bad masks.
         """
-        from .failures import FailedJoints  # noqa: PLC0415  (failures imports the subclasses)
-
         if self._blend is not None:   # the old solution being blended out fails alike
             self._blend.old.set_failed_joints(locked, limp, q=q)
         new = FailedJoints.from_masks(self.mechanism.n, locked, limp)
@@ -247,21 +246,6 @@ class RedundancyResolver:
     def _mask(self, J: np.ndarray) -> np.ndarray:
         """``J W``: the failed joints' columns zeroed (J itself when every joint is healthy)."""
         return J if self._failed is None else J * self._failed.weights
-
-    def _fallback_step(self, target, dt):
-        from .failures import fallback_resolver  # noqa: PLC0415
-
-        fb = self._fallback
-        if fb is None:
-            fb = self._fallback = fallback_resolver(self)
-        fb.objective = self.objective
-        fb._failed = self._failed
-        fb.q, fb.qd, fb._last_index = self.q, self.qd, self._last_index
-        out = fb.step(target, dt)
-        self.q, self.qd, self._last_index = fb.q, fb.qd, fb._last_index
-        out.status_text = (f"{out.status_text} ({self.method} resolver with {self._failed.text()}: "
-                           f"gradient projection on the remaining joints)")
-        return out
 
     def uses_posture(self, target: CartesianSample) -> bool:
         """Whether the posture φ is part of this step's task (needs n >= 3 and a serial arm)."""
@@ -397,7 +381,10 @@ class RedundancyResolver:
                 return self._hold(target, ResolverStatus.TOO_FEW_JOINTS, self._failed.too_few_text(posture),
                                   0, start)
             if not self.native_failed_joints:
-                return self._fallback_step(target, dt)
+                return self._hold(target, ResolverStatus.TOO_FEW_JOINTS,
+                                  f"the {self.method} method cannot plan on a subset of joints ({self._failed.text()}): "
+                                  "wrap the resolver in FaultTolerantResolver (scenario.build_resolver does); "
+                                  "holding the last setpoint", 0, start)
         q, qd, iterations, status, text, params = self._solve(target, dt)
         if q is None:
             return self._hold(target, status, text, iterations, start)

@@ -21,10 +21,10 @@ use J_h too, so the failed joints keep their angles in the setpoint).
 
 Resolvers that cannot work on a subset of joints natively (the optimum-configuration
 resolver: its closed-form inverse kinematics needs the first two joints, and its
-redundant parameters are link angles) switch, while a joint is failed, to gradient
-projection on the remaining joints (:func:`fallback_resolver`, same objective, gain
-:data:`FALLBACK_GAIN`), and resume their own method from the current setpoint when every
-joint is healthy again.
+redundant parameters are link angles) are wrapped in
+:class:`~redlink.redundancy.fault_tolerant.FaultTolerantResolver`, which switches, while
+a joint is failed, to gradient projection on the remaining joints, and resumes their own
+method from the current setpoint when every joint is healthy again.
 
 When fewer healthy joints remain than the task has coordinates — 2 for a position task,
 3 with the posture φ — the resolver holds the last setpoint with zero velocity and
@@ -39,11 +39,7 @@ import numpy as np
 
 from ..dynamics.failures import failure_masks
 
-__all__ = ["FailedJoints", "FALLBACK_GAIN", "required_joints", "fallback_resolver"]
-
-#: Null-space gain of the gradient-projection fallback used by resolvers without native
-#: support for failed joints (1/s for Φ in m²; the lecture scenarios use 1–20).
-FALLBACK_GAIN = 1.0
+__all__ = ["FailedJoints", "required_joints"]
 
 
 def required_joints(posture: bool) -> int:
@@ -103,12 +99,3 @@ class FailedJoints:
 
     def describe(self) -> dict:
         return {"locked": np.flatnonzero(self.locked).tolist(), "limp": np.flatnonzero(self.limp).tolist()}
-
-
-def fallback_resolver(resolver):
-    """Gradient projection on the remaining joints for ``resolver``'s mechanism and objective."""
-    from .gradient_projection import GradientProjectionResolver  # noqa: PLC0415  (base ↔ subclass)
-
-    return GradientProjectionResolver(resolver.mechanism, resolver.objective, gain=FALLBACK_GAIN,
-                                      condition_limit=resolver.condition_limit,
-                                      tau_threshold=resolver.tau_threshold)
