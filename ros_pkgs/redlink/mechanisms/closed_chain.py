@@ -57,7 +57,7 @@ from scipy.optimize import minimize
 
 from ..validation import ParameterError, finite_array, finite_float, positive_float
 from .presets import MECHANISMS
-from .serial_chain import IKResult, joint_limits, redundant_wrist, solve_2r, unwrap_to, wrap_angle
+from .serial_chain import IKResult, actuator_limits, redundant_wrist, solve_2r, unwrap_to, wrap_angle
 
 TWO_PI = 2.0 * math.pi
 LINK_DENSITY = 2.0  # kg/m: default mass per unit length (light aluminium links, as presets.py)
@@ -237,13 +237,8 @@ class ClosedChain:
             finite_array("com", self.com, size=m, low=0.0, unit="m"))
         put("inertias", self.masses * links ** 2 / 12.0 if self.inertias is None else
             finite_array("inertias", self.inertias, size=m, low=0.0, unit="kg·m²"))
-        q_min, q_max = joint_limits(self.q_min, self.q_max, n)
-        put("q_min", q_min)
-        put("q_max", q_max)
-        put("qd_max", np.full(n, np.inf) if self.qd_max is None else
-            finite_array("qd_max", self.qd_max, size=n, low=0.0, low_open=True, unit="rad/s", allow_inf=True))
-        put("tau_max", np.full(n, np.inf) if self.tau_max is None else
-            finite_array("tau_max", self.tau_max, size=n, low=0.0, low_open=True, unit="N·m", allow_inf=True))
+        for key, value in actuator_limits(self.q_min, self.q_max, self.qd_max, self.tau_max, n).items():
+            put(key, value)
         put("gravity", finite_float("gravity", self.gravity, low=0.0, unit="m/s²"))
         if not isinstance(self.name, str):
             raise ParameterError("name", self.name, "a string")

@@ -51,6 +51,17 @@ def joint_limits(q_min, q_max, n: int) -> tuple[np.ndarray, np.ndarray]:
     return q_min, q_max
 
 
+def actuator_limits(q_min, q_max, qd_max, tau_max, n: int) -> dict:
+    """The validated limits of n actuated joints: ``q_min``, ``q_max`` (:func:`joint_limits`),
+    ``qd_max`` (rad/s) and ``tau_max`` (N·m), > 0, inf (the default) for none."""
+    q_min, q_max = joint_limits(q_min, q_max, n)
+    return {"q_min": q_min, "q_max": q_max,
+            "qd_max": np.full(n, np.inf) if qd_max is None else
+            finite_array("qd_max", qd_max, size=n, low=0.0, low_open=True, unit="rad/s", allow_inf=True),
+            "tau_max": np.full(n, np.inf) if tau_max is None else
+            finite_array("tau_max", tau_max, size=n, low=0.0, low_open=True, unit="N·m", allow_inf=True)}
+
+
 @dataclass(frozen=True)
 class IKResult:
     """Outcome of an inverse-kinematics query.
@@ -203,13 +214,8 @@ class SerialChain:
         with np.errstate(divide="ignore", invalid="ignore"):
             put("gyration", np.where(self.masses > 0, np.sqrt(inertias / np.where(self.masses > 0, self.masses, 1.0)), 0.0))
         put("tip_mass", finite_float("tip_mass", self.tip_mass, low=0.0, unit="kg"))
-        q_min, q_max = joint_limits(self.q_min, self.q_max, n)
-        put("q_min", q_min)
-        put("q_max", q_max)
-        put("qd_max", np.full(n, np.inf) if self.qd_max is None else
-            finite_array("qd_max", self.qd_max, size=n, low=0.0, low_open=True, unit="rad/s", allow_inf=True))
-        put("tau_max", np.full(n, np.inf) if self.tau_max is None else
-            finite_array("tau_max", self.tau_max, size=n, low=0.0, low_open=True, unit="N·m", allow_inf=True))
+        for key, value in actuator_limits(self.q_min, self.q_max, self.qd_max, self.tau_max, n).items():
+            put(key, value)
         put("base", finite_array("base", self.base, size=2, unit="m"))
         put("gravity", finite_float("gravity", self.gravity, low=0.0, unit="m/s²"))
         put("_lengths_list", [float(v) for v in self.lengths])
