@@ -93,14 +93,17 @@ class RunResult:
 
 class PathSetpoints:
     """Setpoints from a resolver over a CP path: step k resolves the target at t_k
-    (``resolver.resolve``: its blend and joint-limit guarantee, as the resolver node).
-    Failed joints reach the resolver: ``set_failed_joints`` with the measured q when the
-    modes change, ``update_failed_positions`` every step while a joint is limp (unless
-    ``follow_limp`` is False)."""
+    (``resolver.resolve``: its blend and joint-limit guarantee, as the resolver node;
+    ``guarded`` False: the method's own ``step``, as the failure study runs it, where a
+    limp joint may wind past its limits). Failed joints reach the resolver:
+    ``set_failed_joints`` with the measured q when the modes change,
+    ``update_failed_positions`` every step while a joint is limp (unless ``follow_limp``
+    is False)."""
 
-    def __init__(self, resolver, trajectory, steps: int, dt: float, follow_limp: bool = True):
+    def __init__(self, resolver, trajectory, steps: int, dt: float, follow_limp: bool = True, guarded: bool = True):
         self.resolver, self.trajectory, self.steps, self.dt = resolver, trajectory, steps, dt
         self.follow_limp = follow_limp
+        self._solve = resolver.resolve if guarded else resolver.step
 
     def start(self, q0):
         self.resolver.reset(q0)
@@ -115,7 +118,7 @@ class PathSetpoints:
     def __call__(self, k: int, tk: float):
         """``(x_des, setpoint or None to keep the last, the resolver's report)``."""
         target = self.trajectory.sample(tk, index=k, final=(k == self.steps - 1))
-        rs = self.resolver.resolve(target, self.dt)
+        rs = self._solve(target, self.dt)
         return target.x, ((rs.q, rs.qd, rs.qdd) if rs.has_setpoint else None), rs
 
 

@@ -123,8 +123,11 @@ def simulate_with_failures(mechanism, trajectory, events: Iterable[FailureEvent]
     # By time → by step: the first step with t_k >= t (the runner's schedule is in steps).
     schedule = [ScheduledFailure(max(0, math.ceil((e.t - 1e-12) / dt)), e.t, e.joint, e.mode,
                                  f"{e.t} {e.joint} {e.mode}", i) for i, e in enumerate(sorted(events, key=lambda e: e.t))]
-    r = closed_loop(mechanism, PathSetpoints(resolver, trajectory, steps, dt, follow_limp), controller, plant, steps,
-                    dt, q0, failures=[f for f in schedule if f.step < steps])
+    # The method's own step (guarded=False), as this study always ran: a limp joint may wind
+    # past ±π, where the runner's joint-limit guarantee would clamp its setpoint.
+    setpoints = PathSetpoints(resolver, trajectory, steps, dt, follow_limp, guarded=False)
+    r = closed_loop(mechanism, setpoints, controller, plant, steps, dt, q0,
+                    failures=[f for f in schedule if f.step < steps])
     return FailureRun(t=r.t, q=r.q, q_des=r.q_des, tau=r.tau, x=r.x, x_des=r.x_des, status=r.status,
                       events=events, ok=r.ok, reason=r.reason)
 
