@@ -16,7 +16,11 @@
   sleeper wakes more than a period late (compared per period, since the sleeper also
   covers the start-up); the table says for each run whether it holds. The floor alone
   (no stack) is measured too;
-* a 20-link arm in lockstep, multi-process.
+* a 20-link arm in lockstep, multi-process;
+* the physical floor (issue 17): a bare two-process rclpy ping-pong in lockstep
+  (:mod:`pingpong`: same executor, QoS and Fast DDS profile, no work), measured right
+  before and right after the 4R lockstep runs; the stack's lockstep rate (periods per
+  second of the loop) is printed as a fraction of it.
 
 The real-time factor is the simulated time over the wall time of the control loop, as the
 simulator measures it (start-up and shutdown excluded; the launcher's total is printed
@@ -33,7 +37,11 @@ from __future__ import annotations
 import argparse
 import pathlib
 import tempfile
+import sys
 import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import pingpong  # noqa: E402  (bench/pingpong.py, beside this file)
 
 from redlink.analysis.run_summary import bag_run_summary
 from redlink.config import load_scenario
@@ -116,6 +124,9 @@ def main(argv=None):
     short = {"trajectory.duration": args.duration, "trajectory.hold": 0.0}
     bags = pathlib.Path(tempfile.mkdtemp(prefix="redlink-bench-"))
     rows = []
+    floors = []     # bare ping-pong round trips per second, before and after the lockstep runs
+    if not args.only_realtime:
+        floors.append(pingpong.measure(args.duration)["rate"])
     for method in () if args.only_realtime else ("gradient_projection", "optimum"):
         cfg = load_scenario("lecture_4r_B", dict(short, **{"resolver.method": method}))
         # A short run first, so that the timed one pays no one-time costs (lazy imports,
@@ -130,6 +141,8 @@ def main(argv=None):
             rtf = float(values.get("real_time_factor", "nan"))
             rows.append((f"4R lockstep, {method}", "single" if single else "multi", rtf,
                          result.real_time_factor, runner_rtf, rtf / runner_rtf, values, result))
+    if not args.only_realtime:
+        floors.append(pingpong.measure(args.duration)["rate"])
     cfg = load_scenario("lecture_4r_B", dict(short, **{"resolver.method": "gradient_projection",
                                                        "sim.mode": "realtime"}))
     realtime = []   # (label, result, values): the references first
@@ -167,6 +180,16 @@ def main(argv=None):
         lat = f"{values.get('latency_median_ms', '–')} / {values.get('latency_p99_ms', '–')}"
         cpu = ", ".join(f"{k} {v:.2f}" for k, v in getattr(result, "cpu_seconds", {}).items()) or "–"
         print(f"| {what} | {procs} | {rtf:.2f} | {total:.2f} | {rrtf:.2f} | {ratio:.2f} | {lat} | {cpu} |")
+    if floors:
+        print()
+        lo, hi = min(floors), max(floors)
+        print(f"Physical floor: bare two-process rclpy ping-pong in lockstep, {lo:,.0f}–{hi:,.0f} round trips/s "
+              f"(before and after the lockstep runs)")
+        print("| lockstep run | processes | periods/s | fraction of the ping-pong |")
+        print("| --- | --- | --- | --- |")
+        for what, procs, rtf, *_ in rows:
+            if what.startswith("4R"):
+                print(f"| {what} | {procs} | {1000 * rtf:,.0f} | {1000 * rtf / hi:.2f}–{1000 * rtf / lo:.2f} |")
     print()
     print("The machine's floor alone (no stack): a bare thread sleeping to 1 ms deadlines")
     print("| scheduling | wake-ups within the period | more than 0.5 ms late | more than a period late | "
