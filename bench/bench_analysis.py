@@ -94,6 +94,8 @@ def main() -> int:
             if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
                 return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype
                         and a.shape == b.shape and a.tobytes() == b.tobytes())
+            if isinstance(a, dict):          # RunData.resolver: one array per ResolverState field
+                return a.keys() == b.keys() and all(same(k, a[k], b[k]) for k in a)
             return type(a) is type(b) if name == "mechanism" else a == b
 
         diff = [f.name for f in dataclasses.fields(data)

@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from redlink import messages
 from redlink.dynamics import JOINT_MODES
 from redlink.redundancy import ResolverStep
 from redlink.trajectory import CartesianSample
@@ -106,18 +107,18 @@ def msg_to_setpoint(m: JointTrajectory, n: int):
 
 # ------------------------------------------------------- resolver state
 def resolver_state_to_msg(step: ResolverStep, stamp_ns: int) -> ResolverState:
+    """Every field of the .msg from the ResolverStep attribute of the same name."""
     m = ResolverState()
     m.header.stamp = to_time(stamp_ns)
-    m.objective = step.objective
-    m.objective_value = float(step.objective_value)
-    m.w, m.w_p, m.tau = float(step.w), float(step.w_p), float(step.tau)
-    m.condition_number = float(step.condition_number)
-    m.redundant_parameters = [float(v) for v in step.redundant_parameters]
-    m.iterations = int(step.iterations)
-    m.solve_time = float(step.solve_time)
-    m.status = int(step.status)
-    m.status_text = step.status_text
-    m.index = int(step.index)
+    for f in messages.fields("redlink_msgs/msg/ResolverState")[1:]:
+        v = getattr(step, f.name)
+        if f.seq:
+            v = [float(x) for x in v]
+        elif f.type == "string":
+            v = str(v)
+        else:
+            v = float(v) if f.type.startswith("float") else int(v)
+        setattr(m, f.name, v)
     return m
 
 

@@ -14,7 +14,6 @@ joint-space setpoint's (``step:<k> mac:…``).
 from __future__ import annotations
 
 from redlink import scenario as sc
-import struct
 
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
@@ -63,10 +62,11 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
         self.get_logger().info(f"{self.total} targets, dt = {self.dt} s, lookahead {self.lookahead}")
 
     def _on_clock(self, data: bytes) -> None:
-        # CDR: a 4-byte encapsulation header, then builtin_interfaces/Time (int32 sec, uint32 nanosec).
-        little = data[1] == 1
-        sec, nanosec = struct.unpack("<iI" if little else ">iI", data[4:12])
-        k = int(round((sec * cv.NS + nanosec) / (self.dt * cv.NS)))
+        clock = wire.decode_clock(data)
+        if clock is None:
+            self.count("dropped_clock")
+            return
+        k = int(round(clock / (self.dt * cv.NS)))
         self._publish_until(k + self.lookahead)
 
     def _publish_until(self, last: int) -> None:

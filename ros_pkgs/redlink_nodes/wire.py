@@ -15,16 +15,13 @@ encode ≈ 1.3 µs against 13–21 µs for ``conversions.joint_state_to_msg`` +
 type). The bytes are the ones rmw_fastrtps sends for the equivalent message. Importing this module
 imports no ROS module.
 
-Wire format (what rmw_fastrtps puts on the wire for ROS 2, plain CDR / XCDR1)
-------------------------------------------------------------------------------
-* A 4-byte encapsulation header ``00 01 00 00`` (CDR, little-endian), then the body.
-* Every primitive is aligned to its own size *relative to the first body byte*:
-  float64 to 8, int32 / uint32 and every sequence or string length to 4, uint8 / bool
-  (one byte, 0 or 1) to 1. Padding bytes are written as zeros.
-* string: uint32 length counting the NUL, the UTF-8 bytes, a NUL.
-* sequence: uint32 count, then the elements; an empty sequence is the count alone
-  (no padding for elements that are not there). A nested struct is its fields inline.
-* ``std_msgs/Header`` = ``int32 sec, uint32 nanosec, string frame_id``.
+Layouts
+-------
+Every layout comes from the ``.msg`` files through :mod:`redlink.messages` (the CDR
+rules are stated there): the encoders pack with ``messages.layout(type, lengths)``, and
+the redlink messages' decoders (and the ResolverState encoder) are the ones it generates
+from the fields. What stays hand-written here is the speed of the per-period common
+interfaces' decoders (a float64 run read with one copy, the joint names skipped whole).
 
 Decoders
 --------
@@ -48,14 +45,14 @@ from __future__ import annotations
 import math
 import struct
 from operator import itemgetter
-from typing import NamedTuple, Sequence
+from typing import Sequence
 
 import numpy as np
 
+from redlink import messages
+from redlink.messages import ENCAPSULATION, NS
+from redlink.messages import _string_seq  # the joint-name block, cached per tuple of names
 from redlink.trajectory.cp import CartesianSample
-
-NS = 1_000_000_000
-ENCAPSULATION = b"\x00\x01\x00\x00"   # CDR_LE, options 0
 
 __all__ = [
     "NS", "ENCAPSULATION", "finite",
@@ -71,9 +68,6 @@ __all__ = [
 
 _U32 = struct.Struct("<I")
 _HDR = struct.Struct("<iII")          # stamp sec, nanosec, frame_id length (body offset 0)
-_CLOCK = struct.Struct("<4siI")
-_CLOCK_BODY = struct.Struct("<iI")
-_F64 = struct.Struct("<d")
 _CACHE_MAX = 4096                     # layouts per type; cleared when exceeded
 _F8 = np.dtype("<f8")
 
@@ -87,80 +81,14 @@ _BAD = (struct.error, ValueError, IndexError, OverflowError)
 
 # =============================================================== helpers (encode)
 
-class _Layout:
-    """Builds a little-endian ``struct`` format with CDR alignment (offsets relative to the
-    body, the header ``4s`` in front). Cold path: once per cached layout."""
-
-    __slots__ = ("parts", "o")
-
-    def __init__(self) -> None:
-        self.parts = ["<4s"]
-        self.o = 0
-
-    def align(self, a: int) -> None:
-        p = -self.o % a
-        if p:
-            self.parts.append(f"{p}x")
-            self.o += p
-
-    def prim(self, code: str, size: int, count: int = 1) -> None:
-        if count:
-            self.align(size)
-            self.parts.append(f"{count}{code}")
-            self.o += size * count
-
-    def raw(self, nbytes: int) -> None:          # bytes passed as one argument, no alignment
-        self.parts.append(f"{nbytes}s")
-        self.o += nbytes
-
-    def string(self, nbytes_with_nul: int) -> None:   # args: length, bytes (NUL added by 's')
-        self.prim("I", 4)
-        self.raw(nbytes_with_nul)
-
-    def strings(self, block_len: int) -> None:         # a pre-encoded string sequence block
-        self.align(4)
-        self.raw(block_len)
-
-    def seq(self, code: str, size: int, n: int) -> None:  # args: count, elements
-        self.prim("I", 4)
-        self.prim(code, size, n)
-
-    def header(self, frame_len: int) -> None:     # args: sec, nanosec, length, bytes
-        self.prim("i", 4)
-        self.prim("I", 4)
-        self.string(frame_len)
-
-    def struct(self) -> struct.Struct:
-        return struct.Struct("".join(self.parts))
-
-
-def _cached(cache: dict, key, build) -> struct.Struct:
+def _cached(cache: dict, msgtype: str, key) -> struct.Struct:
+    """``messages.layout(msgtype, key)`` through a per-type dict (cheaper than lru_cache)."""
     s = cache.get(key)
     if s is None:
         if len(cache) >= _CACHE_MAX:
             cache.clear()
-        s = cache[key] = build(key)
+        s = cache[key] = messages.layout(msgtype, key)
     return s
-
-
-_NAMES: dict = {}
-
-
-def _string_seq(names) -> bytes:
-    """A string sequence as it sits in the body at a 4-aligned offset: uint32 count, then
-    each string (length, bytes, NUL), each length 4-aligned. Cached per tuple of names."""
-    key = tuple(names)
-    b = _NAMES.get(key)
-    if b is None:
-        out = bytearray(_U32.pack(len(key)))
-        for s in key:
-            e = s.encode()
-            out += bytes(-len(out) % 4)
-            out += _U32.pack(len(e) + 1) + e + b"\0"
-        if len(_NAMES) >= _CACHE_MAX:
-            _NAMES.clear()
-        b = _NAMES[key] = bytes(out)
-    return b
 
 
 def _floats(v):
@@ -280,7 +208,9 @@ def _read_f64_run(b, p, k: int):
         d += (4 - d) & 7
         run = _RUNS.get((c, k))
         if run is None:
-            run = _cached(_RUNS, (c, k), _run_layout)
+            if len(_RUNS) >= _CACHE_MAX:
+                _RUNS.clear()
+            run = _RUNS[(c, k)] = _run_layout((c, k))
         span, counts, expect, slices = run
         e = d + 8 * span
         if e <= len(b) and counts.unpack_from(b, d) == expect:
@@ -290,19 +220,6 @@ def _read_f64_run(b, p, k: int):
         a, p = _read_f64s(b, p)
         out.append(a)
     return out, p
-
-
-def _read_bools(b, p) -> tuple[np.ndarray, int]:
-    p += -p & 3
-    (c,) = _U32.unpack_from(b, p)
-    p += 4
-    e = p + c
-    if e > len(b):
-        raise _Malformed("bool sequence count")
-    raw = bytes(b[p:e])
-    if raw.translate(None, b"\x00\x01"):        # any byte other than 0 / 1
-        raise _Malformed("bool")
-    return np.frombuffer(raw, np.bool_).copy(), e
 
 
 def _end(b, p, trailing: int) -> None:
@@ -319,9 +236,6 @@ def _trail(n_f64_sequences: int) -> int:
 _TRAIL_JS = _trail(3)
 _TRAIL_FMA = _trail(1)
 _TRAIL_JT = _trail(4)
-_TRAIL_CS = _trail(8)
-_TRAIL_RS = _trail(1)
-_TRAIL_FIXED = _trail(0)
 
 
 def finite(*arrays) -> bool:
@@ -344,19 +258,9 @@ def finite(*arrays) -> bool:
 
 
 # =============================================================== sensor_msgs/JointState
-# header, string[] name, float64[] position, float64[] velocity, float64[] effort
 
 _JS: dict = {}
-
-
-def _js_layout(key) -> struct.Struct:
-    lf, ln, nq, nqd, ne = key
-    f = _Layout()
-    f.header(lf)
-    f.strings(ln)
-    for n in (nq, nqd, ne):
-        f.seq("d", 8, n)
-    return f.struct()
+_JS_T = "sensor_msgs/msg/JointState"
 
 
 def encode_joint_state(stamp_ns: int, frame_id: str, names: Sequence[str], q, qd, effort) -> bytes:
@@ -366,9 +270,8 @@ def encode_joint_state(stamp_ns: int, frame_id: str, names: Sequence[str], q, qd
     fb = frame_id.encode()
     nb = _string_seq(names)
     q, qd, effort = _floats(q), _floats(qd), _floats(effort)
-    s = _JS.get((len(fb) + 1, len(nb), len(q), len(qd), len(effort)))
-    if s is None:
-        s = _cached(_JS, (len(fb) + 1, len(nb), len(q), len(qd), len(effort)), _js_layout)
+    key = (len(fb) + 1, len(nb), len(q), len(qd), len(effort))
+    s = _JS.get(key) or _cached(_JS, _JS_T, key)
     return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb, nb,
                   len(q), *q, len(qd), *qd, len(effort), *effort)
 
@@ -396,20 +299,9 @@ def decode_joint_state(buf, n: int | None = None, with_names: bool = False):
 
 
 # =============================================================== std_msgs/Float64MultiArray
-# layout: MultiArrayDimension[] dim (string label, uint32 size, uint32 stride),
-#         uint32 data_offset; float64[] data
 
 _FMA: dict = {}
-
-
-def _fma_layout(key) -> struct.Struct:
-    ll, n = key
-    f = _Layout()
-    f.prim("I", 4)            # one dimension
-    f.string(ll)
-    f.prim("I", 4, 3)         # size, stride, data_offset
-    f.seq("d", 8, n)
-    return f.struct()
+_FMA_T = "std_msgs/msg/Float64MultiArray"
 
 
 def encode_effort(data, dim_label: str = "joint") -> bytes:
@@ -418,9 +310,8 @@ def encode_effort(data, dim_label: str = "joint") -> bytes:
     data = _floats(data)
     n = len(data)
     lb = dim_label.encode()
-    s = _FMA.get((len(lb) + 1, n))
-    if s is None:
-        s = _cached(_FMA, (len(lb) + 1, n), _fma_layout)
+    key = (1, len(lb) + 1, n)
+    s = _FMA.get(key) or _cached(_FMA, _FMA_T, key)
     return s.pack(ENCAPSULATION, 1, len(lb) + 1, lb, n, n, 0, n, *data)
 
 
@@ -462,24 +353,9 @@ def decode_effort(buf, n: int | None = None, with_label: bool = False):
 
 
 # =============================================================== trajectory_msgs/JointTrajectory
-# header, string[] joint_names, JointTrajectoryPoint[] points; a point is float64[]
-# positions, velocities, accelerations, effort, builtin_interfaces/Duration
-# time_from_start (int32 sec, uint32 nanosec)
 
 _JT: dict = {}
-
-
-def _jt_layout(key) -> struct.Struct:
-    lf, ln, nq, nqd, nqdd = key
-    f = _Layout()
-    f.header(lf)
-    f.strings(ln)
-    f.prim("I", 4)            # one point
-    for n in (nq, nqd, nqdd, 0):
-        f.seq("d", 8, n)
-    f.prim("i", 4)            # time_from_start
-    f.prim("I", 4)
-    return f.struct()
+_JT_T = "trajectory_msgs/msg/JointTrajectory"
 
 
 def encode_setpoint(q, qd, qdd, stamp_ns: int, names: Sequence[str], index: int = 0,
@@ -491,10 +367,8 @@ def encode_setpoint(q, qd, qdd, stamp_ns: int, names: Sequence[str], index: int 
     fb = (f"step:{int(index)}" if frame_id is None else frame_id).encode()
     nb = _string_seq(names)
     q, qd, qdd = _floats(q), _floats(qd), _floats(qdd)
-    key = (len(fb) + 1, len(nb), len(q), len(qd), len(qdd))
-    s = _JT.get(key)
-    if s is None:
-        s = _cached(_JT, key, _jt_layout)
+    key = (len(fb) + 1, len(nb), 1, len(q), len(qd), len(qdd), 0)
+    s = _JT.get(key) or _cached(_JT, _JT_T, key)
     return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb, nb, 1,
                   len(q), *q, len(qd), *qd, len(qdd), *qdd, 0, 0, 0)
 
@@ -535,7 +409,10 @@ def decode_setpoint(buf, n: int | None = None):
 
 
 # =============================================================== rosgraph_msgs/Clock
-# builtin_interfaces/Time clock (int32 sec, uint32 nanosec)
+
+_CLOCK = messages.layout("rosgraph_msgs/msg/Clock")
+_decode_clock = messages.decoder("rosgraph_msgs/msg/Clock")
+
 
 def encode_clock(stamp_ns: int) -> bytes:
     sec, nsec = _stamp(stamp_ns)
@@ -544,27 +421,15 @@ def encode_clock(stamp_ns: int) -> bytes:
 
 def decode_clock(buf):
     """The clock in ns, or None."""
-    try:
-        _check_encapsulation(buf)
-        sec, nsec = _CLOCK_BODY.unpack_from(buf, 4)
-        _end(buf, 12, _TRAIL_FIXED)
-    except _BAD:
-        return None
-    return sec * NS + nsec
+    c = _decode_clock(buf)
+    return None if c is None else c.clock_sec * NS + c.clock_nanosec
 
 
 # =============================================================== geometry_msgs/PoseStamped
-# header, Pose pose: Point position (x, y, z), Quaternion orientation (x, y, z, w)
 
 _POSE: dict = {}
-_POSE_BODY = struct.Struct("<7d")
-
-
-def _pose_layout(key) -> struct.Struct:
-    f = _Layout()
-    f.header(key)
-    f.prim("d", 8, 7)
-    return f.struct()
+_POSE_T = "geometry_msgs/msg/PoseStamped"
+_decode_pose = messages.decoder(_POSE_T)
 
 
 def encode_pose(stamp_ns: int, x: float, y: float, phi: float, frame_id: str = "base") -> bytes:
@@ -572,9 +437,7 @@ def encode_pose(stamp_ns: int, x: float, y: float, phi: float, frame_id: str = "
     orientation a rotation by φ about z (identity when φ is not finite)."""
     sec, nsec = _stamp(stamp_ns)
     fb = frame_id.encode()
-    s = _POSE.get(len(fb) + 1)
-    if s is None:
-        s = _cached(_POSE, len(fb) + 1, _pose_layout)
+    s = _POSE.get(len(fb) + 1) or _cached(_POSE, _POSE_T, (len(fb) + 1,))
     phi = float(phi)
     if not math.isfinite(phi):
         phi = 0.0
@@ -584,60 +447,27 @@ def encode_pose(stamp_ns: int, x: float, y: float, phi: float, frame_id: str = "
 
 def decode_pose(buf):
     """(stamp_ns, frame_id, (x, y, z), (qx, qy, qz, qw)), or None."""
-    try:
-        sec, nsec, p, L = _read_header(buf)
-        frame_id = str(buf[p:p + L - 1], "utf-8")
-        p += L
-        p += (4 - p) & 7
-        v = _POSE_BODY.unpack_from(buf, p)
-        _end(buf, p + 56, _TRAIL_FIXED)
-    except _BAD:
+    m = _decode_pose(buf)
+    if m is None:
         return None
-    return sec * NS + nsec, frame_id, v[:3], v[3:]
+    return m.stamp_ns, m.frame_id, tuple(m[2:5]), tuple(m[5:9])
 
 
 # =============================================================== redlink_msgs/CartesianTarget
-# header, float64 x, y, phi, x_dot, y_dot, phi_dot, x_ddot, y_ddot, phi_ddot,
-# bool phi_specified, uint32 index, bool final
 
 _TARGET: dict = {}
-_TARGET_TAIL = struct.Struct("<9dB3xIB")          # from the 8-aligned x to final
-
-
-def _target_layout(key) -> struct.Struct:
-    f = _Layout()
-    f.header(key)
-    f.prim("d", 8, 9)
-    f.prim("?", 1)
-    f.prim("I", 4)
-    f.prim("?", 1)
-    return f.struct()
-
-
-class TargetData(NamedTuple):
-    stamp_ns: int
-    frame_id: str
-    x: float
-    y: float
-    phi: float
-    x_dot: float
-    y_dot: float
-    phi_dot: float
-    x_ddot: float
-    y_ddot: float
-    phi_ddot: float
-    phi_specified: bool
-    index: int
-    final: bool
+_TARGET_T = "redlink_msgs/msg/CartesianTarget"
+#: Every field of a CartesianTarget (``stamp_ns``, ``frame_id``, then as in the .msg).
+TargetData = messages.record(_TARGET_T)
+#: Every field of a CartesianTarget (non-finite numbers included), or None.
+decode_target = messages.decoder(_TARGET_T)
 
 
 def encode_target(sample: CartesianSample, stamp_ns: int, frame_id: str = "base") -> bytes:
     """redlink_msgs/msg/CartesianTarget as ``conversions.target_to_msg``."""
     sec, nsec = _stamp(stamp_ns)
     fb = frame_id.encode()
-    s = _TARGET.get(len(fb) + 1)
-    if s is None:
-        s = _cached(_TARGET, len(fb) + 1, _target_layout)
+    s = _TARGET.get(len(fb) + 1) or _cached(_TARGET, _TARGET_T, (len(fb) + 1,))
     x, xd, xdd = sample.x, sample.xd, sample.xdd
     return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb,
                   float(x[0]), float(x[1]), float(sample.phi),
@@ -646,23 +476,7 @@ def encode_target(sample: CartesianSample, stamp_ns: int, frame_id: str = "base"
                   bool(sample.phi_specified), int(sample.index), bool(sample.final))
 
 
-def decode_target(buf) -> TargetData | None:
-    """Every field of a CartesianTarget (non-finite numbers included), or None."""
-    try:
-        sec, nsec, p, L = _read_header(buf)
-        frame_id = str(buf[p:p + L - 1], "utf-8")
-        p += L
-        p += (4 - p) & 7
-        v = _TARGET_TAIL.unpack_from(buf, p)
-        _end(buf, p + _TARGET_TAIL.size, _TRAIL_FIXED)
-    except _BAD:
-        return None
-    if v[9] > 1 or v[11] > 1:
-        return None                                # bool bytes must be 0 or 1
-    return TargetData(sec * NS + nsec, frame_id, *v[:9], v[9] == 1, v[10], v[11] == 1)
-
-
-def target_sample(t: TargetData) -> CartesianSample | None:
+def target_sample(t) -> CartesianSample | None:
     """The core sample of a decoded target, or None when a number is not finite
     (as ``conversions.msg_to_target``)."""
     if not finite(t[2:11]):
@@ -674,41 +488,11 @@ def target_sample(t: TargetData) -> CartesianSample | None:
 
 
 # =============================================================== redlink_msgs/ControllerState
-# header, string[] joint_names, float64[] reference, reference_velocity,
-# reference_acceleration, feedback, feedback_velocity, error, error_velocity, output,
-# bool[] saturated, uint32 index
 
 _CS: dict = {}
-_CS_ARRAYS = ("reference", "reference_velocity", "reference_acceleration", "feedback",
-              "feedback_velocity", "error", "error_velocity", "output")
-
-
-def _cs_layout(key) -> struct.Struct:
-    ln, *ns, nsat = key
-    f = _Layout()
-    f.header(1)
-    f.strings(ln)
-    for n in ns:
-        f.seq("d", 8, n)
-    f.seq("?", 1, nsat)
-    f.prim("I", 4)
-    return f.struct()
-
-
-class ControllerStateData(NamedTuple):
-    stamp_ns: int
-    frame_id: str
-    joint_names: list
-    reference: np.ndarray
-    reference_velocity: np.ndarray
-    reference_acceleration: np.ndarray
-    feedback: np.ndarray
-    feedback_velocity: np.ndarray
-    error: np.ndarray
-    error_velocity: np.ndarray
-    output: np.ndarray
-    saturated: np.ndarray        # bool
-    index: int
+_CS_T = "redlink_msgs/msg/ControllerState"
+ControllerStateData = messages.record(_CS_T)
+decode_controller_state = messages.decoder(_CS_T)
 
 
 def encode_controller_state(stamp_ns: int, names, q_des, qd_des, qdd_des, q, qd, out, index: int) -> bytes:
@@ -719,10 +503,8 @@ def encode_controller_state(stamp_ns: int, names, q_des, qd_des, qdd_des, q, qd,
     arrays = [_floats(a) for a in (q_des, qd_des, qdd_des, q, qd, out.error, out.error_rate, out.tau)]
     sat = out.saturated
     sat = sat.tolist() if isinstance(sat, np.ndarray) else [bool(v) for v in sat]
-    key = (len(nb), *map(len, arrays), len(sat))
-    s = _CS.get(key)
-    if s is None:
-        s = _cached(_CS, key, _cs_layout)
+    key = (1, len(nb), *map(len, arrays), len(sat))
+    s = _CS.get(key) or _cached(_CS, _CS_T, key)
     args = [ENCAPSULATION, sec, nsec, 1, b"", nb]
     for a in arrays:
         args.append(len(a))
@@ -733,98 +515,17 @@ def encode_controller_state(stamp_ns: int, names, q_des, qd_des, qdd_des, q, qd,
     return s.pack(*args)
 
 
-def decode_controller_state(buf) -> ControllerStateData | None:
-    try:
-        sec, nsec, p, L = _read_header(buf)
-        frame_id = str(buf[p:p + L - 1], "utf-8")
-        names, p = _read_strs(buf, p + L)
-        arrays, p = _read_f64_run(buf, p, 8)
-        sat, p = _read_bools(buf, p)
-        p += -p & 3
-        (index,) = _U32.unpack_from(buf, p)
-        _end(buf, p + 4, _TRAIL_CS)
-    except _BAD:
-        return None
-    return ControllerStateData(sec * NS + nsec, frame_id, names, *arrays, sat, index)
-
-
 # =============================================================== redlink_msgs/ResolverState
-# header, string objective, float64 objective_value, w, w_p, tau, condition_number,
-# float64[] redundant_parameters, uint32 iterations, float64 solve_time, uint8 status,
-# string status_text, uint32 index
+# Entirely from the .msg: the encoder reads ResolverStep's attributes of the same names.
 
-_RS: dict = {}
-_RS_5D = struct.Struct("<5d")
-
-
-def _rs_layout(key) -> struct.Struct:
-    lo, nr, lt = key
-    f = _Layout()
-    f.header(1)
-    f.string(lo)
-    f.prim("d", 8, 5)
-    f.seq("d", 8, nr)
-    f.prim("I", 4)
-    f.prim("d", 8)
-    f.prim("B", 1)
-    f.string(lt)
-    f.prim("I", 4)
-    return f.struct()
-
-
-class ResolverStateData(NamedTuple):
-    stamp_ns: int
-    frame_id: str
-    objective: str
-    objective_value: float
-    w: float
-    w_p: float
-    tau: float
-    condition_number: float
-    redundant_parameters: np.ndarray
-    iterations: int
-    solve_time: float
-    status: int
-    status_text: str
-    index: int
+_RS_T = "redlink_msgs/msg/ResolverState"
+ResolverStateData = messages.record(_RS_T)
+decode_resolver_state = messages.decoder(_RS_T)
+_encode_resolver_state = messages.encoder(_RS_T)
+_RS = _encode_resolver_state.cache     # its layouts, one per (string lengths, parameter count)
 
 
 def encode_resolver_state(step, stamp_ns: int) -> bytes:
     """redlink_msgs/msg/ResolverState as ``conversions.resolver_state_to_msg``
     (``step`` a ResolverStep; frame_id empty)."""
-    sec, nsec = _stamp(stamp_ns)
-    ob = step.objective.encode()
-    tb = step.status_text.encode()
-    red = _floats(step.redundant_parameters)
-    key = (len(ob) + 1, len(red), len(tb) + 1)
-    s = _RS.get(key)
-    if s is None:
-        s = _cached(_RS, key, _rs_layout)
-    return s.pack(ENCAPSULATION, sec, nsec, 1, b"", len(ob) + 1, ob,
-                  float(step.objective_value), float(step.w), float(step.w_p), float(step.tau),
-                  float(step.condition_number), len(red), *red, int(step.iterations),
-                  float(step.solve_time), int(step.status), len(tb) + 1, tb, int(step.index))
-
-
-def decode_resolver_state(buf) -> ResolverStateData | None:
-    try:
-        sec, nsec, p, L = _read_header(buf)
-        frame_id = str(buf[p:p + L - 1], "utf-8")
-        objective, p = _read_str(buf, p + L)
-        p += (4 - p) & 7
-        v = _RS_5D.unpack_from(buf, p)
-        red, p = _read_f64s(buf, p + 40)
-        p += -p & 3
-        (iterations,) = _U32.unpack_from(buf, p)
-        p += 4
-        p += (4 - p) & 7
-        (solve_time,) = _F64.unpack_from(buf, p)
-        status = buf[p + 8]
-        text, p = _read_str(buf, p + 9)
-        p += -p & 3
-        (index,) = _U32.unpack_from(buf, p)
-        _end(buf, p + 4, _TRAIL_RS)
-    except _BAD:
-        return None
-    return ResolverStateData(sec * NS + nsec, frame_id, objective, *v, red, iterations,
-                             solve_time, status, text, index)
+    return _encode_resolver_state(step, stamp_ns)

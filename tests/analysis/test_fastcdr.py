@@ -43,6 +43,10 @@ def assert_same_run(a: RunData, b: RunData) -> None:
                   and x.shape == y.shape and x.tobytes() == y.tobytes())
         elif f.name == "mechanism":
             ok = type(x) is type(y) and (x is None or x.n == y.n)
+        elif f.name == "resolver":       # the ResolverState series: one array per field
+            ok = x.keys() == y.keys() and all(
+                x[k].dtype == y[k].dtype and x[k].shape == y[k].shape and x[k].tobytes() == y[k].tobytes()
+                for k in x)
         else:
             ok = x == y
         if not ok:

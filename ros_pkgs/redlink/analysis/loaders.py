@@ -54,6 +54,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from .. import messages
 from .bag import BagError, BagTruncatedWarning, message_definition, read_bag, read_bag_mcap
 
 __all__ = ["RunData", "LoadError", "load", "load_bag", "from_run_result", "write_run_bag",
@@ -83,6 +84,30 @@ RUN_TOPIC_TYPES = {
 }
 
 
+#: ResolverState's series in RunData.resolver: every scalar numeric field of the .msg.
+RESOLVER_TYPE = "redlink_msgs/msg/ResolverState"
+RESOLVER_SERIES = tuple(f for f in messages.numeric_fields(RESOLVER_TYPE) if f != "index")
+_RESOLVER_KINDS = messages.columns(RESOLVER_TYPE, RESOLVER_SERIES)
+
+
+def _series_dtype(name: str):
+    """int for the uint8 codes (status), float64 for every other number."""
+    return int if _RESOLVER_KINDS[name] == "uint8" else float
+
+
+def _resolver_series(name: str):
+    """(getter, setter) of a RunData attribute kept in ``RunData.resolver[name]``."""
+    def get(self):
+        return self.resolver.get(name)
+
+    def set_(self, value):
+        if value is None:
+            self.resolver.pop(name, None)
+        else:
+            self.resolver[name] = value
+    return get, set_
+
+
 class LoadError(Exception):
     """Nothing could be analysed; the message names the source and what is wrong."""
 
@@ -102,10 +127,13 @@ class RunData:
     Cartesian (``t_x, x, x_des``, (M, 2) m): actual and desired end-effector positions at
     matched instants.
 
-    Resolver (``t_res`` and one value per resolver step): ``w``, ``w_p`` (m²),
-    ``tau_index`` (the transmission index τ, dimensionless), ``objective_value`` (Φ),
-    ``condition_number``, ``solve_time`` (s), ``iterations``, ``status`` (ResolverStatus
-    codes). NaN where a quantity is not defined for the mechanism.
+    Resolver (``t_res`` and one value per resolver step): ``resolver``, every numeric
+    field of ``redlink_msgs/ResolverState`` by its name in the .msg (a field added there
+    appears here), float64 except the uint8 codes (``status``, int); the attributes
+    ``w``, ``w_p`` (m²), ``tau_index`` (the message's ``tau``, the transmission index,
+    dimensionless), ``objective_value`` (Φ), ``condition_number``, ``solve_time`` (s),
+    ``iterations``, ``status`` (ResolverStatus codes) read and write it. NaN where a
+    quantity is not defined for the mechanism.
 
     ``sim_values`` are the simulator's final ``/diagnostics`` values (strings as sent).
     ``notes`` say what was recovered or assumed; ``problems`` what is wrong with the
@@ -134,15 +162,9 @@ class RunData:
     x: np.ndarray | None = None
     x_des: np.ndarray | None = None
     t_res: np.ndarray | None = None
-    w: np.ndarray | None = None
-    w_p: np.ndarray | None = None
-    tau_index: np.ndarray | None = None
-    objective_value: np.ndarray | None = None
+    #: ResolverState series by field name (see above).
+    resolver: dict = field(default_factory=dict)
     objective_name: str = ""
-    condition_number: np.ndarray | None = None
-    solve_time: np.ndarray | None = None
-    iterations: np.ndarray | None = None
-    status: np.ndarray | None = None
     sim_status: str = ""
     sim_values: dict = field(default_factory=dict)
     sim_mode: str = ""
@@ -153,6 +175,15 @@ class RunData:
     notes: list = field(default_factory=list)
     problems: list = field(default_factory=list)
     missing: list = field(default_factory=list)
+
+    w = property(*_resolver_series("w"))
+    w_p = property(*_resolver_series("w_p"))
+    tau_index = property(*_resolver_series("tau"))
+    objective_value = property(*_resolver_series("objective_value"))
+    condition_number = property(*_resolver_series("condition_number"))
+    solve_time = property(*_resolver_series("solve_time"))
+    iterations = property(*_resolver_series("iterations"))
+    status = property(*_resolver_series("status"))
 
     @property
     def has_control(self) -> bool:
@@ -458,15 +489,10 @@ def _load_bag_messages(path: Path) -> RunData:
     if res:
         st, msgs = _unique_sorted([_stamp(m) for _, m in res], [m for _, m in res])
         run.t_res = st / NS
-        run.w = np.array([m.w for m in msgs], dtype=float)
-        run.w_p = np.array([m.w_p for m in msgs], dtype=float)
-        run.tau_index = np.array([m.tau for m in msgs], dtype=float)
-        run.objective_value = np.array([m.objective_value for m in msgs], dtype=float)
+        # a field the bag's definition lacks (an older bag): NaN
+        run.resolver = {f: np.array([getattr(m, f, np.nan) for m in msgs], dtype=_series_dtype(f))
+                        for f in RESOLVER_SERIES}
         run.objective_name = str(msgs[-1].objective)
-        run.condition_number = np.array([m.condition_number for m in msgs], dtype=float)
-        run.solve_time = np.array([m.solve_time for m in msgs], dtype=float)
-        run.iterations = np.array([m.iterations for m in msgs], dtype=float)
-        run.status = np.array([m.status for m in msgs], dtype=int)
     elif not joint_space:
         run.missing.append("/resolver_state")
 
@@ -500,10 +526,7 @@ COLUMN_SPEC = {
     "/cp_target": ("redlink_msgs/msg/CartesianTarget", {**_STAMP, "x": "float64", "y": "float64"}),
     "/ee_pose": ("geometry_msgs/msg/PoseStamped", {
         **_STAMP, "pose.position.x": "float64", "pose.position.y": "float64"}),
-    "/resolver_state": ("redlink_msgs/msg/ResolverState", {
-        **_STAMP, "objective": "string", "objective_value": "float64", "w": "float64",
-        "w_p": "float64", "tau": "float64", "condition_number": "float64",
-        "solve_time": "float64", "iterations": "uint32", "status": "uint8"}),
+    "/resolver_state": (RESOLVER_TYPE, {**_STAMP, "objective": "string", **_RESOLVER_KINDS}),
     "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", None),
 }
 
@@ -662,15 +685,8 @@ def _load_bag_columns(path: Path) -> RunData | None:
         c = res.columns
         st, idx = _last_per_stamp(_stamps(res))
         run.t_res = st / NS
-        run.w = c["w"].values[idx].astype(float)
-        run.w_p = c["w_p"].values[idx].astype(float)
-        run.tau_index = c["tau"].values[idx].astype(float)
-        run.objective_value = c["objective_value"].values[idx].astype(float)
+        run.resolver = {f: c[f].values[idx].astype(_series_dtype(f)) for f in RESOLVER_SERIES}
         run.objective_name = c["objective"].text(int(idx[-1]))
-        run.condition_number = c["condition_number"].values[idx].astype(float)
-        run.solve_time = c["solve_time"].values[idx].astype(float)
-        run.iterations = c["iterations"].values[idx].astype(float)
-        run.status = c["status"].values[idx].astype(int)
     elif not joint_space:
         run.missing.append("/resolver_state")
 
@@ -844,19 +860,20 @@ def write_run_bag(data: RunData, path: str | os.PathLike[str], *,
                     x_dot=0.0, y_dot=0.0, phi_dot=0.0, x_ddot=0.0, y_ddot=0.0, phi_ddot=0.0,
                     phi_specified=False, index=k, final=k == len(data.t_x) - 1)))
     if data.has_resolver and "/resolver_state" in wanted:
-        S = T["redlink_msgs/msg/ResolverState"]
+        S = T[RESOLVER_TYPE]
 
-        def val(a, k, default=float("nan")):
-            return float(a[k]) if a is not None else default
+        def value(f, k):
+            """Series ``f`` at step k; a series the data lack: NaN (0 for counts, codes and solve_time)."""
+            a, floating = data.resolver.get(f), _RESOLVER_KINDS[f].startswith("float")
+            if a is None:
+                return float("nan") if floating and f != "solve_time" else 0
+            return float(a[k]) if floating else int(a[k])
 
         for k, t in enumerate(data.t_res):
             s = ns(t)
             out.append((s + 2, "/resolver_state", S(
-                header=header(s), objective=data.objective_name or "", objective_value=val(data.objective_value, k),
-                w=val(data.w, k), w_p=val(data.w_p, k), tau=val(data.tau_index, k),
-                condition_number=val(data.condition_number, k), redundant_parameters=empty,
-                iterations=int(val(data.iterations, k, 0.0)), solve_time=val(data.solve_time, k, 0.0),
-                status=int(data.status[k]) if data.status is not None else 0, status_text="", index=k)))
+                header=header(s), objective=data.objective_name or "", redundant_parameters=empty,
+                status_text="", index=k, **{f: value(f, k) for f in RESOLVER_SERIES})))
     if "/diagnostics" in wanted:
         end = ns(data.t[-1]) if data.has_control else 0
         values = dict(data.sim_values)
