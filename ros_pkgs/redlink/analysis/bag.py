@@ -280,13 +280,6 @@ def _mcap_problem(f: Path) -> str | None:
 
 # --------------------------------------------------------------------------- tolerant scan
 
-_OPCODE_NAMES = {0x01: "Header", 0x02: "Footer", 0x03: "Schema", 0x04: "Channel",
-                 0x05: "Message", 0x06: "Chunk", 0x07: "MessageIndex", 0x08: "ChunkIndex",
-                 0x09: "Attachment", 0x0A: "AttachmentIndex", 0x0B: "Statistics",
-                 0x0C: "Metadata", 0x0D: "MetadataIndex", 0x0E: "SummaryOffset",
-                 0x0F: "DataEnd"}
-
-
 @dataclass
 class _Scan:
     schemas: dict = field(default_factory=dict)
@@ -296,100 +289,114 @@ class _Scan:
     notes: list = field(default_factory=list)
 
 
-def _parse_records(buf: memoryview, scan: _Scan, *,
-                   top_level: bool) -> tuple[int, int | None, int]:
-    """Parse length-prefixed MCAP records from ``buf``.
+def _record_name(opcode: int | None) -> str:
+    from mcap.opcode import Opcode
+    try:
+        return Opcode(opcode).name.replace("_", " ").title().replace(" ", "")
+    except ValueError:
+        return hex(opcode)
 
-    Returns (bytes consumed, opcode of the cut record or None if the buffer ended on a
-    record boundary, full size of the cut record or 0 if unknown). Complete chunks are
-    expanded.
+
+def _read_records(data: bytes, scan: _Scan, *, top_level: bool) -> tuple[int, int | None, int]:
+    """Follow the records of ``data`` with mcap's :class:`~mcap.stream_reader.StreamReader`
+    (a whole file, magic included, or the records of a chunk); keep schemas, channels and
+    messages, chunks broken up with mcap's ``breakup_chunk``.
+
+    Returns (bytes read up to the last complete record, opcode of the record cut by the end
+    of ``data`` or None, full size of that record or 0 if unknown). A record that is
+    complete but does not parse raises :class:`BagError`.
     """
     from mcap.data_stream import ReadDataStream
-    from mcap.records import Channel, Chunk, Message, Schema
-    from mcap.stream_reader import breakup_chunk
+    from mcap.exceptions import EndOfFile
+    from mcap.records import Channel, Chunk, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
 
-    pos, n = 0, len(buf)
-    while pos < n:
-        if n - pos < 9:
-            return pos, buf[pos], 0
-        opcode = buf[pos]
-        (length,) = struct.unpack_from("<Q", buf, pos + 1)
-        body_start, body_end = pos + 9, pos + 9 + length
-        if body_end > n:
-            return pos, opcode, 9 + length
-        stream = ReadDataStream(io.BytesIO(bytes(buf[body_start:body_end])))
-        if opcode == 0x03:
-            rec = Schema.read(stream)
+    def keep(rec) -> None:
+        if isinstance(rec, Schema):
             scan.schemas[rec.id] = rec
-        elif opcode == 0x04:
-            rec = Channel.read(stream)
+        elif isinstance(rec, Channel):
             scan.channels[rec.id] = rec
-        elif opcode == 0x05:
-            rec = Message.read(stream, length)
+        elif isinstance(rec, Message):
             scan.messages.append((rec.channel_id, rec.log_time, rec.data))
-        elif opcode == 0x06 and top_level:
-            chunk = Chunk.read(stream)
-            for rec in breakup_chunk(chunk):
-                if isinstance(rec, Schema):
-                    scan.schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    scan.channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    scan.messages.append((rec.channel_id, rec.log_time, rec.data))
-        elif opcode == 0x02 and top_level:
-            scan.complete = True
-            return body_end, None, 0
-        pos = body_end
-    return pos, None, 0
 
-
-def _salvage_chunk(buf: memoryview, scan: _Scan) -> str:
-    """Parse the complete records of a chunk cut by the end of the file."""
+    stream = io.BytesIO(data)
+    used = len(MCAP_MAGIC) if top_level else 0
     try:
-        off = 0
-        off += 8 + 8 + 8 + 4            # message_start_time, message_end_time, size, crc
-        (clen,) = struct.unpack_from("<I", buf, off)
-        off += 4
-        compression = bytes(buf[off: off + clen]).decode()
-        off += clen
-        (rlen,) = struct.unpack_from("<Q", buf, off)
-        off += 8
-    except struct.error:
+        for rec in StreamReader(stream, skip_magic=not top_level, emit_chunks=True,
+                                record_size_limit=None).records:
+            if isinstance(rec, Chunk):
+                if top_level:
+                    for inner in breakup_chunk(rec, validate_crc=True):
+                        keep(inner)
+            else:
+                keep(rec)
+            used = stream.tell()
+            if isinstance(rec, Footer):
+                scan.complete = True
+    except Exception as exc:
+        rest = data[used:]
+        if scan.complete:                          # only the closing magic is missing or cut
+            return used, None, 0
+        if not rest:
+            return used, None, 0
+        head = ReadDataStream(io.BytesIO(rest))
+        try:
+            opcode, length = head.read1(), head.read8()
+        except (EndOfFile, struct.error):          # not even the record's opcode and length
+            return used, rest[0], 0
+        if 9 + length > len(rest):
+            return used, opcode, 9 + length
+        if isinstance(exc, (EndOfFile, struct.error)) and not top_level:
+            return used, opcode, 9 + length
+        raise BagError(f"corrupt MCAP record at byte {used} ({type(exc).__name__}: {exc})") from None
+    return used, None, 0
+
+
+def _salvage_chunk(record: bytes, scan: _Scan) -> str:
+    """The complete records of a chunk cut by the end of the file (``record``: the chunk
+    record after its opcode and length), read with mcap's :class:`~mcap.records.Chunk`."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+
+    try:
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(record)))
+    except Exception:
         return "the cut chunk's header is incomplete: nothing salvaged from it"
-    if compression:
-        return f"the cut chunk is {compression}-compressed: its messages could not be salvaged"
+    if chunk.compression:
+        return f"the cut chunk is {chunk.compression}-compressed: its messages could not be salvaged"
     before = len(scan.messages)
-    records = buf[off: off + rlen]
-    used, cut, _size = _parse_records(records, scan, top_level=False)
+    used, cut, _size = _read_records(chunk.data, scan, top_level=False)
     got = len(scan.messages) - before
-    tail = (f"; the incomplete {_OPCODE_NAMES.get(cut, hex(cut))} record after them "
-            f"({len(records) - used} bytes) was skipped") if cut is not None else ""
+    tail = (f"; the incomplete {_record_name(cut)} record after them "
+            f"({len(chunk.data) - used} bytes) was skipped") if cut is not None else ""
     return f"{got} complete message(s) salvaged from the cut chunk{tail}"
 
 
 def _scan_mcap(f: Path) -> _Scan:
+    """Every complete record of an MCAP file, up to where it was cut (a recording killed
+    before it closed the file), with notes saying what was skipped."""
+    from mcap.opcode import Opcode
+
     data = f.read_bytes()
     scan = _Scan()
     if not data.startswith(MCAP_MAGIC):
         raise BagError(f"bag file {f}: not an MCAP file")
-    buf = memoryview(data)[len(MCAP_MAGIC):]
     try:
-        used, cut, size = _parse_records(buf, scan, top_level=True)
-    except Exception as exc:  # corrupt record inside the file
-        raise BagError(f"bag file {f}: corrupt MCAP record ({type(exc).__name__}: {exc})") from None
+        at, cut, size = _read_records(data, scan, top_level=True)
+    except BagError as exc:
+        raise BagError(f"bag file {f}: {exc}") from None
     if not scan.complete:
-        at = len(MCAP_MAGIC) + used
         if cut is None:
             scan.notes.append(f"the file ends after a complete record at byte {at}: "
                               f"no summary, footer or closing magic")
         else:
-            name = _OPCODE_NAMES.get(cut, hex(cut))
+            name = _record_name(cut)
             full = f" of {size}" if size else ""
             scan.notes.append(f"the file ends inside a {name} record starting at byte {at} "
                               f"({len(data) - at}{full} bytes present)")
-            if cut == 0x06 and len(buf) - used > 9:
-                scan.notes.append(_salvage_chunk(buf[used + 9:], scan))
-            elif cut != 0x02:
+            if cut == Opcode.CHUNK and len(data) - at > 9:
+                scan.notes.append(_salvage_chunk(data[at + 9:], scan))
+            elif cut != Opcode.FOOTER:
                 scan.notes.append(f"that {name} record was skipped")
     else:
         scan.notes.append("data, summary and footer are intact; only the closing magic "

@@ -6,15 +6,15 @@ This module reads the same bytes and decodes, per topic, only the fields asked f
 straight into numpy arrays (one entry per message), with numpy operations over all the
 messages of a topic at once:
 
-* **Raw messages.** The bag is opened with rosbags' ``AnyReader`` (so its checks, its
-  connections and the type definitions it registers from the bag are the ones the
-  message path uses). The serialized messages are then located through the MCAP
-  message indexes (``(log_time, offset)`` arrays, read with :func:`numpy.frombuffer`)
-  instead of walking every record; every indexed record is checked (opcode, channel,
-  length, log time, chunk CRC, per-channel counts against the file's statistics). If
-  anything does not fit (no index, no statistics, message-compressed bag, ...), the raw
+* **Raw messages.** The bag is opened with rosbags' ``AnyReader`` (its checks, its
+  connections and the type definitions it registers from the bag). The serialized
+  messages are then located through the public ``mcap`` reader: the summary's chunk
+  indexes, the chunks (decompressed and CRC-checked by ``mcap``), the message indexes
+  (``(log_time, offset)`` arrays, read with :func:`numpy.frombuffer`), every indexed
+  record checked (opcode, channel, length, log time, per-channel counts against the
+  file's statistics). If anything does not fit (no index, no statistics, ...), the raw
   messages come from ``AnyReader.messages()`` instead. Either way they are in the order
-  ``AnyReader`` yields them.
+  ``AnyReader`` yields them. No private attribute of rosbags or mcap is used.
 * **Decoding.** The messages of a topic are packed into one buffer, each at an offset
   that is a multiple of 8, so every CDR primitive (aligned to its size relative to the
   start of the payload after the 4-byte encapsulation header) sits at an aligned
@@ -34,12 +34,12 @@ complete rosbag2 directory, unknown or mismatched type, a field missing or of an
 type, big-endian data, any check failed): the caller then takes the message path, which
 also produces its usual errors and notes.
 
-Pure numpy + rosbags; no rclpy, no ROS message package.
+Pure numpy + rosbags + mcap; no rclpy, no ROS message package.
 """
 
 from __future__ import annotations
 
-import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -48,15 +48,11 @@ import numpy as np
 
 __all__ = ["Column", "Topic", "Spans", "read_columns", "decode_messages", "pack"]
 
-#: CDR size of each primitive (rosbags' names).
-SIZES = {"bool": 1, "byte": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2,
-         "int32": 4, "uint32": 4, "int64": 8, "uint64": 8, "float32": 4, "float64": 8}
-#: numpy dtype of each primitive as rosbags decodes arrays of it (little-endian).
-DTYPES = {"bool": np.dtype(np.bool_), "byte": np.dtype(np.uint8), "char": np.dtype(np.uint8),
-          "int8": np.dtype("<i1"), "uint8": np.dtype("<u1"), "int16": np.dtype("<i2"),
-          "uint16": np.dtype("<u2"), "int32": np.dtype("<i4"), "uint32": np.dtype("<u4"),
-          "int64": np.dtype("<i8"), "uint64": np.dtype("<u8"), "float32": np.dtype("<f4"),
-          "float64": np.dtype("<f8")}
+from ..messages import PRIMITIVES
+
+#: CDR size and numpy dtype of each primitive (rosbags' names), from the one schema.
+SIZES = {name: size for name, (_code, size, _dtype) in PRIMITIVES.items()}
+DTYPES = {name: dtype for name, (_code, _size, dtype) in PRIMITIVES.items()}
 _PADS = [b"\0" * k for k in range(8)]
 _NODE_BASE, _NODE_NAME, _NODE_ARRAY, _NODE_SEQUENCE = 1, 2, 3, 4
 
@@ -499,125 +495,116 @@ def _path_exists(msgtype: str, fielddefs: Mapping[str, Any], path: str, kind: st
 
 # ----------------------------------------------------------------------------- raw messages
 
-def _raw_from_indexes(reader, conns) -> dict[str, tuple[np.ndarray, list]] | None:
-    """Raw messages per topic through the MCAP message indexes; None if not applicable.
+def _raw_from_indexes(files: list[Path], conns) -> dict[str, tuple[np.ndarray, Any]] | None:
+    """Raw messages per topic through the MCAP summary and message indexes; None if the
+    files lack them (then :func:`_raw_from_reader`).
 
-    Mirrors ``DirectoryReader.messages`` + ``McapReader.messages`` of rosbags: storages
-    (files) one after the other; in a file, by log time, ties by chunk then by position
-    in the chunk; a chunk's messages outside its [start, end] time are left out.
+    Public ``mcap`` API only: the summary (channels, chunk indexes, statistics), each
+    chunk through :class:`mcap.records.Chunk` and ``get_chunk_data_stream`` (which
+    decompresses and checks the CRC), each channel's MessageIndex record through
+    :class:`mcap.data_stream.ReadDataStream`. The index entries (log time, offset) are read
+    with one :func:`numpy.frombuffer` per record, and every indexed Message record is
+    checked against its entry (opcode, channel, length, log time) and the per-channel
+    counts against the statistics. The order is rosbags': files one after the other; in a
+    file by log time, ties by chunk then by position in the chunk.
     """
     try:
-        from rosbags.rosbag2.reader import DirectoryReader
-        from rosbags.rosbag2.storage_mcap import McapReader, decompress
+        from mcap.data_stream import ReadDataStream
+        from mcap.opcode import Opcode
         from mcap.reader import make_reader
+        from mcap.records import Chunk
+        from mcap.stream_reader import get_chunk_data_stream
     except ImportError:
         return None
-    if len(reader.readers) != 1:
-        return None
-    directory = getattr(reader.readers[0], "storage", None)
-    if not isinstance(directory, DirectoryReader) or directory.metadata.compression_mode:
-        return None
-    topics = {c.topic for c in conns}
-    parts: dict[str, list] = {t: [] for t in topics}
-    for si, storage in enumerate(directory.storages):
-        if not isinstance(storage, McapReader) or not storage.chunks:
-            return None
-        # the connection matching of DirectoryReader.messages
-        connmap = {}
-        for x in storage.connections:
-            conn = next((y for y in conns if y.topic == x.topic and y.msgtype == x.msgtype
-                         and y.ext == x.ext and (not x.digest or not y.digest or y.digest == x.digest)),
-                        None)
-            if conn is not None:
-                connmap[x.id] = conn
-        if not connmap:
-            continue
-        path = Path(storage.path)
+    by_topic = {(c.topic, c.msgtype): c for c in conns}
+    parts: dict[str, list] = {c.topic: [] for c in conns}
+    bufs: list[bytes] = []          # the decompressed records of every chunk read, in order
+    for fi, path in enumerate(files):
         with path.open("rb") as fh:
             summary = make_reader(fh).get_summary()
-        if summary is None or summary.statistics is None:
-            return None
-        expected = summary.statistics.channel_message_counts
-        data = path.read_bytes()
-        mv = memoryview(data)
-        bufs: list = []            # decompressed chunk records, in chunk order
-        entries: list = []         # (channel, chunk#, log_time[], offset[]) per index record
-        found = {cid: 0 for cid in connmap}
-        for chunk in storage.chunks:
-            if not any(chunk.channel_count.get(cid, 0) for cid in connmap):
-                continue
-            head = chunk.chunk_start_offset + 9
-            (crc,) = struct.unpack_from("<I", data, head + 24)
-            start = head + 40 + len(chunk.compression)
-            records = decompress(mv[start: start + chunk.compressed_size], chunk.compression,
-                                 chunk.uncompressed_size, crc)
-            ci = len(bufs)
-            bufs.append((chunk, records))
-            for cid in connmap:
-                off = chunk.message_index_offsets.get(cid)
-                if off is None:
+            if summary is None or summary.statistics is None or not summary.chunk_indexes:
+                return None
+            wanted = {}
+            for cid, ch in summary.channels.items():
+                schema = summary.schemas.get(ch.schema_id)
+                conn = by_topic.get((ch.topic, schema.name if schema else ""))
+                if conn is not None:
+                    wanted[cid] = conn.topic
+            expected = summary.statistics.channel_message_counts
+            found = dict.fromkeys(wanted, 0)
+            for ci in summary.chunk_indexes:
+                cids = [cid for cid in wanted if cid in ci.message_index_offsets]
+                if not cids:
                     continue
-                if data[off] != 0x07:
+                fh.seek(ci.chunk_start_offset + 9)                 # after the opcode and length
+                chunk = Chunk.read(ReadDataStream(fh))
+                if chunk.compression:                      # decompressed and CRC-checked by mcap
+                    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+                    records = stream.read(size) if size else b""
+                else:                                      # the same check, without a copy
+                    records = chunk.data
+                    if chunk.uncompressed_crc and zlib.crc32(records) != chunk.uncompressed_crc:
+                        return None
+                u8 = np.frombuffer(records, dtype=np.uint8)
+                bufs.append(records)
+                for cid in cids:
+                    fh.seek(ci.message_index_offsets[cid])
+                    ds = ReadDataStream(fh)
+                    if ds.read1() != Opcode.MESSAGE_INDEX:
+                        return None
+                    ds.read8()
+                    if ds.read2() != cid:
+                        return None
+                    nbytes = ds.read4()
+                    if nbytes % 16:
+                        return None
+                    pairs = np.frombuffer(ds.read(nbytes), dtype="<u8").reshape(-1, 2).astype(np.int64) \
+                        if nbytes else np.zeros((0, 2), dtype=np.int64)
+                    times, offs = pairs[:, 0], pairs[:, 1]
+                    found[cid] += offs.size
+                    if offs.size and (offs.min() < 0 or offs.max() + 31 > len(records)
+                                      or np.unique(offs).size != offs.size):
+                        return None
+                    # a Message record: opcode, uint64 length, uint16 channel, uint32 sequence,
+                    # uint64 log time, uint64 publish time, then the data
+                    if not (u8[offs] == Opcode.MESSAGE).all():
+                        return None
+                    head = u8[offs[:, None] + np.arange(1, 31)]
+                    rec_len = head[:, 0:8].copy().view("<u8")[:, 0].astype(np.int64)
+                    chan = head[:, 8:10].copy().view("<u2")[:, 0]
+                    log = head[:, 14:22].copy().view("<u8")[:, 0].astype(np.int64)
+                    if not ((chan == cid).all() and (rec_len >= 22).all()
+                            and (offs + 9 + rec_len <= len(records)).all() and (log == times).all()):
+                        return None
+                    keep = (log >= ci.message_start_time) & (log <= ci.message_end_time)
+                    k = int(keep.sum())
+                    parts[wanted[cid]].append((np.full(k, fi), log[keep], np.full(k, ci.chunk_start_offset),
+                                               offs[keep], offs[keep] + 31, rec_len[keep] - 22,
+                                               len(bufs) - 1))
+            for cid, n in found.items():
+                if n != expected.get(cid, 0):
                     return None
-                (length, chan, nbytes) = struct.unpack_from("<QHI", data, off + 1)
-                if chan != cid or nbytes % 16 or 2 + 4 + nbytes > length:
-                    return None
-                pairs = np.frombuffer(data, dtype="<u8", count=nbytes // 8, offset=off + 15).reshape(-1, 2)
-                found[cid] += pairs.shape[0]
-                entries.append((cid, ci, pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)))
-        for cid, n in found.items():
-            if n != expected.get(cid, 0):
-                return None
-        if not entries:
-            continue
-        # one buffer for the file's chunk records; offsets of each chunk in it
-        if all(isinstance(r, memoryview) for _, r in bufs):
-            src = data
-            chunk_base = [chunk.chunk_start_offset + 9 + 40 + len(chunk.compression) for chunk, _ in bufs]
-        else:
-            src = b"".join([*(bytes(r) for _, r in bufs), b"\0" * 8])   # + slack for 8-byte reads
-            chunk_base = np.cumsum([0] + [len(r) for _, r in bufs[:-1]]).tolist()
-        u8 = np.frombuffer(src, dtype=np.uint8)
-        for cid, ci, times, offs in entries:
-            chunk, records = bufs[ci]
-            nrec = len(records)
-            if offs.size and (offs.min() < 0 or offs.max() + 31 > nrec or np.unique(offs).size != offs.size):
-                return None
-            at = offs + chunk_base[ci]
-            if not (u8[at] == 0x05).all():
-                return None
-            head = u8[at[:, None] + np.arange(1, 31)]          # length, channel, sequence, log, publish
-            rec_len = head[:, 0:8].copy().view("<u8")[:, 0].astype(np.int64)
-            chan = head[:, 8:10].copy().view("<u2")[:, 0]
-            log = head[:, 14:22].copy().view("<u8")[:, 0].astype(np.int64)
-            if not ((chan == cid).all() and (rec_len >= 22).all() and (offs + 9 + rec_len <= nrec).all()
-                    and (log == times).all()):
-                return None
-            keep = (log >= chunk.message_start_time) & (log <= chunk.message_end_time)
-            topic = connmap[cid].topic
-            parts[topic].append((np.full(int(keep.sum()), si), log[keep],
-                                 np.full(int(keep.sum()), chunk.chunk_start_offset), offs[keep],
-                                 at[keep] + 31, rec_len[keep] - 22, src))
-    out: dict[str, tuple[np.ndarray, list]] = {}
+    # one source buffer: every chunk's records back to back (+ slack for 8-byte reads)
+    base = np.cumsum([0] + [len(b) for b in bufs[:-1]]).astype(np.int64)
+    src = b"".join([*bufs, bytes(8)])
+    out: dict[str, tuple[np.ndarray, Any]] = {}
     for topic, plist in parts.items():
         if not plist:
             out[topic] = (np.zeros(0, dtype=np.int64), [])
             continue
-        si = np.concatenate([p[0] for p in plist])
-        log = np.concatenate([p[1] for p in plist])
-        cofs = np.concatenate([p[2] for p in plist])
-        offs = np.concatenate([p[3] for p in plist])
-        order = np.lexsort((offs, cofs, log, si))
-        a = np.concatenate([p[4] for p in plist])[order]
-        n = np.concatenate([p[5] for p in plist])[order]
-        if all(p[6] is plist[0][6] for p in plist):
-            out[topic] = (log[order], Spans(plist[0][6], a, n))
-        else:                                               # several files
-            srcs = [memoryview(p[6]) for p in plist]
-            which = np.concatenate([np.full(p[4].size, k) for k, p in enumerate(plist)])[order]
-            out[topic] = (log[order], [srcs[w][x: x + k] for w, x, k
-                                       in zip(which.tolist(), a.tolist(), n.tolist())])
+        fis, log, cofs, offs, starts, lengths = (np.concatenate([p[i] for p in plist]) for i in range(6))
+        chunk = np.concatenate([np.full(p[4].size, p[6]) for p in plist]).astype(np.int64)
+        order = np.lexsort((offs, cofs, log, fis))
+        out[topic] = (log[order], Spans(src, (starts + base[chunk])[order], lengths[order]))
     return out
+
+
+def _compressed(meta: Path) -> bool:
+    """Whether rosbag2 compressed every message on its own (``compression_mode``)."""
+    import yaml
+
+    info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+    return bool(info.get("compression_mode"))
 
 
 def _raw_from_reader(reader, conns) -> dict[str, tuple[np.ndarray, list]]:
@@ -673,7 +660,8 @@ def read_columns(path: str | Path, spec: Mapping[str, tuple[str, Mapping[str, st
             for topic, ts in types.items():
                 if ts != {spec[topic][0]}:
                     return None
-            raw = _raw_from_indexes(reader, conns) if use_indexes else None
+            # per-message compression (metadata.yaml): the reader decompresses, not the index path
+            raw = _raw_from_indexes(files, conns) if use_indexes and not _compressed(_meta) else None
             if raw is None:
                 raw = _raw_from_reader(reader, conns)
             store = reader.typestore
