@@ -20,6 +20,7 @@ float64 w                         # manipulability sqrt(det(J J^T)) of the posit
 float64 w_p                       # posture-aware manipulability with the posture row (m^2: rows m, m, 1); NaN where undefined
 float64 tau                       # transmission index (dimensionless, 0..1); NaN where undefined (e.g. serial chains)
 float64 condition_number          # condition number of the task Jacobian (dimensionless, >= 1; inf at a singularity)
+float64 null_space_velocity       # norm of the self-motion (I - J+ J) qd in the setpoint (rad/s); 0 for methods without a null-space term
 float64[] redundant_parameters    # redundant parameters chosen by the resolver, e.g. self-motion angles (rad)
 uint32 iterations                 # solver iterations used (dimensionless count)
 float64 solve_time                # wall-clock time spent solving (s)

@@ -89,6 +89,9 @@ class ResolverStep:
     status_text: str
     index: int = 0
     t: float = 0.0
+    #: ‖(I − J⁺J) q̇‖ (rad/s): the speed of the self-motion in the setpoint, the null-space
+    #: term (I − J⁺J)·z of gradient projection; 0 for methods without a null-space term.
+    null_space_velocity: float = 0.0
     #: False only when no feasible setpoint exists yet (the first targets were all
     #: unreachable); ``q`` is then zeros and must not be sent to a controller.
     has_setpoint: bool = True

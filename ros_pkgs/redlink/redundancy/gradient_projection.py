@@ -215,8 +215,60 @@ class GradientProjectionResolver(RedundancyResolver):
                 except (ArithmeticError, ValueError):
                     out = None  # the general path meets the same condition and reports it
                 if out is not None:
-                    return out
-        return super().step(target, dt)
+                    return self._with_null_space_velocity(out, target)
+        return self._with_null_space_velocity(super().step(target, dt), target)
+
+    def _with_null_space_velocity(self, out, target):
+        """``out`` with ‖(I − J⁺J) q̇‖ (rad/s) at its setpoint: the self-motion k·(I − J⁺J)∇Φ
+        the step commands (= ‖(I − J⁺J) z‖, as N J⁺ = 0 and N² = N; after the speed scaling).
+
+        N is a projector, so ‖N q̇‖² = q̇ᵀq̇ − (J q̇)ᵀ (J Jᵀ)⁻¹ (J q̇): one pass over the joints in
+        floats (J of a serial chain from its lever arms; W J for failed joints)."""
+        if not (self.gain > 0.0 and out.has_setpoint and not out.held):
+            return out
+        q, v = out.q.tolist(), out.qd.tolist()
+        if self._failed is not None:
+            wts = self._failed.weights.tolist()
+            v_task = [x * w for x, w in zip(v, wts)]      # J W q̇ with the failed columns zeroed
+        else:
+            v_task = v
+        mech = self.mechanism
+        if isinstance(mech, SerialChain):
+            # lever arms J = [−Σ_{k≥i} l_k sin φ_k ; Σ_{k≥i} l_k cos φ_k], φ_k = q_0 + … + q_k
+            sx, cx, phi = [], [], 0.0
+            for lk, qk in zip(mech.lengths.tolist(), q):
+                phi += qk
+                sx.append(lk * math.sin(phi))
+                cx.append(lk * math.cos(phi))
+            r0, r1, a, b = [0.0] * len(q), [0.0] * len(q), 0.0, 0.0
+            for i in range(len(q) - 1, -1, -1):
+                a += sx[i]
+                b += cx[i]
+                r0[i], r1[i] = -a, b
+        else:
+            r0, r1 = mech.jacobian(out.q).tolist()
+        w = self._failed.weights.tolist() if self._failed is not None else [1.0] * len(q)
+        g00 = g01 = g11 = u0 = u1 = nn = j0 = j1 = j2 = 0.0
+        for x, y, wi, vi in zip(r0, r1, w, v_task):
+            x, y = x * wi, y * wi
+            g00 += x * x
+            g01 += x * y
+            g11 += y * y
+            u0 += x * wi
+            u1 += y * wi
+            nn += wi * wi
+            j0 += x * vi
+            j1 += y * vi
+            j2 += wi * vi
+        if self.uses_posture(target):
+            y = _solve_gram([[g00, g01, u0], [g01, g11, u1], [u0, u1, nn]], [j0, j1, j2])
+            jy = None if y is None else j0 * y[0] + j1 * y[1] + j2 * y[2]
+        else:
+            y = _solve_gram([[g00, g01], [g01, g11]], [j0, j1])
+            jy = None if y is None else j0 * y[0] + j1 * y[1]
+        # J Jᵀ singular: J⁺J undefined at this setpoint
+        out.null_space_velocity = _NAN if jy is None else math.sqrt(max(sum(x * x for x in v) - jy, 0.0))
+        return out
 
     def _task_solve(self, posture, target, phi_n, e0, e1, g00, g01, g11, u0, u1, n, eps, damp):
         """(J Jᵀ + λ²I)⁻¹ applied to the pose error, from the Gram entries of either fused
@@ -769,3 +821,21 @@ def _solve3(S, r0, r1, r2):
     y0 = i00 * t0 + i01 * t1
     y1 = i01 * t0 + i11 * t1
     return y0, y1, (r2 - u0 * y0 - u1 * y1) / h
+
+
+def _solve_gram(G, b):
+    """G⁻¹ b for a 2×2 or 3×3 symmetric G (lists), by Cramer's rule; None when singular."""
+    if len(G) == 2:
+        (a, c), (_, d) = G
+        det = a * d - c * c
+        if not abs(det) > 1e-24 * max(a * d, 1e-300):
+            return None
+        return [(d * b[0] - c * b[1]) / det, (a * b[1] - c * b[0]) / det]
+    (a, d, e), (_, f, g), (_, _, h) = G                  # [[a d e] [d f g] [e g h]]
+    c0, c1, c2 = f * h - g * g, e * g - d * h, d * g - e * f
+    det = a * c0 + d * c1 + e * c2
+    if not abs(det) > 1e-24 * max(abs(a * f * h), 1e-300):
+        return None
+    c3, c4, c5 = a * h - e * e, d * e - a * g, a * f - d * d
+    return [(c0 * b[0] + c1 * b[1] + c2 * b[2]) / det, (c1 * b[0] + c3 * b[1] + c4 * b[2]) / det,
+            (c2 * b[0] + c4 * b[1] + c5 * b[2]) / det]
