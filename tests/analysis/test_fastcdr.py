@@ -33,6 +33,16 @@ FIXTURE = ROOT / "bags" / "fixtures" / "fixture_4r_B"
 
 # ----------------------------------------------------------------------------- helpers
 
+def schema_defaults(msgtype: str, **values) -> dict:
+    """``values`` with the scalar numeric fields of the .msg that they do not name set to 1.5
+    (1 for integers): a field added to the message later needs no edit here."""
+    from redlink import messages
+    for f in messages.fields(msgtype):
+        if f.type in messages.PRIMITIVES and not f.seq and f.count is None:
+            values.setdefault(f.name, 1.5 if f.type.startswith("float") else 1)
+    return values
+
+
 def assert_same_run(a: RunData, b: RunData) -> None:
     """Every field of two RunData equal; arrays in dtype, shape and every byte."""
     diff = []
@@ -208,12 +218,13 @@ def write_irregular_bag(path: Path) -> Path:
                 header=header(stamp, f), x=float(rng.normal()), y=float(rng.normal()), phi=0.1,
                 x_dot=0.0, y_dot=0.0, phi_dot=0.0, x_ddot=0.0, y_ddot=0.0, phi_ddot=0.0,
                 phi_specified=bool(k % 2), index=k, final=False)))
-        out.append((log + 3, "/resolver_state", T["redlink_msgs/msg/ResolverState"](
+        out.append((log + 3, "/resolver_state", T["redlink_msgs/msg/ResolverState"](**schema_defaults(
+            "redlink_msgs/msg/ResolverState",
             header=header(stamp, f), objective="Φ-objective" if k > steps - 30 else "manipulability",
             objective_value=float(rng.normal()), w=float(rng.random()), w_p=float("nan"),
             tau=float(rng.random()), condition_number=float("inf") if k == 8 else 1.0 + k,
             redundant_parameters=rng.normal(size=k % 3), iterations=k % 17, solve_time=1e-5 * k,
-            status=k % 7, status_text="" if k % 3 else f"status {k} ✓", index=k)))
+            status=k % 7, status_text="" if k % 3 else f"status {k} ✓", index=k))))
         if k % 40 == 0:               # big messages of another topic: several chunks
             layout = T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
             out.append((log, "/padding", T["std_msgs/msg/Float64MultiArray"](

@@ -260,6 +260,7 @@ class _Walker:
         want = self.wanted.get(path)
         if want is None:
             return
+        want = want.rstrip("?")
         if want != kind:
             raise _Bail(f"{path} is {kind}, expected {want}")
         if path in self.found:
@@ -424,7 +425,8 @@ def decode_messages(raws: list, msgtype: str, fielddefs: Mapping[str, Any],
 
     ``fielddefs``: a rosbags typestore's ``fielddefs`` (every type ``msgtype`` uses).
     Paths are dotted field names; an element of a sequence or array is its index
-    (``points.0.positions``). Raises ``ValueError`` when the messages cannot be decoded
+    (``points.0.positions``); a kind ending in ``?`` is optional (no column when the bag's
+    definition lacks the field: a field added to the .msg after the bag was recorded). Raises ``ValueError`` when the messages cannot be decoded
     exactly as rosbags would, or a wanted field is missing or of another kind.
     """
     try:
@@ -437,12 +439,13 @@ def decode_messages(raws: list, msgtype: str, fielddefs: Mapping[str, Any],
         walker.check_strings()
         cols = {}
         for p, kind in wanted.items():
+            optional, kind = kind.endswith("?"), kind.rstrip("?")
             if p in walker.found:
                 cols[p] = walker.column(p)
             elif _path_exists(msgtype, fielddefs, p, kind):
                 # inside a struct sequence no message is long enough to reach
                 cols[p] = _empty_column(kind)
-            else:
+            elif not optional:         # "kind?": a field older bags' definitions may lack
                 raise _Bail(f"{msgtype} has no field {p} of kind {kind}")
         return cols
     except _Bail as exc:

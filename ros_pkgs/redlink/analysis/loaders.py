@@ -526,7 +526,9 @@ COLUMN_SPEC = {
     "/cp_target": ("redlink_msgs/msg/CartesianTarget", {**_STAMP, "x": "float64", "y": "float64"}),
     "/ee_pose": ("geometry_msgs/msg/PoseStamped", {
         **_STAMP, "pose.position.x": "float64", "pose.position.y": "float64"}),
-    "/resolver_state": (RESOLVER_TYPE, {**_STAMP, "objective": "string", **_RESOLVER_KINDS}),
+    # optional ("?"): a bag recorded before a field was added to the .msg lacks it (NaN)
+    "/resolver_state": (RESOLVER_TYPE, {**_STAMP, "objective": "string",
+                                        **{f: k + "?" for f, k in _RESOLVER_KINDS.items()}}),
     "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", None),
 }
 
@@ -685,7 +687,8 @@ def _load_bag_columns(path: Path) -> RunData | None:
         c = res.columns
         st, idx = _last_per_stamp(_stamps(res))
         run.t_res = st / NS
-        run.resolver = {f: c[f].values[idx].astype(_series_dtype(f)) for f in RESOLVER_SERIES}
+        run.resolver = {f: c[f].values[idx].astype(_series_dtype(f)) if f in c
+                        else np.full(idx.size, np.nan, dtype=_series_dtype(f)) for f in RESOLVER_SERIES}
         run.objective_name = c["objective"].text(int(idx[-1]))
     elif not joint_space:
         run.missing.append("/resolver_state")
