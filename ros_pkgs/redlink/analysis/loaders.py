@@ -49,6 +49,7 @@ from __future__ import annotations
 import os
 import warnings
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -86,13 +87,27 @@ RUN_TOPIC_TYPES = {
 
 #: ResolverState's series in RunData.resolver: every scalar numeric field of the .msg.
 RESOLVER_TYPE = "redlink_msgs/msg/ResolverState"
-RESOLVER_SERIES = tuple(f for f in messages.numeric_fields(RESOLVER_TYPE) if f != "index")
-_RESOLVER_KINDS = messages.columns(RESOLVER_TYPE, RESOLVER_SERIES)
+
+
+@lru_cache(maxsize=None)
+def _resolver_kinds() -> dict:
+    """{field: kind} of RESOLVER_SERIES (parsed on first use: importing this module, e.g.
+    from the recorder, parses no .msg)."""
+    series = tuple(f for f in messages.numeric_fields(RESOLVER_TYPE) if f != "index")
+    return messages.columns(RESOLVER_TYPE, series)
+
+
+def __getattr__(name: str):
+    if name == "RESOLVER_SERIES":
+        return tuple(_resolver_kinds())
+    if name == "COLUMN_SPEC":
+        return column_spec()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _series_dtype(name: str):
     """int for the uint8 codes (status), float64 for every other number."""
-    return int if _RESOLVER_KINDS[name] == "uint8" else float
+    return int if _resolver_kinds()[name] == "uint8" else float
 
 
 def _resolver_series(name: str):
@@ -491,7 +506,7 @@ def _load_bag_messages(path: Path) -> RunData:
         run.t_res = st / NS
         # a field the bag's definition lacks (an older bag): NaN
         run.resolver = {f: np.array([getattr(m, f, np.nan) for m in msgs], dtype=_series_dtype(f))
-                        for f in RESOLVER_SERIES}
+                        for f in _resolver_kinds()}
         run.objective_name = str(msgs[-1].objective)
     elif not joint_space:
         run.missing.append("/resolver_state")
@@ -516,8 +531,9 @@ _F8S = "float64[]"
 _STAMP = {"header.stamp.sec": "int32", "header.stamp.nanosec": "uint32"}
 
 #: What the column path decodes of each topic: (message type, {field: kind}); None: the
-#: messages themselves (rosbags objects, few of them).
-COLUMN_SPEC = {
+#: messages themselves (rosbags objects, few of them). ``COLUMN_SPEC`` (:func:`column_spec`)
+#: adds /resolver_state, whose fields come from the .msg.
+_STATIC_SPEC = {
     "/controller_state": ("redlink_msgs/msg/ControllerState", {
         **_STAMP, "reference": _F8S, "reference_velocity": _F8S, "reference_acceleration": _F8S,
         "feedback": _F8S, "feedback_velocity": _F8S, "output": _F8S, "saturated": "bool[]"}),
@@ -526,11 +542,17 @@ COLUMN_SPEC = {
     "/cp_target": ("redlink_msgs/msg/CartesianTarget", {**_STAMP, "x": "float64", "y": "float64"}),
     "/ee_pose": ("geometry_msgs/msg/PoseStamped", {
         **_STAMP, "pose.position.x": "float64", "pose.position.y": "float64"}),
-    # optional ("?"): a bag recorded before a field was added to the .msg lacks it (NaN)
-    "/resolver_state": (RESOLVER_TYPE, {**_STAMP, "objective": "string",
-                                        **{f: k + "?" for f, k in _RESOLVER_KINDS.items()}}),
     "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", None),
 }
+
+
+@lru_cache(maxsize=None)
+def column_spec() -> dict:
+    """:data:`_STATIC_SPEC` and /resolver_state: its header stamp, objective and every
+    numeric field of the .msg, optional ("?"): a bag recorded before a field was added to
+    the .msg lacks it (NaN in RunData)."""
+    return {**_STATIC_SPEC, "/resolver_state": (RESOLVER_TYPE, {
+        **_STAMP, "objective": "string", **{f: k + "?" for f, k in _resolver_kinds().items()}})}
 
 
 def _stamps(topic) -> np.ndarray:
@@ -588,7 +610,7 @@ def _load_bag_columns(path: Path) -> RunData | None:
     """
     from .fastcdr import read_columns
 
-    topics = read_columns(path, COLUMN_SPEC)
+    topics = read_columns(path, column_spec())
     if topics is None:
         return None
 
@@ -688,7 +710,7 @@ def _load_bag_columns(path: Path) -> RunData | None:
         st, idx = _last_per_stamp(_stamps(res))
         run.t_res = st / NS
         run.resolver = {f: c[f].values[idx].astype(_series_dtype(f)) if f in c
-                        else np.full(idx.size, np.nan, dtype=_series_dtype(f)) for f in RESOLVER_SERIES}
+                        else np.full(idx.size, np.nan, dtype=_series_dtype(f)) for f in _resolver_kinds()}
         run.objective_name = c["objective"].text(int(idx[-1]))
     elif not joint_space:
         run.missing.append("/resolver_state")
@@ -867,7 +889,7 @@ def write_run_bag(data: RunData, path: str | os.PathLike[str], *,
 
         def value(f, k):
             """Series ``f`` at step k; a series the data lack: NaN (0 for counts, codes and solve_time)."""
-            a, floating = data.resolver.get(f), _RESOLVER_KINDS[f].startswith("float")
+            a, floating = data.resolver.get(f), _resolver_kinds()[f].startswith("float")
             if a is None:
                 return float("nan") if floating and f != "solve_time" else 0
             return float(a[k]) if floating else int(a[k])
@@ -876,7 +898,7 @@ def write_run_bag(data: RunData, path: str | os.PathLike[str], *,
             s = ns(t)
             out.append((s + 2, "/resolver_state", S(
                 header=header(s), objective=data.objective_name or "", redundant_parameters=empty,
-                status_text="", index=k, **{f: value(f, k) for f in RESOLVER_SERIES})))
+                status_text="", index=k, **{f: value(f, k) for f in _resolver_kinds()})))
     if "/diagnostics" in wanted:
         end = ns(data.t[-1]) if data.has_control else 0
         values = dict(data.sim_values)

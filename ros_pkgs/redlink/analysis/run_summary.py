@@ -15,7 +15,7 @@ import pathlib
 import numpy as np
 
 from .bag import bag_summary, read_bag
-from .loaders import _F8S, _STAMP, COLUMN_SPEC, _pairs, _stamps
+from .loaders import _F8S, _STAMP, _STATIC_SPEC as COLUMN_SPEC, _pairs, _stamps
 
 #: What the summary reads column-wise (:func:`.fastcdr.read_columns`).
 SUMMARY_SPEC = {
