@@ -22,13 +22,13 @@ this file as a script for a longer measurement.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 import sys
 import timeit
 import zlib
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -537,11 +537,13 @@ def test_finite():
 
 
 def test_layout_caches_are_bounded():
+    # a ResolverStep (every field of the .msg, the later ones with their defaults)
+    base = ResolverStep(q=np.zeros(2), qd=np.zeros(2), qdd=np.zeros(2), objective="", objective_value=0.0, w=0.0,
+                        w_p=0.0, tau=0.0, condition_number=1.0, redundant_parameters=[], iterations=0,
+                        solve_time=0.0, status=ResolverStatus.OK, status_text="")
     for i in range(wire._CACHE_MAX + 10):
-        wire.encode_resolver_state(SimpleNamespace(objective="o" * (i % 50), objective_value=0.0, w=0.0, w_p=0.0,
-                                                   tau=0.0, condition_number=1.0, redundant_parameters=[0.0] * (i // 50),
-                                                   iterations=0, solve_time=0.0, status=0, status_text="",
-                                                   index=0), i)
+        wire.encode_resolver_state(dataclasses.replace(base, objective="o" * (i % 50),
+                                                       redundant_parameters=[0.0] * (i // 50)), i)
     assert len(wire._RS) <= wire._CACHE_MAX
 
 
