@@ -174,8 +174,31 @@ class GradientProjectionResolver(RedundancyResolver):
                 and (failed is None or failed.healthy_count >= 3):
             out = self._serial_step(target, dt)
             if out is not None:
-                return out
-        return super().step(target, dt)
+                return self._with_null_space_velocity(out, target)
+        return self._with_null_space_velocity(super().step(target, dt), target)
+
+    def _with_null_space_velocity(self, out, target):
+        """``out`` with ‖(I − J⁺J) q̇‖ (rad/s) at its setpoint: the self-motion the step
+        commands (after the speed scaling). N = I − J⁺J is a projector, so
+        ‖N q̇‖² = q̇ᵀq̇ − (J q̇)ᵀ (J Jᵀ)⁻¹ (J q̇), with J the task Jacobian (the posture row
+        when the target has one) and the failed joints' columns zeroed (J W); NaN where
+        J Jᵀ is singular (J⁺J is not defined there)."""
+        if not (self.gain > 0.0 and out.has_setpoint and not out.held):
+            return out
+        J = self.mechanism.jacobian(out.q)
+        if self.uses_posture(target):
+            J = np.vstack((J, np.ones(J.shape[1])))
+        if self._failed is not None:
+            J = J * self._failed.weights
+        v = out.qd
+        Jv = J @ v
+        try:
+            projected = float(Jv @ np.linalg.solve(J @ J.T, Jv))
+        except np.linalg.LinAlgError:
+            out.null_space_velocity = _NAN
+            return out
+        out.null_space_velocity = math.sqrt(max(float(v @ v) - projected, 0.0))
+        return out
 
     def _serial_step(self, target, dt):
         """:func:`serial_kernels.gradient_projection_step` and the report; None where the
