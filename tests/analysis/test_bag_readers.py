@@ -46,7 +46,7 @@ def write_bag(path: Path, n: int = 30) -> Path:
               w_p=float("nan"), tau=float("nan"), condition_number=1.5,
               redundant_parameters=np.array([] if i == 0 else [0.1, 0.2 * i]),
               iterations=i, solve_time=1e-4, status=S.STATUS_OK if i else S.STATUS_AT_LIMIT,
-              status_text="" if i else "joint 2 at its limit", index=i)
+              status_text="" if i else "joint 2 at its limit", index=i, null_space_velocity=0.01 * i)
         ts = 1_000_000_000 + i * 10_000_000
         writer.write(conns["/target"], ts, store.serialize_cdr(t, TARGET_T))
         writer.write(conns["/resolver_state"], ts + 1, store.serialize_cdr(s, STATE_T))
