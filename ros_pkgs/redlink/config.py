@@ -255,8 +255,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("provenance.key_file", "str", "", "File holding the run key (hex) that authenticates every per-period "
        "message (an HMAC in its frame_id or label); empty: the key in $REDLINK_RUN_KEY, which redlink run sets, "
        "or none (samples are then not authenticated)."),
-    _p("provenance.writers", "str[]", [], "Expected publisher of each input, entries '/topic=node' (e.g. "
-       "'/effort_command=computed_torque_controller'); any other publisher is reported once in /diagnostics "
+    _p("provenance.writers", "str[]", [], "Expected publisher of each input, entries 'topic=node' (e.g. "
+       "'effort_command=computed_torque_controller'; relative names are in the node's namespace, so another "
+       "arm's node is not expected); any other publisher is reported once in /diagnostics "
        "(intruder_<topic>); empty: redlink run's plan."),
 )
 

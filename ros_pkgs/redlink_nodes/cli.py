@@ -1,6 +1,7 @@
 """The ``redlink`` command line.
 
     redlink run [SCENARIO] [--single-process] [--set KEY=VALUE ...] [--bags DIR] [--dds-interface ADDR]
+                [--namespace NS] [--domain-id N]                # NS: a whole arm under /NS
     redlink simulate [SCENARIO] [--set KEY=VALUE ...]      # redlink.runner, no ROS
     redlink record [TOPIC ...] [-o BAG]                    # record a running system
     redlink scenarios                                      # list the shipped scenarios
@@ -91,9 +92,10 @@ def cmd_run(args) -> int:
     mode = "one process" if args.single_process else "separate processes"
     if not args.single_process and composed_realtime(cfg):
         mode += ", simulator + controller in one"
-    print(f"redlink: running {cfg['scenario.name']} ({mode}, {cfg['sim.mode']})")
+    arm = f", namespace {args.namespace}" if args.namespace else ""
+    print(f"redlink: running {cfg['scenario.name']} ({mode}, {cfg['sim.mode']}{arm})")
     result = launch(cfg, bags_dir=args.bags, single_process=args.single_process, domain_id=args.domain_id,
-                    log=lambda s: print("redlink: " + s), dds_interface=args.dds_interface)
+                    log=lambda s: print("redlink: " + s), dds_interface=args.dds_interface, namespace=args.namespace)
     summary = bag_run_summary(result.bag) if result.bag.exists() else None
     loop = (summary or {}).get("sim_values", {}).get("real_time_factor")
     print(f"redlink: {result.message}; {result.simulated_time:.3g} s simulated in {result.wall_time:.3g} s "
@@ -327,7 +329,11 @@ def main(argv=None) -> int:
     p.add_argument("--single-process", action="store_true", help="compose every node on one executor")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
     p.add_argument("--bags", default="bags", help="where runs are written (default: bags/)")
-    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID (default: a free one); refused when this arm's nodes already run there")
+    p.add_argument("--namespace", default=None, metavar="NS",
+                   help="start the whole arm under this ROS namespace (topics /NS/joint_states, its own /NS/clock "
+                        "and /NS/diagnostics), so that several arms share one domain")
     p.add_argument("--dds-interface", metavar="ADDRESS|NAME", default=None,
                    help="also open DDS to this interface, for nodes on other hosts (default: loopback and shared "
                         "memory only; or $REDLINK_DDS_INTERFACE)")

@@ -94,21 +94,21 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         #: a function that queues it until the simulator has taken the torque in.
         self.defer = None
         self.modes = ModeFollower(self, self.n, self.dt, schedule, self._try_pending)
-        self.guard = provenance.InputGuard(self, ["/joint_setpoint", "/joint_states"])
-        self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
-        self.state_pub = self.create_publisher(ControllerState, "/controller_state", PIPELINE_QOS)
+        self.guard = provenance.InputGuard(self, ["joint_setpoint", "joint_states"])
+        self.effort_pub = self.create_publisher(Float64MultiArray, "effort_command", PIPELINE_QOS)
+        self.state_pub = self.create_publisher(ControllerState, "controller_state", PIPELINE_QOS)
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.create_subscription(JointTrajectory, "/joint_setpoint", self._on_setpoint, provenance.input_qos(), raw=True,
+        self.create_subscription(JointTrajectory, "joint_setpoint", self._on_setpoint, provenance.input_qos(), raw=True,
                                  event_callbacks=SubscriptionEventCallbacks(
-                                     matched=self.guard.on_matched("/joint_setpoint")))
+                                     matched=self.guard.on_matched("joint_setpoint")))
         # Realtime: only the newest state is worth an answer; a deep queue would turn a busy
         # moment into a growing delay between the state and the torque that answers it.
         state_qos = provenance.input_qos() if self.lockstep else QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=PIPELINE_QOS.reliability,
             durability=PIPELINE_QOS.durability)
-        self.create_subscription(JointState, "/joint_states", self._on_state, state_qos, raw=True,
+        self.create_subscription(JointState, "joint_states", self._on_state, state_qos, raw=True,
                                  event_callbacks=SubscriptionEventCallbacks(
-                                     matched=self.guard.on_matched("/joint_states")))
+                                     matched=self.guard.on_matched("joint_states")))
         self.get_logger().info(f"computed torque, Kp = {self.controller.kp.tolist()}, Kd = {self.controller.kd.tolist()}")
 
     def apply_parameters(self, cfg, changes):
@@ -126,13 +126,13 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.count(f"dropped_{what}")
         key = f"dropped_{what}_{why}"
         if key not in self.counters:
-            topic = "/joint_setpoint" if what == "setpoints" else "/joint_states"
-            self.get_logger().warning(f"{topic}: dropped a sample ({why}); publishers: "
+            topic = "joint_setpoint" if what == "setpoints" else "joint_states"
+            self.get_logger().warning(f"{self.guard.resolved(topic)}: dropped a sample ({why}); publishers: "
                                       f"{self.guard.describe_publishers(topic)}")
         self.count(key)
 
     def _on_setpoint(self, data: bytes) -> None:
-        if not self.guard.accepts(data, "/joint_setpoint", "setpoints"):
+        if not self.guard.accepts(data, "joint_setpoint", "setpoints"):
             return
         decoded = wire.decode_setpoint(data, self.n)
         if decoded is None:
@@ -190,7 +190,7 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
                                      f"joint(s)", modes=",".join(self.controller.joint_modes))
 
     def _on_state(self, data: bytes) -> None:
-        if not self.guard.accepts(data, "/joint_states", "states"):
+        if not self.guard.accepts(data, "joint_states", "states"):
             return
         decoded = wire.decode_joint_state(data, self.n)
         if decoded is None:
@@ -238,7 +238,7 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
                 self._reference_changed(mode, stamp, k)
         out = self.controller.compute(q, qd, q_des, qd_des, qdd_des)
         self.effort_pub.publish(self.guard.seal(wire.encode_effort(out.tau, dim_label=self.guard.tag(f"step:{k}")),
-                                                "/effort_command"))
+                                                "effort_command"))
         after = functools.partial(self._after_effort, state, setpoint, out)
         if self.defer is None:
             after()

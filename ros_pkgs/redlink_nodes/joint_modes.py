@@ -36,7 +36,7 @@ class ModeFollower:
         self.seen: set[int] = set()
         self.waiting: dict[int, tuple] = {}   # stamp -> (stamp, locked, limp, q, reason), not handed out yet
         self.on_message = on_message
-        self.sub = node.create_subscription(JointModes, "/joint_modes", self._on_msg, PIPELINE_QOS)
+        self.sub = node.create_subscription(JointModes, "joint_modes", self._on_msg, PIPELINE_QOS)
 
     def _on_msg(self, msg: JointModes) -> None:
         parsed = cv.msg_to_joint_modes(msg, self.n)

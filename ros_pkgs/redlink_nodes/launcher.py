@@ -27,6 +27,14 @@ How a run ended is :attr:`LaunchResult.code`, the exit code of ``redlink run``
 (:data:`EXIT_CODES`, docs/interfaces.md). The bags directory is checked before anything
 starts (not writable: one line naming it, code 2), and the scenario name becomes one path
 component of the run folder's name (:func:`safe_name`).
+
+``namespace`` (``redlink run --namespace arm1``) starts the whole arm under a namespace:
+every node process, and the recorder, gets ``-r __ns:=/arm1`` and the remaps of
+:data:`redlink_nodes.names.ARM_REMAPS` (its own ``/arm1/clock`` and ``/arm1/diagnostics``),
+so several arms run in one domain and each bag holds its arm's topics under their names
+(``/arm1/joint_states``). An explicit ``domain_id`` is claimed first
+(:mod:`redlink_nodes.domain_check`): a domain where this arm's nodes already run refuses
+the run with one line and code 2.
 """
 
 from __future__ import annotations
@@ -53,6 +61,7 @@ from redlink.validation import ParameterError
 from redlink.analysis.loaders import RUN_TOPIC_TYPES
 
 from . import provenance
+from .names import arm_arguments, normalize_namespace, written
 from .ros_env import PARENT_PID_ENV, ros_environment
 
 #: Topics of a redlink run (all recorded): the pipeline topics the analysis knows, plus
@@ -134,9 +143,10 @@ def safe_name(name: str) -> str:
     return clean or "run"
 
 
-def run_name(cfg: dict) -> str:
+def run_name(cfg: dict, namespace: str = "/") -> str:
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"
-    return f"{stamp}_{safe_name(cfg['scenario.name'])}"
+    arm = "" if namespace == "/" else "_" + safe_name(namespace.strip("/").replace("/", "_"))
+    return f"{stamp}_{safe_name(cfg['scenario.name'])}{arm}"
 
 
 def prepare_bags_dir(bags_dir: str | os.PathLike, name: str) -> tuple[pathlib.Path, pathlib.Path]:
@@ -190,11 +200,14 @@ def wiring(record_joint_states: bool) -> dict:
 
 
 def recorder_parameters(bag: str | os.PathLike, topics: list[str] = TOPICS) -> dict:
-    """The recorder's parameters for a run: the bag to create and the topics with their
-    types (so it subscribes at once instead of waiting to discover each type); the wall
-    clock stamps what it receives."""
-    return {"output": str(bag), "topics": list(topics), "types": [f"{t}={TOPIC_TYPES[t]}" for t in topics],
-            "use_sim_time": False}
+    """The recorder's parameters for a run: the bag to create and the topics (given by their
+    root-namespace names, :data:`TOPICS`) with their types (so it subscribes at once instead
+    of waiting to discover each type); the wall clock stamps what it receives. The names
+    are passed as the nodes write them (:func:`redlink_nodes.names.written`), so that the
+    recorder, started in the arm's namespace with the arm's remaps, resolves them to the
+    names the nodes publish on."""
+    return {"output": str(bag), "topics": [written(t) for t in topics],
+            "types": [f"{written(t)}={TOPIC_TYPES[t]}" for t in topics], "use_sim_time": False}
 
 
 def _parameter_arguments(parameters: dict) -> list[str]:
@@ -252,24 +265,28 @@ def check_scenario(cfg: dict) -> None:
 def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: bool = False,
            domain_id: int | None = None, record: bool = True, log: Callable[[str], None] = print,
            name: str | None = None, topics: list[str] | None = None,
-           dds_interface: str | None = None) -> LaunchResult:
+           dds_interface: str | None = None, namespace: str | None = None) -> LaunchResult:
     """Run a validated scenario through the stack; returns where the bag is and how it went.
 
     ``topics``: what the recorder records (default: every topic of the run, :data:`TOPICS`);
     e.g. ``["/diagnostics"]`` measures the stack without a recorder on its hot topics.
     ``dds_interface``: open the run to this interface besides loopback (multi-host;
     :func:`redlink_nodes.ros_env.ros_environment`); default ``$REDLINK_DDS_INTERFACE``.
+    ``namespace``: the arm's ROS namespace (module docstring); default the root.
+    ``domain_id`` given: claimed first; busy (this arm's nodes already there) stops the
+    run with one line and ``SystemExit(2)`` (:mod:`redlink_nodes.domain_check`).
 
     A parameter the core objects reject stops the run before anything starts, like a node's
     start-up failure: one line on stderr naming the parameter, then ``SystemExit(2)``.
     """
     from redlink.validation import ParameterError
     try:
+        namespace = normalize_namespace(namespace)
         check_scenario(cfg)
     except ParameterError as err:
         print(f"redlink: invalid parameter: {err}", file=sys.stderr, flush=True)
         raise SystemExit(2) from None
-    name = safe_name(name) if name else run_name(cfg)
+    name = safe_name(name) if name else run_name(cfg, namespace)
     bags_dir, work = prepare_bags_dir(bags_dir, name)
     bag = bags_dir / name
     topics = list(TOPICS if topics is None else topics)
@@ -286,6 +303,18 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     except ValueError as err:   # a domain id or an interface that is not allowed
         print(f"redlink: invalid parameter: {err}", file=sys.stderr, flush=True)
         raise SystemExit(EXIT_BAD_INPUT) from None
+    claim = None
+    if domain_id is not None:   # an id of the caller's choosing: is this arm's place in it free?
+        from .domain_check import claim as claim_domain
+        claim = claim_domain(env, namespace)
+        if claim.busy:
+            shutil.rmtree(work, ignore_errors=True)
+            print(claim.refusal(), file=sys.stderr, flush=True)
+            raise SystemExit(EXIT_BAD_INPUT)
+        if claim.others:
+            log(f"domain {domain_id} also has {', '.join(claim.others[:8])}"
+                + (f" and {len(claim.others) - 8} more" if len(claim.others) > 8 else "")
+                + " (not of this arm: left alone)")
     # The run key reaches the nodes through their environment only (the params file goes into
     # the bag); a key in the caller's environment is used as it is (two runs with one key give
     # identical bags).
@@ -293,10 +322,15 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     trajectory = sc.build_trajectory(cfg)
     simulated = sc.step_count(cfg, trajectory) * cfg["sim.dt"]
     start = time.monotonic()
-    if single_process:
-        result = _launch_single(cfg, bag, params_file, env, record, log, topics)
-    else:
-        result = _launch_multi(cfg, bag, work, params_file, env, record, log, topics)
+    arm = arm_arguments(namespace)
+    try:
+        if single_process:
+            result = _launch_single(cfg, bag, params_file, env, record, log, topics, arm)
+        else:
+            result = _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm)
+    finally:
+        if claim is not None:
+            claim.release()
     result.wall_time = time.monotonic() - start
     result.simulated_time = simulated if result.ok else result.simulated_time
     if bag.exists():
@@ -315,7 +349,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
 
 
 # ---------------------------------------------------------------- multi
-def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> LaunchResult:
+def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=()) -> LaunchResult:
     # Each child arms its parent-death signal against this pid (ros_env.die_with_parent).
     env = dict(env, **{PARENT_PID_ENV: str(os.getpid())})
     procs: dict[str, subprocess.Popen] = {}
@@ -347,7 +381,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
     ok, message, code = False, "", EXIT_NODE_DIED
     try:
         if record:
-            start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args",
+            start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args", *arm,
                                *_parameter_arguments(recorder_parameters(bag, topics))])
             deadline = time.monotonic() + 30.0
             while not bag.exists():
@@ -360,7 +394,8 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
                 time.sleep(0.02)
         processes = processes_for(cfg)
         for node in processes:
-            start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", "--params-file", str(params_file)])
+            start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", *arm, "--params-file",
+                         str(params_file)])
         log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})")
         sim_name = processes[-1]
         sim = procs[sim_name]
@@ -417,7 +452,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
 
 
 # --------------------------------------------------------------- single
-def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchResult:
+def _launch_single(cfg, bag, params_file, env, record, log, topics, arm=()) -> LaunchResult:
     import importlib
 
     import rclpy
@@ -431,7 +466,7 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
     saved = {k: os.environ.get(k) for k in keys}
     os.environ.update({k: env[k] for k in keys})
     context = rclpy.Context()
-    rclpy.init(args=["--ros-args", "--params-file", str(params_file)], context=context)
+    rclpy.init(args=["--ros-args", *arm, "--params-file", str(params_file)], context=context)
     nodes, recorder = [], None
     ok, message = False, ""
     classes = {"redundancy_resolver": ("redlink_nodes.redundancy_resolver", "RedundancyResolverNode"),
@@ -451,8 +486,9 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
     try:
         if record:
             from rclpy.parameter import Parameter
-            recorder = Recorder(output=str(bag), topics=topics, context=context, parameter_overrides=[
-                Parameter("types", Parameter.Type.STRING_ARRAY, recorder_parameters(bag, topics)["types"])])
+            wanted = recorder_parameters(bag, topics)
+            recorder = Recorder(output=str(bag), topics=wanted["topics"], context=context, parameter_overrides=[
+                Parameter("types", Parameter.Type.STRING_ARRAY, wanted["types"])])
             executor.add_node(recorder)
         realtime = cfg["sim.mode"] == "realtime"
         for name in _nodes_for(cfg):

@@ -11,8 +11,13 @@ the replay); a bag without ``/clock`` gets one ``rosgraph_msgs/Clock`` per repla
 message carrying its bag timestamp (as ``ros2 bag play --clock`` does). ``--no-clock``
 publishes no clock at all.
 
-QoS of every publisher: reliable, transient-local, keep-last 1000 (the pipeline QoS of
-the redlink nodes), which matches every kind of subscriber. ``--wait-for-subscribers``
+QoS of each publisher: what the recorded publishers offered (``offered_qos_profiles`` in
+the bag's metadata, :func:`offered_qos`), as ``ros2 bag play`` restores it: reliable when
+every recorded publisher was, transient-local when every one was (a late subscriber of
+``/joint_modes`` or a pipeline topic still gets the history), keep-last with the deepest
+recorded depth. A topic the bag has no QoS for (an older bag, a cut one) gets reliable,
+transient-local, keep-last 1000 (the pipeline QoS of the redlink nodes), which matches
+every kind of subscriber. ``--wait-for-subscribers``
 waits until the player's writers have seen the subscribers; a subscriber can see a
 writer a moment later, and a volatile one then misses what was published before, so
 subscribe transient-local (as the redlink nodes do) to receive a replay from its start.
@@ -80,7 +85,38 @@ def _qos():
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def _make_player_node(messages: list[RawMessage], clock: bool, **node_kwargs):
+def offered_qos(path: str | Path) -> dict[str, list]:
+    """{topic: [rosbags Qos, ...]}: the ``offered_qos_profiles`` of a bag's metadata.yaml
+    (empty lists where the recorder saw no publisher; {} for a bag without metadata)."""
+    path = Path(path)
+    if not (path.is_dir() and (path / "metadata.yaml").is_file()):
+        return {}
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    try:
+        with AnyReader([path]) as reader:
+            out: dict[str, list] = {}
+            for c in reader.connections:
+                out.setdefault(c.topic, []).extend(getattr(c.ext, "offered_qos_profiles", None) or [])
+            return out
+    except AnyReaderError:
+        return {}
+
+
+def replay_qos(profiles):
+    """The QoS to replay a topic with, from what its recorded publishers offered (rosbags
+    Qos objects; see the module docstring); the pipeline QoS when there are none."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    if not profiles:
+        return _qos()
+    reliable = all(q.reliability.name == "RELIABLE" for q in profiles)
+    latched = all(q.durability.name == "TRANSIENT_LOCAL" for q in profiles)
+    depth = max([int(q.depth) for q in profiles if q.history.name == "KEEP_LAST"] or [0])
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth if depth > 0 else 1000,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def _make_player_node(messages: list[RawMessage], clock: bool, qos: dict | None = None, **node_kwargs):
     from rclpy.node import Node
 
     from .recorder import import_message_type
@@ -92,7 +128,8 @@ def _make_player_node(messages: list[RawMessage], clock: bool, **node_kwargs):
         if m.topic in pubs or m.topic in skipped:
             continue
         try:
-            pubs[m.topic] = node.create_publisher(import_message_type(m.msgtype), m.topic, _qos())
+            pubs[m.topic] = node.create_publisher(import_message_type(m.msgtype), m.topic,
+                                                  replay_qos((qos or {}).get(m.topic)))
         except (ImportError, ValueError, AttributeError) as exc:
             skipped[m.topic] = f"{m.msgtype}: {exc}"
     clock_pub = None
@@ -114,7 +151,7 @@ def play(bag: str | Path, *, rate: float = 1.0, topics=None, loop: bool = False,
     if not messages:
         raise BagError(f"bag {bag}: no messages" + (f" on {', '.join(topics)}" if topics else ""))
     kwargs = {"context": context} if context is not None else {}
-    node, pubs, clock_pub, skipped = _make_player_node(messages, clock, **kwargs)
+    node, pubs, clock_pub, skipped = _make_player_node(messages, clock, offered_qos(bag), **kwargs)
     for topic, why in skipped.items():
         log(f"player: not replaying {topic} (message type not importable: {why})")
     messages = [m for m in messages if m.topic in pubs]

@@ -9,16 +9,20 @@ numbers but no publisher GID, and the Fast DDS of the wheels has no DDS Security
   A user of ``ros2 run`` exports the same variable or names a file holding it
   (``provenance.key_file``), or runs without one (``REDLINK_RUN_KEY=none`` makes
   ``redlink run`` do the same: benchmarks compare the two). The writer ends the message's tag string
-  (``/effort_command``: ``layout.dim[0].label``; ``/joint_setpoint``, ``/joint_states``,
-  ``/cp_target``: ``header.frame_id``) with ``mac:<16 hex digits>``: HMAC-SHA256 (truncated
-  to 64 bits) of the topic name and *every other byte of the serialized message* (stamp,
+  (``effort_command``: ``layout.dim[0].label``; ``joint_setpoint``, ``joint_states``,
+  ``cp_target``: ``header.frame_id``) with ``mac:<16 hex digits>``: HMAC-SHA256 (truncated
+  to 64 bits) of the topic's *resolved* name (after the namespace and remaps:
+  ``/arm1/joint_states`` under ``__ns:=/arm1``, the name on the wire, which writer and
+  reader share by construction) and *every other byte of the serialized message* (stamp,
   step, names, numbers, flags; trailing zero padding left out). A receiver with the key drops, and counts, every sample whose
   tag does not verify: it acts on nothing that a process without the key wrote, and a
   replayed sample of this run is refused by the step checks of the nodes (each step is
   answered once). Any ROS tool still reads the messages; only the tag text is new.
 * **The graph says who else publishes.** Each node knows the expected writer of each of
-  its inputs (the launcher's plan, :func:`plan_writers`, or ``provenance.writers``) and
-  checks the topic's publishers (``get_publishers_info_by_topic``: node name, namespace,
+  its inputs (the launcher's plan, :func:`plan_writers`, or ``provenance.writers``; a
+  relative node name is in the checking node's own namespace, so another arm's generator
+  is an intruder on this arm's ``cp_target``) and checks the topic's publishers
+  (``get_publishers_info_by_topic`` on the resolved name: node name, namespace,
   endpoint GID) whenever a publisher matches its subscription and every few seconds of
   wall time: an unexpected one is reported once (``intruder_<topic>`` in /diagnostics, its
   identity in the status and a warning in the log). This is detection, not filtering: it
@@ -52,12 +56,14 @@ _U32 = struct.Struct("<I")
 
 #: Offset of the tag's first character in the serialized message: after the encapsulation
 #: and a Header's stamp and string length (16), or, for a Float64MultiArray, after the
-#: encapsulation, the dimension count and the first label's length (12).
-TAG_OFFSET = {"/effort_command": 12, "/joint_setpoint": 16, "/joint_states": 16, "/cp_target": 16}
+#: encapsulation, the dimension count and the first label's length (12). Keyed by the
+#: topic's name as the nodes write it (relative: it moves with ``__ns`` and remaps).
+TAG_OFFSET = {"effort_command": 12, "joint_setpoint": 16, "joint_states": 16, "cp_target": 16}
 
-#: Who writes each control-path input in the standard plan (``redlink run``).
-PLAN_WRITERS = {"/cp_target": "trajectory_generator", "/joint_setpoint": "redundancy_resolver",
-                "/joint_states": "manipulator_sim", "/effort_command": "computed_torque_controller"}
+#: Who writes each control-path input in the standard plan (``redlink run``): node names
+#: relative to the namespace of the node that checks.
+PLAN_WRITERS = {"cp_target": "trajectory_generator", "joint_setpoint": "redundancy_resolver",
+                "joint_states": "manipulator_sim", "effort_command": "computed_torque_controller"}
 
 def input_qos():
     """QoS of a node's control-path subscriptions: the pipeline's (reliable, transient-local)
@@ -121,19 +127,29 @@ def _mac(key: bytes, topic: bytes, buf, a: int) -> bytes:
     return hmac.digest(key, b"".join((topic, buf[:a], tail)), "sha256")[:MAC_HEX // 2].hex().encode()
 
 
-def seal(buf: bytes, key: bytes, topic: str) -> bytes:
+def tag_offset(topic: str) -> int:
+    """:data:`TAG_OFFSET` of a topic given by any form of its name (``joint_states``,
+    ``/joint_states``, ``/arm1/joint_states``): keyed by the last name token."""
+    return TAG_OFFSET[topic.rsplit("/", 1)[-1]]
+
+
+def seal(buf: bytes, key: bytes, topic: str, start: int | None = None, topic_bytes: bytes | None = None) -> bytes:
     """Write the MAC over the placeholder at the end of the tag of ``buf`` (a message
-    encoded with :func:`tag_text`); returns the new bytes."""
-    start = TAG_OFFSET[topic]
+    encoded with :func:`tag_text`); returns the new bytes. ``topic``: the resolved name
+    the MAC covers; ``start``/``topic_bytes``: its tag offset and encoded name, when the
+    caller has them at hand (:class:`InputGuard` computes them once, not per message)."""
+    if start is None:
+        start = tag_offset(topic)
     (length,) = _U32.unpack_from(buf, start - 4)
     a = start + length - 1 - MAC_HEX
-    return b"".join((buf[:a], _mac(key, topic.encode(), buf, a), buf[a + MAC_HEX:]))
+    return b"".join((buf[:a], _mac(key, topic_bytes or topic.encode(), buf, a), buf[a + MAC_HEX:]))
 
 
-def verify(buf, key: bytes, topic: str) -> str | None:
-    """None when the tag of ``buf`` verifies under ``key``; else the reason (``"no MAC"``,
-    ``"bad MAC"``, ``"malformed"``). Never raises."""
-    start = TAG_OFFSET[topic]
+def verify(buf, key: bytes, topic: str, start: int | None = None, topic_bytes: bytes | None = None) -> str | None:
+    """None when the tag of ``buf`` verifies under ``key`` for the resolved name ``topic``;
+    else the reason (``"no MAC"``, ``"bad MAC"``, ``"malformed"``). Never raises."""
+    if start is None:
+        start = tag_offset(topic)
     try:
         if start == 12 and _U32.unpack_from(buf, 4)[0] < 1:
             return "no MAC"                         # a Float64MultiArray without dimensions
@@ -145,7 +161,7 @@ def verify(buf, key: bytes, topic: str) -> str | None:
         mac = bytes(buf[a:end])
     except struct.error:
         return "malformed"
-    return None if hmac.compare_digest(mac, _mac(key, topic.encode(), buf, a)) else "bad MAC"
+    return None if hmac.compare_digest(mac, _mac(key, topic_bytes or topic.encode(), buf, a)) else "bad MAC"
 
 
 def strip_tag(text: str) -> str:
@@ -165,24 +181,28 @@ def parse_step(text: str) -> int | None:
 # -------------------------------------------------------------- writers
 def plan_writers(cfg: dict) -> list[str]:
     """``topic=node`` for each control-path topic in the standard plan of ``cfg`` (a
-    joint-space demand's setpoints come from the generator)."""
+    joint-space demand's setpoints come from the generator); topic and node names are
+    relative, so the one plan serves an arm under any namespace."""
     from redlink import scenario as sc
     writers = dict(PLAN_WRITERS)
     if sc.is_joint_space(cfg):
-        writers["/joint_setpoint"] = "trajectory_generator"
+        writers["joint_setpoint"] = "trajectory_generator"
     return [f"{t}={n}" for t, n in writers.items()]
 
 
 def parse_writers(entries: Iterable[str]) -> dict[str, set[str]]:
-    """``["/effort_command=computed_torque_controller", ...]`` -> {topic: {node, ...}}
-    (``a,b`` lists several); raises ValueError naming the entry."""
+    """``["effort_command=computed_torque_controller", "/arm1/cp_target=/arm1/gen_a,gen_b"]``
+    -> {topic: {node, ...}} as written (``a,b`` lists several; relative or absolute names,
+    resolved by :class:`InputGuard`); raises ValueError naming the entry."""
     out: dict[str, set[str]] = {}
     for e in entries:
         topic, sep, nodes = e.partition("=")
         names = {n.strip() for n in nodes.split(",") if n.strip()}
-        if not sep or not topic.startswith("/") or not names:
-            raise ValueError(f"provenance.writers entry {e!r}: expected '/topic=node' or '/topic=node_a,node_b'")
-        out.setdefault(topic.strip(), set()).update(names)
+        topic = topic.strip()
+        if not sep or not topic or topic.strip("/") != topic.lstrip("/") or not names:
+            raise ValueError(f"provenance.writers entry {e!r}: expected 'topic=node' or 'topic=node_a,node_b' "
+                             f"(names relative to the node's namespace, or absolute)")
+        out.setdefault(topic, set()).update(names)
     return out
 
 
@@ -212,11 +232,21 @@ class InputGuard:
         except ValueError as err:
             from redlink.validation import ParameterError
             node._fail_start(ParameterError("provenance.writers", cfg.get("provenance.writers"), str(err)))
-        self.topics = list(topics)
-        self.expected = {t: writers.get(t, {PLAN_WRITERS.get(t, "")}) for t in self.topics}
+        # Every name resolved once, here (namespace and remaps), never per message: the
+        # graph is asked about, and the MACs cover, the names on the wire.
+        self._resolved = {t: node.resolve_topic_name(t) for t in TAG_OFFSET}
+        self._seal = {t: (TAG_OFFSET[t], self._resolved[t].encode()) for t in TAG_OFFSET}
+        namespace = node.get_namespace()
+        self._writers: dict[str, set[str]] = {}        # resolved topic -> full node names
+        for topic, names in writers.items():
+            full = {n if n.startswith("/") else _full_name(n, namespace) for n in names}
+            self._writers.setdefault(self._resolve(topic), set()).update(full)
+        self.topics: list[str] = []
+        self.expected: dict[str, set[str]] = {}       # written name -> full names of its expected writers
         self.seen: set[bytes] = set()                 # endpoint GIDs already judged
         self.intruders: list[str] = []
-        self._topic_bytes = {t: t.encode() for t in TAG_OFFSET}
+        for t in topics:
+            self.add_topic(t)
         node.status_values["authentication"] = ("HMAC-SHA256/64 with the run key from " + self.key_source
                                                 if self.key else self.key_source)
         if self.key is None:
@@ -227,25 +257,48 @@ class InputGuard:
             self.timer = node.create_timer(GRAPH_CHECK_PERIOD, self.check_graph,
                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def _resolve(self, topic: str) -> str:
+        name = self._resolved.get(topic)
+        return name if name is not None else self.node.resolve_topic_name(topic)
+
+    def resolved(self, topic: str) -> str:
+        """The name on the wire of ``topic`` as the node writes it (``joint_states`` ->
+        ``/arm1/joint_states`` under ``__ns:=/arm1``)."""
+        return self._resolve(topic)
+
+    def add_topic(self, topic: str) -> None:
+        """Watch the publishers of one more input (``topic`` as the node writes it)."""
+        if topic in self.expected:
+            return
+        self.topics.append(topic)
+        self.expected[topic] = self._writers.get(self._resolve(topic)) or {
+            _full_name(PLAN_WRITERS.get(topic, ""), self.node.get_namespace())}
+
     # ------------------------------------------------------------- key
     def tag(self, prefix: str) -> str:
         return tag_text(prefix, self.key is not None)
 
     def seal(self, buf: bytes, topic: str) -> bytes:
-        return buf if self.key is None else seal(buf, self.key, topic)
+        """``buf`` with its MAC for ``topic`` (as the node writes it; the MAC covers the resolved name)."""
+        if self.key is None:
+            return buf
+        start, name = self._seal[topic]
+        return seal(buf, self.key, "", start, name)
 
     def accepts(self, buf, topic: str, what: str) -> bool:
         """True when ``buf`` may be acted on; else counts ``dropped_<what>``,
         ``dropped_<what>_unauthenticated`` and says it once in the log."""
         if self.key is None:
             return True
-        why = verify(buf, self.key, topic)
+        start, name = self._seal[topic]
+        why = verify(buf, self.key, "", start, name)
         if why is None:
             return True
         self.node.count(f"dropped_{what}")
         key = f"dropped_{what}_unauthenticated"
         if key not in self.node.counters:
-            self.node.get_logger().warning(f"{topic}: dropped a sample that does not carry this run's MAC ({why}); "
+            self.node.get_logger().warning(f"{self._resolve(topic)}: dropped a sample that does not carry this run's "
+                                           f"MAC ({why}); "
                                            f"publishers: {self.describe_publishers(topic)}")
             self.check_graph()
         self.node.count(key)
@@ -254,7 +307,7 @@ class InputGuard:
     # ----------------------------------------------------------- graph
     def describe_publishers(self, topic: str) -> str:
         try:
-            infos = self.node.get_publishers_info_by_topic(topic)
+            infos = self.node.get_publishers_info_by_topic(self._resolve(topic))
         except Exception:  # the node is going away
             return "unknown"
         return ", ".join(f"{_full_name(i.node_name, i.node_namespace)} (gid {bytes(i.endpoint_gid).hex()[:24]})"
@@ -271,7 +324,7 @@ class InputGuard:
         """Report every publisher of our inputs that is not an expected writer, once per GID."""
         for topic in ([only] if only else self.topics):
             try:
-                infos = self.node.get_publishers_info_by_topic(topic)
+                infos = self.node.get_publishers_info_by_topic(self._resolve(topic))
             except Exception:
                 return
             for info in infos:
@@ -282,7 +335,7 @@ class InputGuard:
                     continue          # matched before its participant's node names arrived: judged later
                 self.seen.add(gid)
                 full = _full_name(info.node_name, info.node_namespace)
-                if info.node_name in self.expected[topic] or full in self.expected[topic]:
+                if full in self.expected[topic]:      # name and namespace: another arm's node is not ours
                     continue
                 self._report(topic, full, gid)
 
@@ -291,7 +344,7 @@ class InputGuard:
         key = "intruder_" + topic.strip("/").replace("/", "_")
         node.count(key)
         expected = ", ".join(sorted(self.expected[topic]))
-        text = f"{topic}: unexpected publisher {full} (gid {gid.hex()[:24]}), expected {expected}"
+        text = f"{self._resolve(topic)}: unexpected publisher {full} (gid {gid.hex()[:24]}), expected {expected}"
         self.intruders.append(text)
         node.status_values["intruders"] = "; ".join(self.intruders[-8:])
         node.get_logger().warning(text + (": samples without this run's MAC are dropped" if self.key else

@@ -48,6 +48,19 @@ Recording details
   everything waiting every ``TAKE_PERIOD`` s, each message with its info (the
   EventsExecutor cannot hand a message info to a callback: rclpy raises
   ``SystemError``), which also saves a dispatch per message.
+- Offered QoS: ``offered_qos_profiles`` of every topic in ``metadata.yaml`` (rosbag2's
+  Jazzy format, version 9: a list of ``{history, depth, reliability, durability, deadline,
+  lifespan, liveliness, liveliness_lease_duration, avoid_ros_namespace_conventions}``, one
+  per publisher seen) and in the MCAP channel's metadata, so that ``ros2 bag play`` and
+  ``redlink play`` restore transient-local durability. A topic subscribed before any
+  publisher exists (``types``: at once, so that nothing is missed) gets its MCAP channel
+  at its first message, when its publisher is known; the graph is read every
+  ``discovery_period`` besides, and ``metadata.yaml`` lists every publisher seen while the
+  recorder ran (the pipeline's nodes exit before the recorder closes).
+- Namespaces: topic names are resolved in the recorder's namespace with its remaps
+  (``-r __ns:=/arm1``: ``joint_states`` is ``/arm1/joint_states``) and recorded under those
+  names; the namespace goes into ``metadata.yaml`` (``custom_data``,
+  ``redlink.recorder.namespace``), which ``redlink analyze`` reads.
 - Message definitions: the installed ``.msg`` texts *with their comments* (the units
   of every redlink_msgs field travel inside every bag), concatenated as rosbag2 does;
   the RIHS01 hash is computed from that text (it equals the one rosidl generates).
@@ -137,7 +150,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 
 from redlink.validation import ParameterError
 from redlink.analysis.bag import BagError, installed_typestore, message_definition
-from redlink.analysis.loaders import RECORDER_LOSSES_KEY
+from redlink.analysis.loaders import RECORDER_LOSSES_KEY, RECORDER_NAMESPACE_KEY
 
 from .ros_env import die_with_parent
 
@@ -230,7 +243,7 @@ def _to_rosbags_qos(profile: QoSProfile):
 class _Topic:
     name: str
     msgtype: str
-    connection: Any
+    connection: Any                               # None until the first message (or the close)
     subscription: Any
     count: int = 0
     first_ns: int | None = None
@@ -247,6 +260,8 @@ class _Topic:
     publishers: int = 0                           # most publishers seen at once
     write: Any = None                             # (data, info) -> None: the bag writer
     lost_event: Any = None                        # the subscription's message-lost handler
+    definition: Any = None                        # the message definition (text, RIHS01)
+    offered: dict = field(default_factory=dict)   # publisher GID -> its QoS (rosbags Qos)
 
     def note_sequence(self, seq: int | None) -> None:
         """Account for a message with publication sequence number ``seq``."""
@@ -433,6 +448,7 @@ class Recorder(Node):
                                         start_parameter_services=False, enable_rosout=False)
         self._writer = Writer(self.output, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
+        self._writer.set_custom_data(RECORDER_NAMESPACE_KEY, self.get_namespace())
 
         what = ", ".join(self._wanted) if self._wanted else "every topic"
         self.get_logger().info(f"recording {what} to {self.output}")
@@ -534,6 +550,7 @@ class Recorder(Node):
             for timer in (self._discovery_timer, self._flush_timer, self._take_timer, self._space_timer):
                 if timer is not None:
                     timer.cancel()
+            self._write_offered_qos()
             self._write_losses()
             try:
                 if not write_failed:
@@ -594,11 +611,41 @@ class Recorder(Node):
             return {name: t.losses() for name, t in sorted(self._topics.items())}
 
     def _count_publishers(self) -> None:
-        for name, t in self._topics.items():
-            try:
-                t.publishers = max(t.publishers, self.count_publishers(name))
-            except Exception:   # the node is being torn down
-                pass
+        for t in self._topics.values():
+            self._note_publishers(t)
+
+    def _note_publishers(self, t: _Topic) -> None:
+        """How many publishers ``t`` has (the most seen at once) and the QoS each offers."""
+        try:
+            infos = self.get_publishers_info_by_topic(t.name)
+        except Exception:   # the node is being torn down
+            return
+        t.publishers = max(t.publishers, len(infos))
+        for info in infos:
+            gid = bytes(info.endpoint_gid)
+            if gid not in t.offered:
+                t.offered[gid] = _to_rosbags_qos(info.qos_profile)
+
+    def _connect(self, t: _Topic) -> None:
+        """The topic's MCAP channel, with the QoS its publishers offer (called with the lock held)."""
+        self._note_publishers(t)
+        t.connection = self._writer.add_connection(
+            t.name, t.msgtype, msgdef=t.definition.text, rihs01=t.definition.rihs01,
+            offered_qos_profiles=list(t.offered.values()))
+
+    def _write_offered_qos(self) -> None:
+        """metadata.yaml's ``offered_qos_profiles``: every publisher seen while recording (the
+        writer reads the connections' lists when it closes); a topic that never had a message
+        gets its channel now."""
+        try:
+            for t in self._topics.values():
+                if t.connection is None:
+                    self._connect(t)
+                else:
+                    self._note_publishers(t)
+                    t.connection.ext.offered_qos_profiles[:] = list(t.offered.values())
+        except Exception as exc:   # never let the QoS cost the bag
+            self.get_logger().error(f"could not write the offered QoS into metadata.yaml: {exc}")
 
     def _write_losses(self) -> None:
         """The losses into metadata.yaml's ``custom_data`` (written when the writer closes)."""
@@ -698,11 +745,10 @@ class Recorder(Node):
         with self._lock:
             if self._closed or topic in self._topics:
                 return
-            connection = self._writer.add_connection(
-                topic, msgtype, msgdef=definition.text, rihs01=definition.rihs01,
-                offered_qos_profiles=[_to_rosbags_qos(q) for q in offered])
-            entry = _Topic(topic, msgtype, connection, None,
+            entry = _Topic(topic, msgtype, None, None, definition=definition,
                            transient_local=durability == DurabilityPolicy.TRANSIENT_LOCAL)
+            if offered:            # else at the first message, when its publisher is known
+                self._connect(entry)
             self._topics[topic] = entry
 
         # On the taker node, which no executor spins: _take_all takes its messages with
@@ -734,6 +780,8 @@ class Recorder(Node):
                     self._dropped += 1
                     return
                 try:
+                    if entry.connection is None:
+                        self._connect(entry)
                     writer.write(entry.connection, t_ns, data)
                 except OSError as err:
                     self._write_failed(err)

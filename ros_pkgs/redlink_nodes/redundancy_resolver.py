@@ -84,11 +84,11 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.last_resolved = -1            # index of the last target solved
         self.solve_lead_ns = 0.0           # real time: running mean of a solve's wall time (ns)
         self.stale_ns = HOLD_AFTER * self.step_ns   # the controller's window (redlink.control.setpoint_hold)
-        self.guard = provenance.InputGuard(self, ["/cp_target"])
+        self.guard = provenance.InputGuard(self, ["cp_target"])
         self.n = self.mechanism.n
         self.names = cv.joint_names(self.n)
-        self.setpoint_pub = self.create_publisher(JointTrajectory, "/joint_setpoint", PIPELINE_QOS)
-        self.state_pub = self.create_publisher(ResolverState, "/resolver_state", PIPELINE_QOS)
+        self.setpoint_pub = self.create_publisher(JointTrajectory, "joint_setpoint", PIPELINE_QOS)
+        self.state_pub = self.create_publisher(ResolverState, "resolver_state", PIPELINE_QOS)
         self.pending: deque = deque()       # targets waiting for a mode change or a measured state
         self.states: dict[int, np.ndarray] = {}
         self.state_sub = None
@@ -96,9 +96,9 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         if any(f.mode == "limp" for f in schedule):
             self._follow_states()            # before the run starts: no state is missed
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.sub = self.create_subscription(CartesianTarget, "/cp_target", self._on_target, provenance.input_qos(), raw=True,
+        self.sub = self.create_subscription(CartesianTarget, "cp_target", self._on_target, provenance.input_qos(), raw=True,
                                             event_callbacks=SubscriptionEventCallbacks(
-                                                matched=self.guard.on_matched("/cp_target")))
+                                                matched=self.guard.on_matched("cp_target")))
         self.last_status = ResolverStatus.OK
         self.get_logger().info(f"{self.resolver.method} resolver, objective {self.resolver.objective.name}"
                                + (f", {len(schedule)} scheduled failure(s)" if schedule else ""))
@@ -126,14 +126,13 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
     def _follow_states(self) -> None:
         """Subscribe to /joint_states (transient-local: the recent history comes too)."""
         if self.state_sub is None:
-            self.guard.topics.append("/joint_states")
-            self.guard.expected["/joint_states"] = {provenance.PLAN_WRITERS["/joint_states"]}
-            self.state_sub = self.create_subscription(JointState, "/joint_states", self._on_state, provenance.input_qos(),
+            self.guard.add_topic("joint_states")
+            self.state_sub = self.create_subscription(JointState, "joint_states", self._on_state, provenance.input_qos(),
                                                       raw=True, event_callbacks=SubscriptionEventCallbacks(
-                                                          matched=self.guard.on_matched("/joint_states")))
+                                                          matched=self.guard.on_matched("joint_states")))
 
     def _on_state(self, data: bytes) -> None:
-        if not self.guard.accepts(data, "/joint_states", "states"):
+        if not self.guard.accepts(data, "joint_states", "states"):
             return
         st = wire.decode_joint_state(data, self.n)
         if st is None or not wire.finite(st[1], st[2]) or st[0] % self.step_ns:
@@ -143,7 +142,7 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self._drain()
 
     def _on_target(self, data: bytes) -> None:
-        if not self.guard.accepts(data, "/cp_target", "targets"):
+        if not self.guard.accepts(data, "cp_target", "targets"):
             return
         target = wire.decode_target(data)
         if target is None:
@@ -162,7 +161,8 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         first = key not in self.counters
         self.count(key)
         if first:
-            text = f"{text}: refused; publishers of /cp_target: {self.guard.describe_publishers('/cp_target')}"
+            text = (f"{text}: refused; publishers of {self.guard.resolved('cp_target')}: "
+                    f"{self.guard.describe_publishers('cp_target')}")
             self.get_logger().warning(text)
             self.publish_diagnostics(self.get_clock().now().nanoseconds, "warn", text)
 
@@ -225,7 +225,7 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         if step.has_setpoint:
             self.setpoint_pub.publish(self.guard.seal(wire.encode_setpoint(
                 step.q, step.qd, step.qdd, stamp, self.names, msg.index,
-                frame_id=self.guard.tag(f"step:{msg.index}")), "/joint_setpoint"))
+                frame_id=self.guard.tag(f"step:{msg.index}")), "joint_setpoint"))
         self.state_pub.publish(wire.encode_resolver_state(step, stamp))
         if not self.lockstep:   # real time: how far ahead of the clock a target must be to be solved in time
             took = (time.monotonic() - started) * cv.NS

@@ -47,9 +47,9 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
         self.guard = provenance.InputGuard(self, [])     # signs; /clock is its only input
         self.target_tag = self.guard.tag("base")
         if self.joint_space:
-            self.pub = self.create_publisher(JointTrajectory, "/joint_setpoint", PIPELINE_QOS)
+            self.pub = self.create_publisher(JointTrajectory, "joint_setpoint", PIPELINE_QOS)
         else:
-            self.pub = self.create_publisher(CartesianTarget, "/cp_target", PIPELINE_QOS)
+            self.pub = self.create_publisher(CartesianTarget, "cp_target", PIPELINE_QOS)
         self.next_index = 0
         # Only the newest tick paces the generator: a queue of ticks (the pipeline's depth of
         # 1000) made a starved generator work through stale ones in real time, releasing
@@ -79,9 +79,9 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
             if self.joint_space:
                 self.pub.publish(self.guard.seal(wire.encode_setpoint(
                     sample.q, sample.qd, sample.qdd, stamp, self.names, k, frame_id=self.guard.tag(f"step:{k}")),
-                    "/joint_setpoint"))
+                    "joint_setpoint"))
             else:
-                self.pub.publish(self.guard.seal(wire.encode_target(sample, stamp, self.target_tag), "/cp_target"))
+                self.pub.publish(self.guard.seal(wire.encode_target(sample, stamp, self.target_tag), "cp_target"))
             self.count("published")
             self.next_index += 1
             if final:

@@ -146,17 +146,17 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.wait_since = time.monotonic()
         self.lock = threading.Lock()
         self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS)
-        self.state_pub = self.create_publisher(JointState, "/joint_states", PIPELINE_QOS)
-        self.pose_pub = self.create_publisher(PoseStamped, "/ee_pose", PIPELINE_QOS)
-        self.modes_pub = self.create_publisher(JointModes, "/joint_modes", PIPELINE_QOS)
+        self.state_pub = self.create_publisher(JointState, "joint_states", PIPELINE_QOS)
+        self.pose_pub = self.create_publisher(PoseStamped, "ee_pose", PIPELINE_QOS)
+        self.modes_pub = self.create_publisher(JointModes, "joint_modes", PIPELINE_QOS)
         # On the service thread (redlink_nodes.services): answered while the loop is busy.
         self.service_thread.create_service(FailJoint, "~/fail_joint", self._on_fail_joint)
-        self.guard = provenance.InputGuard(self, ["/effort_command"])
+        self.guard = provenance.InputGuard(self, ["effort_command"])
         self.state_tag = self.guard.tag("")    # frame_id of /joint_states: the MAC alone (the stamp is k·dt)
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.create_subscription(Float64MultiArray, "/effort_command", self._on_command, provenance.input_qos(), raw=True,
+        self.create_subscription(Float64MultiArray, "effort_command", self._on_command, provenance.input_qos(), raw=True,
                                  event_callbacks=SubscriptionEventCallbacks(
-                                     matched=self.guard.on_matched("/effort_command")))
+                                     matched=self.guard.on_matched("effort_command")))
         self.start_timer = self.create_timer(0.01, self._try_start)
         self.watchdog = self.create_timer(0.25, self._watch)
         self.get_logger().info(f"{self.mechanism.name}: {self.total} periods of {self.dt} s, {cfg['sim.mode']}")
@@ -166,7 +166,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         if self.started:
             return
         ready = (self.state_pub.get_subscription_count() >= self.cfg["sim.wait_for_subscribers"]
-                 and self.count_publishers("/effort_command") >= 1)
+                 and self.count_publishers(self.guard.resolved("effort_command")) >= 1)
         if not ready:
             if time.monotonic() - self.wait_since > 60.0:
                 self._stop("error", "no controller or listeners appeared within 60 s", code=4)
@@ -194,7 +194,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         s = self.plant.state
         self.last_published = self.k
         self.state_pub.publish(self.guard.seal(wire.encode_joint_state(stamp, self.state_tag, self.names, s.q, s.qd,
-                                                                       self.applied), "/joint_states"))
+                                                                       self.applied), "joint_states"))
         self.published_at = time.monotonic()
         self.awaiting = True
         self.wait_since = self.published_at
@@ -293,13 +293,13 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.count("dropped_commands")
         key = f"dropped_commands_{why}"
         if key not in self.counters and why not in ("stale", "unauthenticated"):   # those say it themselves
-            self.get_logger().warning(f"/effort_command: dropped a command ({why}) while at step {self.k}; "
-                                      f"publishers: {self.guard.describe_publishers('/effort_command')}")
+            self.get_logger().warning(f"{self.guard.resolved('effort_command')}: dropped a command ({why}) while at step {self.k}; "
+                                      f"publishers: {self.guard.describe_publishers('effort_command')}")
         self.count(key)
 
     def _on_command(self, data: bytes) -> None:
         now = time.monotonic()
-        if not self.guard.accepts(data, "/effort_command", "commands"):
+        if not self.guard.accepts(data, "effort_command", "commands"):
             return
         decoded = wire.decode_effort(data, self.n, with_label=True)
         if decoded is None:

@@ -64,6 +64,9 @@ SIM_STATUS = "redlink/manipulator_sim"
 #: ``custom_data`` key of metadata.yaml where the recorder writes its losses (a JSON object
 #: topic -> {received, lost, counted_by, ...}; see redlink_nodes.recorder, "Losses").
 RECORDER_LOSSES_KEY = "redlink.recorder.losses"
+#: ``custom_data`` key of metadata.yaml with the recorder's ROS namespace (``/arm1``):
+#: an arm started under a namespace records its topics as ``/arm1/joint_states``, ...
+RECORDER_NAMESPACE_KEY = "redlink.recorder.namespace"
 
 #: Topics :func:`load_bag` reads (``/joint_states`` only as a fallback).
 ANALYSIS_TOPICS = ("/controller_state", "/joint_setpoint", "/cp_target", "/ee_pose",
@@ -228,8 +231,64 @@ def _forward_xy(mech, q: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- bags
 
+def bag_namespace(path: str | os.PathLike[str]) -> str:
+    """The ROS namespace of the arm a bag recorded (``/`` for the root), so that a bag of
+    ``redlink run --namespace arm1`` (topics ``/arm1/joint_states``, ...) reads like any other.
+
+    From the recorder's word in metadata.yaml (:data:`RECORDER_NAMESPACE_KEY`) when it is
+    there; else from the topics (a bag of ``ros2 bag record``, or one cut before its
+    metadata was written): the root when it holds a run topic under its own name, else
+    the one prefix under which run topics appear. Raises :class:`LoadError` for a bag
+    with the topics of several arms and none at the root (analyse one arm per bag)."""
+    import yaml
+    path = Path(path)
+    meta = path / "metadata.yaml"
+    if meta.is_file():
+        try:
+            info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+            said = (info.get("custom_data") or {}).get(RECORDER_NAMESPACE_KEY)
+            if said:
+                return str(said)
+            names = [t["topic_metadata"]["name"] for t in info.get("topics_with_message_count") or []]
+        except (OSError, KeyError, TypeError, yaml.YAMLError):
+            names = []
+    else:
+        from .bag import bag_summary
+        try:
+            names = list(bag_summary(path)["topics"])
+        except Exception:   # unreadable: the readers say why
+            return "/"
+    leaves = {t.rsplit("/", 1)[-1] for t in RUN_TOPIC_TYPES} - {"clock", "diagnostics"}
+    prefixes = {n.rsplit("/", 1)[0] or "/" for n in names if n.rsplit("/", 1)[-1] in leaves}
+    if "/" in prefixes or not prefixes:
+        return "/"
+    if len(prefixes) > 1:
+        raise LoadError(f"bag {path} holds the topics of several arms ({', '.join(sorted(prefixes))}); "
+                        f"expected the topics of one arm (record each arm's namespace into its own bag)")
+    return prefixes.pop()
+
+
+def _bag_topic_names(path: Path, topics) -> dict[str, str]:
+    """{name in the bag: run topic} for ``topics`` (root-namespace names) of a namespaced
+    bag (see :func:`bag_namespace`); empty for a bag of the root namespace."""
+    namespace = bag_namespace(path)
+    if namespace == "/":
+        return {}
+    return {namespace + t: t for t in topics}
+
+
 def _read(path: Path, topics) -> tuple[dict, list[str], bool]:
-    """Messages, notes (recovery warnings) and whether the bag was truncated."""
+    """Messages (keyed by the run topics' root-namespace names, whatever the arm's
+    namespace), notes (recovery warnings) and whether the bag was truncated."""
+    names = _bag_topic_names(path, topics)
+    if names:
+        inverse = {t: n for n, t in names.items()}
+        data, notes, truncated = _read_as_recorded(path, [inverse[t] for t in topics])
+        return {names.get(k, k): v for k, v in data.items()}, notes, truncated
+    return _read_as_recorded(path, topics)
+
+
+def _read_as_recorded(path: Path, topics) -> tuple[dict, list[str], bool]:
     notes: list[str] = []
     truncated = False
     with warnings.catch_warnings(record=True) as caught:
@@ -563,9 +622,12 @@ def _load_bag_columns(path: Path) -> RunData | None:
     """
     from .fastcdr import read_columns
 
-    topics = read_columns(path, COLUMN_SPEC)
+    names = _bag_topic_names(path, COLUMN_SPEC)
+    inverse = {t: n for n, t in names.items()}
+    topics = read_columns(path, {inverse.get(t, t): spec for t, spec in COLUMN_SPEC.items()})
     if topics is None:
         return None
+    topics = {names.get(k, k): v for k, v in topics.items()}
 
     def get(name):
         t = topics.get(name)
@@ -680,7 +742,12 @@ def _load_bag_columns(path: Path) -> RunData | None:
     return run
 
 def read_bag_quiet(path: Path, topic: str) -> list:
-    """One topic of a bag, [] when absent or unreadable (warnings already reported)."""
+    """One topic of a bag (by its root-namespace name), [] when absent or unreadable
+    (warnings already reported)."""
+    try:
+        topic = next(iter(_bag_topic_names(path, [topic])), topic)
+    except LoadError:
+        return []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BagTruncatedWarning)
         try:

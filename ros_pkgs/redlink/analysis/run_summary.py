@@ -15,7 +15,7 @@ import pathlib
 import numpy as np
 
 from .bag import bag_summary, read_bag
-from .loaders import _F8S, _STAMP, COLUMN_SPEC, _pairs, _stamps
+from .loaders import _F8S, _STAMP, COLUMN_SPEC, LoadError, _bag_topic_names, _pairs, _stamps
 
 #: What the summary reads column-wise (:func:`.fastcdr.read_columns`).
 SUMMARY_SPEC = {
@@ -36,17 +36,23 @@ def bag_run_summary(path: str | pathlib.Path, *, fast: bool = True) -> dict:
     (``/controller_state``), the simulator's final status (``/diagnostics``).
 
     ``fast`` (default) decodes the topics column-wise where the bag allows it; False
-    decodes every message with rosbags (the reference the tests compare it with).
+    decodes every message with rosbags (the reference the tests compare it with). A bag of
+    an arm under a namespace (``/arm1/cp_target``, ...) reads alike (:func:`.loaders.bag_namespace`).
     """
+    try:
+        names = _bag_topic_names(pathlib.Path(path), SUMMARY_SPEC)   # {name in the bag: run topic}
+    except LoadError:
+        names = {}
     if fast:
         from .fastcdr import read_columns
 
-        topics = read_columns(path, SUMMARY_SPEC)
+        inverse = {t: n for n, t in names.items()}
+        topics = read_columns(path, {inverse.get(t, t): spec for t, spec in SUMMARY_SPEC.items()})
         if topics is not None:
-            out = _from_columns(path, topics)
+            out = _from_columns(path, {names.get(k, k): v for k, v in topics.items()})
             if out is not None:
                 return out
-    return _from_messages(path)
+    return _from_messages(path, names)
 
 
 def _tracking(out: dict, stamps_t, xy_t, stamps_p, xy_p) -> None:
@@ -81,9 +87,10 @@ def _final_status(out: dict, diagnostics) -> None:
         out["sim_values"] = {kv.key: kv.value for kv in final.values}
 
 
-def _from_messages(path) -> dict:
+def _from_messages(path, names: dict | None = None) -> dict:
     data = read_bag(path, recover=True)
     out: dict = {"bag": str(path), "counts": {t: len(v) for t, v in data.items()}}
+    data = {(names or {}).get(k, k): v for k, v in data.items()}
     targets = {_stamp(m): (m.x, m.y) for _, m in data.get("/cp_target", [])}
     poses = {_stamp(m): (m.pose.position.x, m.pose.position.y) for _, m in data.get("/ee_pose", [])}
     if targets and poses:

@@ -1,13 +1,16 @@
 """Standard ROS 2 launch file for a full ROS install (``launch`` / ``launch_ros``).
 
-    ros2 launch <path>/redlink.launch.py scenario:=<shipped name or scenario YAML> [bag:=<dir>]
+    ros2 launch <path>/redlink.launch.py scenario:=<shipped name or scenario YAML> [bag:=<dir>] [namespace:=arm1]
 
 It starts what ``redlink run`` starts, from the same plan
 (:func:`redlink_nodes.launcher.processes_for`): the recorder on every redlink topic, then
 the node processes with the scenario as their parameters. A joint-space scenario has no
 redundancy resolver, and in real time with ``sim.realtime_loop: composed`` (the default)
 the simulator and the controller are one process, ``realtime_control_loop``. The run is
-over when the process that owns time exits. The PyPI wheels used here do not ship
+over when the process that owns time exits. ``namespace:=arm1`` starts the whole arm
+under ``/arm1``, with its own ``/arm1/clock`` and ``/arm1/diagnostics``
+(:data:`redlink_nodes.names.ARM_REMAPS`), as ``redlink run --namespace arm1`` does; one
+launch per arm runs several arms in one domain. The PyPI wheels used here do not ship
 ``launch``; ``redlink run`` is the equivalent that works everywhere.
 """
 
@@ -20,17 +23,21 @@ from launch_ros.actions import Node
 
 from redlink.config import load_scenario, scenario_path
 from redlink_nodes.launcher import TOPICS, processes_for, recorder_parameters, wiring
+from redlink_nodes.names import ARM_REMAPS, normalize_namespace
 
 
 def _run(context):
     scenario = LaunchConfiguration("scenario").perform(context)
     cfg = load_scenario(scenario)       # a bad scenario stops here, naming the parameter
     params_file = str(scenario_path(scenario))
+    namespace = normalize_namespace(LaunchConfiguration("namespace").perform(context))
+    # The arm's namespace and its own clock and diagnostics (none of it for the root).
+    arm = {} if namespace == "/" else {"namespace": namespace, "remappings": list(ARM_REMAPS)}
     recorder = Node(package="redlink", executable="recorder", output="screen",
-                    parameters=[recorder_parameters(LaunchConfiguration("bag").perform(context), TOPICS)])
+                    parameters=[recorder_parameters(LaunchConfiguration("bag").perform(context), TOPICS)], **arm)
     # No `name=`: it would rename every node of a process, and realtime_control_loop has two.
     nodes = [Node(package="redlink", executable=exe, output="screen",
-                  parameters=[params_file, wiring(record_joint_states=True)])
+                  parameters=[params_file, wiring(record_joint_states=True)], **arm)
              for exe in processes_for(cfg)]
     # The last one owns time. Shutdown sends SIGINT to every node, and each flushes its last
     # messages (up to 5 s) before exiting. `redlink run` is stricter: it stops the recorder
@@ -43,5 +50,7 @@ def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument("scenario", description="shipped scenario name or scenario YAML in ros__parameters form"),
         DeclareLaunchArgument("bag", default_value="redlink_bag", description="bag directory to create"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="ROS namespace of the whole arm (e.g. arm1); empty: the root"),
         OpaqueFunction(function=_run),
     ])
