@@ -39,11 +39,13 @@ def set_arg(key, value) -> str:
     return f"{key}={value}"
 
 
-def cli_args(scenario: str, sets: dict, bags: Path, domain_id: int, single: bool = False) -> list[str]:
+def cli_args(scenario: str, sets: dict, bags: Path, domain_id: int, single: bool = False,
+             namespace: str | None = None) -> list[str]:
     args = ["-m", "redlink_nodes.cli", "run", scenario]
     for key, value in sets.items():
         args += ["--set", set_arg(key, value)]
     args += ["--bags", str(bags), "--domain-id", str(domain_id)]
+    args += ["--namespace", namespace] if namespace else []
     return args + (["--single-process"] if single else [])
 
 
@@ -212,7 +214,7 @@ TEST_RUN_KEY = "0123456789abcdef" * 4
 
 
 def run_cli(folder: Path, scenario: str, sets: dict, single: bool = False, timeout: float = RUN_TIMEOUT,
-            key: str | None = TEST_RUN_KEY, domain_id: int | None = None) -> Run:
+            key: str | None = TEST_RUN_KEY, domain_id: int | None = None, namespace: str | None = None) -> Run:
     """``redlink run`` to completion in ``folder`` with a domain id leased for the run (or
     ``domain_id``, leased by the caller, who shares it with processes of its own)."""
     import contextlib
@@ -228,7 +230,7 @@ def run_cli(folder: Path, scenario: str, sets: dict, single: bool = False, timeo
         env.pop(KEY_ENV, None)
         if key:
             env[KEY_ENV] = key
-        proc = subprocess.Popen([sys.executable, *cli_args(scenario, sets, bags, lease.domain_id, single)],
+        proc = subprocess.Popen([sys.executable, *cli_args(scenario, sets, bags, lease.domain_id, single, namespace)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                                 cwd=str(folder), stdin=subprocess.DEVNULL, start_new_session=True)
         try:

@@ -23,6 +23,7 @@ import pytest
 from redlink.config import load_scenario, scenario_path, to_ros_parameters_yaml
 from redlink_nodes.ament_index import EXECUTABLES, LAUNCH_FILE, PACKAGE
 from redlink_nodes.launcher import COMPOSED, TOPIC_TYPES, TOPICS, processes_for
+from redlink_nodes.names import ARM_REMAPS, written
 
 
 class _Action:
@@ -52,7 +53,7 @@ def _stand_ins() -> dict[str, types.ModuleType]:
     return modules
 
 
-def _describe(monkeypatch, scenario: str, bag: str = "the_bag"):
+def _describe(monkeypatch, scenario: str, bag: str = "the_bag", namespace: str = ""):
     """Evaluate the launch file for ``scenario``: (declared argument names, actions)."""
     for name, module in _stand_ins().items():
         monkeypatch.setitem(sys.modules, name, module)
@@ -62,7 +63,7 @@ def _describe(monkeypatch, scenario: str, bag: str = "the_bag"):
     (entities,) = launch_file.generate_launch_description().args
     declared = [e.args[0] for e in entities if type(e).__name__ == "DeclareLaunchArgument"]
     (opaque,) = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
-    return declared, opaque.kwargs["function"]({"scenario": scenario, "bag": bag})
+    return declared, opaque.kwargs["function"]({"scenario": scenario, "bag": bag, "namespace": namespace})
 
 
 def _scenario_file(tmp_path: Path, name: str, **changes) -> str:
@@ -75,12 +76,14 @@ def _scenario_file(tmp_path: Path, name: str, **changes) -> str:
 @pytest.mark.parametrize("scenario", ["lecture_4r_B", "report_two_link"])
 def test_the_launch_file_starts_what_redlink_run_starts(monkeypatch, scenario):
     declared, actions = _describe(monkeypatch, scenario)
-    assert declared == ["scenario", "bag"]
+    assert declared == ["scenario", "bag", "namespace"]
     recorder, *nodes, on_exit = actions
     cfg = load_scenario(scenario)
     executables = [n.kwargs["executable"] for n in nodes]
     assert executables == processes_for(cfg) and set(executables) <= set(EXECUTABLES)
     assert ("redundancy_resolver" in executables) == (scenario != "report_two_link")  # joint space: none
+    for node in [recorder, *nodes]:   # the root namespace: no namespace, global /clock and /diagnostics
+        assert "namespace" not in node.kwargs and "remappings" not in node.kwargs
     for node in nodes:
         assert node.kwargs["package"] == PACKAGE and "name" not in node.kwargs
         params_file, wiring = node.kwargs["parameters"]
@@ -92,8 +95,28 @@ def test_the_launch_file_starts_what_redlink_run_starts(monkeypatch, scenario):
     assert type(handler.kwargs["on_exit"][0].kwargs["event"]).__name__ == "Shutdown"
     assert recorder.kwargs["executable"] == "recorder"
     (params,) = recorder.kwargs["parameters"]
-    assert params["output"] == "the_bag" and params["topics"] == TOPICS
-    assert params["types"] == [f"{t}={TOPIC_TYPES[t]}" for t in TOPICS] and params["use_sim_time"] is False
+    # As the nodes write them: relative, so that a namespace moves them (/clock, /diagnostics stay).
+    topics = [t if t in ("/clock", "/diagnostics") else t[1:] for t in TOPICS]
+    assert params["output"] == "the_bag" and params["topics"] == topics == [written(t) for t in TOPICS]
+    assert params["types"] == [f"{w}={TOPIC_TYPES[t]}" for w, t in zip(topics, TOPICS)] and params["use_sim_time"] is False
+
+
+@pytest.mark.parametrize("given", ["arm1", "/arm1", "/arm1/"])
+def test_the_launch_file_starts_a_whole_arm_under_a_namespace(monkeypatch, given):
+    """``namespace:=arm1``: every process, the recorder included, in /arm1, with the arm's own
+    clock and diagnostics (the remaps ``redlink run --namespace`` gives its processes)."""
+    _, (recorder, *nodes, _) = _describe(monkeypatch, "lecture_4r_B", namespace=given)
+    assert [n.kwargs["executable"] for n in nodes] == processes_for(load_scenario("lecture_4r_B"))
+    for node in [recorder, *nodes]:
+        assert node.kwargs["namespace"] == "/arm1"
+        assert node.kwargs["remappings"] == [("/clock", "clock"), ("/diagnostics", "diagnostics")] == list(ARM_REMAPS)
+
+
+def test_a_bad_namespace_stops_the_launch_file_naming_it(monkeypatch):
+    from redlink.validation import ParameterError
+
+    with pytest.raises(ParameterError, match="--namespace = '2arm' is not allowed"):
+        _describe(monkeypatch, "lecture_4r_B", namespace="2arm")
 
 
 def test_the_launch_file_composes_the_real_time_loop(monkeypatch, tmp_path):
