@@ -15,7 +15,8 @@ QoS of each publisher: what the recorded publishers offered (``offered_qos_profi
 the bag's metadata, :func:`offered_qos`), as ``ros2 bag play`` restores it: reliable when
 every recorded publisher was, transient-local when every one was (a late subscriber of
 ``/joint_modes`` or a pipeline topic still gets the history), keep-last with the deepest
-recorded depth. A topic the bag has no QoS for (an older bag, a cut one) gets reliable,
+recorded depth (history and depth do not travel in DDS discovery, so a recorder usually
+sees ``unknown``/0: then 1000, the pipeline's depth). A topic the bag has no QoS for (an older bag, a cut one) gets reliable,
 transient-local, keep-last 1000 (the pipeline QoS of the redlink nodes), which matches
 every kind of subscriber. ``--wait-for-subscribers``
 waits until the player's writers have seen the subscribers; a subscriber can see a
