@@ -156,7 +156,7 @@ def test_launcher_draws_a_key_and_bags_carry_macs(tmp_path):
     # The key never lands in the bag: it travels in the nodes' environment only.
     for r in runs:
         saved = load_scenario(r.bag / "scenario.yaml")
-        assert saved["provenance.key_file"] == "" and "/effort_command=computed_torque_controller" in \
+        assert saved["provenance.key_file"] == "" and "effort_command=computed_torque_controller" in \
             saved["provenance.writers"]
 
 # ------------------------------------------------------------ falling behind
