@@ -51,12 +51,12 @@ Recording details
 - Offered QoS: ``offered_qos_profiles`` of every topic in ``metadata.yaml`` (rosbag2's
   Jazzy format, version 9: a list of ``{history, depth, reliability, durability, deadline,
   lifespan, liveliness, liveliness_lease_duration, avoid_ros_namespace_conventions}``, one
-  per publisher seen) and in the MCAP channel's metadata, so that ``ros2 bag play`` and
-  ``redlink play`` restore transient-local durability. A topic subscribed before any
-  publisher exists (``types``: at once, so that nothing is missed) gets its MCAP channel
-  at its first message, when its publisher is known; the graph is read every
-  ``discovery_period`` besides, and ``metadata.yaml`` lists every publisher seen while the
-  recorder ran (the pipeline's nodes exit before the recorder closes).
+  per publisher known when the topic's channel was written) and, identical, in the MCAP
+  channel's metadata, so that ``ros2 bag play`` and ``redlink play`` restore
+  transient-local durability. A topic subscribed before any publisher exists (``types``:
+  at once, so that nothing is missed) gets its MCAP channel at its first message, when
+  its publisher is known (the graph is also read every ``discovery_period``). The two
+  lists must stay equal: rosbags pairs metadata and channel by topic, type *and* QoS.
 - Namespaces: topic names are resolved in the recorder's namespace with its remaps
   (``-r __ns:=/arm1``: ``joint_states`` is ``/arm1/joint_states``) and recorded under those
   names; the namespace goes into ``metadata.yaml`` (``custom_data``,
@@ -634,16 +634,15 @@ class Recorder(Node):
             offered_qos_profiles=list(t.offered.values()))
 
     def _write_offered_qos(self) -> None:
-        """metadata.yaml's ``offered_qos_profiles``: every publisher seen while recording (the
-        writer reads the connections' lists when it closes); a topic that never had a message
-        gets its channel now."""
+        """A topic that never had a message gets its channel now, with the QoS of the
+        publishers seen. metadata.yaml and the MCAP channel must list the *same* profiles:
+        rosbags' reader pairs the two by topic, type and QoS, and a topic whose lists differ
+        (a publisher that appeared after the channel was written) reads as empty. So each
+        topic keeps the profiles it had when its channel was written, as rosbag2 does."""
         try:
             for t in self._topics.values():
                 if t.connection is None:
                     self._connect(t)
-                else:
-                    self._note_publishers(t)
-                    t.connection.ext.offered_qos_profiles[:] = list(t.offered.values())
         except Exception as exc:   # never let the QoS cost the bag
             self.get_logger().error(f"could not write the offered QoS into metadata.yaml: {exc}")
 
