@@ -55,7 +55,7 @@ Recording details
   channel's metadata, so that ``ros2 bag play`` and ``redlink play`` restore
   transient-local durability. A topic subscribed before any publisher exists (``types``:
   at once, so that nothing is missed) gets its MCAP channel at its first message, when
-  its publisher is known (the graph is also read every ``discovery_period``). The two
+  its publisher is known. The two
   lists must stay equal: rosbags pairs metadata and channel by topic, type *and* QoS.
 - Namespaces: topic names are resolved in the recorder's namespace with its remaps
   (``-r __ns:=/arm1``: ``joint_states`` is ``/arm1/joint_states``) and recorded under those
@@ -261,7 +261,6 @@ class _Topic:
     write: Any = None                             # (data, info) -> None: the bag writer
     lost_event: Any = None                        # the subscription's message-lost handler
     definition: Any = None                        # the message definition (text, RIHS01)
-    offered: dict = field(default_factory=dict)   # publisher GID -> its QoS (rosbags Qos)
 
     def note_sequence(self, seq: int | None) -> None:
         """Account for a message with publication sequence number ``seq``."""
@@ -611,31 +610,27 @@ class Recorder(Node):
             return {name: t.losses() for name, t in sorted(self._topics.items())}
 
     def _count_publishers(self) -> None:
-        for t in self._topics.values():
-            self._note_publishers(t)
+        for name, t in self._topics.items():
+            try:
+                t.publishers = max(t.publishers, self.count_publishers(name))
+            except Exception:   # the node is being torn down
+                pass
 
-    def _note_publishers(self, t: _Topic) -> None:
-        """How many publishers ``t`` has (the most seen at once) and the QoS each offers."""
-        try:
-            infos = self.get_publishers_info_by_topic(t.name)
-        except Exception:   # the node is being torn down
-            return
-        t.publishers = max(t.publishers, len(infos))
-        for info in infos:
-            gid = bytes(info.endpoint_gid)
-            if gid not in t.offered:
-                t.offered[gid] = _to_rosbags_qos(info.qos_profile)
-
-    def _connect(self, t: _Topic) -> None:
-        """The topic's MCAP channel, with the QoS its publishers offer (called with the lock held)."""
-        self._note_publishers(t)
+    def _connect(self, t: _Topic, offered: list | None = None) -> None:
+        """The topic's MCAP channel, with the QoS its publishers offer (``offered``: rclpy
+        profiles; None: ask the graph now). Called with the lock held."""
+        if offered is None:
+            try:
+                offered = [i.qos_profile for i in self.get_publishers_info_by_topic(t.name)]
+            except Exception:   # the node is being torn down
+                offered = []
         t.connection = self._writer.add_connection(
             t.name, t.msgtype, msgdef=t.definition.text, rihs01=t.definition.rihs01,
-            offered_qos_profiles=list(t.offered.values()))
+            offered_qos_profiles=[_to_rosbags_qos(q) for q in offered])
 
     def _write_offered_qos(self) -> None:
-        """A topic that never had a message gets its channel now, with the QoS of the
-        publishers seen. metadata.yaml and the MCAP channel must list the *same* profiles:
+        """A topic that never had a message gets its channel now, with the QoS of its
+        publishers (if any are left). metadata.yaml and the MCAP channel must list the *same* profiles:
         rosbags' reader pairs the two by topic, type and QoS, and a topic whose lists differ
         (a publisher that appeared after the channel was written) reads as empty. So each
         topic keeps the profiles it had when its channel was written, as rosbag2 does."""
@@ -747,7 +742,7 @@ class Recorder(Node):
             entry = _Topic(topic, msgtype, None, None, definition=definition,
                            transient_local=durability == DurabilityPolicy.TRANSIENT_LOCAL)
             if offered:            # else at the first message, when its publisher is known
-                self._connect(entry)
+                self._connect(entry, offered)
             self._topics[topic] = entry
 
         # On the taker node, which no executor spins: _take_all takes its messages with

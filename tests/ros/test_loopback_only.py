@@ -80,7 +80,8 @@ def test_every_process_of_a_run_binds_loopback_only(procs, run_dir, domain_id, w
     launcher, _bags, names = start_long_run(procs, run_dir, domain_id, wait_until, "/joint_states")
     try:
         # Recording means every participant is up and matched: its sockets are open.
-        listing = {f"{pid} {module_of(cmdline(pid))}": inet_sockets(pid) for pid in names}
+        # The launcher too: it holds its claim on the domain (an explicit --domain-id) while the run lasts.
+        listing = {f"{pid} {module_of(cmdline(pid))}": inet_sockets(pid) for pid in [*names, launcher.pid]}
         assert all(listing.values()), listing          # each holds sockets: the listing sees them
         wrong = {proc: not_loopback(s) for proc, s in listing.items() if not_loopback(s)}
         assert not wrong, f"sockets beyond loopback: {wrong}"
