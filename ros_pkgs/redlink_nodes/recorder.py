@@ -261,6 +261,7 @@ class _Topic:
     write: Any = None                             # (data, info) -> None: the bag writer
     lost_event: Any = None                        # the subscription's message-lost handler
     definition: Any = None                        # the message definition (text, RIHS01)
+    offered: Any = None                           # publishers' QoS seen before the channel was written
 
     def note_sequence(self, seq: int | None) -> None:
         """Account for a message with publication sequence number ``seq``."""
@@ -612,7 +613,12 @@ class Recorder(Node):
     def _count_publishers(self) -> None:
         for name, t in self._topics.items():
             try:
-                t.publishers = max(t.publishers, self.count_publishers(name))
+                count = self.count_publishers(name)
+                t.publishers = max(t.publishers, count)
+                if count and t.connection is None and t.offered is None:
+                    # Once, for a topic still without a message: its channel may only be
+                    # written at the close, when its publishers are gone (/joint_modes).
+                    t.offered = [i.qos_profile for i in self.get_publishers_info_by_topic(name)]
             except Exception:   # the node is being torn down
                 pass
 
@@ -624,6 +630,7 @@ class Recorder(Node):
                 offered = [i.qos_profile for i in self.get_publishers_info_by_topic(t.name)]
             except Exception:   # the node is being torn down
                 offered = []
+            offered = offered or t.offered or []
         t.connection = self._writer.add_connection(
             t.name, t.msgtype, msgdef=t.definition.text, rihs01=t.definition.rihs01,
             offered_qos_profiles=[_to_rosbags_qos(q) for q in offered])

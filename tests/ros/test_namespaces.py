@@ -221,7 +221,10 @@ def test_an_explicit_domain_id_where_this_arm_runs_is_refused(procs, run_dir, do
     assert len(lines) == 1, second.stderr
     assert lines[0].startswith(f"redlink: invalid parameter: --domain-id = {domain_id} is not allowed: "
                                f"the domain is busy"), lines[0]
-    assert "/manipulator_sim" in lines[0] and "--namespace" in lines[0], lines[0]
+    # Whichever of the first run's nodes discovery showed first (the claim stops at the first).
+    assert re.search(r"busy, (/(recorder|redundancy_resolver|computed_torque_controller|trajectory_generator|"
+                     r"manipulator_sim|redlink_run)(, )?)+ already run there", lines[0]), lines[0]
+    assert "--namespace" in lines[0], lines[0]
     assert not (run_dir / "second" / "bags").exists() or not [
         p for p in (run_dir / "second" / "bags").iterdir() if not p.name.startswith(".")]
     assert launcher.alive(), launcher.output()
