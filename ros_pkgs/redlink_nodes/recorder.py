@@ -48,6 +48,19 @@ Recording details
   everything waiting every ``TAKE_PERIOD`` s, each message with its info (the
   EventsExecutor cannot hand a message info to a callback: rclpy raises
   ``SystemError``), which also saves a dispatch per message.
+- Offered QoS: ``offered_qos_profiles`` of every topic in ``metadata.yaml`` (rosbag2's
+  Jazzy format, version 9: a list of ``{history, depth, reliability, durability, deadline,
+  lifespan, liveliness, liveliness_lease_duration, avoid_ros_namespace_conventions}``, one
+  per publisher known when the topic's channel was written) and, identical, in the MCAP
+  channel's metadata, so that ``ros2 bag play`` and ``redlink play`` restore
+  transient-local durability. A topic subscribed before any publisher exists (``types``:
+  at once, so that nothing is missed) gets its MCAP channel at its first message, when
+  its publisher is known. The two
+  lists must stay equal: rosbags pairs metadata and channel by topic, type *and* QoS.
+- Namespaces: topic names are resolved in the recorder's namespace with its remaps
+  (``-r __ns:=/arm1``: ``joint_states`` is ``/arm1/joint_states``) and recorded under those
+  names; the namespace goes into ``metadata.yaml`` (``custom_data``,
+  ``redlink.recorder.namespace``), which ``redlink analyze`` reads.
 - Message definitions: the installed ``.msg`` texts *with their comments* (the units
   of every redlink_msgs field travel inside every bag), concatenated as rosbag2 does;
   the RIHS01 hash is computed from that text (it equals the one rosidl generates).
@@ -137,7 +150,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 
 from redlink.validation import ParameterError
 from redlink.analysis.bag import BagError, installed_typestore, message_definition
-from redlink.analysis.loaders import RECORDER_LOSSES_KEY
+from redlink.analysis.loaders import RECORDER_LOSSES_KEY, RECORDER_NAMESPACE_KEY
 
 from .ros_env import die_with_parent
 
@@ -230,7 +243,7 @@ def _to_rosbags_qos(profile: QoSProfile):
 class _Topic:
     name: str
     msgtype: str
-    connection: Any
+    connection: Any                               # None until the first message (or the close)
     subscription: Any
     count: int = 0
     first_ns: int | None = None
@@ -247,6 +260,8 @@ class _Topic:
     publishers: int = 0                           # most publishers seen at once
     write: Any = None                             # (data, info) -> None: the bag writer
     lost_event: Any = None                        # the subscription's message-lost handler
+    definition: Any = None                        # the message definition (text, RIHS01)
+    offered: Any = None                           # publishers' QoS seen before the channel was written
 
     def note_sequence(self, seq: int | None) -> None:
         """Account for a message with publication sequence number ``seq``."""
@@ -442,6 +457,7 @@ class Recorder(Node):
                                         start_parameter_services=False, enable_rosout=False)
         self._writer = Writer(self.output, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
+        self._writer.set_custom_data(RECORDER_NAMESPACE_KEY, self.get_namespace())
 
         what = ", ".join(self._wanted) if self._wanted else "every topic"
         self.get_logger().info(f"recording {what} to {self.output}")
@@ -547,6 +563,7 @@ class Recorder(Node):
             for timer in (self._discovery_timer, self._flush_timer, self._take_timer, self._space_timer):
                 if timer is not None:
                     timer.cancel()
+            self._write_offered_qos()
             self._write_losses()
             try:
                 if not write_failed:
@@ -609,9 +626,40 @@ class Recorder(Node):
     def _count_publishers(self) -> None:
         for name, t in self._topics.items():
             try:
-                t.publishers = max(t.publishers, self.count_publishers(name))
+                count = self.count_publishers(name)
+                t.publishers = max(t.publishers, count)
+                if count and t.connection is None and t.offered is None:
+                    # Once, for a topic still without a message: its channel may only be
+                    # written at the close, when its publishers are gone (/joint_modes).
+                    t.offered = [i.qos_profile for i in self.get_publishers_info_by_topic(name)]
             except Exception:   # the node is being torn down
                 pass
+
+    def _connect(self, t: _Topic, offered: list | None = None) -> None:
+        """The topic's MCAP channel, with the QoS its publishers offer (``offered``: rclpy
+        profiles; None: ask the graph now). Called with the lock held."""
+        if offered is None:
+            try:
+                offered = [i.qos_profile for i in self.get_publishers_info_by_topic(t.name)]
+            except Exception:   # the node is being torn down
+                offered = []
+            offered = offered or t.offered or []
+        t.connection = self._writer.add_connection(
+            t.name, t.msgtype, msgdef=t.definition.text, rihs01=t.definition.rihs01,
+            offered_qos_profiles=[_to_rosbags_qos(q) for q in offered])
+
+    def _write_offered_qos(self) -> None:
+        """A topic that never had a message gets its channel now, with the QoS of its
+        publishers (if any are left). metadata.yaml and the MCAP channel must list the *same* profiles:
+        rosbags' reader pairs the two by topic, type and QoS, and a topic whose lists differ
+        (a publisher that appeared after the channel was written) reads as empty. So each
+        topic keeps the profiles it had when its channel was written, as rosbag2 does."""
+        try:
+            for t in self._topics.values():
+                if t.connection is None:
+                    self._connect(t)
+        except Exception as exc:   # never let the QoS cost the bag
+            self.get_logger().error(f"could not write the offered QoS into metadata.yaml: {exc}")
 
     def _write_losses(self) -> None:
         """The losses into metadata.yaml's ``custom_data`` (written when the writer closes)."""
@@ -711,11 +759,10 @@ class Recorder(Node):
         with self._lock:
             if self._closed or topic in self._topics:
                 return
-            connection = self._writer.add_connection(
-                topic, msgtype, msgdef=definition.text, rihs01=definition.rihs01,
-                offered_qos_profiles=[_to_rosbags_qos(q) for q in offered])
-            entry = _Topic(topic, msgtype, connection, None,
+            entry = _Topic(topic, msgtype, None, None, definition=definition,
                            transient_local=durability == DurabilityPolicy.TRANSIENT_LOCAL)
+            if offered:            # else at the first message, when its publisher is known
+                self._connect(entry, offered)
             self._topics[topic] = entry
 
         # On the taker node, which no executor spins: _take_all takes its messages with
@@ -747,6 +794,8 @@ class Recorder(Node):
                     self._dropped += 1
                     return
                 try:
+                    if entry.connection is None:
+                        self._connect(entry)
                     writer.write(entry.connection, t_ns, data)
                 except OSError as err:
                     self._write_failed(err)

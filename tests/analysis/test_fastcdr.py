@@ -511,7 +511,7 @@ def test_run_summary_is_the_same_on_both_paths(fixture_data, tmp_path, variant, 
         # The column path must not fall back to the messages where it can read the bag.
         took_messages = []
         real = run_summary._from_messages
-        monkeypatch.setattr(run_summary, "_from_messages", lambda p: took_messages.append(p) or real(p))
+        monkeypatch.setattr(run_summary, "_from_messages", lambda p, *rest: took_messages.append(p) or real(p, *rest))
         fast = run_summary.bag_run_summary(bag)
     assert fast == slow
     assert bool(took_messages) == (variant == "truncated")
