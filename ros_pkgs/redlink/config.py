@@ -239,8 +239,10 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "arrival; redlink_sim.control_loop, like ros2_control's controller manager); separate runs them as "
        "their own processes, the simulator's clock thread waiting for the controller's answer over DDS. "
        "Lockstep runs always use separate processes.", choices=("composed", "separate")),
-    _p("sim.wait_for_subscribers", "int", 1, "Subscribers of /joint_states to wait for before the first step "
-       "(the launcher sets it to every node that listens, recorder included).", low=0, high=100),
+    _p("sim.wait_for_subscribers", "int", -1, "Subscribers of /joint_states to wait for before the first step; "
+       "-1 (auto): the controller and every other subscriber the graph shows (a recorder started before the "
+       "simulator), once none has appeared for 1 s. redlink run sets the count of its plan (the controller and "
+       "the recorder).", low=-1, high=100),
     _p("sim.command_timeout", "float", 10.0, "Wall time to wait for a command before reporting the pipeline "
        "stalled (lockstep: every command; real time: the first one, which starts the clock).", "s", low=0.01),
     _p("sim.tracking_error_max", "float", 0.05, "Tracking impossible: an end-effector error from the path "
@@ -266,18 +268,76 @@ SPECS: dict[str, ParamSpec] = {s.name: s for s in SCHEMA}
 #: lockstep rate; docs/performance.md).
 CLOCK_EVERY_LOCKSTEP = 10
 
-#: The sections each node declares.
-NODE_SECTIONS = {
-    "trajectory_generator": ("scenario", "mechanism", "trajectory", "resolver", "sim"),
-    "redundancy_resolver": ("scenario", "mechanism", "trajectory", "resolver", "sim"),
-    "computed_torque_controller": ("scenario", "mechanism", "trajectory", "resolver", "controller", "sim"),
-    "manipulator_sim": ("scenario", "mechanism", "trajectory", "resolver", "sim"),
+#: The parameters each node declares: its role. ``section.*`` takes a whole section. A
+#: node declares only these (``ros2 param list`` shows them, ``ros2 param set`` of any other
+#: is refused), the launcher gives each process only its nodes' parameters, and
+#: docs/interfaces.md's table says which nodes take each. A node reads only what it
+#: declares (:class:`NodeConfig`). Why some entries cross sections: the simulator owns the
+#: run, so it knows the path (its length, the tracking check) and chooses the start
+#: configuration (the resolver's objective, branch and seed, unless ``sim.q0`` is given);
+#: the resolver builds the path and knows the run's length and failures; the controller
+#: knows only the arm, its gains and the period. ``scenario.name`` is the run's label,
+#: read by ``redlink run`` and the analysis, by no node.
+NODE_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "trajectory_generator": ("trajectory.*", "sim.dt", "sim.duration", "provenance.*"),
+    "redundancy_resolver": ("mechanism.*", "trajectory.*", "resolver.*", "sim.dt", "sim.duration", "sim.mode",
+                            "sim.q0", "sim.qd0", "sim.failures", "provenance.*"),
+    "computed_torque_controller": ("mechanism.*", "controller.*", "sim.dt", "sim.mode", "sim.backend",
+                                   "sim.realtime_priority", "sim.failures", "provenance.*"),
+    "manipulator_sim": ("mechanism.*", "trajectory.*", "sim.*", "resolver.objective", "resolver.objective_exponent",
+                        "resolver.objective_terms", "resolver.objective_weights", "resolver.elbow", "resolver.seed",
+                        "provenance.*"),
 }
 
 
-def specs_for(sections: Iterable[str]) -> list[ParamSpec]:
-    sections = set(sections)
-    return [s for s in SCHEMA if s.section in sections]
+def _takes(patterns: Iterable[str], name: str) -> bool:
+    return any(name == p or (p.endswith(".*") and name.startswith(p[:-1])) for p in patterns)
+
+
+def node_parameters(node: str) -> list[ParamSpec]:
+    """The specs ``node`` declares (:data:`NODE_PARAMETERS`), in schema order."""
+    patterns = NODE_PARAMETERS[node]
+    return [s for s in SCHEMA if _takes(patterns, s.name)]
+
+
+def nodes_taking(name: str) -> list[str]:
+    """The nodes whose role includes parameter ``name``."""
+    return [node for node, patterns in NODE_PARAMETERS.items() if _takes(patterns, name)]
+
+
+class ForeignParameterError(ParameterError):
+    """A scenario parameter given to a node whose role does not include it."""
+
+    def __init__(self, name: str, value: Any, node: str):
+        owners = nodes_taking(name)
+        where = (" and ".join(owners) if len(owners) <= 2 else ", ".join(owners[:-1]) + " and " + owners[-1]) \
+            if owners else "no node: it labels the run for redlink run and the analysis"
+        super().__init__(name, value, f"a parameter of {node}")
+        self.node = node
+        self.args = (f"{name} = {value!r} is not a parameter of {node} (it belongs to {where}); give it to "
+                     f"that node, or put it under '/**' in a params file, which configures every node",)
+
+
+class NodeConfig(dict):
+    """A node's validated parameters: reading one its role does not declare is a bug of the
+    role table (:data:`NODE_PARAMETERS`), so it raises instead of handing out a default
+    that the user may have set elsewhere."""
+
+    def __init__(self, values: Mapping[str, Any], node: str):
+        super().__init__(values)
+        self.node = node
+
+    def __missing__(self, key):
+        raise KeyError(f"{self.node} reads {key}, which its role (redlink.config.NODE_PARAMETERS) does not "
+                       f"declare")
+
+    def get(self, key, default=None):
+        if key in self or key not in SPECS:
+            return super().get(key, default)
+        return self.__missing__(key)
+
+    def changed(self, changes: Mapping[str, Any]) -> "NodeConfig":
+        return NodeConfig(dict(self, **changes), self.node)
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -297,12 +357,12 @@ def defaults() -> dict[str, Any]:
 
 
 def validate(values: Mapping[str, Any], *, strict: bool = True,
-             sections: Iterable[str] | None = None) -> dict[str, Any]:
+             names: Iterable[str] | None = None) -> dict[str, Any]:
     """Complete ``values`` with the defaults and check every entry against :data:`SCHEMA`.
 
     Unknown names raise (``strict``) with the list of the section's known names.
-    ``sections``: those the caller was given (a node: the ones it declares); the checks
-    across sections skip the sections it does not have (their values are defaults here).
+    ``names``: the parameters the caller was given (a node: the ones it declares); the
+    checks across parameters skip those it does not have (their values are defaults here).
     """
     out = defaults()
     for name, value in values.items():
@@ -316,21 +376,22 @@ def validate(values: Mapping[str, Any], *, strict: bool = True,
         out[name] = spec.check(value)
     if out["sim.clock_every"] == 0:
         out["sim.clock_every"] = CLOCK_EVERY_LOCKSTEP if out["sim.mode"] == "lockstep" else 1
-    check_combined(out, sections)
+    check_combined(out, names)
     return out
 
 
-def check_combined(out: Mapping[str, Any], sections: Iterable[str] | None = None) -> None:
+def check_combined(out: Mapping[str, Any], names: Iterable[str] | None = None) -> None:
     """The checks that involve several parameters (at start and, from the nodes'
     parameter callback, for every run-time change); raises :class:`ParameterError`.
-    ``sections`` as for :func:`validate` (None: all)."""
-    if out["trajectory.lookahead"] < out["sim.clock_every"]:
+    ``names`` as for :func:`validate` (None: all); a check runs where all its inputs are."""
+    have = (lambda *keys: True) if names is None else (lambda *keys, _n=set(names): _n.issuperset(keys))
+    if have("trajectory.lookahead", "sim.clock_every") and out["trajectory.lookahead"] < out["sim.clock_every"]:
         # The generator publishes up to lookahead targets past the newest /clock it saw: with
         # fewer than one clock period of targets the simulator would wait for one forever.
         raise ParameterError("trajectory.lookahead", out["trajectory.lookahead"],
                              f"an integer >= sim.clock_every = {out['sim.clock_every']} (the generator learns "
                              f"the simulated time only every sim.clock_every periods)")
-    if sections is None or "controller" in set(sections):
+    if have("sim.dt", "controller.omega_n", "controller.kp", "controller.kd"):
         check_loop_gains(out)
 
 
@@ -435,13 +496,16 @@ def to_ros_parameters_yaml(cfg: Mapping[str, Any]) -> str:
 
 def parameters_markdown() -> str:
     """The parameter table of docs/interfaces.md (a test keeps the two identical)."""
-    lines = ["| parameter | type | default | unit | allowed | run-time change | description |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+    short = {"trajectory_generator": "generator", "redundancy_resolver": "resolver",
+             "computed_torque_controller": "controller", "manipulator_sim": "sim"}
+    lines = ["| parameter | type | default | unit | allowed | run-time change | nodes | description |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in SCHEMA:
         default = s.default if not isinstance(s.default, float) else f"{s.default:g}"
         allowed = s.allowed().replace("|", "/")
+        nodes = ", ".join(short[n] for n in nodes_taking(s.name)) or "none (`redlink run`)"
         lines.append(f"| `{s.name}` | {s.kind} | `{default}` | {s.unit} | {allowed} | "
-                     f"{'yes' if s.dynamic else 'no'} | {s.description} |")
+                     f"{'yes' if s.dynamic else 'no'} | {nodes} | {s.description} |")
     return "\n".join(lines) + "\n"
 
 

@@ -222,7 +222,11 @@ def initial_state(cfg: Mapping[str, Any], mechanism, trajectory) -> tuple[np.nda
                                      f"{mechanism.name} close ({closure.reason})")
         return q0, qd0
     if isinstance(trajectory, JointDemand):
-        return np.asarray(trajectory.sample(0.0).q, dtype=float) * np.ones(n), qd0
+        start = np.asarray(trajectory.sample(0.0).q, dtype=float)
+        if start.size != n:
+            raise ParameterError("trajectory.theta_final", cfg["trajectory.theta_final"],
+                                 f"{n} joint angles, one per joint of {mechanism.name}")
+        return start, qd0
     q0, text = optimum_start(mechanism, build_objective(cfg), trajectory.sample(0.0), cfg["sim.dt"],
                              elbow=cfg["resolver.elbow"], seed=cfg["resolver.seed"])
     if q0 is None:
@@ -267,7 +271,7 @@ class ScheduledFailure:
 _FAILURE_ENTRY = re.compile(r"^\s*([+-]?\d+)\s*:\s*([A-Za-z_]+)\s*@\s*(\S+)\s*$")
 
 
-def build_failure_schedule(cfg: Mapping[str, Any], mechanism, steps: int) -> tuple[ScheduledFailure, ...]:
+def build_failure_schedule(cfg: Mapping[str, Any], mechanism, steps: int | None) -> tuple[ScheduledFailure, ...]:
     """``sim.failures`` as control steps, sorted by step (entries of one step in their order).
 
     An entry is ``"JOINT:MODE@TIME"``: joint index 0 … n−1, mode ``locked``, ``limp`` or
@@ -280,7 +284,7 @@ def build_failure_schedule(cfg: Mapping[str, Any], mechanism, steps: int) -> tup
     entries = list(cfg.get("sim.failures") or [])
     n = mechanism.n
     dt_ns = stamp_ns(1, cfg["sim.dt"])
-    end = steps * cfg["sim.dt"]
+    end = math.inf if steps is None else steps * cfg["sim.dt"]
     form = f"'JOINT:MODE@TIME', e.g. '2:locked@2.0' (joint 0 … {n - 1}, MODE locked, limp or healthy, TIME in s)"
     parsed = []
     for i, entry in enumerate(entries):

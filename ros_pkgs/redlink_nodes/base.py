@@ -21,7 +21,8 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from redlink.config import SPECS, ParamSpec, check_combined, specs_for, validate
+from redlink.config import (SPECS, ForeignParameterError, NodeConfig, ParamSpec, check_combined, node_parameters,
+                            validate)
 from redlink.validation import ParameterError
 
 from . import conversions as cv
@@ -63,13 +64,18 @@ class ConfigError(SystemExit):
 ROS_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
-def unknown_parameter(node: Node, known: Iterable[str]) -> ParameterError | None:
+def unknown_parameter(node: Node, known: Iterable[str], role: str | None = None) -> ParameterError | None:
     """The error (one line) for the first parameter given to ``node`` (a params file, ``-p``,
     ``parameter_overrides``) that is neither in ``known`` nor a redlink or ROS parameter,
     naming the nearest valid name; None when every given name is known.
 
     rclpy ignores overrides that are never declared, so without this a misspelt
-    ``controller.omega`` would silently run with the default gain.
+    ``controller.omega`` would silently run with the default gain. With ``role`` (the node's
+    name in :data:`redlink.config.NODE_PARAMETERS`, or any name for a node outside the
+    table, such as the recorder), a scenario parameter addressed to this node alone (``-p``
+    on its own command line, or its own section of a params file) that ``known`` lacks is
+    refused too, naming the nodes it belongs to (:func:`addressed_parameters`); the same
+    name under ``/**`` is for the other nodes of the scenario and is left to them.
     """
     import difflib
     known = set(known)
@@ -82,7 +88,91 @@ def unknown_parameter(node: Node, known: Iterable[str]) -> ParameterError | None
         hint = f"did you mean {nearest[0]}?" if nearest else "no parameter has a similar name"
         return ParameterError(name, param.value, f"a parameter this node knows ({hint} every parameter is listed "
                                                  f"in docs/interfaces.md)")
+    if role is not None:
+        for name, value in addressed_parameters(node).items():
+            if name in SPECS and name not in known:
+                return ForeignParameterError(name, value, role)
     return None
+
+
+#: The ROS arguments of this process (``rclpy.init``'s), kept by :func:`init_ros`; None
+#: when the context was initialised elsewhere (a launcher composing nodes in-process).
+_ROS_ARGS: list[str] | None = None
+#: More than one node in this process (:func:`spin_nodes`): ``-p`` then addresses them all.
+_COMPOSED = False
+
+
+def _ros_arguments(argv) -> list[tuple[str, str]]:
+    """(flag, value) pairs of the ``--ros-args`` part of ``argv`` (``-p``, ``--params-file``, ...)."""
+    out, inside, argv = [], False, list(argv)
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside and arg.startswith("-") and i + 1 < len(argv) and arg not in ("--enable-rosout-logs",
+                                                                                   "--disable-rosout-logs"):
+            out.append((arg, argv[i + 1]))
+            i += 1
+        i += 1
+    return out
+
+
+def _node_pattern_matches(pattern: str, node: Node) -> bool:
+    """Does a params-file key (``/ns/name``, ``name``, ``/**/name``) name ``node`` itself,
+    by its own name (not a wildcard in the last place)?"""
+    import re
+    tokens = [t for t in ("/" + pattern.lstrip("/")).split("/") if t]
+    if not tokens or "*" in tokens[-1] or tokens[-1] != node.get_name():
+        return False
+    rx = "".join("(?:/[^/]+)*" if t == "**" else "/" + re.escape(t).replace(r"\*", "[^/]*") for t in tokens)
+    return re.fullmatch(rx, node.get_fully_qualified_name()) is not None
+
+
+def _sections(doc, prefix: str = ""):
+    """(node pattern, ros__parameters mapping) of a params-file document, nested namespaces too."""
+    if not isinstance(doc, dict):
+        return
+    for key, value in doc.items():
+        if not isinstance(value, dict):
+            continue
+        pattern = f"{prefix}/{str(key).strip('/')}" if prefix else str(key)
+        if "ros__parameters" in value:
+            yield pattern, value["ros__parameters"] or {}
+        else:
+            yield from _sections(value, pattern)
+
+
+def addressed_parameters(node: Node) -> dict[str, Any]:
+    """The parameters given to ``node`` by name: its own sections of the ``--params-file``
+    files, and ``-p NAME:=VALUE`` when it is the only node of its process. Sections under a
+    wildcard (``/**``) configure every node and are not counted: one scenario file serves
+    all the nodes, each taking its own parameters."""
+    import yaml
+
+    from redlink.config import flatten
+    if _ROS_ARGS is None:
+        return {}
+    out: dict[str, Any] = {}
+    for flag, value in _ros_arguments(_ROS_ARGS):
+        if flag == "--params-file":
+            try:
+                with open(value, encoding="utf-8") as fh:
+                    doc = yaml.safe_load(fh)
+            except (OSError, yaml.YAMLError):
+                continue      # init_ros said so already
+            for pattern, params in _sections(doc):
+                if _node_pattern_matches(pattern, node) and isinstance(params, dict):
+                    out.update(flatten(params))
+        elif flag in ("-p", "--param") and not _COMPOSED and ":=" in value:
+            name, _, text = value.partition(":=")
+            try:
+                out[name] = yaml.safe_load(text)
+            except yaml.YAMLError:
+                out[name] = text
+    return out
 
 
 def params_file_problem(argv) -> str | None:
@@ -114,7 +204,9 @@ def init_ros(args, program: str) -> int | None:
     YAML, a value ROS cannot type) gives one line on stderr and 2 instead of rcl's traceback."""
     from rclpy.signals import SignalHandlerOptions
     from rclpy._rclpy_pybind11 import RCLError
-    problem = params_file_problem(sys.argv if args is None else args)
+    global _ROS_ARGS
+    _ROS_ARGS = list(sys.argv if args is None else args)
+    problem = params_file_problem(_ROS_ARGS)
     if problem is not None:   # before rcl, which would log its own error line first
         print(f"{program}: invalid params file: {problem}", file=sys.stderr, flush=True)
         return 2
@@ -129,16 +221,73 @@ def init_ros(args, program: str) -> int | None:
     return None
 
 
-class RedlinkNode(Node):
-    """A node whose parameters come from :data:`redlink.config.SCHEMA`.
+#: The /diagnostics status of the node that owns a run's time; its last word ends the run.
+RUN_STATUS = "redlink/manipulator_sim"
+#: How the simulator's status begins when it was stopped from outside before the end.
+STOPPED_EARLY = "stopped at step"
 
-    Subclasses call ``super().__init__(name, sections)`` and then build from ``self.cfg``.
-    Dynamic parameters (gains, objective) are applied through :meth:`apply_parameters`.
+
+def run_end(status, name: str = RUN_STATUS) -> str | None:
+    """What a /diagnostics status says about the end of the run: ``"finished"``, the error,
+    or the early stop, when it is ``name``'s final word; None for any other status."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    if status.name != name:
+        return None
+    if status.message == "finished" or status.level >= DiagnosticStatus.ERROR \
+            or status.message.startswith(STOPPED_EARLY):
+        return status.message
+    return None
+
+
+def _array_type(spec: ParamSpec) -> Parameter.Type:
+    return Parameter.Type.DOUBLE_ARRAY if spec.kind == "float[]" else Parameter.Type.STRING_ARRAY
+
+
+def declare_value(node: Node, name: str, value: Any, desc: ParameterDescriptor,
+                  array_type: Parameter.Type | None = None) -> None:
+    """Declare ``name`` with ``value`` (overrides already applied by the caller). rclpy
+    types an empty list as a byte array (and an unset one dumps as ``null``): an empty
+    ``value`` is declared unset, given its typed empty value (``array_type``), and only
+    then made read-only if ``desc`` says so, so that ``ros2 param get/dump`` show ``[]``
+    as a double or string array."""
+    if array_type is None or (isinstance(value, list) and value):
+        node.declare_parameter(name, value, desc, ignore_override=True)
+        return
+    read_only, dynamic = desc.read_only, desc.dynamic_typing
+    desc.read_only, desc.dynamic_typing = False, True
+    node.declare_parameter(name, None, desc, ignore_override=True)
+    node.set_parameters([Parameter(name, array_type, [])])
+    if read_only or not dynamic:
+        desc.read_only, desc.dynamic_typing, desc.type = read_only, dynamic, array_type.value
+        node.set_descriptor(name, desc)
+
+
+def given_value(spec: ParamSpec, given: Parameter) -> Any:
+    """The value of an override for ``spec`` as the schema checks it. rcl reads a YAML ``[]``
+    as a parameter without a value (NOT_SET) and a YAML ``null`` as the string "null": for
+    a list parameter both mean the empty list (``ros2 param dump`` of an unset parameter
+    writes ``null``). Any other string for a list is checked as it is (and refused), never
+    iterated into characters."""
+    value = given.value
+    if spec.kind.endswith("[]"):
+        if given.type_ == Parameter.Type.NOT_SET or (isinstance(value, str) and value.strip() in ("null", "~")):
+            return []
+        if not isinstance(value, str) and value is not None:
+            return list(value)
+    return value
+
+
+class RedlinkNode(Node):
+    """A node whose parameters come from :data:`redlink.config.SCHEMA`: the ones of its role
+    (:data:`redlink.config.NODE_PARAMETERS`, looked up by ``node_name`` as constructed, so a
+    remapped name keeps its role).
+
+    Subclasses call ``super().__init__(name)`` and then build from ``self.cfg`` (a
+    :class:`~redlink.config.NodeConfig`: only the role's parameters). Dynamic parameters
+    (gains, objective) are applied through :meth:`apply_parameters`.
     """
 
-    sections: tuple[str, ...] = ()
-
-    def __init__(self, node_name: str, *, sections: Iterable[str], use_sim_time: bool = True, **kwargs):
+    def __init__(self, node_name: str, *, use_sim_time: bool = True, **kwargs):
         from .services import CallbackLock, ServiceThread
         #: Held around every subscription/timer callback and every parameter change: the
         #: services run on a thread of their own (redlink_nodes.services).
@@ -149,34 +298,60 @@ class RedlinkNode(Node):
                          start_parameter_services=False, **kwargs)
         self.counters: dict[str, int] = {}
         self.status_values: dict[str, str] = {}   # reported in every /diagnostics status
-        sections = tuple(sections)
-        self._sections = sections
-        self._specs = specs_for(sections)
-        problem = unknown_parameter(self, ())
+        self.role = node_name
+        self._specs = node_parameters(node_name)
+        names = [spec.name for spec in self._specs]
+        problem = unknown_parameter(self, names, role=node_name)
         if problem is not None:
             self._fail_start(problem)
         overrides = self._parameter_overrides
         values: dict[str, Any] = {}
         for spec in self._specs:
+            value = list(spec.default) if isinstance(spec.default, list) else spec.default
             given = overrides.get(spec.name)
-            if given is not None and given.type_ != Parameter.Type.NOT_SET:
+            if given is not None:
                 try:   # the schema's message, before rclpy's range check would raise
-                    spec.check(list(given.value) if spec.kind.endswith("[]") else given.value)
+                    value = spec.check(given_value(spec, given))
                 except ParameterError as err:
                     self._fail_start(err)
-            default = spec.default
-            # An empty list has no ROS type: declare it unset (dynamic typing), default [].
-            initial = None if isinstance(default, list) and not default else default
-            declared = self.declare_parameter(spec.name, initial, descriptor(spec))
-            value = declared.value if declared.type_ != Parameter.Type.NOT_SET else default
-            values[spec.name] = [] if value is None else (list(value) if spec.kind.endswith("[]") else value)
+            declare_value(self, spec.name, value, descriptor(spec),
+                          _array_type(spec) if spec.kind.endswith("[]") else None)
+            values[spec.name] = value
         try:
-            self.cfg = validate(values, sections=sections)
+            self.cfg = NodeConfig(validate(values, names=names), node_name)
         except ParameterError as err:
             self._fail_start(err)
+        for name in list(self.cfg):
+            if name not in values:
+                del self.cfg[name]    # the other roles' defaults: reading one is a bug (NodeConfig)
         self.diagnostics_pub = self.create_publisher(cv.DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        if self.ends_with_run:
+            # Started by hand, a node has no launcher to stop it: it ends with the run.
+            self.create_subscription(cv.DiagnosticArray, self.diagnostics_pub.topic_name, self._on_run_status,
+                                     DIAGNOSTICS_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.service_thread = ServiceThread(self)
+
+    #: Stop (exit code 0) when the simulator's final status says the run is over
+    #: (:func:`run_end`); the simulator, which says it, sets False.
+    ends_with_run = True
+
+    def _on_run_status(self, msg) -> None:
+        for status in msg.status:
+            why = run_end(status)
+            if why is not None and not getattr(self, "done", True):
+                self.get_logger().info(f"the run is over ({status.name.split('/')[-1]}: {why}); {self.get_name()} "
+                                       f"stops")
+                self.done = True
+
+    def set_parameters_atomically(self, parameter_list):
+        """``ros2 param set`` of another role's parameter: refused naming the nodes it belongs
+        to (rclpy alone would say only that it is not declared)."""
+        for p in parameter_list:
+            if p.name in SPECS and not self.has_parameter(p.name):
+                return SetParametersResult(successful=False,
+                                           reason=str(ForeignParameterError(p.name, p.value, self.role)))
+        return super().set_parameters_atomically(parameter_list)
 
     def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
         from .services import locked
@@ -221,14 +396,14 @@ class RedlinkNode(Node):
                 return SetParametersResult(successful=False,
                                            reason=f"{p.name} is fixed while the node runs; restart with the new value")
             try:
-                changes[p.name] = spec.check(list(p.value) if spec.kind.endswith("[]") else p.value)
+                changes[p.name] = spec.check(given_value(spec, p))
             except ParameterError as err:
                 return SetParametersResult(successful=False, reason=str(err))
         if not changes:
             return SetParametersResult(successful=True)
-        new_cfg = dict(self.cfg, **changes)
+        new_cfg = self.cfg.changed(changes)
         try:
-            check_combined(new_cfg, self._sections)   # e.g. the gains' stability bound at sim.dt
+            check_combined(new_cfg, [spec.name for spec in self._specs])   # e.g. the gains' stability bound at sim.dt
             self.apply_parameters(new_cfg, changes)
         except ParameterError as err:
             return SetParametersResult(successful=False, reason=str(err))
@@ -237,8 +412,14 @@ class RedlinkNode(Node):
         return SetParametersResult(successful=True)
 
     def apply_parameters(self, cfg: dict, changes: dict) -> None:
-        """Apply dynamic parameter changes to the core objects (override in nodes)."""
-        raise ParameterError(next(iter(changes)), next(iter(changes.values())), "a parameter this node uses")
+        """Apply dynamic parameter changes to the core objects (override in nodes); by
+        default refused: the node reads it only at start (the simulator's resolver.objective
+        chooses the start configuration), and the change belongs where it acts."""
+        from redlink.config import nodes_taking
+        name = next(iter(changes))
+        others = [n for n in nodes_taking(name) if n != self.role]
+        raise ParameterError(name, changes[name], f"a change on {' or '.join(others) or 'another node'}: "
+                                                  f"{self.role} reads it only at start")
 
     # -------------------------------------------------------- diagnostics
     def count(self, key: str, by: int = 1) -> None:
@@ -372,6 +553,21 @@ def normal_scheduling() -> None:
             pass
 
 
+def _check_process_parameters(nodes: list) -> None:
+    """Composed nodes: a ``-p`` scenario parameter that none of them declares is refused
+    (each node alone cannot tell: ``-p`` addresses every node of the process)."""
+    import yaml
+    declared = {name for n in nodes for name in n._parameters}
+    for flag, value in _ros_arguments(_ROS_ARGS or []):
+        name, sep, text = value.partition(":=")
+        if flag in ("-p", "--param") and sep and name in SPECS and name not in declared:
+            try:
+                text = yaml.safe_load(text)
+            except yaml.YAMLError:
+                pass
+            nodes[0]._fail_start(ForeignParameterError(name, text, " and ".join(n.role for n in nodes)))
+
+
 def spin_node(make_node: Callable[[], Node], args=None) -> int:
     """The ros2/demos main(): init, build, spin on an EventsExecutor, clean shutdown.
 
@@ -401,13 +597,18 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
     nodes: list[Node] = []
     code = 0
     stop: list[int] = []
+    executor = None
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _sigterm_as_interrupt)
+    global _COMPOSED
+    _COMPOSED = len(makers) > 1
     try:
         die_with_parent(signal.SIGTERM)   # a killed launcher's SIGTERM: the same clean stop
         for make_node in makers:
             nodes.append(make_node())
         node = nodes[0]
+        if _COMPOSED:
+            _check_process_parameters(nodes)
         # Everything built so far (numpy, scipy, rclpy, the core objects: ~10^5 objects)
         # out of the collector's reach: a full collection over them stopped a node for tens
         # of milliseconds, and a real-time resolver stopped for that long falls behind the
@@ -443,6 +644,11 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
             flush_publishers(n)
         for n in nodes:
             n.destroy_node()
+        if executor is not None:
+            # Explicitly: an EventsExecutor left to the interpreter's teardown aborted the
+            # process ("terminate called without an active exception", exit -6) after its
+            # node had answered parameter requests (ros2 param dump).
+            executor.shutdown()
         rclpy.try_shutdown()
     return code
 

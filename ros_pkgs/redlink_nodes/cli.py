@@ -8,6 +8,7 @@
     redlink compare BAG BAG ... [--json [F]] [--csv [F]] [--plots DIR] [--report F.html]
     redlink experiment NAME [--no-ros] [--out DIR] [--json]   # max-manipulability, cp-control, ...
     redlink play BAG [--rate R] [--topics T ...] [--loop]     # replay a bag onto live topics
+    redlink param dump NODE [-o FILE]                        # a running node's parameters, as ros2 param dump
 
 Exit codes of run: 0 finished; 2 bad input; 3 diverged; 4 stalled; 5 a node died (or the
 disk filled); 6 tracking impossible; 130 interrupted (docs/interfaces.md).
@@ -320,6 +321,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["play"]:     # everything after `play` belongs to the player (its own --help)
         from .player import main as player_main
         return player_main(argv[1:])
+    if argv[:2] == ["param", "dump"]:   # ros2 param dump, without the ros2 CLI
+        from .param_dump import main as dump_main
+        return dump_main(argv[2:])
     parser = _Parser(prog="redlink", description="Optimum motion control of redundant planar arms.")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run a scenario through the ROS 2 stack and record a bag")
@@ -361,6 +365,9 @@ def main(argv=None) -> int:
                        description="see `redlink play --help`")
     p.add_argument("args", nargs=argparse.REMAINDER)
     p.set_defaults(func=cmd_play)
+    p = sub.add_parser("param", add_help=False, help="param dump NODE: a running node's parameters as a "
+                       "--params-file YAML (ros2 param dump)", description="see `redlink param dump --help`")
+    p.add_argument("args", nargs=argparse.REMAINDER)
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -42,7 +42,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.event_handler import SubscriptionEventCallbacks
 
 from redlink import scenario as sc
-from redlink.control.setpoint_hold import SetpointHold
+from redlink.control.setpoint_hold import HOLD_AFTER, SetpointHold
 from redlink_msgs.msg import ControllerState
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -61,15 +61,13 @@ PRIME_WAIT = 1.0
 
 class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
     def __init__(self, **kwargs):
-        super().__init__("computed_torque_controller",
-                         sections=("scenario", "mechanism", "trajectory", "resolver", "controller", "sim",
-                                   "provenance"), **kwargs)
+        super().__init__("computed_torque_controller", **kwargs)
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.controller = self.build("controller", lambda: sc.build_controller(cfg, self.mechanism))
-        trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
-        steps = sc.step_count(cfg, trajectory)
-        schedule = self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism, steps))
+        # The controller does not know the path: the failure times are checked against the
+        # run's length by the simulator (and by redlink run before anything starts).
+        schedule = self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism, None))
         self.n = self.mechanism.n
         self.dt = cfg["sim.dt"]
         self.lockstep = cfg["sim.mode"] == "lockstep"
@@ -81,11 +79,12 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.last_answered = -1            # stamp of the last state answered (ns)
         self.hold = SetpointHold(self.dt)
         # Real time: state 0's answer starts the simulator's wall clock. It waits until the
-        # resolver is a generator's lead ahead (the setpoint of step min(lookahead, last)),
-        # or PRIME_WAIT s after the first setpoint: a resolver still warming up (its first
-        # solves, the other processes' start-up on two cores) otherwise began the run behind
-        # the clock, and its late setpoints were held (SetpointHold).
-        self.prime_ns = sc.stamp_ns(min(cfg["trajectory.lookahead"], steps - 1), self.dt)
+        # resolver is the controller's own hold window ahead (the setpoint of step
+        # HOLD_AFTER, the generator's default lead; the controller does not know the path
+        # or its lookahead), or PRIME_WAIT s after the first setpoint: a resolver still
+        # warming up (its first solves, the other processes' start-up on two cores)
+        # otherwise began the run behind the clock, and its late setpoints were held.
+        self.prime_ns = sc.stamp_ns(HOLD_AFTER, self.dt)
         self.first_setpoint_at: float | None = None
         self.prime_timer = None if self.lockstep else self.create_timer(0.02, self._try_pending)
         self.reference_mode = "live"

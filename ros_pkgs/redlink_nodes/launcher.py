@@ -193,8 +193,17 @@ def recorder_parameters(bag: str | os.PathLike, topics: list[str] = TOPICS) -> d
     """The recorder's parameters for a run: the bag to create and the topics with their
     types (so it subscribes at once instead of waiting to discover each type); the wall
     clock stamps what it receives."""
+    # finish_on empty: the launcher stops it last, after the nodes' last messages are acknowledged.
     return {"output": str(bag), "topics": list(topics), "types": [f"{t}={TOPIC_TYPES[t]}" for t in topics],
-            "use_sim_time": False}
+            "use_sim_time": False, "finish_on": ""}
+
+
+def process_parameters(cfg: dict, process: str) -> dict:
+    """The parameters of one node process: only its nodes' roles
+    (:data:`redlink.config.NODE_PARAMETERS`; the composed real-time loop holds two)."""
+    from redlink.config import nodes_taking
+    roles = {"computed_torque_controller", "manipulator_sim"} if process == COMPOSED else {process}
+    return {name: value for name, value in cfg.items() if roles & set(nodes_taking(name))}
 
 
 def _parameter_arguments(parameters: dict) -> list[str]:
@@ -241,7 +250,7 @@ def check_scenario(cfg: dict) -> None:
     if not sc.is_joint_space(cfg):
         sc.build_resolver(cfg, mechanism)
     sc.build_failure_schedule(cfg, mechanism, sc.step_count(cfg, trajectory))
-    if cfg["sim.q0"]:   # given: no search, only the checks (length, loop closure)
+    if cfg["sim.q0"] or sc.is_joint_space(cfg):   # no search, only the checks (length, loop closure)
         q0, qd0 = sc.initial_state(cfg, mechanism, trajectory)
         try:
             plant.reset(q0, qd0)
@@ -306,7 +315,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
             target = bag / "logs"
             if target.exists():
                 shutil.rmtree(target)
-            shutil.copytree(work, target, ignore=shutil.ignore_patterns("scenario.yaml"))
+            shutil.copytree(work, target, ignore=shutil.ignore_patterns("scenario.yaml", "*.params.yaml"))
             shutil.rmtree(work, ignore_errors=True)
         except OSError as err:   # a full disk: the bag itself is closed; its companions stay in work/
             result.message += (f"\nredlink: could not add scenario.yaml and logs/ to the bag ({err.strerror or err}); "
@@ -360,7 +369,10 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
                 time.sleep(0.02)
         processes = processes_for(cfg)
         for node in processes:
-            start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", "--params-file", str(params_file)])
+            # Each process gets its own nodes' parameters only; the whole scenario goes into the bag.
+            own = work / f"{node}.params.yaml"
+            own.write_text(to_ros_parameters_yaml(process_parameters(cfg, node)))
+            start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", "--params-file", str(own)])
         log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})")
         sim_name = processes[-1]
         sim = procs[sim_name]
@@ -375,10 +387,10 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
                 message = ("finished" if ok else
                            f"{sim_name} exited with code {sim.returncode}: {_tail(logs[sim_name], 3)}")
                 break
-            # The recorder may close the bag by itself (after the simulator's last word) while
-            # the simulator still waits for its last messages to be acknowledged.
+            # A node stops by itself (code 0) at the simulator's last word, while the
+            # simulator may still wait for its last messages to be acknowledged.
             dead = [(n, p.returncode) for n, p in procs.items() if n != sim_name and p.poll() is not None
-                    and not (n == "recorder" and p.returncode == 0)]
+                    and p.returncode != 0]
             if dead:
                 n, node_code = dead[0]
                 code = EXIT_BAD_INPUT if node_code == EXIT_BAD_INPUT else EXIT_NODE_DIED
@@ -452,7 +464,8 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics) -> LaunchRes
         if record:
             from rclpy.parameter import Parameter
             recorder = Recorder(output=str(bag), topics=topics, context=context, parameter_overrides=[
-                Parameter("types", Parameter.Type.STRING_ARRAY, recorder_parameters(bag, topics)["types"])])
+                Parameter("types", Parameter.Type.STRING_ARRAY, recorder_parameters(bag, topics)["types"]),
+                Parameter("finish_on", Parameter.Type.STRING, "")])
             executor.add_node(recorder)
         realtime = cfg["sim.mode"] == "realtime"
         for name in _nodes_for(cfg):

@@ -168,7 +168,9 @@ def plan_writers(cfg: dict) -> list[str]:
     joint-space demand's setpoints come from the generator)."""
     from redlink import scenario as sc
     writers = dict(PLAN_WRITERS)
-    if sc.is_joint_space(cfg):
+    if "trajectory.kind" not in cfg:   # a node that does not know the path (the controller): either
+        writers["/joint_setpoint"] = "redundancy_resolver,trajectory_generator"
+    elif sc.is_joint_space(cfg):
         writers["/joint_setpoint"] = "trajectory_generator"
     return [f"{t}={n}" for t, n in writers.items()]
 

@@ -340,14 +340,8 @@ class Recorder(Node):
             "output", "", ParameterDescriptor(
                 description="bag directory to create (must not exist); "
                             "default redlink_<YYYYmmdd_HHMMSS>", read_only=True))
-        self.declare_parameter(
-            "topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description="topics to record; empty or unset = every topic discovered",
-                read_only=True))
-        self.declare_parameter(
-            "exclude_topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description="topics never recorded (when recording every topic)",
-                read_only=True))
+        self._declare_list("topics", "topics to record; empty or unset = every topic discovered")
+        self._declare_list("exclude_topics", "topics never recorded (when recording every topic)")
         self.declare_parameter(
             "discovery_period", 0.5, ParameterDescriptor(
                 description="seconds between graph checks for new topics (> 0)",
@@ -362,16 +356,15 @@ class Recorder(Node):
                             "writing thread may lag behind a topic before DDS overwrites a message",
                 read_only=True))
 
+        self._declare_list("types", "'topic=type' pairs (e.g. /joint_states=sensor_msgs/msg/JointState) "
+                                    "subscribed at once, reliable and transient-local, without waiting for a "
+                                    "publisher: nothing a pipeline publishes before the recorder discovers it is lost")
+        from .base import RUN_STATUS, run_end
         self.declare_parameter(
-            "types", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description="'topic=type' pairs (e.g. /joint_states=sensor_msgs/msg/JointState) subscribed "
-                            "at once, reliable and transient-local, without waiting for a publisher: "
-                            "nothing a pipeline publishes before the recorder discovers it is lost",
-                read_only=True))
-        self.declare_parameter(
-            "finish_on", "", ParameterDescriptor(
-                description="name of a /diagnostics status (e.g. redlink/manipulator_sim): when it "
-                            "reports 'finished' or an error, the recorder drains and stops by itself",
+            "finish_on", RUN_STATUS, ParameterDescriptor(
+                description=f"name of a /diagnostics status (default {RUN_STATUS}, the simulator's): when it "
+                            "reports 'finished', an error or an early stop, the recorder drains and stops by "
+                            "itself; empty: only a signal stops it",
                 read_only=True))
         self.declare_parameter(
             "quiet_period", 0.3, ParameterDescriptor(
@@ -383,11 +376,12 @@ class Recorder(Node):
         self.quiet_period = float(self.get_parameter("quiet_period").value)
         finish_on = self.get_parameter("finish_on").value
         if finish_on:
-            from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+            from diagnostic_msgs.msg import DiagnosticArray
 
             def on_diagnostics(msg: DiagnosticArray) -> None:
                 for st in msg.status:
-                    if st.name == finish_on and (st.message == "finished" or st.level >= DiagnosticStatus.ERROR):
+                    if run_end(st, finish_on) is not None and not self.finish_requested:
+                        self.get_logger().info(f"the run is over ({finish_on}: {st.message}); closing the bag")
                         self.finish_requested = True
                         if not self.finish_future.done():
                             self.finish_future.set_result(True)
@@ -409,7 +403,7 @@ class Recorder(Node):
         if not isinstance(self.depth, int) or isinstance(self.depth, bool) or self.depth < 1:
             raise ParameterError("depth", self.depth, "an integer >= 1 (messages)")
         from .base import unknown_parameter
-        problem = unknown_parameter(self, self._parameters)   # rclpy ignores a misspelt name
+        problem = unknown_parameter(self, self._parameters, role=self.get_name())   # rclpy ignores a misspelt name
         if problem is not None:
             raise problem
 
@@ -447,6 +441,20 @@ class Recorder(Node):
         self._flush_timer = (self.create_timer(flush_period, self.flush)
                              if flush_period > 0 else None)
         self._space_timer = self.create_timer(SPACE_CHECK_PERIOD, self._check_space)
+
+    def _declare_list(self, name: str, description: str) -> None:
+        """A read-only string-array parameter, typed even when empty (``ros2 param dump``
+        then writes ``[]``, which reloads; see :func:`redlink_nodes.base.declare_value`)."""
+        from .base import declare_value
+        given = self._parameter_overrides.get(name)
+        value = [] if given is None else given.value
+        if given is not None and (given.type_ == Parameter.Type.NOT_SET or value in ("null", "~")):
+            value = []               # rcl reads a YAML [] as unset and a YAML null as "null"
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            raise ParameterError(name, value, "a list of strings")
+        value = [str(v) for v in value]
+        declare_value(self, name, value, ParameterDescriptor(description=description, read_only=True),
+                      Parameter.Type.STRING_ARRAY)
 
     # ----------------------------------------------------------------- public API
     @property

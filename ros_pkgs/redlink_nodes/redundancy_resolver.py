@@ -64,8 +64,7 @@ DIAGNOSTICS_EVERY = 500  # targets
 
 class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
     def __init__(self, **kwargs):
-        super().__init__("redundancy_resolver", sections=("scenario", "mechanism", "trajectory", "resolver", "sim",
-                                                          "provenance"), **kwargs)
+        super().__init__("redundancy_resolver", **kwargs)
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))

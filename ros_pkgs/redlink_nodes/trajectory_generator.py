@@ -30,20 +30,17 @@ from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
 
 class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
     def __init__(self, **kwargs):
-        super().__init__("trajectory_generator", sections=("scenario", "mechanism", "trajectory", "resolver", "sim",
-                                                           "provenance"), **kwargs)
+        super().__init__("trajectory_generator", **kwargs)
         cfg = self.cfg
-        self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
         self.joint_space = sc.is_joint_space(cfg)
-        if self.joint_space and len(cfg["trajectory.theta_final"]) != self.mechanism.n:
-            from redlink.validation import ParameterError
-            self._fail_start(ParameterError("trajectory.theta_final", cfg["trajectory.theta_final"],
-                                            f"{self.mechanism.n} joint angles, one per joint"))
+        # The generator does not know the arm: a joint demand has one angle per joint of
+        # trajectory.theta_final, which the simulator checks against the arm's joints.
+        n = len(cfg["trajectory.theta_final"]) if self.joint_space else 0
         self.dt = cfg["sim.dt"]
         self.total = sc.step_count(cfg, self.trajectory)
         self.lookahead = cfg["trajectory.lookahead"]
-        self.names = cv.joint_names(self.mechanism.n)
+        self.names = cv.joint_names(n)
         self.guard = provenance.InputGuard(self, [])     # signs; /clock is its only input
         self.target_tag = self.guard.tag("base")
         if self.joint_space:

@@ -74,8 +74,8 @@ from redlink.validation import ParameterError
 from redlink_nodes import conversions as cv
 from redlink_nodes import provenance
 from redlink_nodes import wire
-from redlink_nodes.base import (PIPELINE_QOS, RedlinkNode, ShutdownMixin, normal_scheduling, realtime_scheduling,
-                                spin_node)
+from redlink_nodes.base import (PIPELINE_QOS, STOPPED_EARLY, RedlinkNode, ShutdownMixin, normal_scheduling,
+                                realtime_scheduling, spin_node)
 from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.task import Future
@@ -89,6 +89,9 @@ from .latency import LatencyStats
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PIPELINE_QOS.depth,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DIAGNOSTICS_EVERY = 1000  # periods
+#: s: ``sim.wait_for_subscribers = -1`` (auto) waits this long with the /joint_states
+#: subscribers unchanged (discovery usually takes 0.1 s here, sometimes seconds).
+AUTO_SETTLE = 1.0
 
 
 #: Latencies behind the median and p99 of the periodic /diagnostics (the final one uses
@@ -102,10 +105,10 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
     node alone in its process); False: :meth:`run_realtime_loop` is called by the thread
     that spins the executor, once :attr:`realtime_started` completes."""
 
+    ends_with_run = False     # its own final status ends the run
+
     def __init__(self, *, loop_in_thread: bool = True, **kwargs):
-        super().__init__("manipulator_sim", sections=("scenario", "mechanism", "trajectory", "resolver", "sim",
-                                                      "provenance"),
-                         use_sim_time=False, **kwargs)
+        super().__init__("manipulator_sim", use_sim_time=False, **kwargs)
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
@@ -165,8 +168,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
     def _try_start(self) -> None:
         if self.started:
             return
-        ready = (self.state_pub.get_subscription_count() >= self.cfg["sim.wait_for_subscribers"]
-                 and self.count_publishers("/effort_command") >= 1)
+        ready = self._subscribers_ready() and self.count_publishers("/effort_command") >= 1
         if not ready:
             if time.monotonic() - self.wait_since > 60.0:
                 self._stop("error", "no controller or listeners appeared within 60 s", code=4)
@@ -182,6 +184,23 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             # Reported even when zero (a counter only appears in /diagnostics once counted).
             for key in ("commands_in_time", "missed_periods", "late_commands", "overruns"):
                 self.counters.setdefault(key, 0)
+
+    def _subscribers_ready(self) -> bool:
+        """``sim.wait_for_subscribers`` N >= 0: N matched /joint_states subscribers. -1
+        (auto, the default): at least one (the controller), every one the graph knows of
+        matched, and no new one for :data:`AUTO_SETTLE` s, so that a recorder started before
+        the simulator is matched before state 0 (started later, the pipeline's
+        transient-local history of 1000 messages still hands it what it missed, as long as
+        it comes within about a second of lockstep)."""
+        wanted = self.cfg["sim.wait_for_subscribers"]
+        matched = self.state_pub.get_subscription_count()
+        if wanted >= 0:
+            return matched >= wanted
+        now = time.monotonic()
+        seen = (matched, self.count_subscribers(self.state_pub.topic_name))
+        if seen != getattr(self, "_auto_seen", None):
+            self._auto_seen, self._auto_since = seen, now
+        return matched >= 1 and matched >= seen[1] and now - self._auto_since >= AUTO_SETTLE
 
     # -------------------------------------------------------- publication
     def _publish_state(self) -> None:
@@ -455,7 +474,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         if not self.done:
             with self.lock:
                 self.publish_diagnostics(sc.stamp_ns(self.k, self.dt), "warn",
-                                         f"stopped at step {self.k} of {self.total} before the end",
+                                         f"{STOPPED_EARLY} {self.k} of {self.total} before the end",
                                          step=self.k, **self._timing())
 
     def _stop(self, level: str, message: str, code: int = 0) -> None:
