@@ -253,12 +253,13 @@ def declare_value(node: Node, name: str, value: Any, desc: ParameterDescriptor,
     if array_type is None or (isinstance(value, list) and value):
         node.declare_parameter(name, value, desc, ignore_override=True)
         return
-    read_only, dynamic = desc.read_only, desc.dynamic_typing
-    desc.read_only, desc.dynamic_typing = False, True
-    node.declare_parameter(name, None, desc, ignore_override=True)
+    import copy
+    first = copy.deepcopy(desc)         # rclpy keeps the object it is given
+    first.read_only, first.dynamic_typing = False, True
+    node.declare_parameter(name, None, first, ignore_override=True)
     node.set_parameters([Parameter(name, array_type, [])])
-    if read_only or not dynamic:
-        desc.read_only, desc.dynamic_typing, desc.type = read_only, dynamic, array_type.value
+    if desc.read_only or not desc.dynamic_typing:
+        desc.type = array_type.value
         node.set_descriptor(name, desc)
 
 
