@@ -381,7 +381,7 @@ class Recorder(Node):
             def on_diagnostics(msg: DiagnosticArray) -> None:
                 for st in msg.status:
                     if run_end(st, finish_on) is not None and not self.finish_requested:
-                        self.get_logger().info(f"the run is over ({finish_on}: {st.message}); closing the bag")
+                        self.get_logger().info(f"the run is over ({finish_on.split('/')[-1]}: {st.message}); closing the bag")
                         self.finish_requested = True
                         if not self.finish_future.done():
                             self.finish_future.set_result(True)
