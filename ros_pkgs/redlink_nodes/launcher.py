@@ -213,7 +213,7 @@ def _parameter_arguments(parameters: dict) -> list[str]:
             return "true" if value else "false"
         if isinstance(value, list):
             return "[" + ",".join(text(v) for v in value) + "]"
-        return str(value)
+        return str(value) if value != "" else "''"    # rcl refuses an empty `-p name:=`
     return [arg for name, value in parameters.items() for arg in ("-p", f"{name}:={text(value)}")]
 
 
