@@ -259,8 +259,11 @@ def test_stack_equals_runner(runs, oracle, scenario):
 
 
 # --------------------------------------------------------- 5. parameter errors
+#: The nodes that take the arm (mechanism.*); the generator does not (its role is the path):
+#: given to it by name, a mechanism parameter is refused as another role's.
 NODE_MODULES = ["redlink_nodes.redundancy_resolver", "redlink_nodes.computed_torque_controller",
-                "redlink_nodes.trajectory_generator", "redlink_sim.manipulator_sim", "redlink_sim.control_loop"]
+                "redlink_sim.manipulator_sim", "redlink_sim.control_loop"]
+GENERATOR = ["redlink_nodes.trajectory_generator"]
 BAD_PARAMS = {
     # case: (ros args, modules that must reject it, words the message must contain)
     "negative_length": (["-p", "mechanism.lengths:=[0.1,-0.2,0.1,0.1]"], NODE_MODULES,
@@ -269,9 +272,11 @@ BAD_PARAMS = {
                          ["mechanism.masses", "[0.5, 0.25, 0.125]", "4 values"]),
     "unknown_preset": (["-p", "mechanism.preset:=7R"], NODE_MODULES,
                        ["mechanism.preset", "'7R'", "one of", "4R", "two_link_report"]),
-    # Only the nodes that build the objective check its name: the resolver, and the
-    # simulator (its start configuration maximises the objective). The controller and the
-    # generator declare resolver.* (one params file for all) but never use it.
+    "another_roles_parameter": (["-p", "mechanism.preset:=7R"], GENERATOR,
+                                ["mechanism.preset = '7R' is not a parameter of trajectory_generator",
+                                 "redundancy_resolver"]),
+    # Only the nodes that build the objective take its name: the resolver, and the
+    # simulator (its start configuration maximises the objective).
     "unknown_objective": (["-p", "resolver.objective:=no_such_objective"],
                           ["redlink_nodes.redundancy_resolver", "redlink_sim.manipulator_sim",
                            "redlink_sim.control_loop"],
@@ -302,7 +307,7 @@ def test_node_rejects_invalid_parameter(procs, wait_until, case):
 
 def test_wrong_number_of_lengths_names_lengths(procs, wait_until):
     _check_rejected(procs, wait_until, ["-p", "mechanism.lengths:=[0.1,0.2,0.1]"],
-                    ["redlink_nodes.trajectory_generator"], ["mechanism.lengths", "[0.1, 0.2, 0.1]", "4"])
+                    ["redlink_nodes.computed_torque_controller"], ["mechanism.lengths", "[0.1, 0.2, 0.1]", "4"])
 
 
 def test_run_rejects_unknown_preset(procs, wait_until, run_dir, domain_id):
