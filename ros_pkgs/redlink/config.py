@@ -232,7 +232,7 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.duration", "float", 0.0, "Simulated time; 0: the trajectory's duration.", "s", low=0.0),
     _p("sim.realtime_priority", "int", 50, "Realtime mode: SCHED_FIFO priority of the simulator's and the "
        "controller's threads while the loop runs (the simulator's clock thread one above), as ros2_control does; "
-       "0: normal scheduling. Needs CAP_SYS_NICE (root, or an rtprio limit): without it both keep normal "
+       "the generator's and the resolver's 5 below (they are on the control path too). 0: normal scheduling. Needs CAP_SYS_NICE (root, or an rtprio limit): without it both keep normal "
        "scheduling and /diagnostics says why (realtime_scheduling).", low=0, high=98),
     _p("sim.realtime_loop", "str", "composed", "Realtime mode, under `redlink run`: composed runs the simulator "
        "and the controller in one process whose one real-time thread runs each period (state, answer, "
@@ -279,9 +279,10 @@ CLOCK_EVERY_LOCKSTEP = 10
 #: knows only the arm, its gains and the period. ``scenario.name`` is the run's label,
 #: read by ``redlink run`` and the analysis, by no node.
 NODE_PARAMETERS: dict[str, tuple[str, ...]] = {
-    "trajectory_generator": ("trajectory.*", "sim.dt", "sim.duration", "provenance.*"),
+    "trajectory_generator": ("trajectory.*", "sim.dt", "sim.duration", "sim.mode", "sim.realtime_priority",
+                             "provenance.*"),
     "redundancy_resolver": ("mechanism.*", "trajectory.*", "resolver.*", "sim.dt", "sim.duration", "sim.mode",
-                            "sim.q0", "sim.qd0", "sim.failures", "provenance.*"),
+                            "sim.realtime_priority", "sim.q0", "sim.qd0", "sim.failures", "provenance.*"),
     "computed_torque_controller": ("mechanism.*", "controller.*", "sim.dt", "sim.mode", "sim.backend",
                                    "sim.realtime_priority", "sim.failures", "provenance.*"),
     "manipulator_sim": ("mechanism.*", "trajectory.*", "sim.*", "resolver.objective", "resolver.objective_exponent",
