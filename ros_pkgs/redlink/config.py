@@ -258,6 +258,10 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("provenance.writers", "str[]", [], "Expected publisher of each input, entries '/topic=node' (e.g. "
        "'/effort_command=computed_torque_controller'); any other publisher is reported once in /diagnostics "
        "(intruder_<topic>); empty: redlink run's plan."),
+    # --- lifecycle (the managed nodes: controller and simulator; redlink_nodes.lifecycle)
+    _p("lifecycle.autostart", "bool", True, "A managed node (computed_torque_controller, manipulator_sim) "
+       "configures and activates itself at start; false: it waits unconfigured for the lifecycle services "
+       "(redlink run and the launch file set false and drive the transitions)."),
 )
 
 SPECS: dict[str, ParamSpec] = {s.name: s for s in SCHEMA}

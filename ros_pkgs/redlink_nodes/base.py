@@ -217,7 +217,7 @@ class RedlinkNode(Node):
             spec = SPECS.get(p.name)
             if spec is None or spec not in self._specs:
                 continue
-            if not spec.dynamic:
+            if not spec.dynamic and self.configured():
                 return SetParametersResult(successful=False,
                                            reason=f"{p.name} is fixed while the node runs; restart with the new value")
             try:
@@ -227,6 +227,10 @@ class RedlinkNode(Node):
         if not changes:
             return SetParametersResult(successful=True)
         new_cfg = dict(self.cfg, **changes)
+        if not self.configured():   # a managed node before configure: checked together, and built, then
+            self.cfg = new_cfg
+            self.get_logger().info(f"parameters changed (applied at configure): {changes}")
+            return SetParametersResult(successful=True)
         try:
             check_combined(new_cfg, self._sections)   # e.g. the gains' stability bound at sim.dt
             self.apply_parameters(new_cfg, changes)
@@ -235,6 +239,11 @@ class RedlinkNode(Node):
         self.cfg = new_cfg
         self.get_logger().info(f"parameters changed: {changes}")
         return SetParametersResult(successful=True)
+
+    def configured(self) -> bool:
+        """True once the core objects are built (always, but for a managed node before its
+        configure transition: redlink_nodes.lifecycle); until then every parameter may be set."""
+        return True
 
     def apply_parameters(self, cfg: dict, changes: dict) -> None:
         """Apply dynamic parameter changes to the core objects (override in nodes)."""

@@ -51,19 +51,33 @@ from trajectory_msgs.msg import JointTrajectory
 from . import conversions as cv
 from . import provenance
 from . import wire
-from .base import PIPELINE_QOS, RedlinkNode, ShutdownMixin, realtime_scheduling, spin_node
+from .base import PIPELINE_QOS, realtime_scheduling, spin_node
 from .joint_modes import ModeFollower
+from .lifecycle import ManagedNode
 
 DIAGNOSTICS_EVERY = 1000  # control periods
 #: s: the longest the first real-time answer waits for the resolver to get its lead.
 PRIME_WAIT = 1.0
 
 
-class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
+class ComputedTorqueControllerNode(ManagedNode):
+    """A managed node (:mod:`redlink_nodes.lifecycle`): configure builds the model and the
+    topics, activate starts tracking, and while inactive (deactivated, or configured and not
+    yet activated) every state is answered with the holding torque: the computed torque
+    to the configuration at deactivation at rest (gravity compensation + PD,
+    :meth:`redlink.control.setpoint_hold.SetpointHold.hold`). Activated again, the reference
+    approaches the live setpoints from that hold at rest (no jump in the torque)."""
+
     def __init__(self, **kwargs):
         super().__init__("computed_torque_controller",
                          sections=("scenario", "mechanism", "trajectory", "resolver", "controller", "sim",
                                    "provenance"), **kwargs)
+        #: Composed with the simulator in one real-time thread (redlink_sim.control_loop),
+        #: a function that queues the rest of an answer until the simulator has the torque.
+        self.defer = None
+        self.start_lifecycle()
+
+    def configure_node(self) -> None:
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.controller = self.build("controller", lambda: sc.build_controller(cfg, self.mechanism))
@@ -89,10 +103,7 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.first_setpoint_at: float | None = None
         self.prime_timer = None if self.lockstep else self.create_timer(0.02, self._try_pending)
         self.reference_mode = "live"
-        #: None: the rest of an answer (:meth:`_after_effort`) follows the torque at once.
-        #: Composed with the simulator in one real-time thread (redlink_sim.control_loop),
-        #: a function that queues it until the simulator has taken the torque in.
-        self.defer = None
+        self.last_q = None                 # q of the last state answered: where a deactivation holds
         self.modes = ModeFollower(self, self.n, self.dt, schedule, self._try_pending)
         self.guard = provenance.InputGuard(self, ["/joint_setpoint", "/joint_states"])
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
@@ -110,6 +121,29 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
                                  event_callbacks=SubscriptionEventCallbacks(
                                      matched=self.guard.on_matched("/joint_states")))
         self.get_logger().info(f"computed torque, Kp = {self.controller.kp.tolist()}, Kd = {self.controller.kd.tolist()}")
+
+    def drop_model(self) -> None:
+        self.mechanism = self.controller = self.modes = self.guard = None
+        self.setpoints, self.latest_setpoint, self.pending_state = {}, None, None
+
+    def activate_node(self) -> None:
+        """Track again: from a hold, the next setpoints are approached from it at rest."""
+        self.hold.release()
+        self._transition_status("active", "tracking the setpoints")
+        self._try_pending()
+
+    def deactivate_node(self) -> None:
+        """Hold the configuration of the last state answered (or of the next, if none was)."""
+        if self.last_q is not None:
+            self.hold.hold(self.last_q)
+        self._transition_status("inactive", "holding" + ("" if self.last_q is None else
+                                                        f" q = {[round(float(v), 6) for v in self.last_q]}"))
+        self._try_pending()   # a state waiting for its setpoint is answered with the hold now
+
+    def _transition_status(self, state: str, message: str) -> None:
+        """A transition, once in /diagnostics (and the bag), stamped with the last state answered."""
+        stamp = max(self.last_answered, 0)
+        self.publish_diagnostics(stamp, "ok", f"{state}: {message}", lifecycle=state, index=stamp // self.step_ns)
 
     def apply_parameters(self, cfg, changes):
         # The stability bound at sim.dt was checked by base (config.check_combined); the
@@ -158,7 +192,11 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         if self.pending_state is None:
             return
         stamp = self.pending_state[0]
-        if self.lockstep:
+        if not self.active:        # holding: no setpoint needed (a scheduled mode change still is)
+            if self.lockstep and not self.modes.ready(stamp):
+                return
+            sp = (stamp, None, None, None)
+        elif self.lockstep:
             sp = self.setpoints.get(stamp)
             if sp is None or not self.modes.ready(stamp):
                 return
@@ -231,8 +269,17 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self._apply_modes(stamp)
         k = stamp // self.step_ns
         self.last_answered = stamp
-        if not self.lockstep:     # real time: hold a stale setpoint, approach fresh ones after a hold
+        if not self.active:       # inactive: the holding torque (SetpointHold.hold, set at deactivation)
+            if not self.hold.forced:
+                self.hold.hold(q)
+            q_des = qd_des = qdd_des = q
+        self.last_q = q
+        # Real time: hold a stale setpoint, approach fresh ones after a hold. Lockstep only
+        # while a deactivation's hold or its approach lasts (else every step has its setpoint).
+        if not self.lockstep or self.hold.engaged:
             q_des, qd_des, qdd_des, mode = self.hold.reference(k, sp_stamp // self.step_ns, q_des, qd_des, qdd_des)
+            if not self.active:
+                mode = "holding"  # on purpose, not a fall-behind ("held")
             setpoint = (sp_stamp, q_des, qd_des, qdd_des)
             if mode != self.reference_mode:
                 self._reference_changed(mode, stamp, k)
@@ -246,7 +293,8 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
             self.defer(after)
 
     def _reference_changed(self, mode: str, stamp: int, k: int) -> None:
-        """Real time: the setpoints fell behind (held) or came back (approach, live)."""
+        """Real time: the setpoints fell behind (held) or came back (approach, live); any
+        mode: inactive (holding) and back (approach from rest)."""
         old, self.reference_mode = self.reference_mode, mode
         if mode == "approach" or (mode == "live" and old == "held"):
             self.count("approached_setpoints")
@@ -267,6 +315,8 @@ class ComputedTorqueControllerNode(ShutdownMixin, RedlinkNode):
         self.count("commands")
         if self.reference_mode == "held":
             self.count("held_setpoint_periods")
+        elif self.reference_mode == "holding":
+            self.count("holding_periods")   # inactive (lifecycle)
         if out.saturated.any():
             self.count("saturated_periods")
         # Keep the setpoint just used (realtime holds it until a newer one is due).

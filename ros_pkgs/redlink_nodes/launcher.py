@@ -71,6 +71,11 @@ NODE_MODULES = {
 }
 SIM_STATUS = "redlink/manipulator_sim"
 COMPOSED = "realtime_control_loop"
+#: The managed (lifecycle) nodes, in the order the launcher configures and then activates
+#: them: the controller is active before the simulator publishes its first state.
+MANAGED = ("computed_torque_controller", "manipulator_sim")
+#: What a managed node's process is started with: the launcher drives its transitions.
+MANAGED_PARAMETERS = {"lifecycle.autostart": False}
 
 #: Exit codes of the nodes and of ``redlink run`` (the project's shared decision).
 EXIT_OK, EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_STALLED, EXIT_NODE_DIED, EXIT_TRACKING = 0, 2, 3, 4, 5, 6
@@ -81,7 +86,7 @@ EXIT_CODES = {EXIT_OK: "finished", EXIT_BAD_INPUT: "bad input (one line on stder
               EXIT_TRACKING: "tracking impossible (e.g. a torque limit)", EXIT_INTERRUPTED: "interrupted (SIGINT/SIGTERM)"}
 #: Codes a node's own exit code passes through to ``redlink run``; any other failure of a
 #: node (a signal, a traceback's 1) is "a node died".
-_NODE_CODES = (EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_STALLED, EXIT_TRACKING)
+_NODE_CODES = (EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_STALLED, EXIT_TRACKING, EXIT_INTERRUPTED)
 #: The recorder's exit code when it stopped because the disk (nearly) filled (recorder.py).
 RECORDER_DISK_FULL = 5
 
@@ -360,10 +365,19 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
                 time.sleep(0.02)
         processes = processes_for(cfg)
         for node in processes:
-            start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", "--params-file", str(params_file)])
+            managed = node in MANAGED or node == COMPOSED
+            start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", "--params-file", str(params_file),
+                         *(_parameter_arguments(MANAGED_PARAMETERS) if managed else [])])
         log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})")
         sim_name = processes[-1]
         sim = procs[sim_name]
+        # configure, then activate, the controller and the simulator (redlink_nodes.lifecycle);
+        # a node that fails its configure is shut down, exits 2, and the loop below reports it.
+        from .lifecycle import drive
+        failed = drive(list(MANAGED), env, alive=lambda: all(p.poll() is None for p in procs.values()))
+        if failed is not None and failed[2] is None and all(p.poll() is None for p in procs.values()):
+            raise RuntimeError(f"{failed[0]} did not answer its lifecycle transition {failed[1]} "
+                               f"(/{failed[0]}/change_state) within 120 s")
         while True:
             for n, p in procs.items():
                 cpu = _cpu_seconds(p.pid)

@@ -74,8 +74,8 @@ from redlink.validation import ParameterError
 from redlink_nodes import conversions as cv
 from redlink_nodes import provenance
 from redlink_nodes import wire
-from redlink_nodes.base import (PIPELINE_QOS, RedlinkNode, ShutdownMixin, normal_scheduling, realtime_scheduling,
-                                spin_node)
+from redlink_nodes.base import PIPELINE_QOS, normal_scheduling, realtime_scheduling, spin_node
+from redlink_nodes.lifecycle import ManagedNode
 from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.task import Future
@@ -95,17 +95,35 @@ DIAGNOSTICS_EVERY = 1000  # periods
 #: every period's, from a histogram): sorting 10^5 values in the middle of a 1 ms period
 #: costs a missed period.
 PERIODIC_LATENCY_WINDOW = 1000
+#: s: how often a paused real-time loop looks whether it was activated again.
+PAUSE_POLL = 0.005
 
 
-class ManipulatorSim(ShutdownMixin, RedlinkNode):
+class ManipulatorSim(ManagedNode):
     """``loop_in_thread`` (real time): the periods run in a thread of their own (the
     node alone in its process); False: :meth:`run_realtime_loop` is called by the thread
-    that spins the executor, once :attr:`realtime_started` completes."""
+    that spins the executor, once :attr:`realtime_started` completes.
+
+    A managed node (:mod:`redlink_nodes.lifecycle`): configure builds the plant at the start
+    configuration and the topics, activate starts (or resumes) stepping, deactivate stops
+    time: no step, no ``/clock``, no ``/joint_states`` until activated again; the answer to
+    the state published last is kept and applied then, so the run continues exactly where it
+    stopped (in real time the wall clock is re-based: the pause is no missed period).
+    Cleanup drops the plant (a new configure starts the run over); shutdown before the end
+    stops the run with the status "stopped at step k" and exit code 130 (interrupted).
+    """
 
     def __init__(self, *, loop_in_thread: bool = True, **kwargs):
         super().__init__("manipulator_sim", sections=("scenario", "mechanism", "trajectory", "resolver", "sim",
                                                       "provenance"),
                          use_sim_time=False, **kwargs)
+        self.loop_in_thread = loop_in_thread
+        self.lock = threading.Lock()
+        self.paused_tau = None          # inactive: the answer to the published state, applied when active
+        self.plant = None               # built at configure
+        self.start_lifecycle()
+
+    def configure_node(self) -> None:
         cfg = self.cfg
         self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
         self.trajectory = self.build("trajectory", lambda: sc.build_trajectory(cfg))
@@ -134,7 +152,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.started = False
         self.awaiting = False
         self.realtime_running = False
-        self.loop_in_thread = loop_in_thread
+        self.paused_tau = None
         self.realtime_started = Future()
         self.last_tau = np.zeros(self.n)
         self.applied = np.zeros(self.n)
@@ -144,13 +162,13 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.latencies = LatencyStats(window=PERIODIC_LATENCY_WINDOW)
         self.published_at = 0.0
         self.wait_since = time.monotonic()
-        self.lock = threading.Lock()
         self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS)
         self.state_pub = self.create_publisher(JointState, "/joint_states", PIPELINE_QOS)
         self.pose_pub = self.create_publisher(PoseStamped, "/ee_pose", PIPELINE_QOS)
         self.modes_pub = self.create_publisher(JointModes, "/joint_modes", PIPELINE_QOS)
         # On the service thread (redlink_nodes.services): answered while the loop is busy.
-        self.service_thread.create_service(FailJoint, "~/fail_joint", self._on_fail_joint)
+        self.own(self.service_thread.helper.destroy_service,
+                 self.service_thread.create_service(FailJoint, "~/fail_joint", self._on_fail_joint))
         self.guard = provenance.InputGuard(self, ["/effort_command"])
         self.state_tag = self.guard.tag("")    # frame_id of /joint_states: the MAC alone (the stamp is k·dt)
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
@@ -161,9 +179,46 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         self.watchdog = self.create_timer(0.25, self._watch)
         self.get_logger().info(f"{self.mechanism.name}: {self.total} periods of {self.dt} s, {cfg['sim.mode']}")
 
+    def drop_model(self) -> None:
+        self.mechanism = self.trajectory = self.plant = self.tracking = self.guard = None
+
+    def activate_node(self) -> None:
+        """Start stepping (the start handshake, :meth:`_try_start`), or resume: apply the
+        answer kept while inactive and go on with the next step."""
+        with self.lock:
+            self.wait_since = time.monotonic()      # sim.command_timeout counts from now
+            self._lifecycle_status("active", f"stepping from step {self.k}")
+            tau, self.paused_tau = self.paused_tau, None
+            if tau is None or self.done:
+                return
+            if self.lockstep:
+                if self._advance(tau):
+                    self._publish_state()
+            elif not self.realtime_running:         # the first answer came while inactive
+                self._start_clock(tau, time.monotonic())
+            else:                                   # the real-time loop applies it (_pause)
+                self.paused_tau = tau
+
+    def deactivate_node(self) -> None:
+        """Stop time: the published state stays the last one until activated again."""
+        with self.lock:
+            self._lifecycle_status("inactive", f"time stopped at step {self.k} (t = {self.k * self.dt:.6g} s)")
+
+    def shutdown_node(self) -> None:
+        if self.plant is not None and not self.done and self.started:
+            with self.lock:
+                self.publish_diagnostics(sc.stamp_ns(self.k, self.dt), "warn",
+                                         f"stopped at step {self.k} of {self.total} by the lifecycle shutdown",
+                                         step=self.k, **self._timing())
+            self.exit_code = 130   # interrupted (docs/interfaces.md, Exit codes)
+
+    def _lifecycle_status(self, state: str, message: str) -> None:
+        self.publish_diagnostics(sc.stamp_ns(self.k, self.dt), "ok", f"{state}: {message}", lifecycle=state,
+                                 step=self.k)
+
     # -------------------------------------------------------------- start
     def _try_start(self) -> None:
-        if self.started:
+        if self.started or not self.active:
             return
         ready = (self.state_pub.get_subscription_count() >= self.cfg["sim.wait_for_subscribers"]
                  and self.count_publishers("/effort_command") >= 1)
@@ -321,21 +376,28 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             self.last_tau = tau
             if self.published_at and (self.lockstep or self.realtime_running):
                 self.latencies.add(now - self.published_at)
+            if not self.active:      # time stands still: kept, applied at activation
+                self.awaiting = False
+                self.paused_tau = tau
+                return
             if self.lockstep:
                 self.awaiting = False
                 self.count("commands")
                 if self._advance(tau):
                     self._publish_state()
                 return
-            first = not self.realtime_running
-            if first:
-                self.realtime_running = True       # the answer to state 0: the clock starts now
-                self.t_start = now
+            if not self.realtime_running:
+                return self._start_clock(tau, now)
             self._answered(tau, now)
-        if first:
-            if self.loop_in_thread:
-                threading.Thread(target=self.run_realtime_loop, daemon=True).start()
-            self.realtime_started.set_result(True)
+
+    def _start_clock(self, tau: np.ndarray, now: float) -> None:
+        """Real time: the answer to state 0 (under ``lock``) starts the clock now."""
+        self.realtime_running = True
+        self.t_start = now
+        self._answered(tau, now)
+        if self.loop_in_thread:
+            threading.Thread(target=self.run_realtime_loop, daemon=True).start()
+        self.realtime_started.set_result(True)
 
     @property
     def step_on_answer(self) -> bool:
@@ -371,7 +433,7 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         # Lockstep waits for every command; real time only for the first (its clock has not
         # started yet), then it holds the last one.
         waiting = self.lockstep or not self.realtime_running
-        if waiting and self.started and self.awaiting and not self.done:
+        if waiting and self.started and self.awaiting and not self.done and self.active:
             if time.monotonic() - self.wait_since > self.cfg["sim.command_timeout"]:
                 self._stop("error", f"no command for step {self.k} within sim.command_timeout = "
                            f"{self.cfg['sim.command_timeout']} s: the pipeline stalled", code=4)
@@ -405,11 +467,16 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
         with self.lock:   # state 0's answer started the loop (and counted as in time)
             deadline = self.deadline = self.t_start + period
         while not self.done and keep_going():
+            if not self.active:
+                deadline = self._pause(wait_until, keep_going)
+                continue
             if deadline > time.monotonic():
                 wait_until(deadline)
             else:
                 self.count("overruns")
             with self.lock:
+                if not self.active:        # deactivated while waiting: this step waits too
+                    continue
                 if self.awaiting:          # no answer: zero-order hold on the last command
                     if self.done:          # stopped from outside meanwhile
                         break
@@ -424,6 +491,21 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
                 deadline += period
                 self.deadline = deadline   # for the answer to the state published now
                 self._publish_state()
+
+    def _pause(self, wait_until, keep_going) -> float:
+        """Real time, inactive: wait (spinning, when composed) until active again, then
+        re-base the clock so that the pause is no period's; returns the next deadline."""
+        paused = time.monotonic()
+        while not self.active and not self.done and keep_going():
+            wait_until(time.monotonic() + PAUSE_POLL)
+        with self.lock:
+            now = time.monotonic()
+            self.t_start += now - paused           # the real-time factor counts running time only
+            self.deadline = now + self.dt
+            tau, self.paused_tau = self.paused_tau, None
+            if tau is not None and not self.done:  # the answer that came while inactive
+                self._answered(tau)
+            return self.deadline
 
     def diagnostics_stamp(self) -> int:
         """The stamp of a status sent between steps (the provenance guard's reports)."""
@@ -450,9 +532,9 @@ class ManipulatorSim(ShutdownMixin, RedlinkNode):
             out["joint_modes"] = ",".join(self.plant.joint_modes)
         return out
 
-    def on_shutdown(self) -> None:
+    def on_process_end(self) -> None:
         """Stopped from outside (SIGINT/SIGTERM) before the end: the last status says so."""
-        if not self.done:
+        if not self.done and self.plant is not None:
             with self.lock:
                 self.publish_diagnostics(sc.stamp_ns(self.k, self.dt), "warn",
                                          f"stopped at step {self.k} of {self.total} before the end",

@@ -23,6 +23,16 @@ from where the arm was held. :class:`SetpointHold` defines what is consistent:
   reference is continuous in position and reaches the live setpoint with its velocity.
 
 Lockstep never needs it: every state is answered with the setpoint of its own step.
+
+A managed controller that is deactivated (lifecycle, redlink_nodes.lifecycle) holds on
+purpose: :meth:`SetpointHold.hold` holds a given configuration at rest whatever the
+setpoints do, and :meth:`SetpointHold.release` resumes them **from rest**. The approach
+after a deliberate hold blends the hold into the live setpoints,
+q_ref = q_sp + (1 − s) (q_h − q_sp), so that position, velocity *and* acceleration of the
+reference start at the hold's (q_h, 0, 0) and end at the setpoint's: the torque does not
+jump at re-activation (the approach after a fall-behind keeps the setpoints' velocity from
+its first step, as it always has). The approach lasts
+T = max(``RESUME_BLEND``, 1.875 |q_h − q_sp|∞ / ``approach_speed``).
 """
 
 from __future__ import annotations
@@ -38,6 +48,9 @@ APPROACH_SPEED = 2.0  # rad/s: the approach's own peak joint speed (it lasts lon
 #: rad: a live setpoint farther than this from where the last reference was heading
 #: (q + q̇ dt) is a jump (setpoints skipped by a resolver that fell behind) and is approached
 JUMP = 0.05
+#: s: the shortest approach after a deliberate hold (a deactivated controller): longer than
+#: BLEND, so that the quintic's jerk (60 |e| / T³) changes the torque by little per period.
+RESUME_BLEND = 0.25
 
 
 class SetpointHold:
@@ -56,9 +69,31 @@ class SetpointHold:
         self.approach_start = 0
         self.last_q: np.ndarray | None = None
         self.last_qd: np.ndarray | None = None
+        self.forced = False                      # held on purpose (hold()) until release()
+        self.from_rest = False                   # the approach under way starts at rest (after release())
+        self._held_start: np.ndarray | None = None   # q_h of the approach from rest
+
+    @property
+    def engaged(self) -> bool:
+        """True while holding or approaching: the reference is not the setpoint as it is."""
+        return self.forced or self.held is not None or self.offset is not None
+
+    def hold(self, q) -> None:
+        """Hold ``q`` (rad) at rest from the next :meth:`reference` on, whatever the
+        setpoints, until :meth:`release`."""
+        self.forced = True
+        self.held = np.array(q, dtype=float)
+        self.offset = None
+
+    def release(self) -> None:
+        """End a :meth:`hold`: the next fresh setpoint is approached from the held
+        configuration at rest (continuous in position, velocity and acceleration)."""
+        if self.forced:
+            self.forced = False
+            self.from_rest = True
 
     def reference(self, k: int, j: int, q, qd, qdd):
-        if k - j > self.hold_after:
+        if self.forced or k - j > self.hold_after:
             if self.held is None:
                 self.held = np.array(q if self.last_q is None else self.last_q, dtype=float)
                 self.offset = None
@@ -72,9 +107,13 @@ class SetpointHold:
             self.held = self.last_q               # a jump: approach it from the last reference
         if self.held is not None:                  # fresh again: approach from the held position
             self.offset = self.held - q
+            self._held_start = self.held
             self.approach_start = k
-            self.blend = max(self.min_blend, 1.875 * float(np.abs(self.offset).max()) / self.approach_speed)
+            shortest = max(RESUME_BLEND, self.dt) if self.from_rest else self.min_blend
+            self.blend = max(shortest, 1.875 * float(np.abs(self.offset).max()) / self.approach_speed)
             self.held = None
+        if self.offset is not None and self.from_rest:
+            return self._resume(k, q, qd, qdd)
         if self.offset is not None:
             u = (k - self.approach_start) * self.dt / self.blend
             if u >= 1.0:
@@ -89,3 +128,23 @@ class SetpointHold:
                 return (*ref, "approach")
         self.last_q, self.last_qd = q, qd
         return q, qd, qdd, "live"
+
+    def _resume(self, k: int, q, qd, qdd):
+        """The approach after :meth:`release`: q_ref = q_h + s(u) (q_sp − q_h), with q_h the
+        held configuration (``approach_start``'s q_sp + offset), differentiated with the
+        setpoint's own motion: q̇_ref = s q̇_sp + s' (q_sp − q_h),
+        q̈_ref = s q̈_sp + 2 s' q̇_sp + s'' (q_sp − q_h). At u = 0 that is (q_h, 0, 0), the hold."""
+        u = (k - self.approach_start) * self.dt / self.blend
+        if u >= 1.0:
+            self.offset = None
+            self.from_rest = False
+            self.last_q, self.last_qd = q, qd
+            return q, qd, qdd, "live"
+        held = self._held_start
+        s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+        s1 = 30.0 * u * u * (1.0 - u) ** 2 / self.blend
+        s2 = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / self.blend ** 2
+        e = q - held
+        ref = (held + s * e, s * qd + s1 * e, s * qdd + 2.0 * s1 * qd + s2 * e)
+        self.last_q, self.last_qd = ref[0], ref[1]
+        return (*ref, "approach")
