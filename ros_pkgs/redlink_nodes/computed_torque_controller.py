@@ -103,7 +103,7 @@ class ComputedTorqueControllerNode(ManagedNode):
         self.first_setpoint_at: float | None = None
         self.prime_timer = None if self.lockstep else self.create_timer(0.02, self._try_pending)
         self.reference_mode = "live"
-        self.last_q = None                 # q of the last state answered: where a deactivation holds
+        self.last_ref = None               # (q_des, qd_des) of the last answer: where a deactivation stops from
         self.modes = ModeFollower(self, self.n, self.dt, schedule, self._try_pending)
         self.guard = provenance.InputGuard(self, ["/joint_setpoint", "/joint_states"])
         self.effort_pub = self.create_publisher(Float64MultiArray, "/effort_command", PIPELINE_QOS)
@@ -133,11 +133,12 @@ class ComputedTorqueControllerNode(ManagedNode):
         self._try_pending()
 
     def deactivate_node(self) -> None:
-        """Hold the configuration of the last state answered (or of the next, if none was)."""
-        if self.last_q is not None:
-            self.hold.hold(self.last_q)
-        self._transition_status("inactive", "holding" + ("" if self.last_q is None else
-                                                        f" q = {[round(float(v), 6) for v in self.last_q]}"))
+        """Stop the reference from where it was (the last answer's) and hold it at rest (or
+        hold the next state's configuration, if none was answered yet)."""
+        if self.last_ref is not None:
+            self.hold.hold(self.last_ref[0], self.last_ref[1], self.last_answered // self.step_ns)
+        held = "" if self.hold.held is None else f" q = {[round(float(v), 6) for v in self.hold.held]}"
+        self._transition_status("inactive", "holding" + held)
         self._try_pending()   # a state waiting for its setpoint is answered with the hold now
 
     def _transition_status(self, state: str, message: str) -> None:
@@ -273,7 +274,6 @@ class ComputedTorqueControllerNode(ManagedNode):
             if not self.hold.forced:
                 self.hold.hold(q)
             q_des = qd_des = qdd_des = q
-        self.last_q = q
         # Real time: hold a stale setpoint, approach fresh ones after a hold. Lockstep only
         # while a deactivation's hold or its approach lasts (else every step has its setpoint).
         if not self.lockstep or self.hold.engaged:
@@ -283,6 +283,7 @@ class ComputedTorqueControllerNode(ManagedNode):
             setpoint = (sp_stamp, q_des, qd_des, qdd_des)
             if mode != self.reference_mode:
                 self._reference_changed(mode, stamp, k)
+        self.last_ref = (q_des, qd_des)
         out = self.controller.compute(q, qd, q_des, qd_des, qdd_des)
         self.effort_pub.publish(self.guard.seal(wire.encode_effort(out.tau, dim_label=self.guard.tag(f"step:{k}")),
                                                 "/effort_command"))

@@ -226,13 +226,10 @@ class ManagedNode(ShutdownMixin, RedlinkNode, LifecycleNode):
             print(f"{self.get_name()}: invalid parameter: {self.configure_error}", file=sys.stderr, flush=True)
             self.exit_code = 2
         self.get_logger().info("finalized: the process ends")
-        # Later, on this executor: the reply to change_state goes out first.
-        timer = None
-
-        def end():
-            timer.cancel()
-            self.done = True
-        timer = self.create_timer(SHUTDOWN_GRACE, end)
+        # A moment later, so that the reply to change_state goes out first (the spinning
+        # loops wait on done_future with a timeout, so a completion from this thread is seen).
+        import threading
+        threading.Timer(SHUTDOWN_GRACE, setattr, (self, "done", True)).start()
         return result
 
     def shutdown_node(self) -> None:

@@ -205,12 +205,15 @@ class ManipulatorSim(ManagedNode):
             self._lifecycle_status("inactive", f"time stopped at step {self.k} (t = {self.k * self.dt:.6g} s)")
 
     def shutdown_node(self) -> None:
-        if self.plant is not None and not self.done and self.started:
+        """Before the run's end (cleaned up or not), the run is interrupted: exit code 130."""
+        if self.done:
+            return
+        self.exit_code = 130   # interrupted (docs/interfaces.md, Exit codes)
+        if getattr(self, "started", False):
             with self.lock:
                 self.publish_diagnostics(sc.stamp_ns(self.k, self.dt), "warn",
                                          f"stopped at step {self.k} of {self.total} by the lifecycle shutdown",
-                                         step=self.k, **self._timing())
-            self.exit_code = 130   # interrupted (docs/interfaces.md, Exit codes)
+                                         step=self.k, **(self._timing() if self.plant is not None else {}))
 
     def _lifecycle_status(self, state: str, message: str) -> None:
         self.publish_diagnostics(sc.stamp_ns(self.k, self.dt), "ok", f"{state}: {message}", lifecycle=state,

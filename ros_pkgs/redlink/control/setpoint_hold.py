@@ -25,14 +25,25 @@ from where the arm was held. :class:`SetpointHold` defines what is consistent:
 Lockstep never needs it: every state is answered with the setpoint of its own step.
 
 A managed controller that is deactivated (lifecycle, redlink_nodes.lifecycle) holds on
-purpose: :meth:`SetpointHold.hold` holds a given configuration at rest whatever the
-setpoints do, and :meth:`SetpointHold.release` resumes them **from rest**. The approach
-after a deliberate hold blends the hold into the live setpoints,
-q_ref = q_sp + (1 − s) (q_h − q_sp), so that position, velocity *and* acceleration of the
-reference start at the hold's (q_h, 0, 0) and end at the setpoint's: the torque does not
-jump at re-activation (the approach after a fall-behind keeps the setpoints' velocity from
-its first step, as it always has). The approach lasts
-T = max(``RESUME_BLEND``, 1.875 |q_h − q_sp|∞ / ``approach_speed``).
+purpose, and both ends of that hold are continuous in the reference's position, velocity
+and acceleration (but for the path's own acceleration feed-forward, which stops), so
+the torque does not jump:
+
+* :meth:`SetpointHold.hold` (q0, q̇0: the last reference) first **stops**: the velocity
+  falls as q̇0 (1 − s(u)) over T_s = max(``RESUME_BLEND``, 1.875 |q̇0|∞ / ``ACCELERATION``)
+  (peak deceleration ``ACCELERATION``), i.e. q_ref = q0 + q̇0 T_s (u − S(u)),
+  S(u) = 2.5u⁴ − 3u⁵ + u⁶ (∫s), and then holds q_h = q0 + q̇0 T_s / 2 at rest whatever the
+  setpoints do;
+* :meth:`SetpointHold.release` resumes the setpoints **from rest**: the approach blends the
+  hold into them, q_ref = q_h + s(u) (q_sp − q_h), which starts at (q_h, 0, 0) and ends on
+  the setpoint with its velocity and acceleration, over
+  T = max(``RESUME_BLEND``, 1.875 |e0|∞ / ``approach_speed``, √(5.77 |e0|∞ / ``ACCELERATION``)),
+  e0 = q_sp − q_h at re-activation (the last term keeps the approach's own acceleration,
+  5.77 |e0| / T² at most, under ``ACCELERATION``; the gap still grows by the path's speed
+  while the approach lasts).
+
+The approach after a fall-behind keeps the setpoints' velocity from its first step, as it
+always has.
 """
 
 from __future__ import annotations
@@ -51,6 +62,8 @@ JUMP = 0.05
 #: s: the shortest approach after a deliberate hold (a deactivated controller): longer than
 #: BLEND, so that the quintic's jerk (60 |e| / T³) changes the torque by little per period.
 RESUME_BLEND = 0.25
+#: rad/s²: the peak acceleration a deliberate stop or resume adds to the reference.
+ACCELERATION = 2.0
 
 
 class SetpointHold:
@@ -72,18 +85,27 @@ class SetpointHold:
         self.forced = False                      # held on purpose (hold()) until release()
         self.from_rest = False                   # the approach under way starts at rest (after release())
         self._held_start: np.ndarray | None = None   # q_h of the approach from rest
+        self.stop: tuple | None = None           # (k0, q0, qd0, T_s) of the stop under way
 
     @property
     def engaged(self) -> bool:
         """True while holding or approaching: the reference is not the setpoint as it is."""
         return self.forced or self.held is not None or self.offset is not None
 
-    def hold(self, q) -> None:
-        """Hold ``q`` (rad) at rest from the next :meth:`reference` on, whatever the
-        setpoints, until :meth:`release`."""
+    def hold(self, q, qd=None, k: int = 0) -> None:
+        """Hold on purpose from the next :meth:`reference` on, whatever the setpoints, until
+        :meth:`release`: ``q`` (rad) at rest, or, given the velocity ``qd`` (rad/s) the
+        reference had at step ``k``, after stopping from (q, qd) (module docstring)."""
         self.forced = True
-        self.held = np.array(q, dtype=float)
         self.offset = None
+        q = np.array(q, dtype=float)
+        if qd is None or not np.any(qd):
+            self.held, self.stop = q, None
+            return
+        qd = np.array(qd, dtype=float)
+        duration = max(RESUME_BLEND, self.dt, 1.875 * float(np.abs(qd).max()) / ACCELERATION)
+        self.stop = (k, q, qd, duration)
+        self.held = q + 0.5 * duration * qd
 
     def release(self) -> None:
         """End a :meth:`hold`: the next fresh setpoint is approached from the held
@@ -91,8 +113,22 @@ class SetpointHold:
         if self.forced:
             self.forced = False
             self.from_rest = True
+            if self.stop is not None:   # still stopping: approach from where the stop had come
+                where = self.stop[1] if self.last_q is None else self.last_q
+                self.held, self.stop = np.array(where, dtype=float), None
 
     def reference(self, k: int, j: int, q, qd, qdd):
+        if self.forced and self.stop is not None:
+            k0, q0, qd0, duration = self.stop
+            u = (k - k0) * self.dt / duration
+            if u < 1.0:
+                s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+                s1 = 30.0 * u * u * (1.0 - u) ** 2 / duration
+                big_s = u ** 4 * (2.5 + u * (-3.0 + u))
+                ref = (q0 + qd0 * duration * (u - big_s), qd0 * (1.0 - s), -qd0 * s1)
+                self.last_q, self.last_qd = ref[0], ref[1]
+                return (*ref, "held")
+            self.stop = None                    # at rest in q_h = self.held
         if self.forced or k - j > self.hold_after:
             if self.held is None:
                 self.held = np.array(q if self.last_q is None else self.last_q, dtype=float)
@@ -109,8 +145,10 @@ class SetpointHold:
             self.offset = self.held - q
             self._held_start = self.held
             self.approach_start = k
-            shortest = max(RESUME_BLEND, self.dt) if self.from_rest else self.min_blend
-            self.blend = max(shortest, 1.875 * float(np.abs(self.offset).max()) / self.approach_speed)
+            gap = float(np.abs(self.offset).max())
+            shortest = max(RESUME_BLEND, self.dt, np.sqrt(5.77 * gap / ACCELERATION)) if self.from_rest \
+                else self.min_blend
+            self.blend = max(shortest, 1.875 * gap / self.approach_speed)
             self.held = None
         if self.offset is not None and self.from_rest:
             return self._resume(k, q, qd, qdd)
