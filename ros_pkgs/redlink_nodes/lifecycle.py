@@ -76,6 +76,7 @@ class ManagedNode(ShutdownMixin, RedlinkNode, LifecycleNode):
         # Before Node.__init__, which already creates publishers through create_publisher.
         self._entities: list[tuple[Callable, object]] = []
         self._recording = False
+        self._autostarting = False
         #: The ParameterError (or text) of the last configure that failed; None after a success.
         self.configure_error = None
         self.active = False
@@ -140,9 +141,13 @@ class ManagedNode(ShutdownMixin, RedlinkNode, LifecycleNode):
             self.get_logger().info(f"unconfigured; waiting for configure and activate on "
                                    f"{self.resolve_service_name('~/change_state')} (lifecycle.autostart is false)")
             return
-        if self.trigger_configure() != SUCCESS:
-            self._fail_start(self.configure_error or RuntimeError("configure failed"))
-        self.trigger_activate()
+        self._autostarting = True    # a failure is the start-up's one line on stderr, not a log line too
+        try:
+            if self.trigger_configure() != SUCCESS:
+                self._fail_start(self.configure_error or RuntimeError("configure failed"))
+            self.trigger_activate()
+        finally:
+            self._autostarting = False
 
     # ------------------------------------------------------- transitions
     def _transition(self, name: str, body: Callable[[], None]) -> TransitionCallbackReturn:
@@ -153,7 +158,8 @@ class ManagedNode(ShutdownMixin, RedlinkNode, LifecycleNode):
             self.configure_error = err
             self._destroy_entities()
             self.drop_model()
-            self.get_logger().error(f"{name} failed: invalid parameter: {err}")
+            if not self._autostarting:
+                self.get_logger().error(f"{name} failed: invalid parameter: {err}")
             return FAILURE
         except Exception as err:  # noqa: BLE001 - rclpy would turn it into ERROR without a word
             self.configure_error = err
