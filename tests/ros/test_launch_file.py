@@ -7,7 +7,9 @@ loaded with small stand-ins for the launch classes that only keep their argument
 one place the tests stand in for ROS, because the real thing is not installed), and
 its description is evaluated for the shipped scenarios: the executables, in the order
 of :func:`redlink_nodes.launcher.processes_for`, each one ``ros2 run`` finds, with the
-scenario file and the run's wiring as parameters, and the recorder on every topic.
+scenario file and the run's wiring as parameters, and the recorder on every topic; the
+managed nodes (controller, simulator) as ``LifecycleNode`` actions driven configure →
+configure → activate → activate in ``redlink run``'s order.
 ``ros2 launch redlink redlink.launch.py`` finds the installed copy.
 """
 
@@ -22,7 +24,7 @@ import pytest
 
 from redlink.config import load_scenario, scenario_path, to_ros_parameters_yaml
 from redlink_nodes.ament_index import EXECUTABLES, LAUNCH_FILE, PACKAGE
-from redlink_nodes.launcher import COMPOSED, TOPIC_TYPES, TOPICS, processes_for
+from redlink_nodes.launcher import COMPOSED, MANAGED, TOPIC_TYPES, TOPICS, processes_for
 
 
 class _Action:
@@ -40,8 +42,10 @@ class _LaunchConfiguration(_Action):
 def _stand_ins() -> dict[str, types.ModuleType]:
     names = {"launch": ["LaunchDescription"],
              "launch.actions": ["DeclareLaunchArgument", "EmitEvent", "OpaqueFunction", "RegisterEventHandler"],
-             "launch.event_handlers": ["OnProcessExit"], "launch.events": ["Shutdown"],
-             "launch.substitutions": [], "launch_ros": [], "launch_ros.actions": ["Node"]}
+             "launch.event_handlers": ["OnProcessExit"], "launch.events": ["Shutdown", "matches_action"],
+             "launch.substitutions": [], "launch_ros": [], "launch_ros.actions": ["Node", "LifecycleNode"],
+             "launch_ros.event_handlers": ["OnStateTransition"], "launch_ros.events": [],
+             "launch_ros.events.lifecycle": ["ChangeState"]}
     modules = {}
     for module, classes in names.items():
         m = types.ModuleType(module)
@@ -76,16 +80,23 @@ def _scenario_file(tmp_path: Path, name: str, **changes) -> str:
 def test_the_launch_file_starts_what_redlink_run_starts(monkeypatch, scenario):
     declared, actions = _describe(monkeypatch, scenario)
     assert declared == ["scenario", "bag"]
-    recorder, *nodes, on_exit = actions
+    recorder, *rest, on_exit = actions
+    nodes = [a for a in rest if type(a).__name__ in ("Node", "LifecycleNode")]
+    chain = rest[len(nodes):]
     cfg = load_scenario(scenario)
     executables = [n.kwargs["executable"] for n in nodes]
     assert executables == processes_for(cfg) and set(executables) <= set(EXECUTABLES)
     assert ("redundancy_resolver" in executables) == (scenario != "report_two_link")  # joint space: none
     for node in nodes:
-        assert node.kwargs["package"] == PACKAGE and "name" not in node.kwargs
-        params_file, wiring = node.kwargs["parameters"]
+        managed = node.kwargs["executable"] in MANAGED
+        assert type(node).__name__ == ("LifecycleNode" if managed else "Node")
+        assert node.kwargs["package"] == PACKAGE
+        assert node.kwargs.get("name") == (node.kwargs["executable"] if managed else None)
+        params_file, wiring, *autostart = node.kwargs["parameters"]
         assert Path(params_file) == scenario_path(scenario)
         assert wiring == {"sim.wait_for_subscribers": 2}          # the controller and the recorder
+        assert autostart == ([{"lifecycle.autostart": False}] if managed else [])
+    _check_lifecycle_chain(chain, {n.kwargs["executable"]: n for n in nodes})
     # The run ends when the process that owns time (the last) exits.
     handler = on_exit.args[0]
     assert handler.kwargs["target_action"] is nodes[-1]
@@ -96,16 +107,43 @@ def test_the_launch_file_starts_what_redlink_run_starts(monkeypatch, scenario):
     assert params["types"] == [f"{t}={TOPIC_TYPES[t]}" for t in TOPICS] and params["use_sim_time"] is False
 
 
+def _check_lifecycle_chain(chain, nodes) -> None:
+    """configure the controller at start; controller inactive -> configure the simulator;
+    simulator inactive -> activate the controller; controller active -> activate the
+    simulator; a failed configure (back to unconfigured) -> shut that node down."""
+    from lifecycle_msgs.msg import Transition
+
+    controller, sim = nodes[MANAGED[0]], nodes[MANAGED[1]]
+
+    def emitted(action):
+        event = action.kwargs["event"]
+        return event.kwargs["lifecycle_node_matcher"].args[0], event.kwargs["transition_id"]
+
+    first, *handlers = chain
+    assert emitted(first) == (controller, Transition.TRANSITION_CONFIGURE)
+    steps = []
+    for h in handlers:
+        on = h.args[0].kwargs
+        steps.append((on["target_lifecycle_node"], on.get("start_state"), on["goal_state"], emitted(on["entities"][0])))
+    assert steps == [
+        (controller, None, "inactive", (sim, Transition.TRANSITION_CONFIGURE)),
+        (sim, None, "inactive", (controller, Transition.TRANSITION_ACTIVATE)),
+        (controller, None, "active", (sim, Transition.TRANSITION_ACTIVATE)),
+        (controller, "configuring", "unconfigured", (controller, Transition.TRANSITION_UNCONFIGURED_SHUTDOWN)),
+        (sim, "configuring", "unconfigured", (sim, Transition.TRANSITION_UNCONFIGURED_SHUTDOWN))]
+
+
 def test_the_launch_file_composes_the_real_time_loop(monkeypatch, tmp_path):
     realtime = _scenario_file(tmp_path, "lecture_4r_B", **{"sim.mode": "realtime"})
     _, (_, *nodes, _) = _describe(monkeypatch, realtime)
+    nodes = [n for n in nodes if "executable" in n.kwargs]
     executables = [n.kwargs["executable"] for n in nodes]
     assert executables[-1] == COMPOSED
     assert "manipulator_sim" not in executables and "computed_torque_controller" not in executables
     assert Path(nodes[0].kwargs["parameters"][0]) == Path(realtime)
     separate = _scenario_file(tmp_path, "lecture_4r_B", **{"sim.mode": "realtime", "sim.realtime_loop": "separate"})
     _, (_, *nodes, _) = _describe(monkeypatch, separate)
-    executables = [n.kwargs["executable"] for n in nodes]
+    executables = [n.kwargs["executable"] for n in nodes if "executable" in n.kwargs]
     assert executables[-1] == "manipulator_sim" and "computed_torque_controller" in executables
     assert COMPOSED not in executables
 
