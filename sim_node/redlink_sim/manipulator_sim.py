@@ -121,6 +121,10 @@ class ManipulatorSim(ManagedNode):
         self.lock = threading.Lock()
         self.paused_tau = None          # inactive: the answer to the published state, applied when active
         self.plant = None               # built at configure
+        # Read by the composed real-time loop (redlink_sim.control_loop) before configure.
+        self.lockstep = self.cfg["sim.mode"] == "lockstep"
+        self.realtime_running = False
+        self.realtime_started = Future()
         self.start_lifecycle()
 
     def configure_node(self) -> None:
@@ -151,9 +155,7 @@ class ManipulatorSim(ManagedNode):
         self.k = 0
         self.started = False
         self.awaiting = False
-        self.realtime_running = False
         self.paused_tau = None
-        self.realtime_started = Future()
         self.last_tau = np.zeros(self.n)
         self.applied = np.zeros(self.n)
         self.rest_pending = False   # clock, pose and status of the published step still to go
