@@ -241,6 +241,13 @@ class ManagedNode(ShutdownMixin, RedlinkNode, LifecycleNode):
     def shutdown_node(self) -> None:
         """What the shutdown transition does before the process ends (default: nothing)."""
 
+    def destroy_node(self) -> None:
+        """Also the lifecycle state machine: it holds the rcl node (and its services), which
+        otherwise outlive ``destroy_node`` in a process that goes on (a ``--single-process``
+        run left its controller and simulator in the graph, answering nothing)."""
+        super().destroy_node()
+        self._state_machine.destroy_when_not_in_use()
+
 
 # ----------------------------------------------------- driving (a manager)
 def change_state(node, executor, target: str, transition: str, *, timeout: float = 120.0,
@@ -359,3 +366,58 @@ def drive(names: list[str], env: dict, *, alive: Callable[[], bool] = lambda: Tr
             else:
                 os.environ[k] = v
     return failed
+
+
+USAGE = """usage: python -m redlink_nodes.lifecycle drive NODE [NODE ...]   configure, then activate, each in order
+       python -m redlink_nodes.lifecycle set NODE TRANSITION      configure | activate | deactivate | cleanup | shutdown
+       python -m redlink_nodes.lifecycle get NODE                 print the node's state
+(ros2 lifecycle set/get where there is no ros2 CLI; the ROS environment is this process's)"""
+
+
+def main(argv=None) -> int:
+    """The lifecycle manager as a process: what ``redlink run`` starts to drive its managed
+    nodes (:func:`drive` in a process of its own, so that nothing of the launcher's own
+    process, such as an earlier ``--single-process`` run's DDS state, is in the way), and a
+    stand-in for ``ros2 lifecycle`` by hand. Exit codes: 0 done; 2 a configure was refused
+    (that node was then shut down: it exits 2 with its line) or bad arguments; 4 no answer
+    within 120 s; 1 a transition other than configure was refused."""
+    import os
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if len(argv) < 2 or argv[0] not in ("drive", "set", "get") or (argv[0] == "set" and len(argv) != 3) \
+            or (argv[0] == "get" and len(argv) != 2):
+        print(USAGE, file=sys.stderr)
+        return 2
+    verb, names = argv[0], argv[1:]
+    if verb == "drive":
+        failed = drive(names, dict(os.environ))
+        if failed is None:
+            return 0
+        node, transition, reply = failed
+        print(f"lifecycle: {node} {'refused' if reply is False else 'did not answer'} {transition}",
+              file=sys.stderr, flush=True)
+        return 2 if reply is False and transition == "configure" else (4 if reply is None else 1)
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    rclpy.init()
+    node = rclpy.create_node("_redlink_lifecycle_cli", enable_rosout=False, start_parameter_services=False)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        if verb == "get":
+            label = get_state(node, executor, names[0])
+            print(label or f"{names[0]}: no answer")
+            return 0 if label else 4
+        if names[1] not in ("configure", "activate", "deactivate", "cleanup", "shutdown"):
+            print(f"lifecycle: transition = {names[1]!r} is not allowed: one of configure, activate, deactivate, "
+                  f"cleanup, shutdown", file=sys.stderr)
+            return 2
+        reply = change_state(node, executor, names[0], names[1])
+        print({True: "Transitioning successful", False: "Transitioning failed", None: "no answer"}[reply])
+        return 0 if reply else (1 if reply is False else 4)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

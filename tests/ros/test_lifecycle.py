@@ -258,3 +258,44 @@ def test_the_launchers_manager_shuts_down_a_node_whose_configure_fails(procs, pr
     assert proc.wait(timeout=20) == 2, proc.output()
     lines = [line for line in proc.stderr().splitlines() if line.startswith(f"{CONTROLLER}: invalid parameter")]
     assert len(lines) == 1 and re.search(r"controller\.omega_n = 900", lines[0]), proc.output()
+
+
+def test_real_time_pause_is_no_missed_period(procs, probe, run_dir, domain_id, wait_until):
+    """Real time (the composed loop): deactivating the simulator stops its clock; the
+    pause counts no period as missed, and the run goes on at the next step."""
+    from rosgraph_msgs.msg import Clock
+    from redlink_sim.manipulator_sim import CLOCK_QOS
+
+    clocks = probe.listen(Clock, "/clock", CLOCK_QOS)
+    launcher, bags, _ = start_long_run(procs, run_dir, domain_id, wait_until, "/joint_states",
+                                       scenario="report_two_link", sets=dict(SETS, **{"sim.mode": "realtime"}),
+                                       processes=3)
+
+    def sim_time() -> float:
+        return max((c.clock.sec + 1e-9 * c.clock.nanosec for c in clocks), default=-1.0)
+
+    def spin_for(seconds: float) -> None:
+        import time
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            probe.executor.spin_once(timeout_sec=0.02)
+
+    probe.spin_until(lambda: sim_time() > 0.2, message="the real-time clock to run")
+    assert change(probe, SIM, "deactivate") is True
+    spin_for(0.5)
+    stopped_at, ticks = sim_time(), len(clocks)
+    spin_for(1.5)                       # 1500 periods of real time
+    assert (sim_time(), len(clocks)) == (stopped_at, ticks), "the clock advanced while the simulator was inactive"
+    assert change(probe, SIM, "activate") is True
+    probe.spin_until(lambda: sim_time() > stopped_at + 0.5, message="0.5 s more of real time")
+    assert launcher.stop() == 130, launcher.output()
+
+    data = read_bag(find_bag(bags))
+    run = load_bag(find_bag(bags))
+    k = np.round(run.t / 1e-3).astype(int)
+    assert k[0] == 0 and (np.diff(k) == 1).all(), "a step skipped or repeated across the pause"
+    paused = statuses(data, SIM, "inactive: time stopped")[0]
+    [resumed] = [s for s in statuses(data, SIM, "active: stepping") if int(value(s, "step")) > 0]
+    assert value(resumed, "step") == value(paused, "step")
+    # Every status carries the counters: none of the pause's periods was counted as missed.
+    assert value(resumed, "missed_periods") == value(paused, "missed_periods"), (paused.values, resumed.values)
