@@ -65,7 +65,7 @@ def _run(context):
     cfg = load_scenario(scenario)       # a bad scenario stops here, naming the parameter
     params_file = str(scenario_path(scenario))
     recorder = Node(package="redlink", executable="recorder", output="screen",
-                    parameters=[recorder_parameters(LaunchConfiguration("bag").perform(context), TOPICS)])
+                    parameters=[recorder_parameters(LaunchConfiguration("bag").perform(context), TOPICS, cfg)])
     # No `name=` on plain nodes: it would rename every node of a process, and
     # realtime_control_loop has two. A LifecycleNode must be named: its own name.
     nodes, managed = [], {}
