@@ -380,23 +380,13 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics) -> Laun
         log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})")
         sim_name = processes[-1]
         sim = procs[sim_name]
-        # configure, then activate, the controller and the simulator (redlink_nodes.lifecycle,
-        # in a process of its own); a node that fails its configure is shut down, exits 2,
-        # and the loop below reports it.
-        with open(work / "lifecycle.log", "w") as fh:
-            manager = subprocess.Popen([sys.executable, "-m", "redlink_nodes.lifecycle", "drive", *MANAGED],
-                                       stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                                       stdin=subprocess.DEVNULL)
-        try:
-            while manager.poll() is None and all(p.poll() is None for p in procs.values()):
-                time.sleep(0.02)
-        finally:
-            if manager.poll() is None:   # a node died (reported below), or a signal
-                signal_group(manager, signal.SIGKILL)
-                manager.wait()
-        if manager.returncode not in (0, 2, -signal.SIGKILL) and all(p.poll() is None for p in procs.values()):
-            raise RuntimeError(f"the lifecycle manager could not configure and activate {', '.join(MANAGED)} "
-                               f"(exit code {manager.returncode}): {_tail(work / 'lifecycle.log', 3)}")
+        # configure, then activate, the controller and the simulator (redlink_nodes.lifecycle);
+        # a node that fails its configure is shut down, exits 2, and the loop below reports it.
+        from .lifecycle import drive
+        failed = drive(list(MANAGED), env, alive=lambda: all(p.poll() is None for p in procs.values()))
+        if failed is not None and failed[2] is None and all(p.poll() is None for p in procs.values()):
+            raise RuntimeError(f"{failed[0]} did not answer its lifecycle transition {failed[1]} "
+                               f"(/{failed[0]}/change_state) within 120 s")
         while True:
             for n, p in procs.items():
                 cpu = _cpu_seconds(p.pid)

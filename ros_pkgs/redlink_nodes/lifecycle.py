@@ -375,10 +375,8 @@ USAGE = """usage: python -m redlink_nodes.lifecycle drive NODE [NODE ...]   conf
 
 
 def main(argv=None) -> int:
-    """The lifecycle manager as a process: what ``redlink run`` starts to drive its managed
-    nodes (:func:`drive` in a process of its own, so that nothing of the launcher's own
-    process, such as an earlier ``--single-process`` run's DDS state, is in the way), and a
-    stand-in for ``ros2 lifecycle`` by hand. Exit codes: 0 done; 2 a configure was refused
+    """The lifecycle manager as a process (:func:`drive`, which ``redlink run`` calls in its
+    own process), and a stand-in for ``ros2 lifecycle`` by hand. Exit codes: 0 done; 2 a configure was refused
     (that node was then shut down: it exits 2 with its line) or bad arguments; 4 no answer
     within 120 s; 1 a transition other than configure was refused."""
     import os
