@@ -291,8 +291,8 @@ def test_real_time_pause_is_no_missed_period(procs, probe, run_dir, domain_id, w
     assert launcher.stop() == 130, launcher.output()
 
     data = read_bag(find_bag(bags))
-    run = load_bag(find_bag(bags))
-    k = np.round(run.t / 1e-3).astype(int)
+    # Every state once, in order (the controller's answers may skip a late one in real time).
+    k = np.array([(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) // 10**6 for _, m in data["/joint_states"]])
     assert k[0] == 0 and (np.diff(k) == 1).all(), "a step skipped or repeated across the pause"
     paused = statuses(data, SIM, "inactive: time stopped")[0]
     [resumed] = [s for s in statuses(data, SIM, "active: stepping") if int(value(s, "step")) > 0]
