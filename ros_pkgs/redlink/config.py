@@ -261,6 +261,10 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "'effort_command=computed_torque_controller'; relative names are in the node's namespace, so another "
        "arm's node is not expected); any other publisher is reported once in /diagnostics "
        "(intruder_<topic>); empty: redlink run's plan."),
+    # --- lifecycle (the managed nodes: controller and simulator; redlink_nodes.lifecycle)
+    _p("lifecycle.autostart", "bool", True, "A managed node (computed_torque_controller, manipulator_sim) "
+       "configures and activates itself at start; false: it waits unconfigured for the lifecycle services "
+       "(redlink run and the launch file set false and drive the transitions)."),
 )
 
 SPECS: dict[str, ParamSpec] = {s.name: s for s in SCHEMA}
@@ -285,10 +289,10 @@ NODE_PARAMETERS: dict[str, tuple[str, ...]] = {
     "redundancy_resolver": ("mechanism.*", "trajectory.*", "resolver.*", "sim.dt", "sim.duration", "sim.mode",
                             "sim.realtime_priority", "sim.q0", "sim.qd0", "sim.failures", "provenance.*"),
     "computed_torque_controller": ("mechanism.*", "controller.*", "sim.dt", "sim.mode", "sim.backend",
-                                   "sim.realtime_priority", "sim.failures", "provenance.*"),
+                                   "sim.realtime_priority", "sim.failures", "provenance.*", "lifecycle.*"),
     "manipulator_sim": ("mechanism.*", "trajectory.*", "sim.*", "resolver.objective", "resolver.objective_exponent",
                         "resolver.objective_terms", "resolver.objective_weights", "resolver.elbow", "resolver.seed",
-                        "provenance.*"),
+                        "provenance.*", "lifecycle.*"),
 }
 
 
