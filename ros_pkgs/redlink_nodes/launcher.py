@@ -374,6 +374,14 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
 
 
 # ---------------------------------------------------------------- multi
+class _Refused(RuntimeError):
+    """A managed node refused its transition: the run stops with ``code``."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
 def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=()) -> LaunchResult:
     # Each child arms its parent-death signal against this pid (ros_env.die_with_parent).
     env = dict(env, **{PARENT_PID_ENV: str(os.getpid())})
@@ -435,6 +443,17 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=())
         if failed is not None and failed[2] is None and all(p.poll() is None for p in procs.values()):
             raise RuntimeError(f"{failed[0]} did not answer its lifecycle transition {failed[1]} "
                                f"(/{failed[0]}/change_state) within 120 s")
+        if failed is not None and failed[2] is False:
+            # Refused (a configure that failed): the node was told to shut down. Whatever its
+            # exit code, the run cannot go on (the simulator would wait for ever unconfigured).
+            owner = procs.get(failed[0]) or procs.get(COMPOSED)
+            try:
+                node_code = owner.wait(timeout=10.0) if owner is not None else None
+            except subprocess.TimeoutExpired:
+                node_code = None
+            code = EXIT_BAD_INPUT if node_code == EXIT_BAD_INPUT else EXIT_NODE_DIED
+            said = _tail(logs[failed[0] if failed[0] in logs else COMPOSED], 3)
+            raise _Refused(code, f"{failed[0]} refused its lifecycle transition {failed[1]}: {said}")
         while True:
             for n, p in procs.items():
                 cpu = _cpu_seconds(p.pid)
@@ -463,6 +482,8 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=())
     except _Stop:
         message = f"interrupted by signal {interrupted[0]}; the bag is kept"
         code = EXIT_INTERRUPTED
+    except _Refused as err:
+        code, message = err.code, str(err)
     except RuntimeError as err:
         message = str(err)
     finally:

@@ -49,7 +49,7 @@ from typing import Callable, Iterable
 
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
-from redlink.config import validate
+from redlink.config import NodeConfig, validate
 from redlink.validation import ParameterError
 
 from .base import RedlinkNode, ShutdownMixin
@@ -170,7 +170,8 @@ class ManagedNode(ShutdownMixin, RedlinkNode, LifecycleNode):
     def on_configure(self, state) -> TransitionCallbackReturn:
         def body():
             self.configure_error = None
-            self.cfg = validate(self.cfg, sections=self._sections)   # the combined checks, again
+            # The combined checks again, over this node's own parameters (base.RedlinkNode).
+            self.cfg = NodeConfig(validate(dict(self.cfg), names=[spec.name for spec in self._specs]), self.role)
             self._recording = True
             try:
                 self.configure_node()
