@@ -22,7 +22,6 @@ launch could miss a run still starting.
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field
 
@@ -86,19 +85,13 @@ def claim(env: dict, namespace: str = "/", wait: float = WAIT) -> Claim:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    saved = {k: os.environ.get(k) for k in ENV_KEYS}
-    os.environ.update({k: env[k] for k in ENV_KEYS if k in env})
-    try:
+    from .ros_env import environment
+    # Only the keys the run's environment has (the others stay as this process has them).
+    with environment(env, [k for k in ENV_KEYS if k in env]):
         context = rclpy.Context()
         rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node(CLAIM_NODE, namespace=namespace, context=context, use_global_arguments=False,
                                  start_parameter_services=False, enable_rosout=False)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     result = Claim(int(env["ROS_DOMAIN_ID"]), namespace, _context=context, _node=node)
     ours = {_full(n, namespace) for n in ARM_NODES}
     own = _full(CLAIM_NODE, namespace)

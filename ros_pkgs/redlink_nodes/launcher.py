@@ -62,7 +62,7 @@ from redlink.analysis.loaders import RUN_TOPIC_TYPES
 
 from . import provenance
 from .names import arm_arguments, normalize_namespace, written
-from .ros_env import PARENT_PID_ENV, ros_environment
+from .ros_env import PARENT_PID_ENV, environment, ros_environment
 
 #: Topics of a redlink run (all recorded): the pipeline topics the analysis knows, plus
 #: the simulator's joint-mode announcements.
@@ -510,6 +510,15 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=())
 
 # --------------------------------------------------------------- single
 def _launch_single(cfg, bag, params_file, env, record, log, topics, arm=()) -> LaunchResult:
+    """Every node in this process, in the run's ROS environment (rcl and Fast DDS read it
+    when the context and the participants are made)."""
+    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "OPENBLAS_NUM_THREADS", "AMENT_PREFIX_PATH",
+            "FASTRTPS_DEFAULT_PROFILES_FILE", provenance.KEY_ENV)
+    with environment(env, keys):
+        return _run_single(cfg, bag, params_file, record, log, topics, arm)
+
+
+def _run_single(cfg, bag, params_file, record, log, topics, arm) -> LaunchResult:
     import importlib
 
     import rclpy
@@ -518,10 +527,6 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics, arm=()) -> L
     from .base import ConfigError
     from .recorder import Recorder
 
-    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "OPENBLAS_NUM_THREADS", "AMENT_PREFIX_PATH",
-            "FASTRTPS_DEFAULT_PROFILES_FILE", provenance.KEY_ENV)
-    saved = {k: os.environ.get(k) for k in keys}
-    os.environ.update({k: env[k] for k in keys})
     context = rclpy.Context()
     rclpy.init(args=["--ros-args", *arm, "--params-file", str(params_file)], context=context)
     nodes, recorder = [], None
@@ -601,9 +606,4 @@ def _launch_single(cfg, bag, params_file, env, record, log, topics, arm=()) -> L
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown(context=context)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     return LaunchResult(bag=bag, ok=ok, message=message, exit_codes={}, code=code)

@@ -42,6 +42,7 @@ nothing extra on the 1 kHz path (docs/performance.md).
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 import traceback
@@ -324,48 +325,38 @@ def drive(names: list[str], env: dict, *, alive: Callable[[], bool] = lambda: Tr
     gets a shutdown request so that it exits with code 2 and its one line; None: no
     answer in ``timeout`` s or ``alive()`` turned False).
     """
-    import os
-
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    from .ros_env import environment
+
     keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "FASTRTPS_DEFAULT_PROFILES_FILE",
             "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")
-    saved = {k: os.environ.get(k) for k in keys}
-    for k in keys:   # rcl and Fast DDS read these when the participant is created
-        if env.get(k) is not None:
-            os.environ[k] = env[k]
-        else:
-            os.environ.pop(k, None)
-    context = rclpy.Context()
     failed = None
-    try:
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-        node = rclpy.create_node("_redlink_lifecycle_manager", context=context, enable_rosout=False,
-                                 start_parameter_services=False)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
+    with environment(env, keys):   # rcl and Fast DDS read these when the participant is created
+        context = rclpy.Context()
         try:
-            for transition in ("configure", "activate"):
-                for name in names:
-                    reply = change_state(node, executor, name, transition, timeout=timeout, alive=alive)
-                    if not reply:
-                        failed = (name, transition, reply)
-                        if reply is False and transition == "configure":
-                            change_state(node, executor, name, "shutdown", timeout=10.0, alive=alive)
-                        return failed
+            rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+            node = rclpy.create_node("_redlink_lifecycle_manager", context=context, enable_rosout=False,
+                                     start_parameter_services=False)
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            try:
+                for transition in ("configure", "activate"):
+                    for name in names:
+                        reply = change_state(node, executor, name, transition, timeout=timeout, alive=alive)
+                        if not reply:
+                            failed = (name, transition, reply)
+                            if reply is False and transition == "configure":
+                                change_state(node, executor, name, "shutdown", timeout=10.0, alive=alive)
+                            return failed
+            finally:
+                executor.remove_node(node)
+                node.destroy_node()
+                executor.shutdown()
         finally:
-            executor.remove_node(node)
-            node.destroy_node()
-            executor.shutdown()
-    finally:
-        rclpy.try_shutdown(context=context)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+            rclpy.try_shutdown(context=context)
     return failed
 
 

@@ -40,6 +40,7 @@ child Python re-runs the wheels' bootstrap itself.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import errno
 import fcntl
@@ -51,7 +52,7 @@ import sys
 import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
-from typing import Mapping
+from typing import Iterable, Mapping
 
 #: Valid domain ids on Linux with Fast DDS default ports (0..101). 0 is the default
 #: every unconfigured ROS process uses, so automatic choices avoid it.
@@ -106,6 +107,29 @@ class DomainLease:
 
     def __repr__(self) -> str:
         return f"DomainLease(domain_id={self.domain_id}, held={self._fd is not None})"
+
+
+@contextlib.contextmanager
+def environment(env: Mapping[str, str], keys: Iterable[str]):
+    """For the block, ``os.environ[k] = env[k]`` for each of ``keys`` (removed where ``env``
+    has no such key), then every one as it was: rcl and Fast DDS read the domain, the
+    discovery range, the log folder and the profile when a context or participant is made
+    inside this process, so an in-process node of another run must see that run's."""
+    keys = tuple(keys)
+    saved = {k: os.environ.get(k) for k in keys}
+    for k in keys:
+        if env.get(k) is not None:
+            os.environ[k] = env[k]
+        else:
+            os.environ.pop(k, None)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def check_domain_id(domain_id: int) -> int:

@@ -29,7 +29,7 @@ from redlink_nodes import lifecycle as lc
 
 from redlink.analysis.bag import read_bag
 from stack_runs import find_bag, start_long_run
-from test_node_behaviour import Probe
+from test_node_behaviour import probe  # noqa: F401  (probe: the test's own rclpy node)
 
 CONTROLLER, SIM = "computed_torque_controller", "manipulator_sim"
 TIMEOUT = 30.0
@@ -38,27 +38,16 @@ TIMEOUT = 30.0
 SETS = {"trajectory.time_constant": 4.0, "mechanism.gravity": 9.81}
 
 
-@pytest.fixture
-def probe(monkeypatch, run_dir, domain_id):
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_LOG_DIR", str(run_dir / "probe_log"))
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
+def sim_time(clocks) -> float:
+    """The newest /clock received, s (-1 before the first)."""
+    return max((c.clock.sec + 1e-9 * c.clock.nanosec for c in clocks), default=-1.0)
 
-    context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("test_lifecycle_probe", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        yield Probe(node, executor)
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown(context=context)
+
+def spin_for(probe, seconds: float) -> None:
+    import time
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        probe.executor.spin_once(timeout_sec=0.02)
 
 
 def change(probe, node: str, transition: str) -> bool | None:
@@ -87,37 +76,28 @@ def test_every_transition_on_a_running_stack(procs, probe, run_dir, domain_id, w
     launcher, bags, _ = start_long_run(procs, run_dir, domain_id, wait_until, "/joint_states",
                                        scenario="report_two_link", sets=SETS)
 
-    def sim_time() -> float:
-        return max((c.clock.sec + 1e-9 * c.clock.nanosec for c in clocks), default=-1.0)
-
-    def spin_for(seconds: float) -> None:
-        import time
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            probe.executor.spin_once(timeout_sec=0.02)
-
     # configure and activate at start: the launcher did both.
     assert state(probe, CONTROLLER) == "active" and state(probe, SIM) == "active"
     offered = lc.available_transitions(probe.node, probe.executor, SIM, timeout=TIMEOUT)
     assert {"deactivate", "shutdown"} <= set(offered), offered
-    probe.spin_until(lambda: sim_time() > 0.05, message="the simulated clock to run")
+    probe.spin_until(lambda: sim_time(clocks) > 0.05, message="the simulated clock to run")
 
     # The simulator stops time: after its last tick is in, no tick comes and nothing steps.
     assert change(probe, SIM, "deactivate") is True
     assert state(probe, SIM) == "inactive"
-    spin_for(0.5)                       # the ticks already on their way
-    stopped_at, ticks = sim_time(), len(clocks)
-    spin_for(1.5)                       # a running lockstep run makes ~100 ticks in that time
-    assert (sim_time(), len(clocks)) == (stopped_at, ticks), "the clock advanced while the simulator was inactive"
+    spin_for(probe, 0.5)                       # the ticks already on their way
+    stopped_at, ticks = sim_time(clocks), len(clocks)
+    spin_for(probe, 1.5)                       # a running lockstep run makes ~100 ticks in that time
+    assert (sim_time(clocks), len(clocks)) == (stopped_at, ticks), "the clock advanced while the simulator was inactive"
 
     # The controller holds (the simulator still paused), then the simulator runs under the hold.
     assert change(probe, CONTROLLER, "deactivate") is True
     assert state(probe, CONTROLLER) == "inactive"
     assert change(probe, SIM, "activate") is True
-    probe.spin_until(lambda: sim_time() > stopped_at + 0.6, message="0.6 s simulated under the holding torque")
+    probe.spin_until(lambda: sim_time(clocks) > stopped_at + 0.6, message="0.6 s simulated under the holding torque")
     assert change(probe, CONTROLLER, "activate") is True
-    held_until = sim_time()
-    probe.spin_until(lambda: sim_time() > held_until + 1.5, message="1.5 s simulated after re-activation")
+    held_until = sim_time(clocks)
+    probe.spin_until(lambda: sim_time(clocks) > held_until + 1.5, message="1.5 s simulated after re-activation")
 
     # Cleanup and shutdown of the simulator: the run stops there, interrupted.
     assert change(probe, SIM, "deactivate") is True
@@ -271,23 +251,14 @@ def test_real_time_pause_is_no_missed_period(procs, probe, run_dir, domain_id, w
                                        scenario="report_two_link", sets=dict(SETS, **{"sim.mode": "realtime"}),
                                        processes=3)
 
-    def sim_time() -> float:
-        return max((c.clock.sec + 1e-9 * c.clock.nanosec for c in clocks), default=-1.0)
-
-    def spin_for(seconds: float) -> None:
-        import time
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            probe.executor.spin_once(timeout_sec=0.02)
-
-    probe.spin_until(lambda: sim_time() > 0.2, message="the real-time clock to run")
+    probe.spin_until(lambda: sim_time(clocks) > 0.2, message="the real-time clock to run")
     assert change(probe, SIM, "deactivate") is True
-    spin_for(0.5)
-    stopped_at, ticks = sim_time(), len(clocks)
-    spin_for(1.5)                       # 1500 periods of real time
-    assert (sim_time(), len(clocks)) == (stopped_at, ticks), "the clock advanced while the simulator was inactive"
+    spin_for(probe, 0.5)
+    stopped_at, ticks = sim_time(clocks), len(clocks)
+    spin_for(probe, 1.5)                       # 1500 periods of real time
+    assert (sim_time(clocks), len(clocks)) == (stopped_at, ticks), "the clock advanced while the simulator was inactive"
     assert change(probe, SIM, "activate") is True
-    probe.spin_until(lambda: sim_time() > stopped_at + 0.5, message="0.5 s more of real time")
+    probe.spin_until(lambda: sim_time(clocks) > stopped_at + 0.5, message="0.5 s more of real time")
     assert launcher.stop() == 130, launcher.output()
 
     data = read_bag(find_bag(bags))
