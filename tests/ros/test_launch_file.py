@@ -89,7 +89,8 @@ def test_the_launch_file_starts_what_redlink_run_starts(monkeypatch, scenario):
     assert executables == processes_for(cfg) and set(executables) <= set(EXECUTABLES)
     assert ("redundancy_resolver" in executables) == (scenario != "report_two_link")  # joint space: none
     for node in [recorder, *nodes]:   # the root namespace: no namespace, global /clock and /diagnostics
-        assert "namespace" not in node.kwargs and "remappings" not in node.kwargs
+        # (launch_ros's LifecycleNode requires a namespace argument: "" is the root)
+        assert node.kwargs.get("namespace", "") == "" and "remappings" not in node.kwargs
     for node in nodes:
         managed = node.kwargs["executable"] in MANAGED
         assert type(node).__name__ == ("LifecycleNode" if managed else "Node")
@@ -116,7 +117,8 @@ def test_the_launch_file_starts_what_redlink_run_starts(monkeypatch, scenario):
 def test_the_launch_file_starts_a_whole_arm_under_a_namespace(monkeypatch, given):
     """``namespace:=arm1``: every process, the recorder included, in /arm1, with the arm's own
     clock and diagnostics (the remaps ``redlink run --namespace`` gives its processes)."""
-    _, (recorder, *nodes, _) = _describe(monkeypatch, "lecture_4r_B", namespace=given)
+    _, (recorder, *rest, _) = _describe(monkeypatch, "lecture_4r_B", namespace=given)
+    nodes = [a for a in rest if type(a).__name__ in ("Node", "LifecycleNode")]
     assert [n.kwargs["executable"] for n in nodes] == processes_for(load_scenario("lecture_4r_B"))
     for node in [recorder, *nodes]:
         assert node.kwargs["namespace"] == "/arm1"
