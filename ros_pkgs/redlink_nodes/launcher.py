@@ -352,7 +352,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
         if single_process:
             result = _launch_single(cfg, bag, params_file, env, record, log, topics, arm)
         else:
-            result = _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm)
+            result = _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm, namespace)
     finally:
         if claim is not None:
             claim.release()
@@ -382,7 +382,7 @@ class _Refused(RuntimeError):
         self.code = code
 
 
-def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=()) -> LaunchResult:
+def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(), namespace="/") -> LaunchResult:
     # Each child arms its parent-death signal against this pid (ros_env.die_with_parent).
     env = dict(env, **{PARENT_PID_ENV: str(os.getpid())})
     procs: dict[str, subprocess.Popen] = {}
@@ -439,7 +439,8 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=())
         # configure, then activate, the controller and the simulator (redlink_nodes.lifecycle);
         # a node that fails its configure is shut down, exits 2, and the loop below reports it.
         from .lifecycle import drive
-        failed = drive(list(MANAGED), env, alive=lambda: all(p.poll() is None for p in procs.values()))
+        failed = drive(list(MANAGED), env, alive=lambda: all(p.poll() is None for p in procs.values()),
+                       namespace=namespace)
         if failed is not None and failed[2] is None and all(p.poll() is None for p in procs.values()):
             raise RuntimeError(f"{failed[0]} did not answer its lifecycle transition {failed[1]} "
                                f"(/{failed[0]}/change_state) within 120 s")

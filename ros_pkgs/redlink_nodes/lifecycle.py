@@ -315,10 +315,11 @@ def _wait(executor, condition: Callable[[], bool], timeout: float, alive: Callab
 
 
 def drive(names: list[str], env: dict, *, alive: Callable[[], bool] = lambda: True,
-          timeout: float = 120.0) -> tuple[str, str, bool | None] | None:
+          timeout: float = 120.0, namespace: str = "/") -> tuple[str, str, bool | None] | None:
     """What ``redlink run`` does for its managed nodes: configure each of ``names`` in order,
     then activate each in order, from a short-lived node of its own in the run's domain
-    (``env``: the run's ROS environment, :func:`redlink_nodes.ros_env.ros_environment`).
+    (``env``: the run's ROS environment, :func:`redlink_nodes.ros_env.ros_environment`),
+    in the arm's ``namespace``.
 
     Returns None when every transition succeeded, else (node, transition, reply) of the
     first that did not (reply False: refused, e.g. a configure that failed, the node then
@@ -338,8 +339,9 @@ def drive(names: list[str], env: dict, *, alive: Callable[[], bool] = lambda: Tr
         context = rclpy.Context()
         try:
             rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-            node = rclpy.create_node("_redlink_lifecycle_manager", context=context, enable_rosout=False,
-                                     start_parameter_services=False)
+            # In the arm's namespace: the managed nodes' relative names resolve into it.
+            node = rclpy.create_node("_redlink_lifecycle_manager", namespace=namespace, context=context,
+                                     enable_rosout=False, start_parameter_services=False)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(node)
             try:
