@@ -103,7 +103,8 @@ def claim(env: dict, namespace: str = "/", wait: float = WAIT) -> Claim:
         if found or time.monotonic() >= deadline:
             break
         time.sleep(0.05)
-    result.collisions = found
+    # The recorder's hidden helper node (recorder.py) counts as its recorder, and is named so.
+    result.collisions = sorted({n.replace("/_recorder_taker", "/recorder") for n in found})
     result.others = sorted({n for n in names if n not in ours})
     if result.busy:
         result.release()
