@@ -1,11 +1,12 @@
 """An outside publisher for tests/ros/test_intruders.py: a process of its own on the run's
 domain, as a careless or hostile peer on the same machine would be (issue 12).
 
-    python intruder.py KIND AT_SECONDS REPORT_FILE [PID SECONDS]
+    python intruder.py KIND[+KIND...] AT_SECONDS REPORT_FILE [PID SECONDS]
 
 It follows the run's ``/clock``; once the simulated time reaches AT_SECONDS it publishes
-what KIND says, writes REPORT_FILE (``<kind> <messages> <simulated time>``) and waits for
-SIGINT. It builds its messages with the project's own codec, so that they are exactly
+what each KIND says (several kinds on different topics share one run: a target and a
+command intruder at once), writes REPORT_FILE (one line ``<kind> <messages> <simulated
+time>`` per kind) and waits for SIGINT. It builds its messages with the project's own codec, so that they are exactly
 what a node would send, except for what the trial changes. With ``$REDLINK_RUN_KEY`` set
 it seals them with that key (an insider sending garbage); without, it is an outsider. KIND ``freeze`` publishes
 nothing: it stops process PID (SIGSTOP) for SECONDS of wall time, as a busy machine
@@ -33,8 +34,7 @@ def main() -> int:
 
     from redlink import scenario as sc
     from redlink.config import load_scenario
-    from redlink.trajectory import CartesianSample
-    from redlink_nodes import provenance, wire
+    from redlink_nodes import provenance
 
     rclpy.init()
     node = rclpy.create_node("intruder")
@@ -50,9 +50,12 @@ def main() -> int:
     # Transient-local like the pipeline's readers (a volatile writer does not even match them).
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    topic = "/cp_target" if kind.startswith("target") else "/effort_command"
-    if kind != "freeze":
-        pub = node.create_publisher(CartesianTarget if topic == "/cp_target" else Float64MultiArray, topic, qos)
+    kinds = kind.split("+")
+
+    def topic_of(kind):
+        return "/cp_target" if kind.startswith("target") else "/effort_command"
+    pubs = {topic_of(k): node.create_publisher(CartesianTarget if topic_of(k) == "/cp_target" else Float64MultiArray,
+                                               topic_of(k), qos) for k in kinds if k != "freeze"}
     now = [-1]
     node.create_subscription(Clock, "/clock", lambda m: now.__setitem__(0, m.clock.sec * 10**9 + m.clock.nanosec),
                              QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
@@ -78,6 +81,36 @@ def main() -> int:
             rclpy.spin_once(node, timeout_sec=0.05)
         return 0
 
+    lines = []
+    for kind in kinds:
+        topic = topic_of(kind)
+        out = messages(kind, k, key, topic, dt, path)
+        if out is None:
+            print(f"intruder: unknown kind {kind!r}", file=sys.stderr)
+            return 2
+        start = time.monotonic()
+        for i, buf in enumerate(out):
+            pubs[topic].publish(buf)
+            if kind == "target_flood" and i % 100 == 99:     # spread over about a second
+                while time.monotonic() < start + (i + 1) / len(out):
+                    rclpy.spin_once(node, timeout_sec=0.001)
+        lines.append(f"{kind} {len(out)} {now[0] / 1e9}\n")
+    with open(report, "w") as fh:
+        fh.writelines(lines)
+    while not stop:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def messages(kind: str, k: int, key: bytes | None, topic: str, dt: float, path) -> list[bytes] | None:
+    """What intruder ``kind`` sends on ``topic`` once the simulator is at step ``k`` (sealed
+    with ``key`` when one is given; None: no such kind)."""
+    from redlink import scenario as sc
+    from redlink.trajectory import CartesianSample
+    from redlink_nodes import provenance, wire
+
     def seal(buf: bytes) -> bytes:
         return provenance.seal(buf, key, topic) if key else buf
 
@@ -88,39 +121,25 @@ def main() -> int:
     def effort(values, step):
         return seal(wire.encode_effort(values, dim_label=provenance.tag_text(f"step:{step}", key is not None)))
 
-    out: list[bytes] = []
     if kind == "target_far":           # the issue's trial: reachable, stamp 6 s while the run is at 3 s
-        out = [target(-0.3, 0.1, 6000, sc.stamp_ns(6000, dt))]
-    elif kind == "target_nan_huge":    # NaN with a huge index
-        out = [target(math.nan, 0.1, 2**32 - 1, sc.stamp_ns(6000, dt))]
-    elif kind == "target_flood":       # 10,000 in a second: the path's own targets from now on, re-sent
+        return [target(-0.3, 0.1, 6000, sc.stamp_ns(6000, dt))]
+    if kind == "target_nan_huge":      # NaN with a huge index
+        return [target(math.nan, 0.1, 2**32 - 1, sc.stamp_ns(6000, dt))]
+    if kind == "target_flood":         # 10,000 in a second: the path's own targets from now on, re-sent
+        out = []
         for i in range(10_000):
             j = k + 1 + i % 1000
             s = path.sample(sc.stamp_ns(j, dt) / 1e9, index=j)
             out.append(seal(wire.encode_target(s, sc.stamp_ns(j, dt), provenance.tag_text("base", key is not None))))
-    elif kind == "effort_huge":        # 1e9 N·m, labelled with the step the simulator is at
-        out = [effort([1e9] * 4, k + 1)]
-    elif kind == "effort_zeros":       # zeros, which used to shift the pairing for the rest of the run
-        out = [effort([0.0] * 4, k + 1)]
-    elif kind == "effort_garbage":     # sealed with the run key: NaN, wrong size, stale, far future
-        out = [effort([math.nan] * 4, k + 1), effort([0.0] * 3, k + 1), effort([0.0] * 4, k - 1),
-               effort([0.0] * 4, k + 500)]
-    else:
-        print(f"intruder: unknown kind {kind!r}", file=sys.stderr)
-        return 2
-    start = time.monotonic()
-    for i, buf in enumerate(out):
-        pub.publish(buf)
-        if kind == "target_flood" and i % 100 == 99:     # spread over about a second
-            while time.monotonic() < start + (i + 1) / len(out):
-                rclpy.spin_once(node, timeout_sec=0.001)
-    with open(report, "w") as fh:
-        fh.write(f"{kind} {len(out)} {now[0] / 1e9}\n")
-    while not stop:
-        rclpy.spin_once(node, timeout_sec=0.05)
-    node.destroy_node()
-    rclpy.try_shutdown()
-    return 0
+        return out
+    if kind == "effort_huge":          # 1e9 N·m, labelled with the step the simulator is at
+        return [effort([1e9] * 4, k + 1)]
+    if kind == "effort_zeros":         # zeros, which used to shift the pairing for the rest of the run
+        return [effort([0.0] * 4, k + 1)]
+    if kind == "effort_garbage":       # sealed with the run key: NaN, wrong size, stale, far future
+        return [effort([math.nan] * 4, k + 1), effort([0.0] * 3, k + 1), effort([0.0] * 4, k - 1),
+                effort([0.0] * 4, k + 500)]
+    return None
 
 
 if __name__ == "__main__":

@@ -62,7 +62,8 @@ def assert_equals_runner(r) -> None:
 
 
 def intruded_run(procs, run_dir, domain_id, kind: str, key: str = TEST_RUN_KEY, intruder_key: str | None = None):
-    """A run of SCENARIO with the intruder ``kind`` on its domain; (run, intruder report)."""
+    """A run of SCENARIO with the intruder ``kind`` on its domain (``a+b``: two kinds from
+    one process, on different topics); (run, {kind: (messages sent, simulated time)})."""
     from redlink_nodes.provenance import KEY_ENV
     report = run_dir / "intruder.txt"
     env = dict(procs.env)
@@ -74,7 +75,9 @@ def intruded_run(procs, run_dir, domain_id, kind: str, key: str = TEST_RUN_KEY, 
     assert intruder.alive(), intruder.output()
     intruder.stop()
     assert report.exists(), f"the intruder never published (it follows /clock)\n{intruder.output()}"
-    return r, report.read_text().split()
+    sent = {what: (int(count), float(t)) for what, count, t in (line.split() for line in report.read_text().splitlines())}
+    assert sorted(sent) == sorted(kind.split("+")), sent
+    return r, sent
 
 
 def values(r, node: str) -> dict:
@@ -87,38 +90,39 @@ def intruder_statuses(r, node: str) -> list[str]:
             if st.name == f"redlink/{node}" and "unexpected publisher /intruder" in st.message]
 
 
-# ------------------------------------------------------------------ targets
-@pytest.mark.parametrize("kind", ["target_far", "target_nan_huge", "target_flood"])
-def test_stray_targets_leave_the_run_untouched(procs, run_dir, domain_id, kind):
-    """A reachable target far ahead (x = -0.3, y = 0.1, stamp 6 s while the run is at 3 s),
-    a NaN target with a huge index, 10,000 targets in a second: the resolver refuses them
-    before they touch its continuation (no run key on them), the run is the runner's."""
-    r, (what, sent, t_sent) = intruded_run(procs, run_dir, domain_id, kind)
+# ------------------------------------------------------- targets and commands
+# One run per pair: a stray target (on /cp_target, the resolver's input) and a stray
+# command (on /effort_command, the simulator's) go to different nodes, whose counters are
+# separate, so two trials share a run. The flood has a run of its own (the reader may
+# overrun under it).
+@pytest.mark.parametrize("target, command", [("target_far", "effort_huge"), ("target_nan_huge", "effort_zeros"),
+                                             ("target_flood", None)])
+def test_stray_targets_and_commands_leave_the_run_untouched(procs, run_dir, domain_id, target, command):
+    """Targets: a reachable target far ahead (x = -0.3, y = 0.1, stamp 6 s while the run is
+    at 3 s), a NaN target with a huge index, 10,000 targets in a second: the resolver
+    refuses them before they touch its continuation (no run key on them). Commands: one
+    of 1e9 N·m, or of zeros, from another process: not applied, the pairing of states and
+    commands not shifted. Each dropped, counted, the intruder named once; the run is the
+    runner's."""
+    r, sent = intruded_run(procs, run_dir, domain_id, "+".join(k for k in (target, command) if k))
     assert r.returncode == 0, r.explain()
-    assert float(t_sent) < 4.5, "the intruder fired after the run"
+    assert all(t < 4.5 for _, t in sent.values()), f"the intruder fired after the run: {sent}"
     assert_equals_runner(r)
     v = values(r, "redundancy_resolver")
     assert int(v["dropped_targets_unauthenticated"]) >= 1, v
-    if kind != "target_flood":
-        assert int(v["dropped_targets_unauthenticated"]) == int(sent) == 1, v
+    if target != "target_flood":
+        assert int(v["dropped_targets_unauthenticated"]) == sent[target][0] == 1, v
     else:   # the reader may overrun under the flood, but never at our own targets' expense
-        assert int(sent) == 10_000
+        assert sent[target][0] == 10_000
     assert v["intruder_cp_target"] == "1", v
     assert len(intruder_statuses(r, "redundancy_resolver")) == 1
     assert "HMAC" in v["authentication"], v
-
-
-# ------------------------------------------------------------------ commands
-@pytest.mark.parametrize("kind", ["effort_huge", "effort_zeros"])
-def test_stray_commands_are_not_applied(procs, run_dir, domain_id, kind):
-    """One command of 1e9 N·m, or of zeros, from another process: not applied, the pairing
-    of states and commands not shifted; dropped, counted, the intruder named."""
-    r, _ = intruded_run(procs, run_dir, domain_id, kind)
-    assert r.returncode == 0, r.explain()
-    assert_equals_runner(r)
-    v = values(r, "manipulator_sim")
-    assert v["dropped_commands_unauthenticated"] == "1" and v["dropped_commands"] == "1", v
-    assert v["intruder_effort_command"] == "1" and "/intruder" in v["intruders"], v
+    sim = values(r, "manipulator_sim")
+    if command is None:
+        assert "dropped_commands" not in sim and "intruder_effort_command" not in sim, sim
+        return
+    assert sim["dropped_commands_unauthenticated"] == "1" and sim["dropped_commands"] == "1", sim
+    assert sim["intruder_effort_command"] == "1" and "/intruder" in sim["intruders"], sim
     assert len(intruder_statuses(r, "manipulator_sim")) == 1
 
 
@@ -126,11 +130,11 @@ def test_dropped_commands_never_advance_the_step(procs, run_dir, domain_id):
     """An insider with the run key sends a NaN command, a wrong-size one, one for the step
     before and one 500 steps ahead: all four dropped for their reason, none advances the
     step, and the run is still the runner's."""
-    r, (_, sent, _) = intruded_run(procs, run_dir, domain_id, "effort_garbage", intruder_key=TEST_RUN_KEY)
+    r, sent = intruded_run(procs, run_dir, domain_id, "effort_garbage", intruder_key=TEST_RUN_KEY)
     assert r.returncode == 0, r.explain()
     assert_equals_runner(r)
     v = values(r, "manipulator_sim")
-    assert v["dropped_commands"] == sent == "4", v
+    assert v["dropped_commands"] == "4" and sent["effort_garbage"][0] == 4, v
     assert v["dropped_commands_non_finite"] == "1" and v["dropped_commands_malformed"] == "1", v
     assert v["dropped_commands_stale"] == "1" and v["dropped_commands_future"] == "1", v
     assert "dropped_commands_unauthenticated" not in v
