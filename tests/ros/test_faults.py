@@ -90,9 +90,9 @@ def test_an_unusable_bags_directory_is_one_line_and_exit_2(run_dir, ros_env, dom
 
 @pytest.mark.parametrize("single", [False, True], ids=["multi-process", "single-process"])
 def test_a_disk_that_fills_during_the_run_stops_it_cleanly(run_dir, ros_env, domain_id, single):
-    """A 16 MiB tmpfs fills in seconds with a 20 s lockstep run: the recorder stops while the
-    bag can still be closed, the run stops with code 5 and says why, the bag reads."""
-    with mounted_tmpfs(run_dir / "disk", "size=16m") as mount:
+    """A 10 MiB tmpfs (4 MiB of it the recorder's margin) fills in seconds with a 20 s
+    lockstep run: the recorder stops while the bag can still be closed, the run stops with code 5 and says why, the bag reads."""
+    with mounted_tmpfs(run_dir / "disk", "size=10m") as mount:
         bags = mount / "bags"
         done = _run(run_dir, ros_env, cli_args("report_two_link", {"trajectory.duration": 20.0}, bags, domain_id,
                                                single=single))
