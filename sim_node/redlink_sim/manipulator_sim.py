@@ -10,7 +10,9 @@ applies ``/effort_command``.
   deterministic. A command missing for ``sim.command_timeout`` s of wall time stops the
   run with an error (a stalled pipeline).
 * realtime: a loop paced by the wall clock (absolute deadlines, not timer periods)
-  integrates every period with the newest command (zero-order hold). A period is in
+  integrates every period with the newest command (zero-order hold, for at most
+  ``sim.command_hold``: past that, with no answer still, it brakes the arm to rest on the
+  plant's own model, ``Plant.brake_torque``, and counts ``braked_periods``). A period is in
   time when the command answering its state arrived before the period's deadline;
   otherwise it is missed (``late_commands`` counts the missed ones whose command came
   after the deadline but before the simulator woke, and was still applied). The latency
@@ -29,7 +31,7 @@ counted (``dropped_commands`` and ``dropped_commands_<why>``: ``unauthenticated`
 ``malformed``, ``unstepped``, ``non_finite``, ``stale`` (an earlier step: late in real time, or
 a replay), ``duplicate`` (a second answer to k), ``future``), and a dropped command never
 advances the step: lockstep keeps waiting for the real answer, real time holds the last
-applied one. Publishers of ``/effort_command`` other than the expected controller are
+applied one (and brakes past ``sim.command_hold``). Publishers of ``/effort_command`` other than the expected controller are
 named once in /diagnostics (``intruder_effort_command``). A diverging
 simulation (non-finite state, speeds far beyond the limits) stops with an error status
 and exit code 3, a stalled pipeline (no command within ``sim.command_timeout``) with exit
@@ -162,6 +164,10 @@ class ManipulatorSim(ManagedNode):
         self.paused_tau = None
         self.last_tau = np.zeros(self.n)
         self.applied = np.zeros(self.n)
+        # Real time: periods in a row without an answer; past hold_periods the arm is braked.
+        self.unanswered = 0
+        self.hold_periods = int(round(cfg["sim.command_hold"] / self.dt))
+        self.brake_time = cfg["sim.brake_time"]
         self.rest_pending = False   # clock, pose and status of the published step still to go
         self.next_ready = False     # real time: the step after the published one is integrated
         self.deadline = math.inf    # real time: when the answer to the published state is due
@@ -451,6 +457,10 @@ class ManipulatorSim(ManagedNode):
         """
         self.awaiting = False
         if at is not None:
+            if self.unanswered > self.hold_periods:
+                self.get_logger().info(f"commands answer again at step {self.k} after {self.unanswered} periods "
+                                       f"without: control resumed")
+            self.unanswered = 0
             if at <= self.deadline:
                 self.count("commands_in_time")
             else:                  # after the deadline, before the clock thread took the lock
@@ -469,6 +479,26 @@ class ManipulatorSim(ManagedNode):
             if time.monotonic() - self.wait_since > self.cfg["sim.command_timeout"]:
                 self._stop("error", f"no command for step {self.k} within sim.command_timeout = "
                            f"{self.cfg['sim.command_timeout']} s: the pipeline stalled", code=4)
+
+    def _held_command(self) -> np.ndarray:
+        """Real time, no answer for this period: the last command again for up to
+        ``sim.command_hold``, then the plant's controlled stop (``Plant.brake_torque``,
+        time constant ``sim.brake_time``) until an answer comes. A held torque is right for a
+        period or two; held for long it drives a moving arm with a torque computed for a
+        state long gone (a starved controller let a real-time run diverge that way, with
+        2128 N·m on a joint)."""
+        self.unanswered += 1
+        if self.unanswered <= self.hold_periods:
+            return self.last_tau
+        if self.unanswered == self.hold_periods + 1:
+            self.count("brakes")
+            text = (f"no command answered the last {self.hold_periods} periods (sim.command_hold = "
+                    f"{self.cfg['sim.command_hold']:g} s) at step {self.k}: braking the arm to rest "
+                    f"(sim.brake_time = {self.brake_time:g} s) until commands answer again")
+            self.get_logger().warning(text)
+            self.publish_diagnostics(sc.stamp_ns(self.k, self.dt), "warn", text, step=self.k)
+        self.count("braked_periods")
+        return self.plant.brake_torque(self.brake_time)
 
     # ----------------------------------------------------------- realtime
     def run_realtime_loop(self, wait_until=None, keep_going=lambda: True) -> None:
@@ -513,6 +543,7 @@ class ManipulatorSim(ManagedNode):
                     if self.done:          # stopped from outside meanwhile
                         break
                     self.count("missed_periods")
+                    self.last_tau = self._held_command()
                     self._answered(self.last_tau)
                 if not self.step_on_answer and not self.done:
                     if self.rest_pending:

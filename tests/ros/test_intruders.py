@@ -222,5 +222,51 @@ def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wa
     assert len(steps) > 1000 and max(steps) < 1.5 * own + 0.05, (len(steps), max(steps), own)
 
 
+
+def test_a_starved_controller_gets_the_arm_braked_not_driven(procs, run_dir, domain_id, wait_until):
+    """Real time with the controller in a process of its own, stopped (SIGSTOP) for 0.5 s
+    of wall time: no command answers the simulator's periods. It holds the last one for
+    sim.command_hold (20 ms), then brakes the arm to rest on its own model (time constant
+    sim.brake_time, 50 ms) and says so, instead of driving it for 0.5 s with a torque
+    computed for a state long gone; the controller then takes over again and the run
+    finishes, no joint beyond its limits."""
+    from stack_runs import cli_args, Run
+    sets = {"sim.mode": "realtime", "sim.realtime_loop": "separate"}
+    bags = run_dir / "bags"
+    launcher = procs.start_python(cli_args(SCENARIO, sets, bags, domain_id), name="launcher")
+
+    def controller_pid():
+        for c in _children(launcher.pid):
+            if "computed_torque_controller" in Path(f"/proc/{c}/cmdline").read_text(errors="replace"):
+                return c
+        return None
+    pid = wait_until(controller_pid, timeout=60, message="the controller process")
+    report = run_dir / "freeze.txt"
+    freezer = procs.start_python([HERE / "intruder.py", "freeze", 1.5, report, pid, 0.5], name="freezer")
+    code = launcher.wait(timeout=240)
+    freezer.stop()
+    assert report.exists(), f"the freeze never happened\n{freezer.output()}\n{launcher.output()}"
+    frozen_at = float(report.read_text().split()[2])
+    assert frozen_at < 2.5, f"the freezer came late (at t = {frozen_at} s, asked for 1.5 s): nothing to judge"
+    r = Run(SCENARIO, sets, code, launcher.stdout(), launcher.stderr(), bags)
+    assert code == 0, r.explain()
+    assert r.final().message == "finished"
+    sim = values(r, "manipulator_sim")
+    assert int(sim["brakes"]) >= 1 and int(sim["braked_periods"]) >= 300, sim   # 0.5 s less the 20 ms hold
+    assert [st for _, m in r.data["/diagnostics"] for st in m.status
+            if st.name == "redlink/manipulator_sim" and "braking the arm to rest" in st.message]
+    t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in r.data["/joint_states"]])
+    q = np.array([m.position for _, m in r.data["/joint_states"]])
+    qd = np.array([m.velocity for _, m in r.data["/joint_states"]])
+    assert np.isfinite(q).all() and np.abs(q).max() <= math.pi + 1e-6
+    # Braked: 0.25-0.4 s into the freeze (more than 4 time constants after the hold) the
+    # arm is nearly at rest, where a held torque would have kept accelerating it.
+    before = np.abs(qd[(t > frozen_at - 0.03) & (t < frozen_at + 0.01)])
+    braked = np.abs(qd[(t > frozen_at + 0.25) & (t < frozen_at + 0.45)])
+    assert before.size and braked.size, ("the bag lost the states around the freeze (the recorder counts its "
+                                         f"losses in metadata.yaml): {before.size}, {braked.size} states")
+    assert braked.max() < 0.05 * before.max() + 1e-3, (braked.max(), before.max())
+
+
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-x", "-v"]))

@@ -455,3 +455,42 @@ def test_plant_bad_inputs():
         Plant(chain, substeps=0)
     with pytest.raises(ParameterError, match="plant.damping"):
         Plant(chain, damping=-1.0)
+
+
+@pytest.mark.parametrize("n, gravity, damping", [(2, 9.81, 0.0), (5, 9.81, 0.2), (20, 0.0, 0.0)])
+def test_brake_torque_stops_the_arm_and_holds_it(n, gravity, damping):
+    """The controlled stop of a real-time simulator without commands (sim.command_hold).
+    At the state it is computed for, the brake torque gives exactly qdd = -qd/T (the
+    plant's own inverse dynamics). Held over each period (a zero-order hold, as every
+    command) from a moving state, it takes the energy out: the speed falls to about
+    exp(-1) of its start in one T, the arm is at rest after 20 T and then holds its pose
+    against gravity."""
+    chain = random_chain(n, gravity, 0.3)
+    T, dt = 0.05, 1e-3
+    p = Plant(chain, dt=dt, damping=damping)
+    rng = np.random.default_rng(n)
+    q0, qd0 = rng.uniform(-1.0, 1.0, n), rng.uniform(-1.0, 1.0, n)
+    p.reset(q0, qd0)
+    qdd = p.model.forward_dynamics(q0, qd0, p.brake_torque(T))
+    close(qdd, -qd0 / T, 1e-9)          # the damping (the plant's friction) acts on top
+    steps = int(round(T / dt))
+    for _ in range(steps):
+        s = p.step(p.brake_torque(T))
+    ratio = np.linalg.norm(s.qd) / np.linalg.norm(qd0)
+    # exp(-1) to first order in dt/T; faster with the plant's damping on top.
+    assert ratio < math.exp(-1.0) + 0.02 and (damping > 0 or abs(ratio - math.exp(-1.0)) < 0.02), ratio
+    for _ in range(20 * steps):          # 20 time constants more: at rest, and held there
+        s = p.step(p.brake_torque(T))
+    assert np.abs(s.qd).max() < 1e-7
+    q_rest = s.q.copy()
+    for _ in range(500):
+        s = p.step(p.brake_torque(T))
+    np.testing.assert_allclose(s.q, q_rest, atol=1e-9)
+    with pytest.raises(ParameterError, match="brake_time"):
+        p.brake_torque(0.0)
+
+
+def test_brake_time_must_be_resolved_by_the_period():
+    from redlink.config import load_scenario
+    with pytest.raises(ParameterError, match=r"sim.brake_time.*>= 2 sim.dt = 0.002"):
+        load_scenario("lecture_4r_B", {"sim.brake_time": 0.001})

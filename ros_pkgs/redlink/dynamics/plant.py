@@ -281,6 +281,23 @@ class Plant:
     def reason(self) -> str:
         return self._reason
 
+    def brake_torque(self, time_constant: float) -> np.ndarray:
+        """The motor torque (n,) (N·m) of a controlled stop from the current state: the
+        plant's own inverse dynamics for ``q̈ = −q̇ / T``, so that every joint's speed decays
+        as ``exp(−t/T)`` with gravity and the velocity terms held; :meth:`step` clips it
+        to ``±tau_max`` and gives failed joints none, as any command. The plant's viscous
+        damping is left to act on top (it only takes energy out too; making up for it at
+        the period's start speed, against a speed falling through the period, made light
+        links ring).
+
+        What a drive does when its commands stop coming (IEC 60204-1, stop category 1,
+        here without the final torque-off, so the arm then holds its pose): a torque held
+        from a stale command keeps feeding energy into the arm, this one only takes it out.
+        """
+        T = positive_float("brake_time", time_constant, unit="s")
+        s = self._state
+        return self.model.inverse_dynamics(s.q, s.qd, -s.qd / T)
+
     # ------------------------------------------------------------------- step
     def _joint_torque(self, tau_applied: np.ndarray, qd: np.ndarray) -> np.ndarray:
         # Torque at the joints: motor torque (zero for failed joints, see step) minus damping.
