@@ -287,6 +287,21 @@ def check_scenario(cfg: dict) -> None:
             raise ParameterError("sim.q0", list(cfg["sim.q0"]), err.allowed) from None
 
 
+def with_start_configuration(cfg: dict) -> dict:
+    """``cfg`` with ``sim.q0`` set to the run's start configuration, found here once
+    (:func:`redlink.scenario.initial_state`: the global search of the optimum at the path's
+    start) and handed to the nodes, instead of searched again by the simulator and the
+    resolver each (which also spares them importing scipy's optimizers: 0.4-0.7 s of each
+    node's start-up). The same function on the same values gives the same floats, which
+    the parameters file carries exactly (YAML writes a float's shortest round-trip form), so
+    a run stays equal to :mod:`redlink.runner` with ``sim.q0`` empty."""
+    if cfg["sim.q0"] or sc.is_joint_space(cfg):
+        return cfg
+    mechanism = sc.build_mechanism(cfg)
+    q0, _ = sc.initial_state(cfg, mechanism, sc.build_trajectory(cfg))
+    return dict(cfg, **{"sim.q0": [float(v) for v in q0]})
+
+
 def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: bool = False,
            domain_id: int | None = None, record: bool = True, log: Callable[[str], None] = print,
            name: str | None = None, topics: list[str] | None = None,
@@ -308,6 +323,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     try:
         namespace = normalize_namespace(namespace)
         check_scenario(cfg)
+        cfg = with_start_configuration(cfg)
     except ParameterError as err:
         print(f"redlink: invalid parameter: {err}", file=sys.stderr, flush=True)
         raise SystemExit(2) from None

@@ -22,7 +22,6 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from ..registry import Registry
 from ..validation import ParameterError, positive_float
@@ -140,6 +139,7 @@ def integrate_reference(f: Callable[[float, np.ndarray], np.ndarray], t_span, x0
     t_span = tuple(float(t) for t in t_span)
     if len(t_span) != 2 or not all(np.isfinite(t_span)):
         raise ParameterError("t_span", t_span, "two finite times (t0, t1) (s)")
+    from scipy.integrate import solve_ivp   # here: only the reference needs it (0.4 s to import)
     sol = solve_ivp(f, t_span, np.asarray(x0, dtype=float), method=method, rtol=rtol, atol=atol,
                     t_eval=t_eval)
     if not sol.success:

@@ -53,7 +53,6 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
 
 from ..validation import ParameterError, finite_array, finite_float, positive_float
 from .presets import MECHANISMS
@@ -592,6 +591,7 @@ class ClosedChain:
         for i in np.argsort(f)[:6]:
             if best_f < 1e-28:
                 break
+            from scipy.optimize import minimize   # here: scipy.optimize costs a node 0.4 s at start-up
             res = minimize(fun, Q[i], jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
                            options=dict(ftol=1e-30, gtol=1e-16, maxiter=200))
             if res.fun < best_f:

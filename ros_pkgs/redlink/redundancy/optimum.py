@@ -31,8 +31,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
-from scipy.stats import qmc
 
 from ..mechanisms.closed_chain import ClosureError
 from ..mechanisms.serial_chain import SerialChain, unwrap_to, wrap_angle
@@ -431,6 +429,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
             if ok:
                 return x, nit   # wrapped by the kernel
         simplex = np.vstack([x0] + [x0 + step * e for e in np.eye(k)])
+        from scipy.optimize import minimize   # here: scipy.optimize costs a node 0.4 s at start-up
         res = minimize(cost, x0, method="Nelder-Mead",
                        options={"initial_simplex": simplex, "xatol": xatol, "fatol": fatol,
                                 "maxiter": maxiter, "maxfev": 4 * maxiter})
@@ -491,6 +490,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
            (:class:`GlobalSearch`) says which.
         """
         m = max(int(math.ceil(math.log2(max(self.n_starts, 2)))), 1)
+        from scipy.stats import qmc   # here: scipy.stats costs every node 0.7 s at start-up
         sobol = qmc.Sobol(d=k, scramble=True, seed=self.seed)
         starts = (2.0 * sobol.random_base2(m) - 1.0) * math.pi
         if self._params is not None:

@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import minimize
 
 from ..mechanisms import SerialChain
 from .optimum import GRID_MAX_FREE, OptimumConfigurationResolver
@@ -119,6 +118,7 @@ def constrained_optimum(mechanism, objective, target, q_guess=None, *, maxiter: 
     def constraint_jacobian(q):
         return -_task(mechanism, q, posture)[1]
 
+    from scipy.optimize import minimize   # here: only a start search needs it (0.4 s to import)
     res = minimize(lambda q: -objective.value(mechanism, q), q_reach,
                    jac=lambda q: -np.asarray(objective.gradient(mechanism, q), dtype=float),
                    method="SLSQP", bounds=list(zip(mechanism.q_min, mechanism.q_max)),
