@@ -110,6 +110,10 @@ def cmd_run(args) -> int:
               f"{values.get('overruns', 0)} overruns), latency median {values.get('latency_median_ms', '–')} ms, "
               f"p99 {values.get('latency_p99_ms', '–')} ms, largest {values.get('latency_max_ms', '–')} ms; "
               f"{values.get('realtime_scheduling', '')}")
+        if int(values.get("braked_periods", 0)):
+            print(f"redlink: real time: the simulator braked the arm for {values['braked_periods']} periods in "
+                  f"{values.get('brakes', '?')} stop(s): no command answered for longer than sim.command_hold "
+                  f"(a starved or stopped controller); the tracking in those periods is not the controller's")
     if summary is not None:
         summary.pop("bag", None)
         _print_summary(summary)

@@ -251,6 +251,7 @@ def test_a_starved_controller_gets_the_arm_braked_not_driven(procs, run_dir, dom
     r = Run(SCENARIO, sets, code, launcher.stdout(), launcher.stderr(), bags)
     assert code == 0, r.explain()
     assert r.final().message == "finished"
+    assert "the simulator braked the arm for" in r.stdout, r.stdout
     sim = values(r, "manipulator_sim")
     assert int(sim["brakes"]) >= 1 and int(sim["braked_periods"]) >= 300, sim   # 0.5 s less the 20 ms hold
     assert [st for _, m in r.data["/diagnostics"] for st in m.status
