@@ -171,32 +171,41 @@ def _children(pid: int) -> list[int]:
         return []
 
 
+def frozen_run(procs, run_dir, domain_id, wait_until, sets: dict, node: str, seconds: float, latest: float):
+    """A real-time run of SCENARIO whose ``node`` process is stopped (SIGSTOP) for
+    ``seconds`` of wall time from 1.5 s of simulated time, as a busy machine would starve
+    it; (run, the simulated time the freeze began). A freeze later than ``latest`` leaves
+    nothing to judge: the test fails."""
+    from stack_runs import cli_args, Run
+    bags = run_dir / "bags"
+    launcher = procs.start_python(cli_args(SCENARIO, sets, bags, domain_id), name="launcher")
+
+    def node_pid():
+        for c in _children(launcher.pid):
+            if node in Path(f"/proc/{c}/cmdline").read_text(errors="replace"):
+                return c
+        return None
+    pid = wait_until(node_pid, timeout=60, message=f"the {node} process")
+    report = run_dir / "freeze.txt"
+    freezer = procs.start_python([HERE / "intruder.py", "freeze", 1.5, report, pid, seconds], name="freezer")
+    code = launcher.wait(timeout=240)
+    freezer.stop()
+    assert report.exists(), f"the freeze never happened\n{freezer.output()}\n{launcher.output()}"
+    frozen_at = float(report.read_text().split()[2])
+    assert frozen_at < latest, f"the freezer came late (at t = {frozen_at} s, asked for 1.5 s): nothing to judge"
+    r = Run(SCENARIO, sets, code, launcher.stdout(), launcher.stderr(), bags)
+    assert code == 0, r.explain()
+    assert r.final().message == "finished"
+    return r, frozen_at
+
+
 def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wait_until):
     """Real time, the resolver starved for 0.4 s of wall time (SIGSTOP, as a busy machine
     would): it says it fell behind and skips the targets too late to be tracked, counting
     each; the controller holds the last setpoint at rest rather than jumping; the run
     finishes, nothing diverges, no joint beyond its limits, the reference never jumps."""
-    from stack_runs import cli_args, find_bag, Run
-    sets = {"sim.mode": "realtime"}
-    bags = run_dir / "bags"
-    launcher = procs.start_python(cli_args(SCENARIO, sets, bags, domain_id), name="launcher")
-
-    def resolver_pid():
-        for c in _children(launcher.pid):
-            if "redundancy_resolver" in Path(f"/proc/{c}/cmdline").read_text(errors="replace"):
-                return c
-        return None
-    pid = wait_until(resolver_pid, timeout=60, message="the resolver process")
-    report = run_dir / "freeze.txt"
-    freezer = procs.start_python([HERE / "intruder.py", "freeze", 1.5, report, pid, 0.4], name="freezer")
-    code = launcher.wait(timeout=240)
-    freezer.stop()
-    assert report.exists(), f"the freeze never happened\n{freezer.output()}\n{launcher.output()}"
-    frozen_at = float(report.read_text().split()[2])
-    assert frozen_at < 2.0, f"the freezer came late (at t = {frozen_at} s, asked for 1.5 s): nothing to judge"
-    r = Run(SCENARIO, sets, code, launcher.stdout(), launcher.stderr(), bags)
-    assert code == 0, r.explain()
-    assert r.final().message == "finished"
+    r, _ = frozen_run(procs, run_dir, domain_id, wait_until, {"sim.mode": "realtime"}, "redundancy_resolver", 0.4,
+                      latest=2.0)
     res = values(r, "redundancy_resolver")
     assert int(res["skipped_late_targets"]) >= 100, res        # 0.4 s at 1 kHz, less the lookahead
     assert [st for _, m in r.data["/diagnostics"] for st in m.status
@@ -230,27 +239,9 @@ def test_a_starved_controller_gets_the_arm_braked_not_driven(procs, run_dir, dom
     sim.brake_time, 50 ms) and says so, instead of driving it for 0.5 s with a torque
     computed for a state long gone; the controller then takes over again and the run
     finishes, no joint beyond its limits."""
-    from stack_runs import cli_args, Run
-    sets = {"sim.mode": "realtime", "sim.realtime_loop": "separate"}
-    bags = run_dir / "bags"
-    launcher = procs.start_python(cli_args(SCENARIO, sets, bags, domain_id), name="launcher")
-
-    def controller_pid():
-        for c in _children(launcher.pid):
-            if "computed_torque_controller" in Path(f"/proc/{c}/cmdline").read_text(errors="replace"):
-                return c
-        return None
-    pid = wait_until(controller_pid, timeout=60, message="the controller process")
-    report = run_dir / "freeze.txt"
-    freezer = procs.start_python([HERE / "intruder.py", "freeze", 1.5, report, pid, 0.5], name="freezer")
-    code = launcher.wait(timeout=240)
-    freezer.stop()
-    assert report.exists(), f"the freeze never happened\n{freezer.output()}\n{launcher.output()}"
-    frozen_at = float(report.read_text().split()[2])
-    assert frozen_at < 2.5, f"the freezer came late (at t = {frozen_at} s, asked for 1.5 s): nothing to judge"
-    r = Run(SCENARIO, sets, code, launcher.stdout(), launcher.stderr(), bags)
-    assert code == 0, r.explain()
-    assert r.final().message == "finished"
+    r, frozen_at = frozen_run(procs, run_dir, domain_id, wait_until,
+                              {"sim.mode": "realtime", "sim.realtime_loop": "separate"}, "computed_torque_controller",
+                              0.5, latest=2.5)
     assert "the simulator braked the arm for" in r.stdout, r.stdout
     sim = values(r, "manipulator_sim")
     assert int(sim["brakes"]) >= 1 and int(sim["braked_periods"]) >= 300, sim   # 0.5 s less the 20 ms hold
