@@ -252,7 +252,8 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.brake_time", "float", 0.05, "Real time: time constant of that controlled stop (IEC 60204-1 stop "
        "category 1 without the final torque-off, so the arm holds its pose): the plant's own inverse dynamics "
        "for qdd = -qd/T, every joint's speed decaying as exp(-t/T), gravity held; clipped to mechanism.tau_max. "
-       "At least 2 sim.dt (the integrator's stability).", "s", low=1e-4, high=10.0),
+       "Below 2 sim.dt, 2 sim.dt is used (the decay must be resolved by the integrator).", "s", low=1e-4,
+       high=10.0),
     _p("sim.tracking_error_max", "float", 0.05, "Tracking impossible: an end-effector error from the path "
        "above this while some joint torque is at its limit (mechanism.tau_max) for sim.saturation_time stops "
        "the run with an error status and exit code 6 (CP paths; 0: never).", "m", low=0.0),
@@ -407,11 +408,6 @@ def check_combined(out: Mapping[str, Any], names: Iterable[str] | None = None) -
                              f"the simulated time only every sim.clock_every periods)")
     if have("sim.dt", "controller.omega_n", "controller.kp", "controller.kd"):
         check_loop_gains(out)
-    if have("sim.dt", "sim.brake_time") and out["sim.brake_time"] < 2.0 * out["sim.dt"]:
-        # q̈ = −q̇/T integrated at dt: RK4 is stable up to dt/T ≈ 2.8; with a margin, dt/T <= 0.5.
-        raise ParameterError("sim.brake_time", out["sim.brake_time"],
-                             f"a time >= 2 sim.dt = {2.0 * out['sim.dt']:g} s (the brake's decay must be "
-                             f"resolved by the integrator)")
 
 
 def check_loop_gains(cfg: Mapping[str, Any]) -> None:

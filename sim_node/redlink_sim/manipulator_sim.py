@@ -167,7 +167,8 @@ class ManipulatorSim(ManagedNode):
         # Real time: periods in a row without an answer; past hold_periods the arm is braked.
         self.unanswered = 0
         self.hold_periods = int(round(cfg["sim.command_hold"] / self.dt))
-        self.brake_time = cfg["sim.brake_time"]
+        # q̇ decaying as exp(-t/T) is resolved by the integrator only for T of a few periods.
+        self.brake_time = max(cfg["sim.brake_time"], 2.0 * self.dt)
         self.rest_pending = False   # clock, pose and status of the published step still to go
         self.next_ready = False     # real time: the step after the published one is integrated
         self.deadline = math.inf    # real time: when the answer to the published state is due

@@ -489,8 +489,3 @@ def test_brake_torque_stops_the_arm_and_holds_it(n, gravity, damping):
     with pytest.raises(ParameterError, match="brake_time"):
         p.brake_torque(0.0)
 
-
-def test_brake_time_must_be_resolved_by_the_period():
-    from redlink.config import load_scenario
-    with pytest.raises(ParameterError, match=r"sim.brake_time.*>= 2 sim.dt = 0.002"):
-        load_scenario("lecture_4r_B", {"sim.brake_time": 0.001})
