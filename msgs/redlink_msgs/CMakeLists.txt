@@ -13,6 +13,9 @@ find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)
+# Actions: their goal/result services and feedback topic use action_msgs (and through it
+# unique_identifier_msgs), both in the wheels.
+find_package(action_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CartesianTarget.msg"
@@ -20,7 +23,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ControllerState.msg"
   "msg/JointModes.msg"
   "srv/FailJoint.srv"
-  DEPENDENCIES std_msgs builtin_interfaces
+  "action/FollowCartesianPath.action"
+  DEPENDENCIES std_msgs builtin_interfaces action_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -3,7 +3,7 @@
 <package format="3">
   <name>redlink_msgs</name>
   <version>0.1.0</version>
-  <description>Messages and services of the redlink stack (redundant planar link mechanisms): Cartesian targets, redundancy-resolver state, controller state, joint-failure service. Every field is commented with its unit.</description>
+  <description>Messages and services of the redlink stack (redundant planar link mechanisms): Cartesian targets, redundancy-resolver state, controller state, joint-failure service, the FollowCartesianPath action. Every field is commented with its unit.</description>
   <maintainer email="redlink@example.com">redlink</maintainer>
   <license>Apache-2.0</license>
 
@@ -12,6 +12,7 @@
 
   <depend>std_msgs</depend>
   <depend>builtin_interfaces</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

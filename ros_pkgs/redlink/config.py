@@ -253,6 +253,29 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.failures", "str[]", [], "Scheduled actuator failures, entries 'JOINT:MODE@TIME' (e.g. '2:locked@2.0': "
        "joint 2 locks at t = 2.0 s; MODE locked, limp or healthy), from the first step at or after TIME; every "
        "node reads the same schedule (empty: none)."),
+    _p("sim.standing", "bool", False, "Run without end (redlink up): the simulator steps until it is stopped, no "
+       "tracking check against the scenario's path (the path server reports tracking per goal), and the resolver's "
+       "target gate uses the goals.*_max caps instead of one path's limits. False: the scenario's one path, then "
+       "finished (redlink run)."),
+    # --- goals (the standing stack's path server, redlink_nodes.path_server; redlink.goals)
+    _p("goals.start_policy", "str", "approach", "A goal whose path starts away from the current target: approach "
+       "(prepend a straight approach in task space, rest to rest) or reject.", choices=("approach", "reject")),
+    _p("goals.start_tolerance", "float", 0.001, "goals.start_policy reject: how far the path's start may be from the "
+       "current target (position; the same number in rad for a specified posture).", "m", low=0.0),
+    _p("goals.approach_speed", "float", 0.2, "Peak end-effector speed of an approach segment.", "m/s", low=1e-6),
+    _p("goals.duration_min", "float", 0.05, "Shortest goal duration accepted.", "s", low=1e-3),
+    _p("goals.duration_max", "float", 600.0, "Longest goal duration accepted.", "s", low=1e-3),
+    _p("goals.speed_max", "float", 2.0, "Largest end-effector speed a goal may ask for; the resolver's target gate "
+       "allows twice this in a standing stack (sim.standing).", "m/s", low=1e-6),
+    _p("goals.acceleration_max", "float", 20.0, "Largest end-effector acceleration a goal may ask for (the gate: "
+       "twice this).", "m/s^2", low=1e-6),
+    _p("goals.posture_rate_max", "float", 6.0, "Largest posture rate a goal may ask for (the gate: twice this).",
+       "rad/s", low=1e-6),
+    _p("goals.posture_acceleration_max", "float", 60.0, "Largest posture acceleration a goal may ask for (the gate: "
+       "twice this).", "rad/s^2", low=1e-6),
+    _p("goals.check_samples", "int", 100, "Points of a goal sampled through a copy of the resolver before it is "
+       "accepted (the first unreachable one is named).", low=2, high=100000),
+    _p("goals.feedback_rate", "float", 20.0, "Action feedback rate while a goal runs.", "Hz", low=10.0, high=1000.0),
     # --- provenance (who may write the control path's inputs; redlink_nodes.provenance)
     _p("provenance.key_file", "str", "", "File holding the run key (hex) that authenticates every per-period "
        "message (an HMAC in its frame_id or label); empty: the key in $REDLINK_RUN_KEY, which redlink run sets, "
@@ -287,12 +310,18 @@ NODE_PARAMETERS: dict[str, tuple[str, ...]] = {
     "trajectory_generator": ("trajectory.*", "sim.dt", "sim.duration", "sim.mode", "sim.realtime_priority",
                              "provenance.*"),
     "redundancy_resolver": ("mechanism.*", "trajectory.*", "resolver.*", "sim.dt", "sim.duration", "sim.mode",
-                            "sim.realtime_priority", "sim.q0", "sim.qd0", "sim.failures", "provenance.*"),
+                            "sim.realtime_priority", "sim.q0", "sim.qd0", "sim.failures", "sim.standing",
+                            "goals.speed_max", "goals.acceleration_max", "goals.posture_rate_max",
+                            "goals.posture_acceleration_max", "provenance.*"),
     "computed_torque_controller": ("mechanism.*", "controller.*", "sim.dt", "sim.mode", "sim.backend",
                                    "sim.realtime_priority", "sim.failures", "provenance.*", "lifecycle.*"),
     "manipulator_sim": ("mechanism.*", "trajectory.*", "sim.*", "resolver.objective", "resolver.objective_exponent",
                         "resolver.objective_terms", "resolver.objective_weights", "resolver.elbow", "resolver.seed",
                         "provenance.*", "lifecycle.*"),
+    # A standing stack's source of targets (instead of the generator): it learns paths from goals,
+    # builds the resolver's copy that checks them, and paces itself on /clock as the generator.
+    "path_server": ("mechanism.*", "resolver.*", "goals.*", "sim.dt", "sim.mode", "sim.realtime_priority",
+                    "trajectory.lookahead", "provenance.*"),
 }
 
 
@@ -397,6 +426,9 @@ def check_combined(out: Mapping[str, Any], names: Iterable[str] | None = None) -
         raise ParameterError("trajectory.lookahead", out["trajectory.lookahead"],
                              f"an integer >= sim.clock_every = {out['sim.clock_every']} (the generator learns "
                              f"the simulated time only every sim.clock_every periods)")
+    if have("goals.duration_min", "goals.duration_max") and out["goals.duration_max"] < out["goals.duration_min"]:
+        raise ParameterError("goals.duration_max", out["goals.duration_max"],
+                             f"a duration >= goals.duration_min = {out['goals.duration_min']:g} s")
     if have("sim.dt", "controller.omega_n", "controller.kp", "controller.kd"):
         check_loop_gains(out)
 
@@ -503,7 +535,7 @@ def to_ros_parameters_yaml(cfg: Mapping[str, Any]) -> str:
 def parameters_markdown() -> str:
     """The parameter table of docs/interfaces.md (a test keeps the two identical)."""
     short = {"trajectory_generator": "generator", "redundancy_resolver": "resolver",
-             "computed_torque_controller": "controller", "manipulator_sim": "sim"}
+             "computed_torque_controller": "controller", "manipulator_sim": "sim", "path_server": "path server"}
     lines = ["| parameter | type | default | unit | allowed | run-time change | nodes | description |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in SCHEMA:

@@ -99,3 +99,58 @@ class Trapezoidal(TimeScaling):
 
 def make_time_scaling(name: str, duration: float, **params) -> TimeScaling:
     return TIME_SCALINGS.create(name, duration=duration, **params)
+
+
+class StopScaling(TimeScaling):
+    """Come to rest from a moving state: the quintic in σ from (σ0, σ̇0, σ̈0) at t = 0 to
+    (σ1, 0, 0) at t = T, so that position, velocity and acceleration along the path stay
+    continuous where a motion is cancelled (a goal's cancel profile, :mod:`redlink.goals`).
+
+    ``σ1 = σ0 + σ̇0 T/2 + σ̈0 T²/12``: the rest point of the symmetric deceleration of the
+    scaling's own ramps (for σ̈0 = 0 the speed falls as the quintic's rises: a mirror of
+    :class:`Quintic`'s first half). Not registered: it is built from a state, not a name.
+
+    Parameters
+    ----------
+    sigma, sigma_d, sigma_dd : σ0, σ̇0 (1/s), σ̈0 (1/s²) at the moment of the cancel.
+    duration : T (s), the time to rest (the scaling's ramp: :func:`stop_time`).
+    """
+
+    name = "stop"
+
+    def __init__(self, sigma: float, sigma_d: float, sigma_dd: float, duration: float):
+        super().__init__(duration)
+        T = self.duration
+        self.start = (float(sigma), float(sigma_d), float(sigma_dd))
+        self.end = float(sigma) + float(sigma_d) * T / 2.0 + float(sigma_dd) * T * T / 12.0
+        h, v0, a0 = self.end - sigma, float(sigma_d), float(sigma_dd)
+        # The quintic with these end conditions (v1 = a1 = 0).
+        self._c = (float(sigma), v0, a0 / 2.0,
+                   (20.0 * h - 12.0 * v0 * T - 3.0 * a0 * T * T) / (2.0 * T ** 3),
+                   (-30.0 * h + 16.0 * v0 * T + 3.0 * a0 * T * T) / (2.0 * T ** 4),
+                   (12.0 * h - 6.0 * v0 * T - a0 * T * T) / (2.0 * T ** 5))
+
+    def __call__(self, t: float) -> tuple[float, float, float]:
+        if t <= 0.0:
+            return self.start
+        if t >= self.duration:
+            return self.end, 0.0, 0.0
+        return self._inside(t)
+
+    def _inside(self, t):
+        c0, c1, c2, c3, c4, c5 = self._c
+        s = c0 + t * (c1 + t * (c2 + t * (c3 + t * (c4 + t * c5))))
+        sd = c1 + t * (2 * c2 + t * (3 * c3 + t * (4 * c4 + t * 5 * c5)))
+        sdd = 2 * c2 + t * (6 * c3 + t * (12 * c4 + t * 20 * c5))
+        return s, sd, sdd
+
+
+def stop_time(scaling: TimeScaling) -> float:
+    """How long a cancel takes to come to rest with ``scaling``'s own profile (s): the
+    quintic's half (its time from rest to peak speed), a trapezoid's ramp; a stop's own
+    remaining time for a stop."""
+    if isinstance(scaling, Trapezoidal):
+        return scaling.ramp
+    if isinstance(scaling, StopScaling):
+        return scaling.duration
+    return scaling.duration / 2.0
