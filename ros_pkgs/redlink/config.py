@@ -320,8 +320,10 @@ NODE_PARAMETERS: dict[str, tuple[str, ...]] = {
                         "provenance.*", "lifecycle.*"),
     # A standing stack's source of targets (instead of the generator): it learns paths from goals,
     # builds the resolver's copy that checks them, and paces itself on /clock as the generator.
+    # trajectory.posture: the start configuration is the optimum in the scenario's posture mode,
+    # and the first hold keeps that mode (else the resolver would move the arm to another optimum).
     "path_server": ("mechanism.*", "resolver.*", "goals.*", "sim.dt", "sim.mode", "sim.realtime_priority",
-                    "trajectory.lookahead", "provenance.*"),
+                    "trajectory.lookahead", "trajectory.posture", "provenance.*"),
 }
 
 

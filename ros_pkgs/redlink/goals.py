@@ -33,6 +33,7 @@ from where it comes to rest (:meth:`MotionPlan.then`).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
@@ -74,7 +75,8 @@ class GoalLimits:
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> "GoalLimits":
-        return cls(**{f: cfg[f"goals.{f}"] for f in cls.__dataclass_fields__})
+        """From the ``goals.*`` parameters ``cfg`` has (the resolver declares only the caps)."""
+        return cls(**{f: cfg[f"goals.{f}"] for f in cls.__dataclass_fields__ if f"goals.{f}" in cfg})
 
     def gate_limits(self) -> PathLimits:
         """The resolver's target-gate limits in a standing stack: the caps."""
@@ -294,11 +296,17 @@ class _PointPath:
 @dataclass
 class Segment:
     """One piece of a plan: a CP trajectory from plan time ``t0`` (s), and its role:
-    ``stop`` (the end of a preempted goal), ``approach`` or ``path`` (progress counts here)."""
+    ``stop`` (a cancel profile), ``approach`` or ``path``. ``counts``: its σ is the goal's
+    progress (the path, and a cancel's stop along the path)."""
 
     trajectory: CPTrajectory
     t0: float
     role: str
+    counts: bool = False
+
+    def __post_init__(self):
+        if self.role == "path":
+            self.counts = True
 
     @property
     def t1(self) -> float:
@@ -329,11 +337,15 @@ class MotionPlan:
                                phi_specified=s.phi_specified, index=index, final=t >= self.duration)
 
     def progress(self, t: float) -> float:
-        """σ of the goal's path at plan time ``t`` (0 before it and during an approach)."""
-        seg = self._segment(t)
-        if seg.role != "path":
-            return 1.0 if t >= self.duration and any(s.role == "path" for s in self.segments) else 0.0
-        return float(seg.trajectory.scaling(min(t, seg.t1) - seg.t0)[0])
+        """σ of the goal's path at plan time ``t``: of the newest segment that counts and has
+        begun (0 before the path, e.g. during an approach)."""
+        out = 0.0
+        for seg in self.segments:
+            if seg.t0 > t:
+                break
+            if seg.counts:
+                out = float(seg.trajectory.scaling(min(t, seg.t1) - seg.t0)[0])
+        return out
 
     def end(self) -> CartesianSample:
         return self.sample(self.duration)
@@ -344,8 +356,10 @@ class MotionPlan:
         A segment that would reach its end before it could stop just finishes."""
         seg = self._segment(t)
         if t >= self.duration:
-            return MotionPlan([Segment(CPTrajectory(_PointPath(self.end().x), make_time_scaling("quintic", 1e-3),
-                                                    self.segments[-1].trajectory.posture), 0.0, "stop")])
+            last = self.segments[-1]
+            rest = CPTrajectory(last.trajectory.path, _Shifted(last.trajectory.scaling, last.trajectory.scaling.duration),
+                                last.trajectory.posture)
+            return MotionPlan([Segment(rest, 0.0, "stop", counts=last.counts)])
         traj = seg.trajectory
         s, sd, sdd = traj.scaling(t - seg.t0)
         stop = StopScaling(s, sd, sdd, max(stop_time(traj.scaling), 1e-3))
@@ -354,12 +368,13 @@ class MotionPlan:
             rest = CPTrajectory(traj.path, _Shifted(traj.scaling, t - seg.t0), traj.posture)
         else:
             rest = CPTrajectory(traj.path, stop, traj.posture)
-        return MotionPlan([Segment(rest, 0.0, "stop")])
+        return MotionPlan([Segment(rest, 0.0, "stop", counts=seg.counts)])
 
     def then(self, other: "MotionPlan") -> "MotionPlan":
         """This plan followed by ``other`` (a preempting goal after the old goal's stop)."""
         shift = self.duration
-        return MotionPlan(self.segments + [Segment(s.trajectory, s.t0 + shift, s.role) for s in other.segments])
+        ours = [Segment(s.trajectory, s.t0, s.role, counts=False) for s in self.segments]   # another goal's
+        return MotionPlan(ours + [Segment(s.trajectory, s.t0 + shift, s.role, s.counts) for s in other.segments])
 
 
 class _Shifted:
@@ -369,7 +384,7 @@ class _Shifted:
         self.scaling = scaling
         self.offset = offset
         self.name = scaling.name
-        self.duration = max(scaling.duration - offset, 1e-9)
+        self.duration = max(scaling.duration - offset, 1e-3)
 
     def __call__(self, t):
         return self.scaling(t + self.offset)
@@ -388,6 +403,8 @@ def plan_goal(req: GoalRequest, start: CartesianSample, limits: GoalLimits,
     if req.objective:
         raise ParameterError("objective", req.objective, "empty: a per-goal objective override is not "
                              "implemented yet (change resolver.objective with ros2 param set)")
+    if isinstance(req.phi_start, float) and math.isnan(req.phi_start):   # NaN: from the current posture
+        req = dataclasses.replace(req, phi_start=float(start.phi))
     traj = build_trajectory(req, start.x, limits)
     first = traj.sample(0.0)
     d = float(np.hypot(*(first.x - start.x)))

@@ -190,8 +190,16 @@ def build_plant(cfg: Mapping[str, Any], mechanism) -> Plant:
                  damping=cfg["sim.damping"], backend=_backend(cfg))
 
 
+#: Control periods of a standing stack (``sim.standing``): without end in practice (31 years at 1 kHz).
+STANDING_STEPS = 10 ** 12
+
+
 def step_count(cfg: Mapping[str, Any], trajectory) -> int:
-    """Number of control periods of the run: duration / dt, rounded to the nearest step."""
+    """Number of control periods of the run: duration / dt, rounded to the nearest step;
+    :data:`STANDING_STEPS` for a standing stack (read only where the node declares
+    ``sim.standing``: a node config without it is a node of a run with an end)."""
+    if "sim.standing" in cfg and cfg["sim.standing"]:
+        return STANDING_STEPS
     duration = cfg["sim.duration"] or trajectory.duration
     return int(round(duration / cfg["sim.dt"]))
 

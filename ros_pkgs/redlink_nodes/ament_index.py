@@ -44,6 +44,7 @@ EXECUTABLES: dict[str, str] = {
     "manipulator_sim": "redlink_sim.manipulator_sim:main",
     "realtime_control_loop": "redlink_sim.control_loop:main",
     "recorder": "redlink_nodes.recorder:main",
+    "path_server": "redlink_nodes.path_server:main",
 }
 
 #: The standard ROS 2 launch file, copied to ``share/redlink/launch/`` for ``ros2 launch redlink``.

@@ -2,6 +2,10 @@
 
     redlink run [SCENARIO] [--single-process] [--set KEY=VALUE ...] [--bags DIR] [--dds-interface ADDR]
                 [--namespace NS] [--domain-id N]                # NS: a whole arm under /NS
+    redlink up [SCENARIO] [--record] [--domain-id N] [--namespace NS] [--set KEY=VALUE ...]
+                                                           # a standing stack, real time, until Ctrl-C
+    redlink goal line --to X Y --duration D [--posture linear --phi-end P]   # one goal to it
+    redlink goal lecture B --duration 4                    # (redlink_nodes.goal_client: all options)
     redlink simulate [SCENARIO] [--set KEY=VALUE ...]      # redlink.runner, no ROS
     redlink record [TOPIC ...] [-o BAG]                    # record a running system
     redlink scenarios                                      # list the shipped scenarios
@@ -115,6 +119,38 @@ def cmd_run(args) -> int:
         _print_summary(summary)
         print(f"redlink: bag {result.bag}")
     return result.code     # launcher.EXIT_CODES: 0 finished, 3 diverged, 4 stalled, 5 a node died, 130 ...
+
+
+def cmd_up(args) -> int:
+    """A standing stack: the scenario's arm and start, real time, holding until Ctrl-C.
+
+    stdout gets exactly one line, ``ready: holding at q = [...]``, once the path server
+    holds; everything else goes to stderr. Exit 130 at Ctrl-C (the bag is kept)."""
+    from .launcher import STANDING_TOPICS, launch
+    from .ros_env import DOMAIN_ID_MAX, DOMAIN_ID_MIN
+    from redlink.validation import ParameterError
+    args.set = list(args.set or []) + ["sim.mode=realtime", "sim.standing=true"]
+    cfg = _load(args)
+    if args.domain_id is not None and not DOMAIN_ID_MIN <= args.domain_id <= DOMAIN_ID_MAX:
+        raise _bad_input(ParameterError("--domain-id", args.domain_id,
+                                        f"an integer in [{DOMAIN_ID_MIN}, {DOMAIN_ID_MAX}]"))
+
+    def log(text):
+        print("redlink: " + text, file=sys.stderr, flush=True)
+
+    def ready(line):
+        print(line, flush=True)
+    log(f"bringing up {cfg['scenario.name']} (real time, standing" + (", recording" if args.record else "")
+        + (f", namespace {args.namespace}" if args.namespace else "") + ")")
+    result = launch(cfg, bags_dir=args.bags, domain_id=args.domain_id, record=args.record, log=log,
+                    topics=STANDING_TOPICS, namespace=args.namespace, ready=ready)
+    log(result.message + (f"; bag {result.bag}" if args.record and result.bag.exists() else ""))
+    return result.code
+
+
+def cmd_goal(args) -> int:
+    from .goal_client import run
+    return run(args)
 
 
 def cmd_simulate(args) -> int:
@@ -342,6 +378,19 @@ def main(argv=None) -> int:
                    help="also open DDS to this interface, for nodes on other hosts (default: loopback and shared "
                         "memory only; or $REDLINK_DDS_INTERFACE)")
     p.set_defaults(func=cmd_run)
+    p = sub.add_parser("up", help="bring up a standing stack (real time, holding) for goals, until Ctrl-C")
+    p.add_argument("scenario", nargs="?", default="lecture_4r_B", help="shipped scenario name or YAML file: the "
+                   "arm and its start configuration")
+    p.add_argument("--record", action="store_true", help="write one bag for the whole time the stack is up")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
+    p.add_argument("--bags", default="bags", help="where the bag and the logs are written (default: bags/)")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one, on stderr)")
+    p.add_argument("--namespace", default=None, metavar="NS", help="the whole arm under this ROS namespace")
+    p.set_defaults(func=cmd_up)
+    p = sub.add_parser("goal", help="send one FollowCartesianPath goal to a standing stack and wait for its result")
+    from .goal_client import add_arguments
+    add_arguments(p)
+    p.set_defaults(func=cmd_goal)
     p = sub.add_parser("simulate", help="run a scenario through redlink.runner in one process, no ROS")
     p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
     p.add_argument("--set", action="append", metavar="KEY=VALUE")

@@ -238,3 +238,9 @@ def diagnostics_msg(stamp_ns: int, node_name: str, level: str, message: str, val
     arr.header.stamp = to_time(stamp_ns)
     arr.status = [status]
     return arr
+
+
+def pose_phi(orientation) -> float:
+    """The posture φ (rad) of a pose's orientation quaternion (qx, qy, qz, qw), a rotation
+    about z as :func:`pose_to_msg` writes it."""
+    return 2.0 * math.atan2(float(orientation[2]), float(orientation[3]))

@@ -68,6 +68,9 @@ from .ros_env import PARENT_PID_ENV, environment, ros_environment
 #: the simulator's joint-mode announcements.
 TOPIC_TYPES = {**RUN_TOPIC_TYPES, "/joint_modes": "redlink_msgs/msg/JointModes"}
 TOPICS = list(TOPIC_TYPES)
+#: A standing stack's (``redlink up``) topics: the run's and every goal's events (path_server).
+STANDING_TOPICS = TOPICS + ["/path_events"]
+TOPIC_TYPES["/path_events"] = "std_msgs/msg/String"
 
 #: node name -> module with main(); the order is the start order.
 NODE_MODULES = {
@@ -75,6 +78,8 @@ NODE_MODULES = {
     "computed_torque_controller": "redlink_nodes.computed_torque_controller",
     "trajectory_generator": "redlink_nodes.trajectory_generator",
     "manipulator_sim": "redlink_sim.manipulator_sim",
+    # A standing stack (sim.standing, redlink up): goals instead of the scenario's path.
+    "path_server": "redlink_nodes.path_server",
     # Real time, composed: the simulator and the controller in one process (sim.realtime_loop).
     "realtime_control_loop": "redlink_sim.control_loop",
 }
@@ -179,6 +184,8 @@ def prepare_bags_dir(bags_dir: str | os.PathLike, name: str) -> tuple[pathlib.Pa
 def _nodes_for(cfg: dict) -> list[str]:
     """The nodes of a run, in start order; the last one (the simulator) owns time."""
     names = [n for n in NODE_MODULES if n != COMPOSED]
+    # The source of targets: the scenario's path (generator), or goals in a standing stack.
+    names.remove("trajectory_generator" if cfg.get("sim.standing") else "path_server")
     if sc.is_joint_space(cfg):
         names.remove("redundancy_resolver")
     return names
@@ -203,6 +210,9 @@ def wiring(record_joint_states: bool) -> dict:
     # on /clock, which is transient-local: it gets the ticks it missed whenever it matches.
     return {"sim.wait_for_subscribers": 1 + (1 if record_joint_states else 0)}
 
+
+#: What the path server logs once the stack holds (redlink_nodes.path_server).
+READY = "ready: holding at q = "
 
 #: Real time: how far under ``sim.realtime_priority`` the recorder's threads run.
 RECORDER_PRIORITY_BELOW = 10
@@ -290,7 +300,8 @@ def check_scenario(cfg: dict) -> None:
 def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: bool = False,
            domain_id: int | None = None, record: bool = True, log: Callable[[str], None] = print,
            name: str | None = None, topics: list[str] | None = None,
-           dds_interface: str | None = None, namespace: str | None = None) -> LaunchResult:
+           dds_interface: str | None = None, namespace: str | None = None,
+           ready: Callable[[str], None] | None = None) -> LaunchResult:
     """Run a validated scenario through the stack; returns where the bag is and how it went.
 
     ``topics``: what the recorder records (default: every topic of the run, :data:`TOPICS`);
@@ -298,6 +309,8 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     ``dds_interface``: open the run to this interface besides loopback (multi-host;
     :func:`redlink_nodes.ros_env.ros_environment`); default ``$REDLINK_DDS_INTERFACE``.
     ``namespace``: the arm's ROS namespace (module docstring); default the root.
+    ``ready``: called once with the path server's ``ready: holding at q = [...]`` line
+    (a standing stack, ``sim.standing``; multi-process only).
     ``domain_id`` given: claimed first; busy (this arm's nodes already there) stops the
     run with one line and ``SystemExit(2)`` (:mod:`redlink_nodes.domain_check`).
 
@@ -352,7 +365,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
         if single_process:
             result = _launch_single(cfg, bag, params_file, env, record, log, topics, arm)
         else:
-            result = _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm, namespace)
+            result = _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm, namespace, ready)
     finally:
         if claim is not None:
             claim.release()
@@ -382,7 +395,8 @@ class _Refused(RuntimeError):
         self.code = code
 
 
-def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(), namespace="/") -> LaunchResult:
+def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(), namespace="/",
+                  ready=None) -> LaunchResult:
     # Each child arms its parent-death signal against this pid (ros_env.die_with_parent).
     env = dict(env, **{PARENT_PID_ENV: str(os.getpid())})
     procs: dict[str, subprocess.Popen] = {}
@@ -455,7 +469,13 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
             code = EXIT_BAD_INPUT if node_code == EXIT_BAD_INPUT else EXIT_NODE_DIED
             said = _tail(logs[failed[0] if failed[0] in logs else COMPOSED], 3)
             raise _Refused(code, f"{failed[0]} refused its lifecycle transition {failed[1]}: {said}")
+        said_ready = ready is None
         while True:
+            if not said_ready and "path_server" in logs:   # the path server's log says when it holds
+                line = next((ln for ln in _tail(logs["path_server"], 40).splitlines() if READY in ln), None)
+                if line is not None:
+                    said_ready = True
+                    ready(line[line.index(READY):])
             for n, p in procs.items():
                 cpu = _cpu_seconds(p.pid)
                 if cpu is not None:

@@ -205,6 +205,8 @@ def plan_writers(cfg: dict) -> list[str]:
     relative, so the one plan serves an arm under any namespace."""
     from redlink import scenario as sc
     writers = dict(PLAN_WRITERS)
+    if "sim.standing" in cfg and cfg["sim.standing"]:
+        writers["cp_target"] = "path_server"     # a standing stack (redlink up): goals, not a path
     if "trajectory.kind" not in cfg:   # a node that does not know the path (the controller): either
         writers["joint_setpoint"] = "redundancy_resolver,trajectory_generator"
     elif sc.is_joint_space(cfg):

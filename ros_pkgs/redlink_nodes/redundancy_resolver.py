@@ -51,6 +51,7 @@ from redlink.redundancy import ResolverStatus
 from redlink.trajectory import CartesianSample
 from redlink.control.setpoint_hold import HOLD_AFTER
 from redlink.trajectory.continuity import TargetGate, path_limits
+from redlink.goals import GoalLimits
 import numpy as np
 
 from . import conversions as cv
@@ -78,7 +79,11 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.lockstep = cfg["sim.mode"] == "lockstep"
         # Targets lost on the way (a reader history overrun) may be skipped, at most as many
         # as the generator runs ahead; a forged far index is refused.
-        self.gate = TargetGate(path_limits(self.trajectory, self.dt, steps), self.dt, steps,
+        # A standing stack's targets come from goals (path_server), each checked against the
+        # goals.*_max caps before it is accepted: those caps are the gate's limits.
+        limits = GoalLimits.from_config(cfg).gate_limits() if cfg["sim.standing"] else \
+            path_limits(self.trajectory, self.dt, steps)
+        self.gate = TargetGate(limits, self.dt, steps,
                                self.trajectory.sample(0.0, index=0), max_gap=cfg["trajectory.lookahead"])
         self.last_resolved = -1            # index of the last target solved
         self.solve_lead_ns = 0.0           # real time: running mean of a solve's wall time (ns)

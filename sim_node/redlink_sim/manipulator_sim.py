@@ -145,7 +145,9 @@ class ManipulatorSim(ManagedNode):
         self.schedule = list(self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism,
                                                                                      self.total)))
         # A torque limit the path cannot be followed with stops the run (exit code 6).
-        self.tracking = None if sc.is_joint_space(cfg) else TrackingMonitor(
+        # A standing stack (sim.standing) follows goals, not the scenario's path: the path
+        # server reports tracking per goal.
+        self.tracking = None if sc.is_joint_space(cfg) or cfg["sim.standing"] else TrackingMonitor(
             lambda q: sc.end_effector_pose(self.mechanism, q), self.trajectory.sample,
             cfg["sim.tracking_error_max"], cfg["sim.saturation_time"], cfg["sim.dt"], self.mechanism.tau_max)
         if self.tracking is not None and not self.tracking.enabled:

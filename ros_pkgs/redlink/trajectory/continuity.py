@@ -110,10 +110,15 @@ class TargetGate:
             ("speed", math.hypot(vx, vy), lim.v, "m/s"),
             ("acceleration", math.hypot(ax, ay), lim.a, "m/s^2"),
         )
-        if s.phi_specified:
+        if s.phi_specified and r.phi_specified:
+            # (A standing stack's first target with a specified posture after free ones has no
+            # posture to continue: only its own rate and acceleration are checked.)
             checks += (
                 ("posture", abs(s.phi - r.phi), lim.phid * span + 0.5 * lim.phidd * span * span, "rad"),
                 ("posture rate change", abs(s.phid - r.phid), lim.phidd * span, "rad/s"),
+            )
+        if s.phi_specified:
+            checks += (
                 ("posture rate", abs(s.phid), lim.phid, "rad/s"),
                 ("posture acceleration", abs(s.phidd), lim.phidd, "rad/s^2"),
             )

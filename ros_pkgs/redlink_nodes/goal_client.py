@@ -1,0 +1,206 @@
+"""``redlink goal``: send one FollowCartesianPath goal to a standing stack and wait for it.
+
+    redlink goal line --to X Y [--from X Y] --duration D [--posture linear --phi-end P]
+    redlink goal lecture B --duration 4
+    redlink goal arc --center X Y --radius R --start-angle A0 --end-angle A1 --duration D
+    redlink goal polyline --points X0 Y0 X1 Y1 ... --peak-speed V
+    common: [--scaling quintic|trapezoidal] [--blend B] [--posture free|constant|linear]
+            [--phi-start P] [--phi-end P] [--domain-id N] [--namespace NS] [--feedback]
+            [--cancel-after S] [--json] [--server-timeout S]
+
+An rclpy ActionClient in this process, on the stack's domain (``--domain-id``, default
+``$ROS_DOMAIN_ID``) and namespace, with the transport settings of a redlink run
+(:func:`redlink_nodes.ros_env.ros_environment`). A rejection's reason is read from the
+path server's ``/path_events`` (an action rejection carries no text). ``--cancel-after S``
+cancels the goal S seconds after it was accepted (the arm comes to rest along the path).
+Ctrl-C cancels the goal too, waits for its result and exits 130.
+
+Exit codes: 0 the goal succeeded; 1 aborted or canceled (the reason on stderr); 2 bad input
+or rejected (the reason on stderr, one line); 4 no action server answered within
+``--server-timeout`` s; 130 interrupted. ``--json`` prints one JSON line on stdout: the
+acceptance time (ms from sending), the result's fields, the final status.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import tempfile
+import time
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: /path_events (path_server): every event stays for a late subscriber (a recorder, this client).
+EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+EXIT_OK, EXIT_FAILED, EXIT_REJECTED, EXIT_NO_SERVER, EXIT_INTERRUPTED = 0, 1, 2, 4, 130
+#: s: how long a rejection's reason may take to arrive on /path_events.
+REASON_WAIT = 2.0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("kind", choices=("line", "arc", "polyline", "lecture"), help="path kind")
+    p.add_argument("lecture", nargs="?", default="", help="lecture: the trajectory A-E")
+    p.add_argument("--to", nargs=2, type=float, metavar=("X", "Y"), help="line: its end (m)")
+    p.add_argument("--from", dest="from_", nargs=2, type=float, metavar=("X", "Y"),
+                   help="line: its start (m; default the current end effector)")
+    p.add_argument("--points", nargs="+", type=float, metavar="V", help="polyline: x0 y0 x1 y1 ... (m)")
+    p.add_argument("--center", nargs=2, type=float, metavar=("X", "Y"), help="arc: centre (m)")
+    p.add_argument("--radius", type=float, default=0.0, help="arc: radius (m)")
+    p.add_argument("--start-angle", type=float, default=0.0, help="arc: first angle (rad)")
+    p.add_argument("--end-angle", type=float, default=0.0, help="arc: last angle (rad)")
+    p.add_argument("--duration", type=float, default=0.0, help="time to travel the path (s)")
+    p.add_argument("--peak-speed", type=float, default=0.0, help="peak speed instead of a duration (m/s)")
+    p.add_argument("--scaling", default="", help="quintic (default) or trapezoidal")
+    p.add_argument("--blend", type=float, default=0.0, help="trapezoidal ramp fraction")
+    p.add_argument("--posture", default="", help="free (default), constant or linear")
+    p.add_argument("--phi-start", type=float, default=float("nan"), help="posture at the start (rad; default the "
+                   "current posture)")
+    p.add_argument("--phi-end", type=float, default=0.0, help="posture at the end (rad)")
+    p.add_argument("--domain-id", type=int, default=None, help="the stack's ROS_DOMAIN_ID (default $ROS_DOMAIN_ID)")
+    p.add_argument("--namespace", default=None, metavar="NS", help="the arm's namespace (redlink up --namespace)")
+    p.add_argument("--feedback", action="store_true", help="print each feedback on stderr")
+    p.add_argument("--cancel-after", type=float, default=None, metavar="S", help="cancel S s after acceptance")
+    p.add_argument("--json", action="store_true", help="one JSON line with the outcome on stdout")
+    p.add_argument("--server-timeout", type=float, default=20.0, metavar="S",
+                   help="how long to wait for the action server (s)")
+
+
+def goal_fields(args) -> dict:
+    """The goal message's fields from the command line (checked by the server, not here:
+    the reasons come from one place, redlink.goals)."""
+    points: list[float] = []
+    if args.kind == "line":
+        points = (list(args.from_) if args.from_ else []) + (list(args.to) if args.to else [])
+    elif args.kind == "polyline":
+        points = list(args.points or [])
+    return dict(kind=args.kind, points=points, center=list(args.center or []), radius=args.radius,
+                start_angle=args.start_angle, end_angle=args.end_angle, lecture=args.lecture,
+                duration=args.duration, peak_speed=args.peak_speed, scaling=args.scaling, blend=args.blend,
+                posture=args.posture, phi_start=args.phi_start, phi_end=args.phi_end)
+
+
+def _ours(received: dict, sent: dict) -> dict:
+    """The fields of an event's goal that this client sets (the server echoes every field)."""
+    return {k: received.get(k) for k in sent}
+
+
+def run(args) -> int:
+    from .names import normalize_namespace
+    from .ros_env import ros_environment
+    fields = goal_fields(args)
+    domain = args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+    try:
+        namespace = normalize_namespace(args.namespace)
+        env = ros_environment(tempfile.mkdtemp(prefix="redlink_goal_"), domain)
+    except ValueError as err:
+        print(f"redlink: invalid parameter: {err}", file=sys.stderr)
+        return EXIT_REJECTED
+    for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                "AMENT_PREFIX_PATH"):
+        os.environ[key] = env[key]
+    import rclpy
+    from rclpy.action import ActionClient
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    from redlink_msgs.action import FollowCartesianPath
+
+    sent_fields = json.dumps(fields, sort_keys=True)
+    rclpy.init(args=None)
+    node = Node("redlink_goal", namespace=namespace)
+    events: list[dict] = []
+
+    def on_event(msg):
+        try:
+            events.append(json.loads(msg.data))
+        except ValueError:
+            pass
+    node.create_subscription(String, "path_events", on_event, EVENTS_QOS)
+    client = ActionClient(node, FollowCartesianPath, "follow_cartesian_path")
+    executor = EventsExecutor()
+    executor.add_node(node)
+    interrupted: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda s, f: interrupted.append(s))
+    out: dict = {"goal": fields}
+
+    def spin_until(done, timeout):
+        end = time.monotonic() + timeout
+        while not done() and time.monotonic() < end and not interrupted:
+            executor.spin_once(timeout_sec=0.02)
+        return done()
+
+    def feedback(msg):
+        if args.feedback:
+            f = msg.feedback
+            print(f"progress {f.progress:.3f}  t {f.path_time:.3f} s  error {f.tracking_error * 1e3:.3f} mm  "
+                  f"{f.objective} {f.objective_value:.4g}  status {f.resolver_status}", file=sys.stderr)
+    try:
+        if not spin_until(client.server_is_ready, args.server_timeout):
+            if interrupted:
+                return EXIT_INTERRUPTED
+            print(f"redlink: no action server {node.resolve_topic_name('follow_cartesian_path')} on ROS_DOMAIN_ID "
+                  f"{domain} within {args.server_timeout:g} s (is `redlink up` running there?)", file=sys.stderr)
+            return EXIT_NO_SERVER
+        seen = len(events)
+        sent = time.monotonic()
+        future = client.send_goal_async(FollowCartesianPath.Goal(**fields), feedback_callback=feedback)
+        spin_until(future.done, 30.0)
+        if not future.done():
+            print("redlink: the action server did not answer the goal within 30 s", file=sys.stderr)
+            return EXIT_NO_SERVER
+        handle = future.result()
+        out["answer_ms"] = (time.monotonic() - sent) * 1e3
+        if not handle.accepted:
+            def reason():
+                return next((e for e in events[seen:] if e.get("event") == "rejected"
+                             and json.dumps(_ours(e.get("fields", {}), fields), sort_keys=True) == sent_fields),
+                            None)
+            spin_until(lambda: reason() is not None, REASON_WAIT)
+            found = reason()
+            text = found["reason"] if found else "(no reason received on path_events)"
+            out.update(status="rejected", reason=text)
+            print(f"redlink: goal rejected: {text}", file=sys.stderr)
+            return EXIT_REJECTED
+        accepted = time.monotonic()
+        result_future = handle.get_result_async()
+        canceled = False
+        while not result_future.done():
+            executor.spin_once(timeout_sec=0.02)
+            late = args.cancel_after is not None and time.monotonic() - accepted >= args.cancel_after
+            if (interrupted or late) and not canceled:
+                canceled = True
+                handle.cancel_goal_async()
+            if interrupted and len(interrupted) > 1:
+                break
+        if not result_future.done():
+            return EXIT_INTERRUPTED
+        response = result_future.result()
+        r = response.result
+        from action_msgs.msg import GoalStatus
+        status = {GoalStatus.STATUS_SUCCEEDED: "succeeded", GoalStatus.STATUS_CANCELED: "canceled",
+                  GoalStatus.STATUS_ABORTED: "aborted"}.get(response.status, str(response.status))
+        out.update(status=status, **{f: getattr(r, f) for f in (
+            "success", "reason", "stop_x", "stop_y", "stop_phi", "progress", "max_tracking_error",
+            "rms_tracking_error", "max_joint_velocity_jump", "time_taken")})
+        text = (f"{status}: stopped at ({r.stop_x:.4f}, {r.stop_y:.4f}) m, progress {r.progress:.3f}, tracking "
+                f"error max {r.max_tracking_error * 1e3:.3f} mm rms {r.rms_tracking_error * 1e3:.3f} mm, largest "
+                f"joint velocity jump {r.max_joint_velocity_jump:.4g} rad/s, {r.time_taken:.3f} s")
+        if r.success:
+            print(f"redlink: goal {text}", file=sys.stderr)
+            return EXIT_OK
+        print(f"redlink: goal {text}; reason: {r.reason}", file=sys.stderr)
+        return EXIT_INTERRUPTED if interrupted else EXIT_FAILED
+    finally:
+        if args.json:
+            print(json.dumps(out, allow_nan=True), flush=True)
+        client.destroy()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+

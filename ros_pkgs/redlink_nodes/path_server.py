@@ -1,0 +1,377 @@
+"""``path_server``: a standing stack's source of targets, commanded by goals (issue 14).
+
+It takes the trajectory generator's place in ``redlink up`` (``sim.standing``): it publishes
+one ``/cp_target`` per control period in the sequence the resolver's
+:class:`~redlink.trajectory.continuity.TargetGate` expects (index k, stamp k·dt, with the
+run's MAC), up to ``trajectory.lookahead`` periods ahead of ``/clock``, as the generator
+does. While no goal runs the targets hold the end effector where it is (zero velocity);
+the first is the end effector of the simulator's first ``/joint_states``, and the log then
+says ``ready: holding at q = [...]`` (the line ``redlink up`` prints).
+
+Goals come through the action ``follow_cartesian_path`` (redlink_msgs/action/
+FollowCartesianPath; a relative name, so it moves with the arm's namespace). A goal is
+accepted or rejected at once: :func:`redlink.goals.plan_goal` checks the numbers, the
+duration against the ``goals.*`` caps, the start (approach or reject), and
+:func:`redlink.goals.check_reachable` samples the whole plan through a copy of the
+stack's resolver from the newest setpoint. A rejection's reason goes to ``/path_events``
+and the log (an action rejection itself carries no text). An accepted goal continues the
+target sequence from the next unpublished index: its motion starts up to
+``trajectory.lookahead`` periods after acceptance (the targets before are already out).
+
+While it runs: feedback at ``goals.feedback_rate`` (progress, target, measured end effector
+from ``/ee_pose``, tracking error, the resolver's objective and status from
+``/resolver_state``); the result's metrics come from every period (the tracking error from
+each ``/ee_pose`` against the target of its step, the largest joint velocity jump from
+consecutive ``/joint_setpoint``s). A cancel decelerates along the path to rest
+(:meth:`redlink.goals.MotionPlan.stop`), then the goal ends canceled and the arm holds
+there; a new goal preempts the running one: the old ends aborted ("preempted by goal
+…") and the new one starts after the old one's stop, from where it comes to rest. Every
+goal's events (accepted with its plan and first index, rejected with the reason,
+cancel requested, preempted, and its result) are JSON on ``/path_events``
+(std_msgs/String, transient-local), recorded by ``redlink up --record``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+import uuid as _uuid
+
+import numpy as np
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.serialization import deserialize_message
+from rclpy.task import Future
+
+from geometry_msgs.msg import PoseStamped
+from redlink_msgs.action import FollowCartesianPath
+from redlink_msgs.msg import CartesianTarget, ResolverState
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+
+from redlink import scenario as sc
+from redlink.goals import GoalLimits, GoalRequest, check_reachable, hold_sample, plan_goal
+from redlink.validation import ParameterError
+
+from . import conversions as cv
+from . import provenance
+from . import wire
+from .base import PIPELINE_PRIORITY_BELOW, PIPELINE_QOS, RedlinkNode, ShutdownMixin, spin_node
+from .goal_client import EVENTS_QOS
+#: The goal request fields, in the action's order (GoalRequest has the same names).
+GOAL_FIELDS = tuple(GoalRequest.__dataclass_fields__)
+
+
+def request_of(goal) -> GoalRequest:
+    """The action's goal message as the core's plain :class:`GoalRequest`."""
+    return GoalRequest(**{f: (list(getattr(goal, f)) if f in ("points", "center") else getattr(goal, f))
+                          for f in GOAL_FIELDS})
+
+
+class _Goal:
+    """A running goal: its handle, plan, first index, and what the result will say."""
+
+    def __init__(self, handle, plan, k0: int, request: GoalRequest, accepted_at: float):
+        self.handle = handle
+        self.id = _uuid.UUID(bytes=bytes(handle.goal_id.uuid)).hex[:8]
+        self.plan = plan
+        self.k0 = k0                      # index of plan time 0
+        self.request = request
+        self.accepted_at = accepted_at    # s, the stack's ROS time
+        self.end_reason = ""              # "canceled" or "preempted by ..." once decided
+        self.done = Future()              # completed with the final status text
+        self.err_max = 0.0
+        self.err_sq = 0.0
+        self.err_n = 0
+        self.jump_max = 0.0
+
+    def last_k(self, dt: float) -> int:
+        return self.k0 + int(math.ceil(self.plan.duration / dt - 1e-9))
+
+
+class PathServer(ShutdownMixin, RedlinkNode):
+    def __init__(self, **kwargs):
+        super().__init__("path_server", **kwargs)
+        cfg = self.cfg
+        self.mechanism = self.build("mechanism", lambda: sc.build_mechanism(cfg))
+        self.resolver = self.build("resolver", lambda: sc.build_resolver(cfg, self.mechanism))
+        self.limits = self.build("goals", lambda: GoalLimits.from_config(cfg))
+        self.dt = cfg["sim.dt"]
+        self.step_ns = sc.stamp_ns(1, self.dt)
+        self.lookahead = cfg["trajectory.lookahead"]
+        self.lockstep = cfg["sim.mode"] == "lockstep"
+        self.n = self.mechanism.n
+        self.guard = provenance.InputGuard(self, ["joint_states", "joint_setpoint"])
+        self.target_tag = self.guard.tag("base")
+        self.pub = self.create_publisher(CartesianTarget, "cp_target", PIPELINE_QOS)
+        self.events = self.create_publisher(String, "path_events", EVENTS_QOS)
+        self.next_index = 0
+        self.hold = None                  # the hold target (CartesianSample) while no goal runs
+        self.goal: _Goal | None = None
+        self.prepared = None              # (goal message, plan, request) between accept and execute
+        self.targets: dict[int, tuple] = {}   # index -> (x, y, phi, specified) of published goal targets
+        self.q_setpoint = None            # newest setpoint's q: where the reachability check starts
+        self.qd_prev = None               # (index, qd) of the previous setpoint
+        self.actual = (math.nan, math.nan, math.nan)
+        self.last_error = math.nan
+        self.last_target = (math.nan, math.nan, math.nan)
+        self.resolver_raw = None          # newest /resolver_state, deserialized only for feedback
+        self.clock_k = 0
+        # Warm the resolver copy's kernels (numba, the first solve) before the first goal.
+        self.build("resolver", lambda: self.resolver.reset(None))
+        clock_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=PIPELINE_QOS.reliability,
+                               durability=PIPELINE_QOS.durability)
+        self.create_subscription(Clock, "/clock", self._on_clock, clock_qos, raw=True)
+        self.state_sub = self.create_subscription(
+            JointState, "joint_states", self._on_state, provenance.input_qos(), raw=True,
+            event_callbacks=SubscriptionEventCallbacks(matched=self.guard.on_matched("joint_states")))
+        self.create_subscription(JointTrajectory, "joint_setpoint", self._on_setpoint, provenance.input_qos(),
+                                 raw=True, event_callbacks=SubscriptionEventCallbacks(
+                                     matched=self.guard.on_matched("joint_setpoint")))
+        self.create_subscription(PoseStamped, "ee_pose", self._on_pose, PIPELINE_QOS, raw=True)
+        self.create_subscription(ResolverState, "resolver_state", self._on_resolver_state, PIPELINE_QOS, raw=True)
+        self.server = ActionServer(self, FollowCartesianPath, "follow_cartesian_path",
+                                   execute_callback=self._execute, goal_callback=self._on_goal,
+                                   handle_accepted_callback=self._on_accepted, cancel_callback=self._on_cancel)
+        self.feedback_timer = self.create_timer(1.0 / cfg["goals.feedback_rate"], self._feedback)
+        self.get_logger().info(f"action {self.resolve_topic_name('follow_cartesian_path')}: waiting for the "
+                               f"arm's first state")
+
+    # ------------------------------------------------------------ events
+    def _event(self, kind: str, **values) -> None:
+        stamp = self.get_clock().now().nanoseconds
+        self.events.publish(String(data=json.dumps({"event": kind, "t": stamp / cv.NS, **values},
+                                                   allow_nan=True)))
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds / cv.NS
+
+    # ------------------------------------------------------------ inputs
+    def _on_state(self, data: bytes) -> None:
+        if self.hold is not None or not self.guard.accepts(data, "joint_states", "states"):
+            return
+        st = wire.decode_joint_state(data, self.n)
+        if st is None or not wire.finite(st[1], st[2]):
+            self.count("dropped_states")
+            return
+        q = np.asarray(st[1], dtype=float)
+        x, y, phi = sc.end_effector_pose(self.mechanism, q)
+        # In the scenario's posture mode: the start configuration is that mode's optimum.
+        self.hold = hold_sample([x, y], phi, self.cfg["trajectory.posture"] != "free")
+        self.q_setpoint = q
+        self.next_index = st[0] // self.step_ns
+        self.clock_k = self.next_index
+        text = f"ready: holding at q = [{', '.join(f'{v:.6g}' for v in q)}]"
+        self.get_logger().info(text)
+        self._event("ready", q=q.tolist(), x=x, y=y, phi=phi, index=self.next_index)
+        self.publish_diagnostics(st[0], "ok", text)
+        # Only the first state is needed: later the setpoints and /ee_pose say where the arm is.
+        self.destroy_subscription(self.state_sub)
+        self._publish_until(self.next_index + self.lookahead)
+
+    def _on_setpoint(self, data: bytes) -> None:
+        if not self.guard.accepts(data, "joint_setpoint", "setpoints"):
+            return
+        sp = wire.decode_setpoint(data, self.n)
+        if sp is None or not wire.finite(*sp[2:]):
+            return
+        stamp, _, q, qd, _ = sp
+        k = stamp // self.step_ns
+        self.q_setpoint = np.asarray(q, dtype=float)
+        g = self.goal
+        if g is not None and self.qd_prev is not None and k == self.qd_prev[0] + 1 and k > g.k0:
+            g.jump_max = max(g.jump_max, float(np.max(np.abs(np.asarray(qd) - self.qd_prev[1]))))
+        self.qd_prev = (k, np.asarray(qd, dtype=float))
+
+    def _on_pose(self, data: bytes) -> None:
+        pose = wire.decode_pose(data)
+        if pose is None:
+            return
+        stamp, _, (x, y, _z), quat = pose
+        phi = cv.pose_phi(quat)
+        self.actual = (x, y, phi)
+        k = stamp // self.step_ns
+        target = self.targets.pop(k, None)
+        g = self.goal
+        if target is None or g is None:
+            return
+        for old in [i for i in self.targets if i < k]:
+            del self.targets[old]
+        err = math.hypot(x - target[0], y - target[1])
+        self.last_error, self.last_target = err, (target[0], target[1], target[2] if target[3] else math.nan)
+        g.err_max = max(g.err_max, err)
+        g.err_sq += err * err
+        g.err_n += 1
+        if k >= g.last_k(self.dt):
+            self._finish(g)
+
+    def _on_resolver_state(self, data: bytes) -> None:
+        self.resolver_raw = data
+
+    def _on_clock(self, data: bytes) -> None:
+        clock = wire.decode_clock(data)
+        if clock is None:
+            self.count("dropped_clock")
+            return
+        if not self.lockstep:
+            self.enter_realtime(below=PIPELINE_PRIORITY_BELOW)   # on the control path, as the generator
+        self.clock_k = int(round(clock / (self.dt * cv.NS)))
+        if self.hold is not None:
+            self._publish_until(self.clock_k + self.lookahead)
+
+    # ------------------------------------------------------------ targets
+    def _publish_until(self, last: int) -> None:
+        while self.next_index <= last:
+            k = self.next_index
+            g = self.goal
+            if g is None or k > g.last_k(self.dt):
+                sample = self.hold
+            else:
+                sample = g.plan.sample((k - g.k0) * self.dt, index=k)
+                self.targets[k] = (float(sample.x[0]), float(sample.x[1]), sample.phi, sample.phi_specified)
+                if k == g.last_k(self.dt):
+                    # The plan is out: from here the targets hold its end (the goal ends when
+                    # the arm's pose at its last target is measured, _on_pose).
+                    end = g.plan.end()
+                    self.hold = hold_sample(end.x, end.phi, end.phi_specified)
+            stamp = sc.stamp_ns(k, self.dt)
+            self.pub.publish(self.guard.seal(wire.encode_target(_indexed(sample, k), stamp, self.target_tag),
+                                             "cp_target"))
+            self.count("published")
+            self.next_index += 1
+
+    # ------------------------------------------------------------ goals
+    def _start_point(self):
+        """Where a new goal would start from, and the stop profile before it (a running goal's)."""
+        g = self.goal
+        if g is None:
+            return self.hold, None
+        stop = g.plan.stop((self.next_index - g.k0) * self.dt)
+        end = stop.end()
+        return hold_sample(end.x, end.phi, end.phi_specified), stop
+
+    def _on_goal(self, goal) -> GoalResponse:
+        started = time.perf_counter()
+        request = request_of(goal)
+        try:
+            if self.hold is None:
+                raise ParameterError("goal", request.kind, "a goal after the stack is ready (no /joint_states "
+                                     "from the simulator yet)")
+            start, before = self._start_point()
+            plan = plan_goal(request, start, self.limits, before=before)
+            check_reachable(plan, self.resolver, self.q_setpoint, self.limits.check_samples)
+        except ParameterError as err:
+            reason = " ".join(str(err).split())
+            self.count("rejected_goals")
+            self.get_logger().warning(f"goal rejected: {reason}")
+            self._event("rejected", request=request.describe(), fields=dataclasses.asdict(request), reason=reason,
+                        check_ms=round((time.perf_counter() - started) * 1e3, 3))
+            return GoalResponse.REJECT
+        self.prepared = (goal, plan, before, request, (time.perf_counter() - started) * 1e3)
+        return GoalResponse.ACCEPT
+
+    def _on_accepted(self, handle) -> None:
+        goal, plan, before, request, check_ms = self.prepared
+        self.prepared = None
+        old = self.goal
+        new = _Goal(handle, plan, self.next_index, request, self._now())
+        if old is not None and not old.done.done():
+            old.plan = before      # its stop, the start of the new plan: its result says where it rests
+            old.end_reason = f"preempted by goal {new.id}"
+            self._event("preempted", goal=old.id, by=new.id)
+            self._finish(old, aborted=True)
+        self.goal = new
+        self.count("accepted_goals")
+        self._event("accepted", goal=new.id, request=request.describe(), first_index=new.k0,
+                    last_index=new.last_k(self.dt), duration=plan.duration,
+                    segments=[[s.role, s.t0, s.t1] for s in plan.segments], check_ms=round(check_ms, 3))
+        self.get_logger().info(f"goal {new.id} accepted: {request.describe()}, {plan.duration:.3f} s from index "
+                               f"{new.k0}")
+        handle.execute()
+
+    def _on_cancel(self, handle) -> CancelResponse:
+        g = self.goal
+        if g is None or bytes(g.handle.goal_id.uuid) != bytes(handle.goal_id.uuid):
+            return CancelResponse.REJECT        # finished already (or being measured to its end)
+        g.plan = g.plan.stop((self.next_index - g.k0) * self.dt)
+        g.k0 = self.next_index
+        g.end_reason = "canceled"
+        self._event("cancel_requested", goal=g.id, stop_duration=g.plan.duration)
+        return CancelResponse.ACCEPT
+
+    async def _execute(self, handle):
+        g = self.goal if self.goal is not None and self.goal.handle is handle else None
+        if g is None:   # preempted between acceptance and execution
+            handle.abort()
+            return FollowCartesianPath.Result(success=False, reason="preempted before it started")
+        status = await g.done
+        result = self._result(g)
+        if status == "succeeded":
+            handle.succeed()
+        elif status == "canceled" and handle.is_cancel_requested:
+            handle.canceled()
+        else:
+            handle.abort()
+        return result
+
+    def _result(self, g: _Goal) -> FollowCartesianPath.Result:
+        end = g.plan.end()
+        rms = math.sqrt(g.err_sq / g.err_n) if g.err_n else 0.0
+        success = not g.end_reason
+        return FollowCartesianPath.Result(
+            success=success, reason=g.end_reason, stop_x=float(end.x[0]), stop_y=float(end.x[1]),
+            stop_phi=float(end.phi if end.phi_specified else self.actual[2]),
+            progress=float(g.plan.progress(g.plan.duration)), max_tracking_error=g.err_max, rms_tracking_error=rms,
+            max_joint_velocity_jump=g.jump_max, time_taken=self._now() - g.accepted_at)
+
+    def _finish(self, g: _Goal, aborted: bool = False) -> None:
+        if g.done.done():
+            return
+        status = "aborted" if aborted else ("canceled" if g.end_reason == "canceled" else "succeeded")
+        if self.goal is g:
+            self.goal = None
+        r = self._result(g)
+        self._event(status, goal=g.id, success=r.success, reason=r.reason, stop=[r.stop_x, r.stop_y, r.stop_phi],
+                    progress=r.progress, max_tracking_error=r.max_tracking_error,
+                    rms_tracking_error=r.rms_tracking_error, max_joint_velocity_jump=r.max_joint_velocity_jump,
+                    time_taken=r.time_taken)
+        self.get_logger().info(f"goal {g.id} {status}" + (f" ({g.end_reason})" if g.end_reason else "")
+                               + f": max tracking error {r.max_tracking_error:.3g} m")
+        g.done.set_result(status)
+
+    def _feedback(self) -> None:
+        g = self.goal
+        if g is None:
+            return
+        k = self.clock_k
+        t = max(0.0, (k - g.k0) * self.dt)
+        fb = FollowCartesianPath.Feedback(progress=float(g.plan.progress(min(t, g.plan.duration))), path_time=t)
+        fb.target_x, fb.target_y, fb.target_phi = self.last_target
+        fb.actual_x, fb.actual_y, fb.actual_phi = self.actual
+        fb.tracking_error = self.last_error
+        if self.resolver_raw is not None:
+            state = deserialize_message(self.resolver_raw, ResolverState)
+            fb.objective, fb.objective_value = state.objective, state.objective_value
+            fb.resolver_status, fb.resolver_status_text = state.status, state.status_text
+        g.handle.publish_feedback(fb)
+
+
+def _indexed(sample, k: int):
+    """``sample`` with index k (the plan's samples carry plan indices)."""
+    if sample.index == k:
+        return sample
+    from dataclasses import replace
+    return replace(sample, index=k, final=False)
+
+
+def main(args=None) -> int:
+    return spin_node(PathServer, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
