@@ -171,7 +171,8 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self._event("ready", q=q.tolist(), x=x, y=y, phi=phi, index=self.next_index)
         self.publish_diagnostics(st[0], "ok", text)
         # Only the first state is needed: later the setpoints and /ee_pose say where the arm is.
-        self.destroy_subscription(self.state_sub)
+        # (The subscription stays: destroying one with event callbacks under the
+        # EventsExecutor made its next spin fail, "destruction was requested".)
         self._publish_until(self.next_index + self.lookahead)
 
     def _on_setpoint(self, data: bytes) -> None:
