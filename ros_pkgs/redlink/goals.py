@@ -350,10 +350,13 @@ class MotionPlan:
     def end(self) -> CartesianSample:
         return self.sample(self.duration)
 
-    def stop(self, t: float) -> "MotionPlan":
+    def stop(self, t: float, acceleration_max: float = math.inf) -> "MotionPlan":
         """The cancel profile from plan time ``t``: along the current segment to rest with
-        its scaling's own deceleration (:class:`StopScaling`), as a plan starting at 0 (= t).
-        A segment that would reach its end before it could stop just finishes."""
+        its scaling's own deceleration (:class:`StopScaling` over the scaling's ramp time),
+        as a plan starting at 0 (= t). Where that would pass the segment's end, the stop is
+        shortened to come to rest half way between here and the end, as long as its peak
+        acceleration (about 2.9·|ẋ|/T for the quintic) stays within ``acceleration_max``
+        (m/s²); otherwise the segment just finishes (it is near its end, slowing down)."""
         seg = self._segment(t)
         if t >= self.duration:
             last = self.segments[-1]
@@ -363,6 +366,13 @@ class MotionPlan:
         traj = seg.trajectory
         s, sd, sdd = traj.scaling(t - seg.t0)
         stop = StopScaling(s, sd, sdd, max(stop_time(traj.scaling), 1e-3))
+        if stop.end >= 1.0 and sd > 0.0:
+            # σ̈0 T²/12 + σ̇0 T/2 = (1 − σ0)/2: rest half way to the end.
+            a, b, c = sdd / 12.0, sd / 2.0, -(1.0 - s) / 2.0
+            T = -c / b if abs(a) < 1e-12 else (-b + math.sqrt(max(b * b - 4 * a * c, 0.0))) / (2 * a)
+            speed = sd * max(traj.path.length, 1e-12)
+            if T > 0 and 2.9 * speed / T <= acceleration_max:
+                stop = StopScaling(s, sd, sdd, max(T, 1e-3))
         if stop.end >= 1.0 or sd <= 0.0 and sdd <= 0.0:
             # Would pass the end (or is at rest already): the rest of this segment is the stop.
             rest = CPTrajectory(traj.path, _Shifted(traj.scaling, t - seg.t0), traj.posture)

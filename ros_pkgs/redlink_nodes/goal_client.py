@@ -141,11 +141,17 @@ def run(args) -> int:
             print(f"progress {f.progress:.3f}  t {f.path_time:.3f} s  error {f.tracking_error * 1e3:.3f} mm  "
                   f"{f.objective} {f.objective_value:.4g}  status {f.resolver_status}", file=sys.stderr)
     try:
-        if not spin_until(client.server_is_ready, args.server_timeout):
+        # Ready when the server's goal service is seen *and* the path server has reached us
+        # (its transient-local /path_events history arrived): rmw_fastrtps drops a service
+        # response whose client it has not matched yet ("failed to send response
+        # (timeout)"), and on a loaded machine the client then waited for ever.
+        if not spin_until(lambda: client.server_is_ready() and events, args.server_timeout):
             if interrupted:
                 return EXIT_INTERRUPTED
             print(f"redlink: no action server {node.resolve_topic_name('follow_cartesian_path')} on ROS_DOMAIN_ID "
-                  f"{domain} within {args.server_timeout:g} s (is `redlink up` running there?)", file=sys.stderr)
+                  f"{domain} within {args.server_timeout:g} s (is `redlink up` running there?)" if not client.server_is_ready() else
+                  f"redlink: the action server is there but its /path_events did not reach this client within "
+                  f"{args.server_timeout:g} s", file=sys.stderr)
             return EXIT_NO_SERVER
         seen = len(events)
         sent = time.monotonic()

@@ -36,15 +36,17 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import threading
 import time
 import uuid as _uuid
 
 import numpy as np
+import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
-from rclpy.task import Future
 
 from geometry_msgs.msg import PoseStamped
 from redlink_msgs.action import FollowCartesianPath
@@ -84,7 +86,8 @@ class _Goal:
         self.request = request
         self.accepted_at = accepted_at    # s, the stack's ROS time
         self.end_reason = ""              # "canceled" or "preempted by ..." once decided
-        self.done = Future()              # completed with the final status text
+        self.done = threading.Event()     # set with ``status`` when the goal is over
+        self.status = ""
         self.err_max = 0.0
         self.err_sq = 0.0
         self.err_n = 0
@@ -113,7 +116,8 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self.next_index = 0
         self.hold = None                  # the hold target (CartesianSample) while no goal runs
         self.goal: _Goal | None = None
-        self.prepared = None              # (goal message, plan, request) between accept and execute
+        self.prepared = None              # a checked goal between its acceptance and _accept
+        self.finished: dict[bytes, _Goal] = {}   # goals over whose execute callback has not ended yet
         self.targets: dict[int, tuple] = {}   # index -> (x, y, phi, specified) of published goal targets
         self.q_setpoint = None            # newest setpoint's q: where the reachability check starts
         self.qd_prev = None               # (index, qd) of the previous setpoint
@@ -135,9 +139,24 @@ class PathServer(ShutdownMixin, RedlinkNode):
                                      matched=self.guard.on_matched("joint_setpoint")))
         self.create_subscription(PoseStamped, "ee_pose", self._on_pose, PIPELINE_QOS, raw=True)
         self.create_subscription(ResolverState, "resolver_state", self._on_resolver_state, PIPELINE_QOS, raw=True)
-        self.server = ActionServer(self, FollowCartesianPath, "follow_cartesian_path",
+        # The action on a helper node and threads of its own: checking a goal takes tens of
+        # milliseconds, and on the node's own thread the targets stopped for that long (the
+        # resolver then ran dry and skipped late targets); a goal's execute callback also
+        # waits there for the goal's end. The node's state is shared under callback_lock.
+        self.action_node = rclpy.create_node("_path_server_action", namespace=self.get_namespace(),
+                                             context=self.context, use_global_arguments=False,
+                                             enable_rosout=False, start_parameter_services=False)
+        self.server = ActionServer(self.action_node, FollowCartesianPath,
+                                   self.resolve_topic_name("follow_cartesian_path"),
                                    execute_callback=self._execute, goal_callback=self._on_goal,
                                    handle_accepted_callback=self._on_accepted, cancel_callback=self._on_cancel)
+        # Threads: one per running execute callback (a preempting and a preempted goal) + one
+        # for goal and cancel requests. Low-rate work: the 1 kHz path stays on the node's own.
+        self.action_executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.action_executor.add_node(self.action_node)
+        self.action_thread = threading.Thread(target=self.action_executor.spin, name="path_server action",
+                                              daemon=True)
+        self.action_thread.start()
         self.feedback_timer = self.create_timer(1.0 / cfg["goals.feedback_rate"], self._feedback)
         self.get_logger().info(f"action {self.resolve_topic_name('follow_cartesian_path')}: waiting for the "
                                f"arm's first state")
@@ -170,6 +189,15 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self.get_logger().info(text)
         self._event("ready", q=q.tolist(), x=x, y=y, phi=phi, index=self.next_index)
         self.publish_diagnostics(st[0], "ok", text)
+        # The first check of a goal compiles and warms the resolver copy's path (~1 s on a
+        # loaded machine): done now, before the clock runs (it starts at the answer to this state).
+        try:
+            warm = plan_goal(GoalRequest(kind="line", points=[x, y + 1e-4], duration=0.1, phi_start=phi,
+                                         posture="constant" if self.hold.phi_specified else "free"),
+                             self.hold, self.limits)
+            check_reachable(warm, self.resolver, q, 2)
+        except ParameterError:
+            pass
         # Only the first state is needed: later the setpoints and /ee_pose say where the arm is.
         # (The subscription stays: destroying one with event callbacks under the
         # EventsExecutor made its next spin fail, "destruction was requested".)
@@ -252,20 +280,24 @@ class PathServer(ShutdownMixin, RedlinkNode):
         g = self.goal
         if g is None:
             return self.hold, None
-        stop = g.plan.stop((self.next_index - g.k0) * self.dt)
+        stop = g.plan.stop((self.next_index - g.k0) * self.dt, self.limits.acceleration_max)
         end = stop.end()
         return hold_sample(end.x, end.phi, end.phi_specified), stop
 
     def _on_goal(self, goal) -> GoalResponse:
+        """(action thread) Accept or reject at once: the plan and the reachability check run
+        on a snapshot of where the targets are, outside the lock (the targets go on)."""
         started = time.perf_counter()
         request = request_of(goal)
         try:
-            if self.hold is None:
-                raise ParameterError("goal", request.kind, "a goal after the stack is ready (no /joint_states "
-                                     "from the simulator yet)")
-            start, before = self._start_point()
+            with self.callback_lock.request():
+                if self.hold is None:
+                    raise ParameterError("goal", request.kind, "a goal after the stack is ready (no /joint_states "
+                                         "from the simulator yet)")
+                start, before = self._start_point()
+                q, running = self.q_setpoint, self.goal
             plan = plan_goal(request, start, self.limits, before=before)
-            check_reachable(plan, self.resolver, self.q_setpoint, self.limits.check_samples)
+            check_reachable(plan, self.resolver, q, self.limits.check_samples)
         except ParameterError as err:
             reason = " ".join(str(err).split())
             self.count("rejected_goals")
@@ -273,15 +305,26 @@ class PathServer(ShutdownMixin, RedlinkNode):
             self._event("rejected", request=request.describe(), fields=dataclasses.asdict(request), reason=reason,
                         check_ms=round((time.perf_counter() - started) * 1e3, 3))
             return GoalResponse.REJECT
-        self.prepared = (goal, plan, before, request, (time.perf_counter() - started) * 1e3)
+        self.prepared = (goal, plan, before, request, running, (time.perf_counter() - started) * 1e3)
         return GoalResponse.ACCEPT
 
     def _on_accepted(self, handle) -> None:
-        goal, plan, before, request, check_ms = self.prepared
+        with self.callback_lock.request():
+            self._accept(handle)
+        handle.execute()
+
+    def _accept(self, handle) -> None:
+        goal, plan, before, request, running, check_ms = self.prepared
         self.prepared = None
+        if running is not None or self.goal is not None:
+            # Targets went on during the check: the running goal's stop (or the end of the one
+            # that finished meanwhile) starts later. Plan again from there (the check stands:
+            # the start moved along the old path's own stop by a few periods at most).
+            start, before = self._start_point()
+            plan = plan_goal(request, start, self.limits, before=before)
         old = self.goal
         new = _Goal(handle, plan, self.next_index, request, self._now())
-        if old is not None and not old.done.done():
+        if old is not None and not old.done.is_set():
             old.plan = before      # its stop, the start of the new plan: its result says where it rests
             old.end_reason = f"preempted by goal {new.id}"
             self._event("preempted", goal=old.id, by=new.id)
@@ -293,25 +336,37 @@ class PathServer(ShutdownMixin, RedlinkNode):
                     segments=[[s.role, s.t0, s.t1] for s in plan.segments], check_ms=round(check_ms, 3))
         self.get_logger().info(f"goal {new.id} accepted: {request.describe()}, {plan.duration:.3f} s from index "
                                f"{new.k0}")
-        handle.execute()
 
     def _on_cancel(self, handle) -> CancelResponse:
+        with self.callback_lock.request():
+            return self._cancel(handle)
+
+    def _cancel(self, handle) -> CancelResponse:
         g = self.goal
         if g is None or bytes(g.handle.goal_id.uuid) != bytes(handle.goal_id.uuid):
             return CancelResponse.REJECT        # finished already (or being measured to its end)
-        g.plan = g.plan.stop((self.next_index - g.k0) * self.dt)
+        g.plan = g.plan.stop((self.next_index - g.k0) * self.dt, self.limits.acceleration_max)
         g.k0 = self.next_index
         g.end_reason = "canceled"
         self._event("cancel_requested", goal=g.id, stop_duration=g.plan.duration)
         return CancelResponse.ACCEPT
 
-    async def _execute(self, handle):
-        g = self.goal if self.goal is not None and self.goal.handle is handle else None
-        if g is None:   # preempted between acceptance and execution
+    def _execute(self, handle):
+        """(an action thread) Wait for the goal's end, then its status and result."""
+        with self.callback_lock.request():
+            g = self.goal if self.goal is not None and self.goal.handle is handle else None
+            g = g or self.finished.get(bytes(handle.goal_id.uuid))
+        if g is None:
             handle.abort()
             return FollowCartesianPath.Result(success=False, reason="preempted before it started")
-        status = await g.done
-        result = self._result(g)
+        while not g.done.wait(0.1):
+            if not self.context.ok():
+                handle.abort()
+                return FollowCartesianPath.Result(success=False, reason="the path server stopped")
+        status = g.status
+        with self.callback_lock.request():
+            self.finished.pop(bytes(handle.goal_id.uuid), None)
+            result = self._result(g)
         if status == "succeeded":
             handle.succeed()
         elif status == "canceled" and handle.is_cancel_requested:
@@ -331,7 +386,7 @@ class PathServer(ShutdownMixin, RedlinkNode):
             max_joint_velocity_jump=g.jump_max, time_taken=self._now() - g.accepted_at)
 
     def _finish(self, g: _Goal, aborted: bool = False) -> None:
-        if g.done.done():
+        if g.done.is_set():
             return
         status = "aborted" if aborted else ("canceled" if g.end_reason == "canceled" else "succeeded")
         if self.goal is g:
@@ -343,7 +398,9 @@ class PathServer(ShutdownMixin, RedlinkNode):
                     time_taken=r.time_taken)
         self.get_logger().info(f"goal {g.id} {status}" + (f" ({g.end_reason})" if g.end_reason else "")
                                + f": max tracking error {r.max_tracking_error:.3g} m")
-        g.done.set_result(status)
+        g.status = status
+        self.finished[bytes(g.handle.goal_id.uuid)] = g   # until its execute callback takes it
+        g.done.set()
 
     def _feedback(self) -> None:
         g = self.goal
@@ -368,6 +425,15 @@ def _indexed(sample, k: int):
         return sample
     from dataclasses import replace
     return replace(sample, index=k, final=False)
+
+
+    def destroy_node(self) -> None:
+        executor = getattr(self, "action_executor", None)
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+            self.action_thread.join(timeout=2.0)
+            self.action_node.destroy_node()
+        super().destroy_node()
 
 
 def main(args=None) -> int:

@@ -29,7 +29,7 @@ def limits(cfg, **changes):
 
 
 def samples(plan: MotionPlan):
-    n = int(round(plan.duration / DT)) + 1
+    n = int(math.ceil(plan.duration / DT - 1e-9)) + 1   # as the path server: the last one at rest
     return [plan.sample(k * DT, index=k) for k in range(n)]
 
 
@@ -134,12 +134,14 @@ def test_stop_scaling_meets_its_ends():
     assert min(sd) >= -1e-12          # comes to rest without going back
 
 
-@pytest.mark.parametrize("at", [0.2, 0.5, 0.8])
+@pytest.mark.parametrize("at", [0.2, 0.5, 0.6, 0.8])
 def test_cancel_comes_to_rest_along_the_path_without_a_step(arm, at):
     cfg, _, _, start = arm
     plan = plan_goal(GoalRequest(kind="lecture", lecture="B", duration=4.0), start, limits(cfg))
     t = at * plan.duration
-    stop = plan.stop(t)
+    stop = plan.stop(t, limits(cfg).acceleration_max)
+    if at < 0.8:   # before the end's own deceleration: it stops short of the end
+        assert stop.end().x[1] < 0.407 - 1e-3
     before, after = plan.sample(t), stop.sample(0.0)
     for a, b in ((before.x, after.x), (before.xd, after.xd), (before.xdd, after.xdd)):
         np.testing.assert_allclose(a, b, atol=1e-12)

@@ -1,0 +1,244 @@
+"""A standing stack commanded by goals (issue 14): `redlink up` in its own process group,
+goals from `redlink goal` (an rclpy ActionClient in a process of its own), real DDS.
+
+One stack serves the whole module (`stack`): it comes up holding, takes goals in sequence,
+refuses bad ones, is canceled half way and preempted, and its bag (`redlink up --record`)
+is read at the end against the goals' own events on /path_events.
+
+Bounds stated here (lecture_4r_B_posture's arm, posture specified, 1 kHz real time on a
+shared machine): every goal's end-effector tracking error at most TRACKING_MAX (its rms at
+most TRACKING_RMS), its largest joint velocity jump at most JUMP_MAX; a hold moves the end
+effector by at most HOLD_DRIFT; across a cancel and a preemption the Cartesian setpoint's
+acceleration changes by at most ACCEL_STEP per period and its velocity by at most the
+gate's cap times dt (no step).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIO = "lecture_4r_B_posture"
+TRACKING_MAX = 0.02      # m
+TRACKING_RMS = 0.005     # m
+JUMP_MAX = 1.0           # rad/s between two setpoints
+HOLD_DRIFT = 1e-4        # m
+ACCEL_STEP = 0.05        # m/s² per period (a goal's own jerk here is below 0.01)
+DT = 0.001
+
+
+class Stack:
+    """`redlink up` in a process group of its own, with its bag and domain."""
+
+    def __init__(self, base: Path, domain_id: int):
+        self.base, self.domain_id = base, domain_id
+        self.env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        self.out, self.err = base / "up.stdout", base / "up.stderr"
+        with self.out.open("wb") as fo, self.err.open("wb") as fe:
+            self.popen = subprocess.Popen([sys.executable, "-m", "redlink_nodes.cli", "up", SCENARIO, "--record",
+                                           "--domain-id", str(domain_id), "--bags", str(base / "bags")],
+                                          stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, env=self.env,
+                                          cwd=str(base), start_new_session=True)
+        self.code = None
+
+    def ready_line(self, timeout: float = 180.0) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            text = self.out.read_text()
+            if text.strip():
+                return text
+            assert self.popen.poll() is None, self.explain()
+            time.sleep(0.1)
+        pytest.fail(f"redlink up said nothing within {timeout} s\n{self.explain()}")
+
+    def goal(self, *args: str, timeout: float = 120.0) -> tuple[int, dict, str]:
+        """`redlink goal ARGS --json`: (exit code, its JSON line, stderr)."""
+        p = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "goal", *args, "--json", "--domain-id",
+                            str(self.domain_id)], capture_output=True, text=True, env=self.env, timeout=timeout,
+                           cwd=str(self.base))
+        lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+        return p.returncode, (json.loads(lines[-1]) if lines else {}), p.stderr
+
+    def stop(self) -> int:
+        if self.code is None:
+            os.killpg(self.popen.pid, signal.SIGINT)
+            try:
+                self.code = self.popen.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.popen.pid, signal.SIGKILL)
+                self.code = self.popen.wait()
+        return self.code
+
+    def bag(self) -> Path:
+        bags = sorted(p for p in (self.base / "bags").iterdir() if not p.name.startswith("."))
+        assert bags, self.explain()
+        return bags[-1]
+
+    def explain(self) -> str:
+        return f"--- up stdout ---\n{self.out.read_text()}\n--- up stderr ---\n{self.err.read_text()[-3000:]}"
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    from redlink_nodes.ros_env import lease_domain_id
+    base = tmp_path_factory.mktemp("standing")
+    with lease_domain_id() as lease:
+        s = Stack(base, lease.domain_id)
+        try:
+            yield s
+        finally:
+            s.stop()
+
+
+@pytest.fixture(scope="module")
+def outcomes():
+    """What each test sent and got, for the bag's analysis at the end (by goal id)."""
+    return {}
+
+
+def test_up_prints_exactly_one_ready_line(stack):
+    text = stack.ready_line()
+    lines = text.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ready: holding at q = ["), text
+    q = json.loads(lines[0].split("q = ", 1)[1])
+    assert len(q) == 4 and all(math.isfinite(v) for v in q)
+
+
+def _check_success(code, out, err):
+    assert code == 0, err
+    assert out["status"] == "succeeded" and out["success"] and out["progress"] == 1.0, out
+    assert out["max_tracking_error"] <= TRACKING_MAX and out["rms_tracking_error"] <= TRACKING_RMS, out
+    assert out["max_joint_velocity_jump"] <= JUMP_MAX, out
+
+
+def test_three_goals_in_sequence_succeed_within_the_tracking_bound(stack, outcomes):
+    stack.ready_line()
+    goals = [
+        ("line", "--to", "0.25", "-0.2", "--duration", "1.5", "--posture", "linear", "--phi-end", "-0.5"),
+        ("arc", "--center", "0.25", "-0.1", "--radius", "0.1", "--start-angle", str(-math.pi / 2),
+         "--end-angle", str(math.pi / 2), "--duration", "2", "--posture", "constant"),
+        ("polyline", "--points", "0.25", "0.0", "0.3", "0.1", "0.2", "0.15", "--duration", "2", "--posture",
+         "linear", "--phi-end", "0.0"),
+    ]
+    ends = [(0.25, -0.2), (0.25, 0.0), (0.2, 0.15)]
+    for args, end in zip(goals, ends):
+        code, out, err = stack.goal(*args)
+        _check_success(code, out, err)
+        assert (out["stop_x"], out["stop_y"]) == pytest.approx(end, abs=1e-9)
+        outcomes.setdefault("succeeded", []).append(out)
+    assert outcomes["succeeded"][2]["stop_phi"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_unreachable_and_non_finite_goals_are_rejected_with_the_reason(stack, outcomes):
+    stack.ready_line()
+    code, out, err = stack.goal("line", "--to", "0.9", "0.1", "--duration", "2", "--posture", "constant")
+    assert code == 2 and out["status"] == "rejected", err
+    assert "cannot be reached" in out["reason"] and "beyond the arm's reach" in out["reason"], out
+    assert len(err.strip().splitlines()) == 1, err
+    code, out, err = stack.goal("line", "--to", "nan", "0.1", "--duration", "2")
+    assert code == 2 and out["reason"].startswith("points[0] = nan is not allowed"), (out, err)
+    code, out, err = stack.goal("lecture", "B", "--duration", "0.01")
+    assert code == 2 and "duration" in out["reason"] and "goals.duration_min" in out["reason"], out
+    outcomes["rejected"] = 3
+
+
+def test_a_cancel_half_way_comes_to_rest_and_a_new_goal_preempts(stack, outcomes):
+    stack.ready_line()
+    # Cancel: 1.5 s into a 3 s line (no approach: it starts where the last goal ended).
+    code, out, err = stack.goal("line", "--to", "0.3", "-0.15", "--duration", "3", "--posture", "constant",
+                                "--cancel-after", "1.5")
+    assert code == 1 and out["status"] == "canceled" and out["reason"] == "canceled", (out, err)
+    assert 0.2 < out["progress"] < 1.0, out
+    outcomes["canceled"] = out
+    # Preemption: a second client's goal while the first one runs.
+    first = subprocess.Popen([sys.executable, "-m", "redlink_nodes.cli", "goal", "line", "--to", "0.2", "0.1",
+                              "--duration", "4", "--posture", "constant", "--json", "--domain-id",
+                              str(stack.domain_id)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=stack.env, cwd=str(stack.base))
+    try:
+        _wait_for_event(stack, "accepted", count=len(outcomes["succeeded"]) + 2)
+        time.sleep(1.0)   # into the first goal's motion (its own time, not a bound of the test)
+        code, second, err = stack.goal("line", "--to", "0.25", "0.0", "--duration", "2", "--posture", "constant")
+        first_out, first_err = first.communicate(timeout=60)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    _check_success(code, second, err)
+    one = json.loads([ln for ln in first_out.splitlines() if ln.startswith("{")][-1])
+    assert first.returncode == 1 and one["status"] == "aborted" and one["reason"].startswith("preempted by goal"), \
+        (one, first_err)
+    outcomes["preempted"], outcomes["preempting"] = one, second
+
+
+def _wait_for_event(stack, kind, count, timeout=60.0):
+    """Wait until the path server's log shows ``count`` events ``kind`` (accepted: its log line)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        logs = list((stack.base / "bags" / ".runs").glob("*/path_server.log"))
+        if logs and logs[0].read_text().count(" accepted: ") >= count:
+            return
+        time.sleep(0.05)
+    pytest.fail(f"no {count} accepted goals within {timeout} s")
+
+
+def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes):
+    """Stops the stack (exit 130 keeps the bag), then reads it: the goals' events, the holds
+    around the rejections, and the Cartesian setpoints across the cancel and the preemption."""
+    from redlink.analysis.bag import read_bag
+    from redlink.goals import GoalLimits
+    from redlink.config import load_scenario
+    if "preempting" not in outcomes:
+        pytest.skip("needs the goals of the tests before it (run the whole module)")
+    assert stack.stop() == 130, stack.explain()
+    data = read_bag(stack.bag(), ["/path_events", "/cp_target", "/ee_pose"])
+    events = [json.loads(m.data) for _, m in data["/path_events"]]
+    kinds = [e["event"] for e in events]
+    assert kinds.count("succeeded") == 4 and kinds.count("rejected") == 3, kinds
+    assert kinds.count("canceled") == 1 and kinds.count("preempted") == 1 and kinds[0] == "ready", kinds
+    # Targets by index (the recorder may lose some on a loaded machine: only consecutive pairs count).
+    targets = {m.index: m for _, m in data["/cp_target"]}
+    idx = np.array(sorted(targets))
+    pos = np.array([[targets[k].x, targets[k].y] for k in idx])
+    vel = np.array([[targets[k].x_dot, targets[k].y_dot] for k in idx])
+    acc = np.array([[targets[k].x_ddot, targets[k].y_ddot] for k in idx])
+    caps = GoalLimits.from_config(load_scenario(SCENARIO))
+    accepted = {e["goal"]: e for e in events if e["event"] == "accepted"}
+
+    def steps(first, last):
+        sel = (idx[:-1] >= first) & (idx[1:] <= last) & (np.diff(idx) == 1)
+        d = [np.hypot(*np.diff(a, axis=0).T)[sel] for a in (pos, vel, acc)]
+        assert sel.sum() > 0.5 * (last - first), f"too few consecutive targets in [{first}, {last}]"
+        return [float(x.max()) for x in d]
+
+    for kind in ("canceled", "preempted"):
+        e = next(ev for ev in events if ev["event"] == kind)
+        goal = accepted[e["goal"]]
+        # From the goal's start through its stop (and, preempted, the goal that took over).
+        last = goal["last_index"] if kind == "canceled" else accepted[next(
+            ev["by"] for ev in events if ev["event"] == "preempted")]["last_index"]
+        dx, dv, da = steps(goal["first_index"] - 5, last + 5)
+        assert dx <= caps.speed_max * DT and dv <= caps.acceleration_max * DT, (kind, dx, dv)
+        assert da <= ACCEL_STEP, (kind, da)
+    cancel = next(ev for ev in events if ev["event"] == "canceled")
+    # Comes to rest: the targets after the canceled goal's result are at rest where it says it stopped.
+    rest = [k for k in idx if targets[k].header.stamp.sec + targets[k].header.stamp.nanosec * 1e-9 > cancel["t"]][:50]
+    assert rest and all(math.hypot(targets[k].x_dot, targets[k].y_dot) == 0.0 for k in rest)
+    assert [targets[rest[0]].x, targets[rest[0]].y] == pytest.approx(cancel["stop"][:2], abs=1e-12)
+    # The arm holds around the rejections: the measured end effector stays put.
+    poses = np.array([[m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, m.pose.position.x, m.pose.position.y]
+                      for _, m in data["/ee_pose"]])
+    for e in (ev for ev in events if ev["event"] == "rejected"):
+        near = poses[(poses[:, 0] > e["t"] - 0.5) & (poses[:, 0] < e["t"] + 0.5)]
+        assert len(near) > 100
+        drift = float(np.max(np.hypot(near[:, 1] - near[0, 1], near[:, 2] - near[0, 2])))
+        assert drift <= HOLD_DRIFT, (e["reason"], drift)
