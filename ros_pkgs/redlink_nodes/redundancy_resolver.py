@@ -239,7 +239,10 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.state_pub.publish(wire.encode_resolver_state(step, stamp))
         if not self.lockstep:   # real time: how far ahead of the clock a target must be to be solved in time
             took = (time.monotonic() - started) * cv.NS
-            self.solve_lead_ns += 0.1 * (took - self.solve_lead_ns)
+            # At most half the controller's window: one slow solve (a start-up one, a busy
+            # core) once made the mean exceed the lead the targets come with, and every later
+            # target looked late and was skipped, for good (a standing stack held for ever).
+            self.solve_lead_ns = min(self.solve_lead_ns + 0.1 * (took - self.solve_lead_ns), 0.5 * self.stale_ns)
         changed = step.status != self.last_status
         self.last_status = step.status
         if replanned:
