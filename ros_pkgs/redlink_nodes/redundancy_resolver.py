@@ -83,8 +83,12 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         # goals.*_max caps before it is accepted: those caps are the gate's limits.
         limits = GoalLimits.from_config(cfg).gate_limits() if cfg["sim.standing"] else \
             path_limits(self.trajectory, self.dt, steps)
+        # A standing stack resynchronises after targets lost on the way (a starved process on a
+        # loaded machine lost 179 at once): with a gap limit, every later target was refused
+        # for good. The stamps (index·dt), the caps over the gap and the MAC still apply.
+        gap = steps if cfg["sim.standing"] else cfg["trajectory.lookahead"]
         self.gate = TargetGate(limits, self.dt, steps,
-                               self.trajectory.sample(0.0, index=0), max_gap=cfg["trajectory.lookahead"])
+                               self.trajectory.sample(0.0, index=0), max_gap=gap)
         self.last_resolved = -1            # index of the last target solved
         self.solve_lead_ns = 0.0           # real time: running mean of a solve's wall time (ns)
         self.stale_ns = HOLD_AFTER * self.step_ns   # the controller's window (redlink.control.setpoint_hold)
