@@ -160,9 +160,10 @@ def test_a_cancel_half_way_comes_to_rest_and_a_new_goal_preempts(stack, outcomes
     assert code == 1 and out["status"] == "canceled" and out["reason"] == "canceled", (out, err)
     assert 0.2 < out["progress"] < 1.0, out
     outcomes["canceled"] = out
-    # Preemption: a second client's goal while the first one runs.
+    # Preemption: a second client's goal while the first one runs (a slow one, so that the
+    # second client, which takes seconds to start on a loaded machine, comes in mid-way).
     first = subprocess.Popen([sys.executable, "-m", "redlink_nodes.cli", "goal", "line", "--to", "0.2", "0.1",
-                              "--duration", "4", "--posture", "constant", "--json", "--domain-id",
+                              "--duration", "20", "--posture", "constant", "--json", "--domain-id",
                               str(stack.domain_id)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=stack.env, cwd=str(stack.base))
     try:
