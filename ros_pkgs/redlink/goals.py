@@ -468,7 +468,7 @@ def check_reachable(plan: MotionPlan, resolver, q: np.ndarray, samples: int) -> 
         return
     i, target, why = found
     where = [round(float(v), 6) for v in target.x]
-    raise ParameterError("points" if plan.segments[-1].role == "path" else "path", where,
+    raise ParameterError("path", where,
                          f"a path inside the workspace: the point ({where[0]:g}, {where[1]:g}) m at "
                          f"t = {target.t:.4g} s (sample {i} of {samples}, progress "
                          f"{plan.progress(target.t):.3f}) cannot be reached: {why}")
