@@ -126,8 +126,6 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self.last_target = (math.nan, math.nan, math.nan)
         self.resolver_raw = None          # newest /resolver_state, deserialized only for feedback
         self.clock_k = 0
-        # Warm the resolver copy's kernels (numba, the first solve) before the first goal.
-        self.build("resolver", lambda: self.resolver.reset(None))
         clock_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=PIPELINE_QOS.reliability,
                                durability=PIPELINE_QOS.durability)
         self.create_subscription(Clock, "/clock", self._on_clock, clock_qos, raw=True)
