@@ -7,8 +7,9 @@ is read at the end against the goals' own events on /path_events.
 
 Bounds stated here (lecture_4r_B_posture's arm, posture specified, 1 kHz real time on a
 shared machine): every goal's end-effector tracking error at most TRACKING_MAX (its rms at
-most TRACKING_RMS), its largest joint velocity jump at most JUMP_MAX; a hold moves the end
-effector by at most HOLD_DRIFT; across a cancel and a preemption the Cartesian setpoint's
+most TRACKING_RMS), its largest joint velocity jump at most JUMP_MAX; a hold (between goals,
+from 0.2 s after one ends, and around every rejection) moves the end effector by at most
+HOLD_DRIFT; across a cancel and a preemption the Cartesian setpoint's
 acceleration changes by at most ACCEL_STEP per period and its velocity by at most the
 gate's cap times dt (no step).
 """
@@ -238,6 +239,18 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
     # The arm holds around the rejections: the measured end effector stays put.
     poses = np.array([[m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, m.pose.position.x, m.pose.position.y]
                       for _, m in data["/ee_pose"]])
+    # ... and through every hold between goals (the end of one, settled, to the next acceptance).
+    ends = [e for e in events if e["event"] in ("succeeded", "canceled")]
+    starts = [e["t"] for e in events if e["event"] == "accepted"]
+    held = 0.0
+    for e in ends:
+        nxt = min([t for t in starts if t > e["t"]], default=poses[-1, 0])
+        near = poses[(poses[:, 0] > e["t"] + 0.2) & (poses[:, 0] < nxt)]
+        if len(near) > 100:
+            held += near[-1, 0] - near[0, 0]
+            drift = float(np.max(np.hypot(near[:, 1] - near[0, 1], near[:, 2] - near[0, 2])))
+            assert drift <= HOLD_DRIFT, (e["goal"], drift)
+    assert held > 5.0, held     # s of holding checked
     for e in (ev for ev in events if ev["event"] == "rejected"):
         near = poses[(poses[:, 0] > e["t"] - 0.5) & (poses[:, 0] < e["t"] + 0.5)]
         assert len(near) > 100
