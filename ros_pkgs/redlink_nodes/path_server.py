@@ -120,6 +120,7 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self.finished: dict[bytes, _Goal] = {}   # goals over whose execute callback has not ended yet
         self.targets: dict[int, tuple] = {}   # index -> (x, y, phi, specified) of published goal targets
         self.q_setpoint = None            # newest setpoint's q: where the reachability check starts
+        self.setpoint_raw = None          # idle: the newest setpoint as it came
         self.qd_prev = None               # (index, qd) of the previous setpoint
         self.actual = (math.nan, math.nan, math.nan)
         self.last_error = math.nan
@@ -202,6 +203,14 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self._publish_until(self.next_index + self.lookahead)
 
     def _on_setpoint(self, data: bytes) -> None:
+        if self.goal is None:
+            # Idle: kept as it came; checked and decoded only when a goal needs it (the
+            # path server's idle CPU is its 1 kHz callbacks).
+            self.setpoint_raw, self.qd_prev = data, None
+            return
+        self._setpoint(data)
+
+    def _setpoint(self, data: bytes) -> None:
         if not self.guard.accepts(data, "joint_setpoint", "setpoints"):
             return
         sp = wire.decode_setpoint(data, self.n)
@@ -216,24 +225,24 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self.qd_prev = (k, np.asarray(qd, dtype=float))
 
     def _on_pose(self, data: bytes) -> None:
+        g = self.goal
+        if g is None:
+            return                       # idle: the pose matters only during a goal
         pose = wire.decode_pose(data)
         if pose is None:
             return
         stamp, _, (x, y, _z), quat = pose
-        phi = cv.pose_phi(quat)
-        self.actual = (x, y, phi)
+        self.actual = (x, y, cv.pose_phi(quat))
         k = stamp // self.step_ns
         target = self.targets.pop(k, None)
-        g = self.goal
-        if target is None or g is None:
-            return
-        for old in [i for i in self.targets if i < k]:
-            del self.targets[old]
-        err = math.hypot(x - target[0], y - target[1])
-        self.last_error, self.last_target = err, (target[0], target[1], target[2] if target[3] else math.nan)
-        g.err_max = max(g.err_max, err)
-        g.err_sq += err * err
-        g.err_n += 1
+        if target is not None and k >= g.k0:
+            for old in [i for i in self.targets if i < k]:
+                del self.targets[old]
+            err = math.hypot(x - target[0], y - target[1])
+            self.last_error, self.last_target = err, (target[0], target[1], target[2] if target[3] else math.nan)
+            g.err_max = max(g.err_max, err)
+            g.err_sq += err * err
+            g.err_n += 1
         if k >= g.last_k(self.dt):
             self._finish(g)
 
@@ -293,6 +302,9 @@ class PathServer(ShutdownMixin, RedlinkNode):
                     raise ParameterError("goal", request.kind, "a goal after the stack is ready (no /joint_states "
                                          "from the simulator yet)")
                 start, before = self._start_point()
+                if self.setpoint_raw is not None:        # the newest setpoint, kept while idle
+                    self._setpoint(self.setpoint_raw)
+                    self.setpoint_raw = None
                 q, running = self.q_setpoint, self.goal
             plan = plan_goal(request, start, self.limits, before=before)
             check_reachable(plan, self.resolver, q, self.limits.check_samples)
