@@ -17,7 +17,7 @@ Ctrl-C cancels the goal too, waits for its result and exits 130.
 
 Exit codes: 0 the goal succeeded; 1 aborted or canceled (the reason on stderr); 2 bad input
 or rejected (the reason on stderr, one line); 4 no action server answered within
-``--server-timeout`` s; 130 interrupted. ``--json`` prints one JSON line on stdout: the
+``--server-timeout`` s, or it went away during the goal; 130 interrupted. ``--json`` prints one JSON line on stdout: the
 acceptance time (ms from sending), the result's fields, the final status.
 """
 
@@ -39,6 +39,8 @@ EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=
 EXIT_OK, EXIT_FAILED, EXIT_REJECTED, EXIT_NO_SERVER, EXIT_INTERRUPTED = 0, 1, 2, 4, 130
 #: s: how long a rejection's reason may take to arrive on /path_events.
 REASON_WAIT = 2.0
+#: s: a goal's server unseen this long is gone (the stack was stopped).
+SERVER_GONE = 5.0
 
 
 def add_arguments(p) -> None:
@@ -176,8 +178,16 @@ def run(args) -> int:
         accepted = time.monotonic()
         result_future = handle.get_result_async()
         canceled = False
+        gone_since = None
         while not result_future.done():
             executor.spin_once(timeout_sec=0.02)
+            # A stack that went down (Ctrl-C on redlink up) never answers: do not wait for ever.
+            gone_since = None if client.server_is_ready() else (gone_since or time.monotonic())
+            if gone_since is not None and time.monotonic() - gone_since > SERVER_GONE:
+                print(f"redlink: the action server went away during the goal (no answer for {SERVER_GONE:g} s)",
+                      file=sys.stderr)
+                out.update(status="server gone")
+                return EXIT_NO_SERVER
             late = args.cancel_after is not None and time.monotonic() - accepted >= args.cancel_after
             if (interrupted or late) and not canceled:
                 canceled = True

@@ -42,6 +42,7 @@ import uuid as _uuid
 
 import numpy as np
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -121,6 +122,7 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self.targets: dict[int, tuple] = {}   # index -> (x, y, phi, specified) of published goal targets
         self.q_setpoint = None            # newest setpoint's q: where the reachability check starts
         self.setpoint_raw = None          # idle: the newest setpoint as it came
+        self.stopping = False
         self.qd_prev = None               # (index, qd) of the previous setpoint
         self.actual = (math.nan, math.nan, math.nan)
         self.last_error = math.nan
@@ -370,8 +372,11 @@ class PathServer(ShutdownMixin, RedlinkNode):
             handle.abort()
             return FollowCartesianPath.Result(success=False, reason="preempted before it started")
         while not g.done.wait(0.1):
-            if not self.context.ok():
-                handle.abort()
+            if not self.context.ok() or self.stopping:
+                try:
+                    handle.abort()
+                except RCLError:       # the server is being destroyed: no one to tell
+                    pass
                 return FollowCartesianPath.Result(success=False, reason="the path server stopped")
         status = g.status
         with self.callback_lock.request():
@@ -438,6 +443,7 @@ def _indexed(sample, k: int):
 
 
     def destroy_node(self) -> None:
+        self.stopping = True                 # running execute callbacks end (aborted)
         executor = getattr(self, "action_executor", None)
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
