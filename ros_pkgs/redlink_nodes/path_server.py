@@ -245,7 +245,9 @@ class PathServer(ShutdownMixin, RedlinkNode):
             g.err_max = max(g.err_max, err)
             g.err_sq += err * err
             g.err_n += 1
-        if k >= g.last_k(self.dt):
+        if k >= g.last_k(self.dt) and self.next_index > g.last_k(self.dt):
+            # Measured at or after its last target, once every target is out (a path server
+            # starved behind the clock sees poses of steps it has not published yet).
             self._finish(g)
 
     def _on_resolver_state(self, data: bytes) -> None:
