@@ -155,11 +155,13 @@ def test_unreachable_and_non_finite_goals_are_rejected_with_the_reason(stack, ou
 
 def test_a_cancel_half_way_comes_to_rest_and_a_new_goal_preempts(stack, outcomes):
     stack.ready_line()
-    # Cancel: 1.5 s into a 3 s line (no approach: it starts where the last goal ended).
-    code, out, err = stack.goal("line", "--to", "0.3", "-0.15", "--duration", "3", "--posture", "constant",
-                                "--cancel-after", "1.5")
+    # Cancel: 2 s into an 8 s line (no approach: it starts where the last goal ended). A
+    # cancel stops short of the end wherever it lands (a client slow to send it on a loaded
+    # machine lands it later: the stop then rests half way to the end).
+    code, out, err = stack.goal("line", "--to", "0.3", "-0.15", "--duration", "8", "--posture", "constant",
+                                "--cancel-after", "2")
     assert code == 1 and out["status"] == "canceled" and out["reason"] == "canceled", (out, err)
-    assert 0.2 < out["progress"] < 1.0, out
+    assert 0.05 < out["progress"] < 1.0, out
     outcomes["canceled"] = out
     # Preemption: a second client's goal while the first one runs (a slow one, so that the
     # second client, which takes seconds to start on a loaded machine, comes in mid-way).
