@@ -36,6 +36,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import sys
 import threading
 import time
 import uuid as _uuid
@@ -68,6 +70,17 @@ from .base import PIPELINE_PRIORITY_BELOW, PIPELINE_QOS, RedlinkNode, ShutdownMi
 from .goal_client import EVENTS_QOS
 #: The goal request fields, in the action's order (GoalRequest has the same names).
 GOAL_FIELDS = tuple(GoalRequest.__dataclass_fields__)
+
+
+def _normal_thread() -> None:
+    """The calling action thread under normal scheduling. The process enters SCHED_FIFO at
+    its first /clock, every thread with it; a goal's check (20-60 ms of CPU) at FIFO 45 then
+    kept the resolver, at the same priority (no time slicing between equals), off its core,
+    and its setpoints fell behind. The check yields to the control path instead."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
 
 
 def request_of(goal) -> GoalRequest:
@@ -158,6 +171,9 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self.action_thread = threading.Thread(target=self.action_executor.spin, name="path_server action",
                                               daemon=True)
         self.action_thread.start()
+        # The GIL passes between the 1 kHz thread and an action thread every 1 ms (not 5):
+        # a goal's check holds it no longer than that at a time.
+        sys.setswitchinterval(0.001)
         self.feedback_timer = self.create_timer(1.0 / cfg["goals.feedback_rate"], self._feedback)
         self.get_logger().info(f"action {self.resolve_topic_name('follow_cartesian_path')}: waiting for the "
                                f"arm's first state")
@@ -298,6 +314,7 @@ class PathServer(ShutdownMixin, RedlinkNode):
     def _on_goal(self, goal) -> GoalResponse:
         """(action thread) Accept or reject at once: the plan and the reachability check run
         on a snapshot of where the targets are, outside the lock (the targets go on)."""
+        _normal_thread()
         started = time.perf_counter()
         request = request_of(goal)
         try:
@@ -323,6 +340,7 @@ class PathServer(ShutdownMixin, RedlinkNode):
         return GoalResponse.ACCEPT
 
     def _on_accepted(self, handle) -> None:
+        _normal_thread()
         with self.callback_lock.request():
             self._accept(handle)
         handle.execute()
@@ -352,6 +370,7 @@ class PathServer(ShutdownMixin, RedlinkNode):
                                f"{new.k0}")
 
     def _on_cancel(self, handle) -> CancelResponse:
+        _normal_thread()
         with self.callback_lock.request():
             return self._cancel(handle)
 
@@ -367,6 +386,7 @@ class PathServer(ShutdownMixin, RedlinkNode):
 
     def _execute(self, handle):
         """(an action thread) Wait for the goal's end, then its status and result."""
+        _normal_thread()
         with self.callback_lock.request():
             g = self.goal if self.goal is not None and self.goal.handle is handle else None
             g = g or self.finished.get(bytes(handle.goal_id.uuid))
