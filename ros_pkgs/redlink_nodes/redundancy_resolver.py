@@ -51,6 +51,7 @@ from redlink.redundancy import ResolverStatus
 from redlink.trajectory import CartesianSample
 from redlink.control.setpoint_hold import HOLD_AFTER
 from redlink.trajectory.continuity import TargetGate, path_limits
+from redlink.goals import GoalLimits
 import numpy as np
 
 from . import conversions as cv
@@ -78,8 +79,16 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.lockstep = cfg["sim.mode"] == "lockstep"
         # Targets lost on the way (a reader history overrun) may be skipped, at most as many
         # as the generator runs ahead; a forged far index is refused.
-        self.gate = TargetGate(path_limits(self.trajectory, self.dt, steps), self.dt, steps,
-                               self.trajectory.sample(0.0, index=0), max_gap=cfg["trajectory.lookahead"])
+        # A standing stack's targets come from goals (path_server), each checked against the
+        # goals.*_max caps before it is accepted: those caps are the gate's limits.
+        limits = GoalLimits.from_config(cfg).gate_limits() if cfg["sim.standing"] else \
+            path_limits(self.trajectory, self.dt, steps)
+        # A standing stack resynchronises after targets lost on the way (a starved process on a
+        # loaded machine lost 179 at once): with a gap limit, every later target was refused
+        # for good. The stamps (index·dt), the caps over the gap and the MAC still apply.
+        gap = steps if cfg["sim.standing"] else cfg["trajectory.lookahead"]
+        self.gate = TargetGate(limits, self.dt, steps,
+                               self.trajectory.sample(0.0, index=0), max_gap=gap)
         self.last_resolved = -1            # index of the last target solved
         self.solve_lead_ns = 0.0           # real time: running mean of a solve's wall time (ns)
         self.stale_ns = HOLD_AFTER * self.step_ns   # the controller's window (redlink.control.setpoint_hold)
@@ -234,7 +243,10 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.state_pub.publish(wire.encode_resolver_state(step, stamp))
         if not self.lockstep:   # real time: how far ahead of the clock a target must be to be solved in time
             took = (time.monotonic() - started) * cv.NS
-            self.solve_lead_ns += 0.1 * (took - self.solve_lead_ns)
+            # At most half the controller's window: one slow solve (a start-up one, a busy
+            # core) once made the mean exceed the lead the targets come with, and every later
+            # target looked late and was skipped, for good (a standing stack held for ever).
+            self.solve_lead_ns = min(self.solve_lead_ns + 0.1 * (took - self.solve_lead_ns), 0.5 * self.stale_ns)
         changed = step.status != self.last_status
         self.last_status = step.status
         if replanned:
