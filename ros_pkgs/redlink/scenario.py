@@ -102,7 +102,10 @@ def build_resolver(cfg: Mapping[str, Any], mechanism) -> RedundancyResolver:
                       singular_epsilon=cfg["resolver.singular_epsilon"], **common)
     resolver = make_resolver(method, mechanism, build_objective(cfg), **params)
     # Failed joints: the optimum method falls back to gradient projection (by composition).
-    return resolver if resolver.native_failed_joints else FaultTolerantResolver(resolver)
+    resolver = resolver if resolver.native_failed_joints else FaultTolerantResolver(resolver)
+    # A change of the task between targets (posture held, then free) blends as a run-time change.
+    resolver.task_blend_time = cfg["resolver.blend_time"]
+    return resolver
 
 
 def is_joint_space(cfg: Mapping[str, Any]) -> bool:

@@ -524,3 +524,39 @@ def test_optimum_fused_finish_equals_the_base_class(n, case, monkeypatch):
         want = {"speed_limits": ResolverStatus.AT_LIMIT,
                 "condition_limit": ResolverStatus.NEAR_SINGULAR}.get(case, ResolverStatus.OK)
         assert want in statuses, statuses
+
+
+def test_a_change_of_the_task_between_targets_is_blended_not_jumped():
+    """A standing stack holds the lecture's 4R arm with its posture part of the task, then a
+    goal frees the posture: the optimum of the freed task lies far along the self-motion
+    (the last joint jumped 0.28 rad in one period, 277 rad/s, on a real stack). With the
+    scenario's resolver.blend_time the change is blended like a run-time change: every
+    period's step stays small, and the blend ends on the free task's own solution."""
+    from redlink import scenario as sc
+    from redlink.config import load_scenario
+    from redlink.trajectory import CartesianSample
+
+    cfg = load_scenario("lecture_4r_B_posture")
+    mech = sc.build_mechanism(cfg)
+    q0, _ = sc.initial_state(cfg, mech, sc.build_trajectory(cfg))
+    x, y, phi = sc.end_effector_pose(mech, q0)
+    dt = cfg["sim.dt"]
+
+    def run(blend: float) -> np.ndarray:
+        r = sc.build_resolver(cfg, mech)
+        r.task_blend_time = blend
+        r.reset(q0)
+        qs = []
+        for k in range(600):
+            held = k < 100
+            t = CartesianSample(t=k * dt, x=np.array([x, y]), xd=np.zeros(2), xdd=np.zeros(2), phi=phi if held else 0.0,
+                                phi_specified=held, index=k)
+            qs.append(r.resolve(t, dt).q)
+        return np.array(qs)
+
+    at_once, blended = run(0.0), run(cfg["resolver.blend_time"])
+    jump = np.abs(np.diff(at_once, axis=0)).max()
+    step = np.abs(np.diff(blended, axis=0)).max()
+    assert jump > 0.1, jump                        # the trial: the free task's optimum is elsewhere
+    assert step < 0.1 * jump, (step, jump)
+    np.testing.assert_allclose(blended[-1], at_once[-1], atol=1e-6)   # then the free task's own solution

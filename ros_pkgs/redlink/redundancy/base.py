@@ -111,6 +111,9 @@ class _Blend:
     old: "RedundancyResolver"
     scaling: object
     elapsed: float = 0.0
+    #: A change of the task itself (the posture becoming part of it, or ceasing to be): the
+    #: old solution keeps the task it had, ``(phi_specified, phi)`` of the last target before.
+    old_task: tuple | None = None
 
 
 def pseudo_inverse(J: np.ndarray, damping: float = 0.0) -> np.ndarray:
@@ -179,6 +182,10 @@ class RedundancyResolver:
         self.has_posture = hasattr(mechanism, "jacobian_posture")
         self._speed_limited = bool(np.isfinite(mechanism.qd_max).any())
         self._blend = None       # a run-time change being blended in (change / resolve)
+        #: Blend time (s) of a change of the task between two targets (``phi_specified``
+        #: toggling: a standing stack's hold and a goal in another posture mode); 0: at once.
+        self.task_blend_time = 0.0
+        self._last_task = None   # (phi_specified, phi) of the last target resolved
         self._limits = None      # (mechanism, q_min, q_max as floats) for _within_limits
         self.reset()
 
@@ -189,6 +196,7 @@ class RedundancyResolver:
         self.q = None if q0 is None else finite_array("q0", q0, size=n, unit="rad")
         self.qd = np.zeros(n)
         self._last_index = -1
+        self._last_task = None
 
     def set_objective(self, objective: Objective) -> None:
         """Change the objective at run time (e.g. from a ROS parameter)."""
@@ -276,10 +284,21 @@ class RedundancyResolver:
     def resolve(self, target: CartesianSample, dt: float) -> ResolverStep:
         """:meth:`step` plus the blend of a run-time change and the joint-limit guarantee
         (module docstring): what a node publishes and the runner applies."""
+        task = (bool(target.phi_specified), float(target.phi))
+        if (self._last_task is not None and task[0] != self._last_task[0] and self.task_blend_time > 0.0
+                and self.q is not None):
+            # The task changes: the optimum of the new one may be far along the self-motion
+            # (posture held, then free: the lecture's 4R arm's last joint jumped 0.28 rad in
+            # one period, 277 rad/s). Blend as a run-time change, the old side keeping its task.
+            self.change(lambda resolver: None, self.task_blend_time)
+            self._blend.old_task = self._last_task
+        self._last_task = task
         b = self._blend
         out = self.step(target, dt)
         if b is not None:
-            old = b.old.resolve(target, dt)
+            old_target = target if b.old_task is None else replace(
+                target, phi_specified=b.old_task[0], phi=b.old_task[1], phid=0.0, phidd=0.0)
+            old = b.old.resolve(old_target, dt)
             b.elapsed += dt
             if b.elapsed >= b.scaling.duration or not (out.has_setpoint and old.has_setpoint) \
                     or out.held or old.held:
