@@ -245,6 +245,19 @@ def cmd_analyze(args) -> int:
     if not datas:
         return 2
     data = datas[0]
+    goals = []
+    if args.bags:
+        from redlink.analysis.goals import goal_windows, window
+        goals = goal_windows(args.bags[0])
+    if getattr(args, "goal", None) is not None:
+        if not 1 <= args.goal <= len(goals):
+            print(f"redlink analyze: --goal {args.goal} is not allowed: the bag holds "
+                  + (f"goals 1 to {len(goals)}" if goals else "no goal (no /path_events: not a standing stack's)"),
+                  file=sys.stderr)
+            return 2
+        g = goals[args.goal - 1]
+        data = window(data, g.t_start, g.t_end, name=f"{data.name} {g.describe()}")
+        goals = []
     m = compute_metrics(data, **_metric_options(args))
     import contextlib
     import pathlib
@@ -259,7 +272,29 @@ def cmd_analyze(args) -> int:
             if args.plots:
                 print(f"redlink: {len(figures)} figure(s) in {outdir}", file=sys.stderr)
         _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html)
+    if goals and args.json != "-" and args.csv != "-":
+        print(_goal_table(data, goals, args))
     return _finish("analyze", [m], failed)
+
+
+def _goal_table(data, goals, args) -> str:
+    """One row per goal of a standing stack's bag: the metrics of its window (the same code
+    as the whole run's), beside what the path server reported."""
+    from redlink.analysis.goals import window
+    from redlink.analysis.metrics import compute_metrics
+    from redlink.analysis.report import format_rows
+
+    rows = []
+    for g in goals:
+        m = compute_metrics(window(data, g.t_start, g.t_end), **_metric_options(args)).values
+        rows.append((g.number, g.goal, g.request.get("kind", "?") + (f" {g.request['lecture']}"
+                                                                     if g.request.get("lecture") else ""),
+                     g.outcome, f"{g.t_start:.3f}", "-" if g.t_end is None else f"{g.t_end:.3f}",
+                     m.get("tracking_error_max_m"), m.get("tracking_error_rms_m"),
+                     m.get("velocity_discontinuity_max_jump_rad_s")))
+    return "goals (redlink analyze BAG --goal N for one):\n" + format_rows(
+        ("goal", "id", "path", "outcome", "from (s)", "to (s)", "tracking max (m)", "tracking rms (m)",
+         "largest velocity jump (rad/s)"), rows)
 
 
 def _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html) -> None:
@@ -408,6 +443,8 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_scenarios)
     p = sub.add_parser("analyze", help="metrics, figures and a report of a recorded run (no ROS needed)")
     _analysis_parser(p, many=False)
+    p.add_argument("--goal", type=int, metavar="N", help="a standing stack's bag (redlink up --record): the "
+                   "metrics of its goal N only (1: the first accepted; the table at the end lists them)")
     p.set_defaults(func=cmd_analyze)
     p = sub.add_parser("compare", help="the metrics of several runs side by side")
     _analysis_parser(p, many=True)

@@ -260,3 +260,34 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
         assert len(near) > 100
         drift = float(np.max(np.hypot(near[:, 1] - near[0, 1], near[:, 2] - near[0, 2])))
         assert drift <= HOLD_DRIFT, (e["reason"], drift)
+
+
+def test_analyze_gives_the_metrics_per_goal(stack, outcomes):
+    """`redlink analyze BAG` of the standing stack's bag lists every accepted goal with its
+    outcome as /path_events says; `--goal N` gives the metrics of goal N's time only (the
+    same code as a whole run's); a goal the bag does not hold is one line and exit 2."""
+    from redlink.analysis.goals import goal_windows
+    if "preempting" not in outcomes:
+        pytest.skip("needs the goals of the tests before it (run the whole module)")
+    assert stack.stop() == 130, stack.explain()
+    bag = stack.bag()
+    goals = goal_windows(bag)
+    assert [g.outcome for g in goals].count("succeeded") == 4 and len(goals) == 6, [g.describe() for g in goals]
+
+    def analyze(*args):
+        return subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "analyze", str(bag), *args],
+                              capture_output=True, text=True, env=stack.env, timeout=120)
+    whole = analyze()
+    table = whole.stdout[whole.stdout.index("goals (redlink analyze BAG --goal N"):].splitlines()[3:]
+    assert [row.split()[3] for row in table] == [g.outcome for g in goals], whole.stdout
+    first = next(g for g in goals if g.outcome == "succeeded")
+    one = analyze("--goal", str(first.number), "--json")
+    values = json.loads(one.stdout)["metrics"]
+    assert values["duration_s"] == pytest.approx(first.t_end - first.t_start, abs=0.01), values["duration_s"]
+    # The path server's own figure, from the poses it received (the recorder and the server
+    # may each miss a few on a loaded machine).
+    assert values["tracking_error_max_m"] == pytest.approx(first.result["max_tracking_error"], rel=0.25, abs=1e-3), \
+        (values["tracking_error_max_m"], first.result)
+    bad = analyze("--goal", str(len(goals) + 1))
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
+        f"redlink analyze: --goal {len(goals) + 1} is not allowed: the bag holds goals 1 to {len(goals)}"], bad.stderr
