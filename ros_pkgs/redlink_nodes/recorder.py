@@ -924,7 +924,11 @@ def main(args: list[str] | None = None) -> int:
             if recorder.finish_requested and not stop.requested:
                 drain(executor, recorder, idle=recorder.quiet_period, timeout=15.0)
             else:
-                drain(executor, recorder)
+                # Stopped from outside (Ctrl-C, or every process of a run signalled at once when
+                # its launcher was killed): the nodes publish their last status as they stop, a
+                # moment after the messages stop coming; a 50 ms quiet spell closed the bag
+                # before the simulator's "stopped at step ..." on a clean clone's suite.
+                drain(executor, recorder, idle=0.5, timeout=3.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ParameterError, ParameterException) as exc:   # a bad parameter: one line, exit 2

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from redlink.analysis.bag import read_bag
-from redlink.config import SCENARIO_DIR
+from redlink.config import SCENARIO_DIR, load_scenario
 from stack_runs import RUN_TIMEOUT, cli_args, find_bag, final_status
 from test_node_behaviour import Probe, probe  # noqa: F401  (the probe fixture: the test's own rclpy node)
 
@@ -109,8 +109,12 @@ def test_run_time_objective_change_blends_and_unstable_gain_is_refused(procs, pr
     k = next(i for i, s in enumerate(states) if "blending" in s.status_text)
     step = np.abs(np.diff(q, axis=0)).max(axis=1)
     # Without the blend the change is a 0.37 rad step in one period (the unit test shows it);
-    # the path itself moves at most 0.08 rad per period (its own lecture discontinuity).
-    assert step[k - 2:k + 600].max() < 0.03, step[k - 2:k + 600].max()
+    # the path itself moves up to 0.078 rad in a period (its own lecture discontinuity, at
+    # 0.9 s) and above 0.03 rad until 2.57 s, so where the change lands (the probe's timing)
+    # its window may hold some of the path's own steps: bounded by the path's largest.
+    from redlink.runner import run as run_alone
+    own = np.abs(np.diff(run_alone(load_scenario("lecture_4r_B")).q_des, axis=0)).max()
+    assert step[k - 2:k + 600].max() < own + 0.02, (step[k - 2:k + 600].max(), own)
 
 
 def test_too_small_torque_limit_is_tracking_impossible(procs, run_dir, domain_id):
