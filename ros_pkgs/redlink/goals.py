@@ -72,21 +72,11 @@ class GoalLimits:
     posture_rate_max: float = 6.0       # rad/s
     posture_acceleration_max: float = 60.0  # rad/s²
     check_samples: int = 100
-    #: The posture mode of a goal that names none: ``constant`` (the current posture kept)
-    #: where the stack holds its posture (``trajectory.posture`` not free), else ``free``.
-    default_posture: str = "free"
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> "GoalLimits":
-        """From the ``goals.*`` parameters ``cfg`` has (the resolver declares only the caps),
-        and the default posture mode from ``trajectory.posture``. A stack that holds its
-        posture (the lecture's improved method, §4.5) keeps holding it unless a goal says
-        otherwise: freed by default, the optimum resolver went for the free task's optimum,
-        across the lecture's ridge of optima, and one goal's setpoints jumped 59 rad/s."""
-        given = {f: cfg[f"goals.{f}"] for f in cls.__dataclass_fields__ if f"goals.{f}" in cfg}
-        if cfg.get("trajectory.posture", "free") != "free":
-            given["default_posture"] = "constant"
-        return cls(**given)
+        """From the ``goals.*`` parameters ``cfg`` has (the resolver declares only the caps)."""
+        return cls(**{f: cfg[f"goals.{f}"] for f in cls.__dataclass_fields__ if f"goals.{f}" in cfg})
 
     def gate_limits(self) -> PathLimits:
         """The resolver's target-gate limits in a standing stack: the caps."""
@@ -132,7 +122,7 @@ class GoalRequest:
         elif self.kind == "lecture":
             out["lecture"] = self.lecture
         out.update(duration=self.duration, peak_speed=self.peak_speed, scaling=self.scaling or "quintic",
-                   posture=self.posture or "the stack's default", phi_start=self.phi_start, phi_end=self.phi_end)
+                   posture=self.posture or "free", phi_start=self.phi_start, phi_end=self.phi_end)
         if self.objective:
             out["objective"] = self.objective
         return out
@@ -221,7 +211,7 @@ def build_trajectory(req: GoalRequest, current_xy: np.ndarray, limits: GoalLimit
         extra["blend"] = blend if blend != 0.0 else 0.25
         if not 0.0 < extra["blend"] <= 0.5:
             raise ParameterError("blend", req.blend, "a ramp fraction in (0, 0.5], or 0 for 0.25")
-    mode = _choice("posture", req.posture, POSTURE_MODES, empty=limits.default_posture)
+    mode = _choice("posture", req.posture, POSTURE_MODES, empty="free")
     phi0, phi1 = _finite("phi_start", req.phi_start, "rad"), _finite("phi_end", req.phi_end, "rad")
     posture = PostureProfile(mode, phi0, phi1 if mode == "linear" else phi0)
     duration = _finite("duration", req.duration, "s")
@@ -423,9 +413,7 @@ def plan_goal(req: GoalRequest, start: CartesianSample, limits: GoalLimits,
     if req.objective:
         raise ParameterError("objective", req.objective, "empty: a per-goal objective override is not "
                              "implemented yet (change resolver.objective with ros2 param set)")
-    # NaN, or no posture mode named (the stack's default: constant keeps the current one):
-    # from the current posture.
-    if not req.posture or (isinstance(req.phi_start, float) and math.isnan(req.phi_start)):
+    if isinstance(req.phi_start, float) and math.isnan(req.phi_start):   # NaN: from the current posture
         req = dataclasses.replace(req, phi_start=float(start.phi))
     traj = build_trajectory(req, start.x, limits)
     first = traj.sample(0.0)

@@ -58,7 +58,7 @@ def add_arguments(p) -> None:
     p.add_argument("--peak-speed", type=float, default=0.0, help="peak speed instead of a duration (m/s)")
     p.add_argument("--scaling", default="", help="quintic (default) or trapezoidal")
     p.add_argument("--blend", type=float, default=0.0, help="trapezoidal ramp fraction")
-    p.add_argument("--posture", default="", help="free, constant or linear (default: the stack's, constant at the current posture where it holds its posture, else free)")
+    p.add_argument("--posture", default="", help="free (default), constant or linear")
     p.add_argument("--phi-start", type=float, default=float("nan"), help="posture at the start (rad; default the "
                    "current posture)")
     p.add_argument("--phi-end", type=float, default=0.0, help="posture at the end (rad)")

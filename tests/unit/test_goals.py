@@ -174,15 +174,3 @@ def test_objective_override_is_refused_with_what_to_do(arm):
         plan_goal(GoalRequest(kind="line", points=[0.3, 0.1], duration=2.0, objective="manipulability"), start,
                   limits(cfg))
     assert err.value.name == "objective" and "ros2 param set" in str(err.value)
-
-
-def test_a_goal_naming_no_posture_keeps_the_stack_s_posture_mode():
-    """Where the stack holds its posture (trajectory.posture not free), a goal that names no
-    posture mode keeps the current posture (constant, phi_start ignored); elsewhere it is free."""
-    from redlink.goals import build_trajectory
-    held = GoalLimits.from_config(load_scenario("lecture_4r_B_posture"))
-    free = GoalLimits.from_config(load_scenario("lecture_4r_B"))
-    assert (held.default_posture, free.default_posture) == ("constant", "free")
-    req = GoalRequest(kind="line", points=[0.3, 0.1], duration=2.0, phi_start=0.7)
-    assert build_trajectory(req, np.array([0.1, 0.4]), held).sample(1.0).phi_specified
-    assert not build_trajectory(req, np.array([0.1, 0.4]), free).sample(1.0).phi_specified
