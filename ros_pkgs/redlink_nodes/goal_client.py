@@ -24,11 +24,13 @@ acceptance time (ms from sending), the result's fields, the final status.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
 import tempfile
 import time
+import uuid
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -38,7 +40,9 @@ EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=
 
 EXIT_OK, EXIT_FAILED, EXIT_REJECTED, EXIT_NO_SERVER, EXIT_INTERRUPTED = 0, 1, 2, 4, 130
 #: s: how long a rejection's reason may take to arrive on /path_events.
-REASON_WAIT = 2.0
+REASON_WAIT = 5.0
+#: s: how often the reach probe's harmless cancel request is sent again until answered.
+PROBE_EVERY = 1.0
 #: s: a goal's server unseen this long is gone (the stack was stopped).
 SERVER_GONE = 5.0
 
@@ -88,6 +92,29 @@ def goal_fields(args) -> dict:
 def _ours(received: dict, sent: dict) -> dict:
     """The fields of an event's goal that this client sets (the server echoes every field)."""
     return {k: received.get(k) for k in sent}
+
+
+class _ReachProbe:
+    """Has the action server matched this process? A cancel request for a random goal id
+    (not all zeros, stamp zero: "that goal only", CancelGoal.srv) is answered with
+    ERROR_UNKNOWN_GOAL_ID and cancels nothing; sent again every :data:`PROBE_EVERY` s
+    until an answer comes (a response the server could not yet send is dropped)."""
+
+    def __init__(self, node, action: str):
+        from action_msgs.srv import CancelGoal
+        self.client = node.create_client(CancelGoal, f"{action}/_action/cancel_goal")
+        self.request = CancelGoal.Request()
+        self.request.goal_info.goal_id.uuid = list(uuid.uuid4().bytes)
+        self.futures: list = []
+        self.sent_at = -math.inf
+
+    def answered(self) -> bool:
+        if any(f.done() for f in self.futures):
+            return True
+        if self.client.service_is_ready() and time.monotonic() - self.sent_at >= PROBE_EVERY:
+            self.futures.append(self.client.call_async(self.request))
+            self.sent_at = time.monotonic()
+        return False
 
 
 def run(args) -> int:
@@ -143,17 +170,25 @@ def run(args) -> int:
             print(f"progress {f.progress:.3f}  t {f.path_time:.3f} s  error {f.tracking_error * 1e3:.3f} mm  "
                   f"{f.objective} {f.objective_value:.4g}  status {f.resolver_status}", file=sys.stderr)
     try:
-        # Ready when the server's goal service is seen *and* the path server has reached us
-        # (its transient-local /path_events history arrived): rmw_fastrtps drops a service
-        # response whose client it has not matched yet ("failed to send response
-        # (timeout)"), and on a loaded machine the client then waited for ever.
-        if not spin_until(lambda: client.server_is_ready() and events, args.server_timeout):
+        # Ready when the server's goal service is seen *and* the path server has reached us:
+        # rmw_fastrtps drops a service response whose client it has not matched yet
+        # ("failed to send response (timeout)"), and on a loaded machine the client then
+        # waited for ever. Either of two signs says it has: its transient-local /path_events
+        # history arrived, or it answered a cancel request for a goal id no one holds (a
+        # request that changes nothing, so it may be sent again until answered). The
+        # history alone was not enough: in CI two clients in a row never got it within
+        # 20 s from a server that was otherwise answering (late joiners of a reliable
+        # transient-local writer are known to miss it at times: eProsima/Fast-DDS#3822).
+        probe = _ReachProbe(node, "follow_cartesian_path")
+        if not spin_until(lambda: client.server_is_ready() and (events or probe.answered()),
+                          args.server_timeout):
             if interrupted:
                 return EXIT_INTERRUPTED
             print(f"redlink: no action server {node.resolve_topic_name('follow_cartesian_path')} on ROS_DOMAIN_ID "
                   f"{domain} within {args.server_timeout:g} s (is `redlink up` running there?)" if not client.server_is_ready() else
-                  f"redlink: the action server is there but its /path_events did not reach this client within "
-                  f"{args.server_timeout:g} s", file=sys.stderr)
+                  f"redlink: the action server is there but has not reached this client within "
+                  f"{args.server_timeout:g} s (neither its /path_events nor an answer to a request came)",
+                  file=sys.stderr)
             return EXIT_NO_SERVER
         seen = len(events)
         sent = time.monotonic()

@@ -90,6 +90,8 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.gate = TargetGate(limits, self.dt, steps,
                                self.trajectory.sample(0.0, index=0), max_gap=gap)
         self.last_resolved = -1            # index of the last target solved
+        self.last_handled = -1             # index of the last target solved or skipped late
+        self.steps = None if cfg["sim.standing"] else steps   # targets of a run of known length
         self.solve_lead_ns = 0.0           # real time: running mean of a solve's wall time (ns)
         self.stale_ns = HOLD_AFTER * self.step_ns   # the controller's window (redlink.control.setpoint_hold)
         self.guard = provenance.InputGuard(self, ["cp_target"])
@@ -200,6 +202,10 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
 
     # ------------------------------------------------------------ solve
     def _resolve(self, msg: wire.TargetData, stamp: int, replanned: list) -> None:
+        if msg.index > self.last_handled + 1:
+            # Targets that never came (a reader history overrun on a starved process): the
+            # gate lets the next one through, and they are counted, not solved.
+            self.count("lost_targets", msg.index - self.last_handled - 1)
         if (not self.lockstep and not replanned and not msg.final
                 and stamp + self.stale_ns < self.get_clock().now().nanoseconds + self.solve_lead_ns):
             # Real time: by the time its setpoint could be out (the clock plus what a solve
@@ -211,6 +217,7 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
                 self.get_logger().warning(text)
                 self.publish_diagnostics(stamp, "warn", text, index=msg.index)
             self.count("skipped_late_targets")
+            self.last_handled = max(self.last_handled, msg.index)
             return
         if not self.lockstep:
             # On the control path (one setpoint a period), so under SCHED_FIFO too, below the
@@ -228,6 +235,7 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         # The time since the last target solved (more than dt after skipped or lost targets).
         gap = msg.index - self.last_resolved if self.last_resolved >= 0 else 1
         self.last_resolved = msg.index
+        self.last_handled = max(self.last_handled, msg.index)
         step = self.resolver.resolve(sample, self.dt * max(gap, 1))   # step + run-time blends + joint limits
         self.count("targets")
         if step.status != ResolverStatus.OK:
@@ -256,6 +264,22 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         elif changed or msg.final or msg.index % DIAGNOSTICS_EVERY == 0:
             level = "ok" if step.status in (ResolverStatus.OK, ResolverStatus.AT_LIMIT) else "warn"
             self.publish_diagnostics(stamp, level, step.status_text, index=msg.index, status=step.status.name)
+
+    def on_shutdown(self) -> None:
+        """The process ends: a last status with every counter. A run of known length ended
+        while this resolver was behind the clock (real time, a starved process) leaves
+        targets it neither solved nor skipped: they are counted as
+        ``unresolved_at_end`` (the ones after the last it handled), so that every target
+        of the run is accounted for: ``targets`` (solved) + ``skipped_late_targets`` +
+        ``lost_targets`` + ``unresolved_at_end`` = the run's steps."""
+        values = {}
+        if self.steps is not None and self.last_handled < self.steps - 1:
+            values["unresolved_at_end"] = self.steps - 1 - self.last_handled
+            self.get_logger().warning(f"the run ended with {values['unresolved_at_end']} target(s) after index "
+                                      f"{self.last_handled} not resolved (this resolver was behind the clock)")
+        self.publish_diagnostics(self.get_clock().now().nanoseconds, "warn" if values else "ok",
+                                 "stopped" + (f": {values['unresolved_at_end']} target(s) not resolved"
+                                              if values else ""), index=self.last_handled, **values)
 
     def _replan_text(self, reasons: list) -> str:
         failed = self.resolver.failed_joints

@@ -208,6 +208,12 @@ def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wa
                       latest=2.0)
     res = values(r, "redundancy_resolver")
     assert int(res["skipped_late_targets"]) >= 100, res        # 0.4 s at 1 kHz, less the lookahead
+    # Every target of the run accounted for by the resolver's last status (at its shutdown):
+    # solved, skipped late, lost on the way, or not reached when the run ended.
+    accounted = sum(int(res.get(k, 0)) for k in ("targets", "skipped_late_targets", "lost_targets",
+                                                 "unresolved_at_end"))
+    assert r.final("redlink/redundancy_resolver").message.startswith("stopped"), res
+    assert accounted == r.steps, (accounted, r.steps, res)
     assert [st for _, m in r.data["/diagnostics"] for st in m.status
             if st.name == "redlink/redundancy_resolver" and st.message.startswith("falling behind")]
     ctl = {}

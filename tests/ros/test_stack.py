@@ -436,9 +436,13 @@ def test_realtime_with_the_optimum_resolver_follows_the_path(runs):
     for topic in ("/cp_target", "/joint_states"):
         assert counts[topic] == r.steps, (topic, counts)
     # A target the clock has passed is skipped and counted (issue 12), not solved late.
-    skipped = int(r.values("redlink/redundancy_resolver").get("skipped_late_targets", 0))
+    # A resolver still behind when the run ended says how many targets it never reached
+    # (its last status, at shutdown): solved + skipped + unresolved = every target.
+    resolver = r.values("redlink/redundancy_resolver")
+    skipped = int(resolver.get("skipped_late_targets", 0))
+    unresolved = int(resolver.get("unresolved_at_end", 0))
     for topic in ("/joint_setpoint", "/resolver_state"):
-        assert counts[topic] + skipped == r.steps, (topic, counts, skipped)
+        assert counts[topic] + skipped + unresolved == r.steps, (topic, counts, skipped, unresolved)
     values = r.values()
     assert int(values["commands_in_time"]) + int(values["missed_periods"]) == r.steps, values
     summary = bag_run_summary(r.bag)

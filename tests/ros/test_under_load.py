@@ -150,6 +150,26 @@ REALTIME_LOCK = {"sim.mode": "realtime", "resolver.method": "gradient_projection
                  "trajectory.duration": 6.0, "trajectory.hold": 0.0, "scenario.name": "realtime_lock"}
 
 
+def _recorder_losses(bag) -> dict:
+    """Per topic, what the recorder says it lost (the bag's metadata)."""
+    import json
+    import yaml
+    from redlink_nodes.recorder import LOSSES_KEY
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    losses = json.loads(meta.get("custom_data", {}).get(LOSSES_KEY, "{}"))
+    return {t: v.get("lost") for t, v in losses.items() if v.get("lost")}
+
+
+def _resolver_counters(data) -> dict:
+    """The resolver's counters in its last /diagnostics in the bag."""
+    last = {}
+    for _, m in data["/diagnostics"]:
+        for st in m.status:
+            if st.name.endswith("redundancy_resolver"):
+                last = {kv.key: kv.value for kv in st.values}
+    return last
+
+
 def test_fail_joint_in_real_time_replans_as_in_lockstep(procs, probe, run_dir, domain_id):
     """A lock requested while a real-time run goes on: the request is answered, the run
     finishes (no divergence), /joint_modes says where; the plant's joint stays at its
@@ -200,11 +220,19 @@ def test_fail_joint_in_real_time_replans_as_in_lockstep(procs, probe, run_dir, d
         return round((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) / sc.stamp_ns(1, cfg["sim.dt"]))
     q = {step_of(m): m.position for _, m in data["/joint_states"]}
     assert all(q[s][2] == q_lock for s in q if s >= k)
+    # The re-plan as the resolver said it twice: on /resolver_state (1 kHz) and on
+    # /diagnostics (replanned_at_index, low rate). A recorder on a machine busier than the
+    # run can bear may lose one of the 1 kHz messages (it counts what it lost, in the bag's
+    # metadata), the lost one was in CI once: either record is the resolver's own word.
     states = [m for _, m in data["/resolver_state"]]
-    replans = [m.index for m in states if "re-planned" in m.status_text]
+    said = {m.index for m in states if "re-planned" in m.status_text}
+    said |= {int(kv.value) for _, m in data["/diagnostics"] for st in m.status
+             if st.name.endswith("redundancy_resolver") for kv in st.values if kv.key == "replanned_at_index"}
+    replans = sorted(said)
     # At the first target resolved after the message came: the resolver runs up to
     # trajectory.lookahead targets ahead of the clock (behind it under load: then at k).
-    assert len(replans) == 1 and k <= replans[0] <= k + cfg["trajectory.lookahead"], (replans, k)
+    assert len(replans) == 1 and k <= replans[0] <= k + cfg["trajectory.lookahead"], (
+        replans, k, _recorder_losses(find_bag(bags)), _resolver_counters(data))
     # The path itself, not the bag's /cp_target: on a machine busier than the run can bear
     # the recorder may lose messages (it counts them), the targets are the path's anyway.
     path = sc.build_trajectory(cfg)
