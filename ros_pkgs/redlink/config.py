@@ -285,6 +285,20 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("goals.check_samples", "int", 100, "Points of a goal sampled through a copy of the resolver before it is "
        "accepted (the first unreachable one is named).", low=2, high=100000),
     _p("goals.feedback_rate", "float", 20.0, "Action feedback rate while a goal runs.", "Hz", low=10.0, high=1000.0),
+    _p("goals.stream_topic", "str", "cp_command", "Topic on which a user's node may stream CartesianTargets while no "
+       "goal runs (relative: in the arm's namespace); the path server follows them (redlink.goals.StreamFollower)."),
+    _p("goals.stream_timeout", "float", 0.1, "Watchdog: a streamed command older than this is no longer followed; "
+       "the arm decelerates to rest and holds (a stale-command event).", "s", low=1e-3, high=60.0),
+    _p("goals.stream_bandwidth", "float", 10.0, "Bandwidth omega of the critically damped filter between the "
+       "streamed commands and the per-period targets.", "rad/s", low=0.1, high=1000.0),
+    _p("goals.stream_speed_max", "float", 0.5, "Largest end-effector speed of a stream's targets (at most "
+       "goals.speed_max).", "m/s", low=1e-6),
+    _p("goals.stream_acceleration_max", "float", 5.0, "Largest end-effector acceleration of a stream's targets (at "
+       "most goals.acceleration_max).", "m/s^2", low=1e-6),
+    _p("goals.stream_posture_rate_max", "float", 1.0, "Largest posture rate of a stream's targets (at most "
+       "goals.posture_rate_max).", "rad/s", low=1e-6),
+    _p("goals.stream_posture_acceleration_max", "float", 10.0, "Largest posture acceleration of a stream's targets "
+       "(at most goals.posture_acceleration_max).", "rad/s^2", low=1e-6),
     # --- provenance (who may write the control path's inputs; redlink_nodes.provenance)
     _p("provenance.key_file", "str", "", "File holding the run key (hex) that authenticates every per-period "
        "message (an HMAC in its frame_id or label); empty: the key in $REDLINK_RUN_KEY, which redlink run sets, "
@@ -440,6 +454,14 @@ def check_combined(out: Mapping[str, Any], names: Iterable[str] | None = None) -
     if have("goals.duration_min", "goals.duration_max") and out["goals.duration_max"] < out["goals.duration_min"]:
         raise ParameterError("goals.duration_max", out["goals.duration_max"],
                              f"a duration >= goals.duration_min = {out['goals.duration_min']:g} s")
+    for stream, cap in (("speed_max", "speed_max"), ("acceleration_max", "acceleration_max"),
+                        ("posture_rate_max", "posture_rate_max"),
+                        ("posture_acceleration_max", "posture_acceleration_max")):
+        # A stream's targets pass the resolver's target gate, whose limits are the caps.
+        s_key, c_key = f"goals.stream_{stream}", f"goals.{cap}"
+        if have(s_key, c_key) and out[s_key] > out[c_key]:
+            raise ParameterError(s_key, out[s_key], f"a value <= {c_key} = {out[c_key]:g} (the resolver's target "
+                                 f"gate takes the goals' caps)")
     if have("sim.dt", "controller.omega_n", "controller.kp", "controller.kd"):
         check_loop_gains(out)
 

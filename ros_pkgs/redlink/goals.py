@@ -434,6 +434,18 @@ def plan_goal(req: GoalRequest, start: CartesianSample, limits: GoalLimits,
     return before.then(plan) if before is not None else plan
 
 
+def beyond_reach(mechanism, x) -> str | None:
+    """Why point ``x`` (m) is out of a serial arm's reach (farther from the base than the
+    sum of its links), or None (within it, or a mechanism without a reach, e.g. a closed
+    chain: the resolver's own check then decides)."""
+    reach = getattr(mechanism, "reach", None)
+    if isinstance(reach, (int, float)) and hasattr(mechanism, "base"):
+        r = float(np.hypot(*(np.asarray(x, dtype=float) - np.asarray(mechanism.base, dtype=float)[:2])))
+        if r > reach * (1 + 1e-9):
+            return f"{r:.4g} m from the base, beyond the arm's reach {reach:.4g} m"
+    return None
+
+
 def first_unreachable(plan: MotionPlan, resolver, q: np.ndarray, samples: int) -> tuple[int, CartesianSample,
                                                                                           str] | None:
     """Follow ``plan`` through a copy of ``resolver`` in continuation from ``q`` (rad) at
@@ -449,12 +461,9 @@ def first_unreachable(plan: MotionPlan, resolver, q: np.ndarray, samples: int) -
            ResolverStatus.LOW_TRANSMISSION)
     for i in range(samples):
         target = plan.sample(i * dt, index=i)
-        mech = resolver.mechanism
-        reach = getattr(mech, "reach", None)
-        if isinstance(reach, (int, float)) and hasattr(mech, "base"):
-            r = float(np.hypot(*(target.x - np.asarray(mech.base, dtype=float)[:2])))
-            if r > reach * (1 + 1e-9):
-                return i, target, f"{r:.4g} m from the base, beyond the arm's reach {reach:.4g} m"
+        far = beyond_reach(resolver.mechanism, target.x)
+        if far is not None:
+            return i, target, far
         step = probe.step(target, dt)
         if step.status in bad:
             return i, target, step.status_text or step.status.name.lower()
@@ -472,3 +481,96 @@ def check_reachable(plan: MotionPlan, resolver, q: np.ndarray, samples: int) -> 
                          f"a path inside the workspace: the point ({where[0]:g}, {where[1]:g}) m at "
                          f"t = {target.t:.4g} s (sample {i} of {samples}, progress "
                          f"{plan.progress(target.t):.3f}) cannot be reached: {why}")
+
+
+# ------------------------------------------------------------------ streaming
+def _saturate(v: np.ndarray, cap: float) -> np.ndarray:
+    """``v`` scaled down to norm ``cap`` when longer (direction kept)."""
+    n = float(np.linalg.norm(v))
+    return v * (cap / n) if n > cap else v
+
+
+class StreamFollower:
+    """Streamed Cartesian commands (a teleoperation, a planner: any rate, any steps) turned
+    into one target a control period, continuous in position and velocity, within caps,
+    with a watchdog (issue 14, "Streaming").
+
+    The reference r (end-effector position, m; and the posture φ, rad, while the commands
+    specify it) follows the newest command c as a critically damped second-order system
+    of bandwidth ω whose acceleration and speed are capped (semi-implicit Euler, step dt):
+
+        a = sat_amax( ω² (c − r) − 2 ω ṙ ),   ṙ ← sat_vmax(ṙ + a dt),   r ← r + ṙ dt
+
+    (sat_c(v): v scaled to norm c when longer; position and posture each with their own
+    caps). With no saturation the step response has no overshoot (both poles at −ω).
+
+    Watchdog: a command older than ``timeout`` (target time minus the time it arrived)
+    is no longer followed: the reference decelerates to rest at most at ``a_max``
+    (a = sat_amax(−ṙ/dt)) and holds there; that is one *stale* event. The follower is
+    ``active`` from the first command until it is at rest after the watchdog fired.
+    """
+
+    #: m/s, rad/s: slower than this after the watchdog fired is at rest.
+    REST = 1e-9
+
+    def __init__(self, dt: float, timeout: float, bandwidth: float, speed_max: float, acceleration_max: float,
+                 posture_rate_max: float, posture_acceleration_max: float):
+        self.dt, self.timeout, self.omega = float(dt), float(timeout), float(bandwidth)
+        self.v_max, self.a_max = float(speed_max), float(acceleration_max)
+        self.w_max, self.alpha_max = float(posture_rate_max), float(posture_acceleration_max)
+        self.active = False
+        self.command_x = self.command_phi = None
+        self.received_at = -math.inf     # s, the stack's time the newest command arrived
+        self.r = np.zeros(2)
+        self.v = np.zeros(2)
+        self.phi = 0.0
+        self.w = 0.0
+        self.phi_specified = False
+
+    def command(self, x, phi: float, phi_specified: bool, received_at: float, hold: CartesianSample,
+                phi_now: float) -> bool:
+        """A new command (already checked finite and reachable), arrived at ``received_at``
+        (s). The first one after rest starts from ``hold`` (the target the stack holds);
+        a posture specified after a free one starts from ``phi_now`` (the arm's measured φ).
+        True when it started the stream."""
+        started = not self.active
+        if started:
+            self.active = True
+            self.r, self.v = np.array(hold.x, dtype=float), np.zeros(2)
+            self.phi, self.w, self.phi_specified = float(hold.phi), 0.0, bool(hold.phi_specified)
+        if phi_specified and not self.phi_specified:
+            self.phi, self.w = float(phi_now), 0.0
+        self.phi_specified = bool(phi_specified)
+        self.command_x = np.array(x, dtype=float)
+        self.command_phi = float(phi)
+        self.received_at = float(received_at)
+        return started
+
+    def stale(self, t: float) -> bool:
+        """Is the newest command older than the timeout at target time ``t`` (s)?"""
+        return self.command_x is not None and t - self.received_at > self.timeout
+
+    def sample(self, t: float, index: int) -> tuple[CartesianSample, bool]:
+        """The next period's target (at time ``t``, s) and whether the watchdog fired now."""
+        fired = self.stale(t)
+        if fired:
+            self.command_x = self.command_phi = None
+        dt, w = self.dt, self.omega
+        if self.command_x is not None:
+            a = _saturate(w * w * (self.command_x - self.r) - 2.0 * w * self.v, self.a_max)
+            alpha = float(np.clip(w * w * (self.command_phi - self.phi) - 2.0 * w * self.w,
+                                  -self.alpha_max, self.alpha_max)) if self.phi_specified else 0.0
+        else:   # the watchdog: to rest within the caps
+            a = _saturate(-self.v / dt, self.a_max)
+            alpha = float(np.clip(-self.w / dt, -self.alpha_max, self.alpha_max))
+        v_old, w_old = self.v, self.w
+        self.v = _saturate(self.v + a * dt, self.v_max)
+        self.w = float(np.clip(self.w + alpha * dt, -self.w_max, self.w_max))
+        self.r = self.r + self.v * dt
+        self.phi += self.w * dt
+        if self.command_x is None and np.linalg.norm(self.v) < self.REST and abs(self.w) < self.REST:
+            self.v, self.w, self.active = np.zeros(2), 0.0, False
+        sample = CartesianSample(t=t, x=self.r.copy(), xd=self.v.copy(), xdd=(self.v - v_old) / dt, phi=self.phi,
+                                 phid=self.w, phidd=(self.w - w_old) / dt, phi_specified=self.phi_specified,
+                                 index=index)
+        return sample, fired

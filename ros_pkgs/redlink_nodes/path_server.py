@@ -48,7 +48,7 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
 from geometry_msgs.msg import PoseStamped
@@ -60,7 +60,8 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from redlink import scenario as sc
-from redlink.goals import GoalLimits, GoalRequest, check_reachable, hold_sample, plan_goal
+from redlink.goals import (GoalLimits, GoalRequest, StreamFollower, beyond_reach, check_reachable, hold_sample,
+                           plan_goal)
 from redlink.validation import ParameterError
 
 from . import conversions as cv
@@ -175,6 +176,19 @@ class PathServer(ShutdownMixin, RedlinkNode):
         # a goal's check holds it no longer than that at a time.
         sys.setswitchinterval(0.001)
         self.feedback_timer = self.create_timer(1.0 / cfg["goals.feedback_rate"], self._feedback)
+        # Streaming (a user's teleoperation or planner) while no goal runs: best effort, so
+        # that a publisher of either reliability matches; followed through StreamFollower.
+        self.stream = StreamFollower(self.dt, cfg["goals.stream_timeout"], cfg["goals.stream_bandwidth"],
+                                     cfg["goals.stream_speed_max"], cfg["goals.stream_acceleration_max"],
+                                     cfg["goals.stream_posture_rate_max"], cfg["goals.stream_posture_acceleration_max"])
+        try:
+            self.stream_topic = self.resolve_topic_name(cfg["goals.stream_topic"])
+        except Exception as err:   # rclpy's InvalidTopicNameException and kin
+            raise ParameterError("goals.stream_topic", cfg["goals.stream_topic"],
+                                 f"a ROS topic name ({' '.join(str(err).split())[:120]})") from None
+        stream_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                                durability=DurabilityPolicy.VOLATILE)
+        self.create_subscription(CartesianTarget, self.stream_topic, self._on_command, stream_qos, raw=True)
         self.get_logger().info(f"action {self.resolve_topic_name('follow_cartesian_path')}: waiting for the "
                                f"arm's first state")
 
@@ -285,7 +299,9 @@ class PathServer(ShutdownMixin, RedlinkNode):
         while self.next_index <= last:
             k = self.next_index
             g = self.goal
-            if g is None or k > g.last_k(self.dt):
+            if g is None and self.stream.active:
+                sample = self._stream_sample(k)
+            elif g is None or k > g.last_k(self.dt):
                 sample = self.hold
             else:
                 sample = g.plan.sample((k - g.k0) * self.dt, index=k)
@@ -300,6 +316,64 @@ class PathServer(ShutdownMixin, RedlinkNode):
                                              "cp_target"))
             self.count("published")
             self.next_index += 1
+
+    # ------------------------------------------------------------ streaming
+    def _on_command(self, data: bytes) -> None:
+        """A streamed command (goals.stream_topic): followed while no goal runs; a command
+        that is not finite, out of reach, or comes during a goal is dropped and counted."""
+        target = wire.decode_target(data)
+        cmd = wire.target_sample(target) if target is not None else None
+        if target is None:
+            return self._stream_refused("malformed", "not a CartesianTarget")
+        if cmd is None:
+            return self._stream_refused("non_finite", "a number is not finite")
+        far = beyond_reach(self.mechanism, cmd.x)
+        if far is not None:
+            return self._stream_refused("unreachable", f"({cmd.x[0]:g}, {cmd.x[1]:g}) m: {far}")
+        if self.hold is None:
+            return self._stream_refused("not_ready", "the stack is not holding yet (no /joint_states)")
+        if self.goal is not None:
+            return self._stream_refused("during_goal", f"goal {self.goal.id} runs (a stream is followed only "
+                                        f"while no goal runs)")
+        phi_now = self.hold.phi
+        if cmd.phi_specified and not self.stream.phi_specified:
+            # The posture joins the task: from the arm's posture (the newest setpoint's).
+            if self.setpoint_raw is not None:
+                self._setpoint(self.setpoint_raw)
+                self.setpoint_raw = None
+            if self.q_setpoint is not None:
+                phi_now = sc.end_effector_pose(self.mechanism, self.q_setpoint)[2]
+        self.count("stream_commands")
+        if self.stream.command(cmd.x, cmd.phi, cmd.phi_specified, self._now(), self.hold, phi_now):
+            self.count("streams")
+            self.get_logger().info(f"following the stream on {self.stream_topic}")
+            self._event("stream_started", topic=self.stream_topic, at=[float(v) for v in self.hold.x])
+
+    def _stream_sample(self, k: int):
+        sample, fired = self.stream.sample(k * self.dt, k)
+        if fired:
+            self.count("stream_stale")
+            text = (f"stream on {self.stream_topic}: no command for goals.stream_timeout = "
+                    f"{self.stream.timeout:g} s (target {k}); coming to rest and holding")
+            self.get_logger().warning(text)
+            self.publish_diagnostics(sc.stamp_ns(k, self.dt), "warn", text, index=k)
+            self._event("stream_stale", index=k, at=[float(v) for v in sample.x])
+        if not self.stream.active:
+            self.hold = hold_sample(sample.x, sample.phi, sample.phi_specified)
+            self._event("stream_stopped", index=k, at=[float(v) for v in sample.x], phi=sample.phi,
+                        phi_specified=sample.phi_specified)
+        return sample
+
+    def _stream_refused(self, kind: str, text: str) -> None:
+        """Count a dropped streamed command; the first of each kind is said in the log and /diagnostics."""
+        self.count("dropped_stream_commands")
+        key = f"dropped_stream_{kind}"
+        first = key not in self.counters
+        self.count(key)
+        if first:
+            text = f"stream on {self.stream_topic}: command dropped: {text}"
+            self.get_logger().warning(text)
+            self.publish_diagnostics(self.get_clock().now().nanoseconds, "warn", text)
 
     # ------------------------------------------------------------ goals
     def _start_point(self):
@@ -322,6 +396,10 @@ class PathServer(ShutdownMixin, RedlinkNode):
                 if self.hold is None:
                     raise ParameterError("goal", request.kind, "a goal after the stack is ready (no /joint_states "
                                          "from the simulator yet)")
+                if self.stream.active:
+                    raise ParameterError("goal", request.kind, f"a goal once the stream on {self.stream_topic} has "
+                                         f"stopped (it moves the arm now; it stops goals.stream_timeout = "
+                                         f"{self.stream.timeout:g} s after its last command, at rest)")
                 start, before = self._start_point()
                 if self.setpoint_raw is not None:        # the newest setpoint, kept while idle
                     self._setpoint(self.setpoint_raw)

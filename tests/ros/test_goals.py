@@ -184,6 +184,50 @@ def test_a_cancel_half_way_comes_to_rest_and_a_new_goal_preempts(stack, outcomes
     outcomes["preempted"], outcomes["preempting"] = one, second
 
 
+def _wait_for_log(stack, text, timeout=60.0):
+    """Wait until the path server's log has a line with ``text``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        logs = list((stack.base / "bags" / ".runs").glob("*/path_server.log"))
+        if logs and text in logs[0].read_text():
+            return
+        time.sleep(0.05)
+    pytest.fail(f"the path server's log never said {text!r} within {timeout} s")
+
+
+def test_a_streamed_teleop_is_followed_and_its_watchdog_brings_the_arm_to_rest(stack, outcomes):
+    """A user's teleop node (tests/ros/teleop.py, plain rclpy, best effort, 50 Hz) streams
+    commands on /cp_command from where the last goal ended: the path server follows them
+    (a goal sent meanwhile is rejected, naming the stream), drops a NaN and an unreachable
+    command (counted), and once the commands stop, its watchdog brings the arm to rest and
+    holds; a goal is then accepted again. The bag test below checks the targets' caps."""
+    if "preempting" not in outcomes:
+        pytest.skip("needs the goals of the tests before it (run the whole module)")
+    stack.ready_line()
+    start, phi = (outcomes["preempting"]["stop_x"], outcomes["preempting"]["stop_y"]), outcomes["preempting"]["stop_phi"]
+    end = (start[0] + 0.03, start[1] + 0.05)
+    report = stack.base / "teleop.json"
+    teleop = subprocess.Popen([sys.executable, str(Path(__file__).with_name("teleop.py")), *map(str, start),
+                               *map(str, end), str(phi), "6", str(report)], stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, env=dict(stack.env, ROS_DOMAIN_ID=str(stack.domain_id)),
+                              cwd=str(stack.base))
+    try:
+        _wait_for_log(stack, "following the stream on /cp_command")
+        code, out, err = stack.goal("line", "--to", "0.25", "0.0", "--duration", "1", "--posture", "constant")
+        assert code == 2 and "once the stream on /cp_command has stopped" in out["reason"], (out, err)
+        assert teleop.wait(timeout=120) == 0, teleop.communicate()[0]
+    finally:
+        if teleop.poll() is None:
+            teleop.kill()
+    sent = json.loads(report.read_text())
+    assert sent["sent"] >= 250 and len(sent["bad"]) == 2, sent
+    _wait_for_log(stack, "coming to rest and holding")
+    outcomes["stream"] = sent
+    code, out, err = stack.goal("line", "--to", *map(str, start), "--duration", "1.5", "--posture", "constant")
+    _check_success(code, out, err)
+    outcomes["succeeded"].append(out)
+
+
 def _wait_for_event(stack, kind, count, timeout=60.0):
     """Wait until the path server's log shows ``count`` events ``kind`` (accepted: its log line)."""
     deadline = time.monotonic() + timeout
@@ -207,7 +251,9 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
     data = read_bag(stack.bag(), ["/path_events", "/cp_target", "/ee_pose"])
     events = [json.loads(m.data) for _, m in data["/path_events"]]
     kinds = [e["event"] for e in events]
-    assert kinds.count("succeeded") == 4 and kinds.count("rejected") == 3, kinds
+    assert kinds.count("succeeded") == 5 and kinds.count("rejected") == 4, kinds
+    for kind in ("stream_started", "stream_stale", "stream_stopped"):
+        assert kinds.count(kind) == 1, kinds
     assert kinds.count("canceled") == 1 and kinds.count("preempted") == 1 and kinds[0] == "ready", kinds
     # Targets by index (the recorder may lose some on a loaded machine: only consecutive pairs count).
     targets = {m.index: m for _, m in data["/cp_target"]}
@@ -235,6 +281,26 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
         dx, dv, da = steps(goal["first_index"] - 5, last + 5)
         assert dx <= caps.speed_max * DT and dv <= caps.acceleration_max * DT, (kind, dx, dv)
         assert da <= ACCEL_STEP, (kind, da)
+    # The stream: its targets within the stream's caps (no velocity step), then at rest where
+    # the watchdog stopped them, near the teleop's last command (it held there 3 s).
+    cfg = load_scenario(SCENARIO)
+    started = next(ev for ev in events if ev["event"] == "stream_started")
+    stopped = next(ev for ev in events if ev["event"] == "stream_stopped")
+    first = min(k for k in idx if targets[k].header.stamp.sec + targets[k].header.stamp.nanosec * 1e-9 >= started["t"])
+    dx, dv, _ = steps(first, stopped["index"])
+    assert dx <= cfg["goals.stream_speed_max"] * DT + 1e-12, dx
+    assert dv <= cfg["goals.stream_acceleration_max"] * DT + 1e-12, dv
+    after = [k for k in idx if k > stopped["index"]][:50]
+    assert after and all(targets[k].x_dot == 0.0 and targets[k].y_dot == 0.0 for k in after)
+    assert [targets[after[0]].x, targets[after[0]].y] == pytest.approx(stopped["at"], abs=1e-12)
+    assert math.dist(stopped["at"], outcomes["stream"]["end"]) < 1e-4, (stopped, outcomes["stream"])
+    diag = {}
+    for _, m in read_bag(stack.bag(), ["/diagnostics"])["/diagnostics"]:
+        for st in m.status:
+            if st.name.endswith("path_server"):
+                diag.update({kv.key: kv.value for kv in st.values})
+    assert (diag.get("dropped_stream_non_finite"), diag.get("dropped_stream_unreachable"), diag.get("stream_stale"),
+            diag.get("streams")) == ("1", "1", "1", "1"), diag
     cancel = next(ev for ev in events if ev["event"] == "canceled")
     # Comes to rest: the targets after the canceled goal's result are at rest where it says it stopped.
     rest = [k for k in idx if targets[k].header.stamp.sec + targets[k].header.stamp.nanosec * 1e-9 > cancel["t"]][:50]
@@ -245,7 +311,7 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
                       for _, m in data["/ee_pose"]])
     # ... and through every hold between goals (the end of one, settled, to the next acceptance).
     ends = [e for e in events if e["event"] in ("succeeded", "canceled")]
-    starts = [e["t"] for e in events if e["event"] == "accepted"]
+    starts = [e["t"] for e in events if e["event"] in ("accepted", "stream_started")]
     held = 0.0
     for e in ends:
         nxt = min([t for t in starts if t > e["t"]], default=poses[-1, 0])
@@ -255,7 +321,8 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
             drift = float(np.max(np.hypot(near[:, 1] - near[0, 1], near[:, 2] - near[0, 2])))
             assert drift <= HOLD_DRIFT, (e["goal"], drift)
     assert held > 5.0, held     # s of holding checked
-    for e in (ev for ev in events if ev["event"] == "rejected"):
+    # (Not the one refused while the stream moved the arm: that one is the stream's.)
+    for e in (ev for ev in events if ev["event"] == "rejected" and not started["t"] <= ev["t"] <= stopped["t"]):
         near = poses[(poses[:, 0] > e["t"] - 0.5) & (poses[:, 0] < e["t"] + 0.5)]
         assert len(near) > 100
         drift = float(np.max(np.hypot(near[:, 1] - near[0, 1], near[:, 2] - near[0, 2])))
@@ -272,7 +339,7 @@ def test_analyze_gives_the_metrics_per_goal(stack, outcomes):
     assert stack.stop() == 130, stack.explain()
     bag = stack.bag()
     goals = goal_windows(bag)
-    assert [g.outcome for g in goals].count("succeeded") == 4 and len(goals) == 6, [g.describe() for g in goals]
+    assert [g.outcome for g in goals].count("succeeded") == 5 and len(goals) == 7, [g.describe() for g in goals]
 
     def analyze(*args):
         return subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "analyze", str(bag), *args],

@@ -174,3 +174,64 @@ def test_objective_override_is_refused_with_what_to_do(arm):
         plan_goal(GoalRequest(kind="line", points=[0.3, 0.1], duration=2.0, objective="manipulability"), start,
                   limits(cfg))
     assert err.value.name == "objective" and "ros2 param set" in str(err.value)
+
+
+# ------------------------------------------------------------------ streaming
+def _follow(commands, steps, dt=0.001, timeout=0.1, **caps):
+    """Run a StreamFollower from a hold at (0.3, 0) with commands {step: (x, y, phi, specified)}."""
+    from redlink.goals import StreamFollower, hold_sample
+    limits = dict(speed_max=0.5, acceleration_max=5.0, posture_rate_max=1.0, posture_acceleration_max=10.0)
+    limits.update(caps)
+    f = StreamFollower(dt, timeout, 10.0, **limits)
+    hold = hold_sample([0.3, 0.0], 0.2, True)
+    out = []
+    for k in range(steps):
+        if k in commands:
+            x, y, phi, spec = commands[k]
+            f.command([x, y], phi, spec, k * dt, hold, 0.7)
+        s, fired = f.sample((k + 1) * dt, k + 1)
+        out.append((s, fired, f.active))
+    return f, out
+
+
+def test_a_stream_is_followed_within_its_caps_without_overshoot():
+    """Far commands saturate the speed and the acceleration (never beyond them, and the
+    velocity changes by at most a_max·dt a period: no step); a near one, unsaturated,
+    is approached by the critically damped filter without overshoot."""
+    f, out = _follow({k: (0.6, 0.3, 0.2, True) for k in range(0, 2000, 20)}, 2000)
+    v = np.array([s.xd for s, _, _ in out])
+    a = np.array([s.xdd for s, _, _ in out])
+    assert np.hypot(*v.T).max() == pytest.approx(0.5, rel=1e-9)       # reached the cap, never above it
+    assert np.hypot(*a.T).max() <= 5.0 + 1e-9
+    assert np.hypot(*np.diff(np.vstack([np.zeros(2), v]), axis=0).T).max() <= 5.0 * 0.001 + 1e-12
+    _, near = _follow({k: (0.301, 0.0, 0.2, True) for k in range(0, 3000, 20)}, 3000)
+    x = np.array([s.x[0] for s, _, _ in near])
+    assert x.max() <= 0.301 + 1e-12 and x[-1] == pytest.approx(0.301, abs=1e-9)
+    assert np.all(np.diff(x) >= -1e-15)                                 # monotone: no overshoot
+
+
+def test_the_watchdog_brings_a_stale_stream_to_rest_once():
+    """Commands stop at step 480: from timeout after the last one the reference decelerates
+    to rest within the acceleration cap (the watchdog fires once), then the follower is
+    inactive and its last target is at rest."""
+    f, out = _follow({k: (0.6, 0.3, 0.2, True) for k in range(0, 500, 20)}, 1500)
+    fired = [k + 1 for k, (_, hit, _) in enumerate(out) if hit]
+    assert fired == [481 + 100]                        # last command at 480 ms, timeout 100 ms: stale after
+    stop = next(k for k, (_, _, active) in enumerate(out) if not active)
+    assert stop >= fired[0] - 1
+    s = out[stop][0]
+    assert np.all(s.xd == 0.0) and not f.active
+    a = np.array([s.xdd for s, _, _ in out])
+    assert np.hypot(*a.T).max() <= 5.0 + 1e-9
+
+
+def test_a_posture_joining_the_stream_starts_from_the_arms_posture():
+    """A stream that starts free and then specifies its posture: φ starts from the arm's
+    measured posture (0.7 here), not from the hold's, and moves within its rate cap."""
+    commands = {0: (0.3, 0.0, 0.0, False), 100: (0.3, 0.0, 1.5, True)}
+    commands.update({k: (0.3, 0.0, 1.5, True) for k in range(120, 2000, 20)})
+    _, out = _follow(commands, 2000)
+    assert not out[50][0].phi_specified and out[150][0].phi_specified
+    assert out[100][0].phi == pytest.approx(0.7, abs=1e-3)
+    w = np.array([s.phid for s, _, _ in out])
+    assert np.abs(w).max() <= 1.0 + 1e-12 and out[-1][0].phi == pytest.approx(1.5, abs=1e-3)
