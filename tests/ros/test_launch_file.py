@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from redlink.config import load_scenario, scenario_path, to_ros_parameters_yaml
-from redlink_nodes.ament_index import EXECUTABLES, LAUNCH_FILE, PACKAGE
+from redlink_nodes.ament_index import BRINGUP_LAUNCH_FILE, EXECUTABLES, LAUNCH_FILE, LAUNCH_FILES, PACKAGE
 from redlink_nodes.launcher import COMPOSED, MANAGED, TOPIC_TYPES, TOPICS, processes_for
 from redlink_nodes.names import ARM_REMAPS, written
 
@@ -57,17 +57,18 @@ def _stand_ins() -> dict[str, types.ModuleType]:
     return modules
 
 
-def _describe(monkeypatch, scenario: str, bag: str = "the_bag", namespace: str = ""):
+def _describe(monkeypatch, scenario: str, bag: str = "the_bag", namespace: str = "", file: Path = LAUNCH_FILE,
+              **more: str):
     """Evaluate the launch file for ``scenario``: (declared argument names, actions)."""
     for name, module in _stand_ins().items():
         monkeypatch.setitem(sys.modules, name, module)
-    spec = importlib.util.spec_from_file_location("redlink_launch_file", LAUNCH_FILE)
+    spec = importlib.util.spec_from_file_location("redlink_launch_file", file)
     launch_file = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(launch_file)
     (entities,) = launch_file.generate_launch_description().args
     declared = [e.args[0] for e in entities if type(e).__name__ == "DeclareLaunchArgument"]
     (opaque,) = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
-    return declared, opaque.kwargs["function"]({"scenario": scenario, "bag": bag, "namespace": namespace})
+    return declared, opaque.kwargs["function"]({"scenario": scenario, "bag": bag, "namespace": namespace, **more})
 
 
 def _scenario_file(tmp_path: Path, name: str, **changes) -> str:
@@ -181,5 +182,45 @@ def test_a_bad_scenario_stops_the_launch_file_naming_it(monkeypatch):
 
 
 def test_ros2_launch_finds_the_installed_copy():
-    installed = Path(sys.prefix) / "share" / PACKAGE / "launch" / LAUNCH_FILE.name
-    assert installed.read_text() == LAUNCH_FILE.read_text()
+    for source in LAUNCH_FILES:
+        installed = Path(sys.prefix) / "share" / PACKAGE / "launch" / source.name
+        assert installed.read_text() == source.read_text()
+
+
+@pytest.mark.parametrize("record", ["false", "true"])
+def test_the_bringup_launch_file_starts_what_redlink_up_starts(monkeypatch, record):
+    """``bringup.launch.py`` is ``redlink up``: real time, standing (the path server, no
+    generator), the start configuration found once and handed to the nodes whose role takes
+    it as ``sim.q0``; the recorder (on the standing topics, /path_events included) only
+    with ``record:=true``."""
+    from redlink_nodes.launch_plan import STANDING
+    from redlink_nodes.launcher import STANDING_TOPICS, process_parameters, with_start_configuration
+    declared, actions = _describe(monkeypatch, "lecture_4r_B", file=BRINGUP_LAUNCH_FILE, record=record)
+    assert declared == ["scenario", "record", "bag", "namespace"]
+    *rest, on_exit = actions
+    nodes = [a for a in rest if type(a).__name__ in ("Node", "LifecycleNode")]
+    recorders = [n for n in nodes if n.kwargs["executable"] == "recorder"]
+    nodes = [n for n in nodes if n.kwargs["executable"] != "recorder"]
+    cfg = with_start_configuration(load_scenario("lecture_4r_B", STANDING))
+    executables = [n.kwargs["executable"] for n in nodes]
+    assert executables == processes_for(cfg) and set(executables) <= set(EXECUTABLES)
+    assert "path_server" in executables and "trajectory_generator" not in executables
+    assert len(cfg["sim.q0"]) == 4
+    for node in nodes:
+        params_file, overrides, wiring, *autostart = node.kwargs["parameters"]
+        assert Path(params_file) == scenario_path("lecture_4r_B")
+        own = process_parameters(cfg, node.kwargs["executable"])
+        # Exactly the standing settings and the start its role takes, with their values.
+        assert overrides == {k: v for k, v in {**STANDING, "sim.q0": cfg["sim.q0"]}.items() if k in own}
+        assert overrides["sim.mode"] == "realtime"
+        assert wiring == {"sim.wait_for_subscribers": 2 if record == "true" else 1}
+    by_exe = {n.kwargs["executable"]: n.kwargs["parameters"][1] for n in nodes}
+    for exe in ("redundancy_resolver", "realtime_control_loop"):      # the roles that take them
+        assert by_exe[exe]["sim.standing"] is True and by_exe[exe]["sim.q0"] == cfg["sim.q0"], exe
+    if record == "true":
+        (recorder,) = recorders
+        (params,) = recorder.kwargs["parameters"]
+        assert params["topics"] == [written(t) for t in STANDING_TOPICS] and params["output"] == "the_bag"
+    else:
+        assert recorders == []
+    assert on_exit.args[0].kwargs["target_action"] is nodes[-1]
