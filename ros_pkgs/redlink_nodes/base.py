@@ -439,6 +439,19 @@ class RedlinkNode(Node):
     def count(self, key: str, by: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + by
 
+    def count_dropped(self, total: str, kind: str, text) -> None:
+        """Count a dropped input under ``total`` and ``<total>_<kind>``; the first of each
+        kind is said once in the log and /diagnostics (``text``: a string, or a callable
+        that makes it, for a text that costs something to make)."""
+        self.count(total)
+        key = f"{total}_{kind}"
+        first = key not in self.counters
+        self.count(key)
+        if first:
+            text = text() if callable(text) else text
+            self.get_logger().warning(text)
+            self.publish_diagnostics(self.get_clock().now().nanoseconds, "warn", text)
+
     def publish_diagnostics(self, stamp_ns: int, level: str, message: str, **values) -> None:
         merged = dict(self.counters)
         merged.update(self.status_values)

@@ -366,14 +366,7 @@ class PathServer(ShutdownMixin, RedlinkNode):
 
     def _stream_refused(self, kind: str, text: str) -> None:
         """Count a dropped streamed command; the first of each kind is said in the log and /diagnostics."""
-        self.count("dropped_stream_commands")
-        key = f"dropped_stream_{kind}"
-        first = key not in self.counters
-        self.count(key)
-        if first:
-            text = f"stream on {self.stream_topic}: command dropped: {text}"
-            self.get_logger().warning(text)
-            self.publish_diagnostics(self.get_clock().now().nanoseconds, "warn", text)
+        self.count_dropped("dropped_stream", kind, f"stream on {self.stream_topic}: command dropped: {text}")
 
     # ------------------------------------------------------------ goals
     def _start_point(self):

@@ -166,15 +166,9 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
 
     def _refused(self, kind: str, text: str) -> None:
         """Count a refused target; the first of each kind is said in the log and /diagnostics."""
-        self.count("dropped_targets")
-        key = f"dropped_targets_{kind}"
-        first = key not in self.counters
-        self.count(key)
-        if first:
-            text = (f"{text}: refused; publishers of {self.guard.resolved('cp_target')}: "
-                    f"{self.guard.describe_publishers('cp_target')}")
-            self.get_logger().warning(text)
-            self.publish_diagnostics(self.get_clock().now().nanoseconds, "warn", text)
+        self.count_dropped("dropped_targets", kind, lambda: (
+            f"{text}: refused; publishers of {self.guard.resolved('cp_target')}: "
+            f"{self.guard.describe_publishers('cp_target')}"))
 
     def _drain(self) -> None:
         """Resolve the waiting targets in order, as far as modes and states allow."""
