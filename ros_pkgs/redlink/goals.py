@@ -410,9 +410,6 @@ def plan_goal(req: GoalRequest, start: CartesianSample, limits: GoalLimits,
               before: MotionPlan | None = None) -> MotionPlan:
     """The plan of goal ``req`` from the rest point ``start`` (the current target, or where a
     preempted goal's stop ``before`` comes to rest); raises :class:`ParameterError`."""
-    if req.objective:
-        raise ParameterError("objective", req.objective, "empty: a per-goal objective override is not "
-                             "implemented yet (change resolver.objective with ros2 param set)")
     if isinstance(req.phi_start, float) and math.isnan(req.phi_start):   # NaN: from the current posture
         req = dataclasses.replace(req, phi_start=float(start.phi))
     traj = build_trajectory(req, start.x, limits)
@@ -434,6 +431,24 @@ def plan_goal(req: GoalRequest, start: CartesianSample, limits: GoalLimits,
     return before.then(plan) if before is not None else plan
 
 
+def goal_objective(name: str, cfg: Mapping[str, Any], mechanism):
+    """The objective a goal names for its time (``objective``), built as the stack's own is
+    (:func:`redlink.scenario.build_objective`, with the stack's ``resolver.objective_*``
+    settings), or a :class:`ParameterError` naming the field: an unknown name, or one not
+    defined for this mechanism."""
+    from .objectives import OBJECTIVES
+    from .scenario import build_objective
+    try:
+        objective = build_objective({**cfg, "resolver.objective": name})
+    except (UnknownNameError, ParameterError, KeyError, TypeError, ValueError) as err:
+        raise ParameterError("objective", name, f"empty (the resolver's own) or a registered objective: "
+                             f"{', '.join(sorted(OBJECTIVES))} ({' '.join(str(err).split())[:160]})") from None
+    if not objective.supports(mechanism):
+        raise ParameterError("objective", name, f"an objective defined for mechanism "
+                             f"{getattr(mechanism, 'name', '?')!r}")
+    return objective
+
+
 def beyond_reach(mechanism, x) -> str | None:
     """Why point ``x`` (m) is out of a serial arm's reach (farther from the base than the
     sum of its links), or None (within it, or a mechanism without a reach, e.g. a closed
@@ -446,14 +461,17 @@ def beyond_reach(mechanism, x) -> str | None:
     return None
 
 
-def first_unreachable(plan: MotionPlan, resolver, q: np.ndarray, samples: int) -> tuple[int, CartesianSample,
-                                                                                          str] | None:
+def first_unreachable(plan: MotionPlan, resolver, q: np.ndarray, samples: int,
+                      objective=None) -> tuple[int, CartesianSample, str] | None:
     """Follow ``plan`` through a copy of ``resolver`` in continuation from ``q`` (rad) at
     ``samples`` evenly spaced points; the first it cannot meet (unreachable, invalid, too
     few joints, low transmission) as (sample number, the target, the resolver's reason), or
-    None when every one is met. The copy leaves the stack's resolver untouched."""
+    None when every one is met. The copy leaves the stack's resolver untouched; with
+    ``objective`` (a goal's override) the copy optimises that one, as the stack will."""
     from .redundancy import ResolverStatus
     probe = copy.deepcopy(resolver)
+    if objective is not None:
+        probe.set_objective(objective)
     probe.reset(np.asarray(q, dtype=float))
     samples = max(2, int(samples))
     dt = plan.duration / (samples - 1) if plan.duration > 0 else 1e-3
@@ -470,9 +488,9 @@ def first_unreachable(plan: MotionPlan, resolver, q: np.ndarray, samples: int) -
     return None
 
 
-def check_reachable(plan: MotionPlan, resolver, q: np.ndarray, samples: int) -> None:
+def check_reachable(plan: MotionPlan, resolver, q: np.ndarray, samples: int, objective=None) -> None:
     """:func:`first_unreachable` as a :class:`ParameterError` naming the point."""
-    found = first_unreachable(plan, resolver, q, samples)
+    found = first_unreachable(plan, resolver, q, samples, objective)
     if found is None:
         return
     i, target, why = found

@@ -231,6 +231,20 @@ def _finish(verb, metrics, failed) -> int:
     return 1 if failed or any(m.problems for m in metrics) else 0
 
 
+def _goal_window(data, goals, number: int, option: str, verb: str):
+    """``data`` cut to goal ``number`` (1: the first accepted) of a standing stack's bag, or
+    None after one line naming the option, the value and the goals the bag holds."""
+    from redlink.analysis.goals import window
+    if not 1 <= number <= len(goals):
+        print(f"redlink {verb}: {option} {number} is not allowed: the bag "
+              + (f"{data.name} " if verb == "compare" else "") + "holds "
+              + (f"goals 1 to {len(goals)}" if goals else "no goal (no /path_events: not a standing stack's)"),
+              file=sys.stderr)
+        return None
+    g = goals[number - 1]
+    return window(data, g.t_start, g.t_end, name=f"{data.name} {g.describe()}")
+
+
 def cmd_analyze(args) -> int:
     from redlink.analysis.metrics import compute_metrics
     from redlink.analysis.report import format_table, to_csv, to_json_text, write_html
@@ -247,16 +261,12 @@ def cmd_analyze(args) -> int:
     data = datas[0]
     goals = []
     if args.bags:
-        from redlink.analysis.goals import goal_windows, window
+        from redlink.analysis.goals import goal_windows
         goals = goal_windows(args.bags[0])
     if getattr(args, "goal", None) is not None:
-        if not 1 <= args.goal <= len(goals):
-            print(f"redlink analyze: --goal {args.goal} is not allowed: the bag holds "
-                  + (f"goals 1 to {len(goals)}" if goals else "no goal (no /path_events: not a standing stack's)"),
-                  file=sys.stderr)
+        data = _goal_window(data, goals, args.goal, "--goal", "analyze")
+        if data is None:
             return 2
-        g = goals[args.goal - 1]
-        data = window(data, g.t_start, g.t_end, name=f"{data.name} {g.describe()}")
         goals = []
     m = compute_metrics(data, **_metric_options(args))
     import contextlib
@@ -317,12 +327,34 @@ def cmd_compare(args) -> int:
     from redlink.analysis.metrics import compute_metrics
     from redlink.analysis.report import format_compare, to_csv, to_json_text, write_html, _labels
 
-    if len(args.bags) + bool(args.scenario) < 2:
+    if len(args.bags) + bool(args.scenario) < 2 and not args.goals:
         print("redlink compare: give at least two runs (bags, or bags and --scenario NAME)", file=sys.stderr)
+        return 2
+    if args.goals and (len(args.bags) != 1 or args.scenario or args.goal is not None):
+        print("redlink compare: --goals N M ... compares goals of one bag (give exactly one; --goal N takes goal N "
+              "of each of several)", file=sys.stderr)
+        return 2
+    if args.goals and len(args.goals) < 2:
+        print(f"redlink compare: --goals {' '.join(map(str, args.goals))} is not allowed: at least two goals",
+              file=sys.stderr)
         return 2
     datas, failed = _load_sources(args, "compare")
     if not datas:
         return 2
+    if (args.goals or args.goal is not None) and failed:
+        return 2
+    if args.goals or args.goal is not None:
+        # Goals of standing stacks' bags: each window is a run of its own for the metrics.
+        from redlink.analysis.goals import goal_windows
+        sources = [(d, b) for d, b in zip(datas[bool(args.scenario):], args.bags)]
+        wanted = [(sources[0], n) for n in args.goals] if args.goals else [(src, args.goal) for src in sources]
+        cut = []
+        for (d, bag), n in wanted:
+            one = _goal_window(d, goal_windows(bag), n, "--goals" if args.goals else "--goal", "compare")
+            if one is None:
+                return 2
+            cut.append(one)
+        datas = datas[:bool(args.scenario)] + cut
     ms = [compute_metrics(d, **_metric_options(args)) for d in datas]
     import contextlib
     import pathlib
@@ -448,6 +480,9 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_analyze)
     p = sub.add_parser("compare", help="the metrics of several runs side by side")
     _analysis_parser(p, many=True)
+    p.add_argument("--goal", type=int, metavar="N", help="standing stacks' bags: goal N of each")
+    p.add_argument("--goals", type=int, nargs="+", metavar="N", help="one standing stack's bag: these goals of it, "
+                   "side by side")
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("experiment", help="run one of the seed documents' studies and write its table and figures")
     p.add_argument("name", help="max-manipulability, cp-control, tip-mass, closed-loop-dexterity or actuator-failure")

@@ -5,7 +5,7 @@
     redlink goal arc --center X Y --radius R --start-angle A0 --end-angle A1 --duration D
     redlink goal polyline --points X0 Y0 X1 Y1 ... --peak-speed V
     common: [--scaling quintic|trapezoidal] [--blend B] [--posture free|constant|linear]
-            [--phi-start P] [--phi-end P] [--domain-id N] [--namespace NS] [--feedback]
+            [--phi-start P] [--phi-end P] [--objective NAME] [--domain-id N] [--namespace NS] [--feedback]
             [--cancel-after S] [--json] [--server-timeout S]
 
 An rclpy ActionClient in this process, on the stack's domain (``--domain-id``, default
@@ -66,6 +66,8 @@ def add_arguments(p) -> None:
     p.add_argument("--phi-start", type=float, default=float("nan"), help="posture at the start (rad; default the "
                    "current posture)")
     p.add_argument("--phi-end", type=float, default=0.0, help="posture at the end (rad)")
+    p.add_argument("--objective", default="", help="objective for this goal's time (a registered name; default the "
+                   "resolver's own)")
     p.add_argument("--domain-id", type=int, default=None, help="the stack's ROS_DOMAIN_ID (default $ROS_DOMAIN_ID)")
     p.add_argument("--namespace", default=None, metavar="NS", help="the arm's namespace (redlink up --namespace)")
     p.add_argument("--feedback", action="store_true", help="print each feedback on stderr")
@@ -86,7 +88,7 @@ def goal_fields(args) -> dict:
     return dict(kind=args.kind, points=points, center=list(args.center or []), radius=args.radius,
                 start_angle=args.start_angle, end_angle=args.end_angle, lecture=args.lecture,
                 duration=args.duration, peak_speed=args.peak_speed, scaling=args.scaling, blend=args.blend,
-                posture=args.posture, phi_start=args.phi_start, phi_end=args.phi_end)
+                posture=args.posture, phi_start=args.phi_start, phi_end=args.phi_end, objective=args.objective)
 
 
 def _ours(received: dict, sent: dict) -> dict:

@@ -45,8 +45,10 @@ import uuid as _uuid
 import numpy as np
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
+from rcl_interfaces.srv import SetParameters
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -60,8 +62,8 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from redlink import scenario as sc
-from redlink.goals import (GoalLimits, GoalRequest, StreamFollower, beyond_reach, check_reachable, hold_sample,
-                           plan_goal)
+from redlink.goals import (GoalLimits, GoalRequest, StreamFollower, beyond_reach, check_reachable, goal_objective,
+                           hold_sample, plan_goal)
 from redlink.validation import ParameterError
 
 from . import conversions as cv
@@ -172,6 +174,12 @@ class PathServer(ShutdownMixin, RedlinkNode):
         self.action_thread = threading.Thread(target=self.action_executor.spin, name="path_server action",
                                               daemon=True)
         self.action_thread.start()
+        # A goal's objective override: the resolver's run-time parameter resolver.objective,
+        # set for the goal's time (the resolver blends the change over resolver.blend_time)
+        # and set back to the stack's own when no goal runs.
+        self.default_objective = cfg["resolver.objective"]
+        self.objective_now = self.default_objective
+        self.objective_client = self.action_node.create_client(SetParameters, "redundancy_resolver/set_parameters")
         # The GIL passes between the 1 kHz thread and an action thread every 1 ms (not 5):
         # a goal's check holds it no longer than that at a time.
         sys.setswitchinterval(0.001)
@@ -398,8 +406,9 @@ class PathServer(ShutdownMixin, RedlinkNode):
                     self._setpoint(self.setpoint_raw)
                     self.setpoint_raw = None
                 q, running = self.q_setpoint, self.goal
+            objective = goal_objective(request.objective, self.cfg, self.mechanism) if request.objective else None
             plan = plan_goal(request, start, self.limits, before=before)
-            check_reachable(plan, self.resolver, q, self.limits.check_samples)
+            check_reachable(plan, self.resolver, q, self.limits.check_samples, objective)
         except ParameterError as err:
             reason = " ".join(str(err).split())
             self.count("rejected_goals")
@@ -431,8 +440,9 @@ class PathServer(ShutdownMixin, RedlinkNode):
             old.plan = before      # its stop, the start of the new plan: its result says where it rests
             old.end_reason = f"preempted by goal {new.id}"
             self._event("preempted", goal=old.id, by=new.id)
-            self._finish(old, aborted=True)
+            self._finish(old, aborted=True, restore=False)
         self.goal = new
+        self._use_objective(request.objective or self.default_objective, new.id)
         self.count("accepted_goals")
         self._event("accepted", goal=new.id, request=request.describe(), first_index=new.k0,
                     last_index=new.last_k(self.dt), duration=plan.duration,
@@ -493,12 +503,37 @@ class PathServer(ShutdownMixin, RedlinkNode):
             progress=float(g.plan.progress(g.plan.duration)), max_tracking_error=g.err_max, rms_tracking_error=rms,
             max_joint_velocity_jump=g.jump_max, time_taken=self._now() - g.accepted_at)
 
-    def _finish(self, g: _Goal, aborted: bool = False) -> None:
+    def _use_objective(self, name: str, goal_id: str) -> None:
+        """The resolver's objective from now on (a run-time parameter change, asynchronous:
+        the resolver blends it in over resolver.blend_time from when it lands)."""
+        if name == self.objective_now:
+            return
+        self.objective_now = name
+        request = SetParameters.Request(parameters=[Parameter("resolver.objective", Parameter.Type.STRING,
+                                                              name).to_parameter_msg()])
+        self._event("objective", goal=goal_id, objective=name)
+        if not self.objective_client.service_is_ready():
+            self.get_logger().warning(f"objective {name!r}: the resolver's set_parameters is not there; the resolver "
+                                      f"keeps its objective")
+            return
+        future = self.objective_client.call_async(request)
+
+        def answered(f):
+            results = f.result().results if f.result() is not None else []
+            if not results or not results[0].successful:
+                why = results[0].reason if results else "no answer"
+                self.get_logger().warning(f"the resolver refused objective {name!r}: {why}")
+                self._event("objective_refused", goal=goal_id, objective=name, reason=why)
+        future.add_done_callback(answered)
+
+    def _finish(self, g: _Goal, aborted: bool = False, restore: bool = True) -> None:
         if g.done.is_set():
             return
         status = "aborted" if aborted else ("canceled" if g.end_reason == "canceled" else "succeeded")
         if self.goal is g:
             self.goal = None
+        if restore and self.goal is None:
+            self._use_objective(self.default_objective, g.id)
         r = self._result(g)
         self._event(status, goal=g.id, success=r.success, reason=r.reason, stop=[r.stop_x, r.stop_y, r.stop_phi],
                     progress=r.progress, max_tracking_error=r.max_tracking_error,

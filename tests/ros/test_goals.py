@@ -36,6 +36,7 @@ JUMP_MAX = 1.0           # rad/s between two setpoints
 HOLD_DRIFT = 1e-4        # m
 ACCEL_STEP = 0.05        # m/s² per period (a goal's own jerk here is below 0.01)
 DT = 0.001
+OVERRIDE = "manipulability"   # the second goal's objective (the stack's: posture_manipulability)
 
 
 class Stack:
@@ -127,7 +128,7 @@ def test_three_goals_in_sequence_succeed_within_the_tracking_bound(stack, outcom
     goals = [
         ("line", "--to", "0.25", "-0.2", "--duration", "1.5", "--posture", "linear", "--phi-end", "-0.5"),
         ("arc", "--center", "0.25", "-0.1", "--radius", "0.1", "--start-angle", str(-math.pi / 2),
-         "--end-angle", str(math.pi / 2), "--duration", "2", "--posture", "constant"),
+         "--end-angle", str(math.pi / 2), "--duration", "2", "--posture", "constant", "--objective", OVERRIDE),
         ("polyline", "--points", "0.25", "0.0", "0.3", "0.1", "0.2", "0.15", "--duration", "2", "--posture",
          "linear", "--phi-end", "0.0"),
     ]
@@ -150,7 +151,9 @@ def test_unreachable_and_non_finite_goals_are_rejected_with_the_reason(stack, ou
     assert code == 2 and out["reason"].startswith("points[0] = nan is not allowed"), (out, err)
     code, out, err = stack.goal("lecture", "B", "--duration", "0.01")
     assert code == 2 and "duration" in out["reason"] and "goals.duration_min" in out["reason"], out
-    outcomes["rejected"] = 3
+    code, out, err = stack.goal("line", "--to", "0.3", "0.1", "--duration", "2", "--objective", "no_such_objective")
+    assert code == 2 and out["reason"].startswith("objective = 'no_such_objective' is not allowed"), out
+    outcomes["rejected"] = 4
 
 
 def test_a_cancel_half_way_comes_to_rest_and_a_new_goal_preempts(stack, outcomes):
@@ -163,17 +166,18 @@ def test_a_cancel_half_way_comes_to_rest_and_a_new_goal_preempts(stack, outcomes
     assert code == 1 and out["status"] == "canceled" and out["reason"] == "canceled", (out, err)
     assert 0.05 < out["progress"] < 1.0, out
     outcomes["canceled"] = out
-    # Preemption: a second client's goal while the first one runs (a slow one, so that the
-    # second client, which takes seconds to start on a loaded machine, comes in mid-way).
+    # Preemption: a second client's goal while the first one runs (a slow one, 60 s, so that
+    # the second client, which took 24 s to start at load 10, comes in mid-way; it ends the
+    # first one as soon as it comes, so the length costs nothing).
     first = subprocess.Popen([sys.executable, "-m", "redlink_nodes.cli", "goal", "line", "--to", "0.2", "0.1",
-                              "--duration", "20", "--posture", "constant", "--json", "--domain-id",
+                              "--duration", "60", "--posture", "constant", "--json", "--domain-id",
                               str(stack.domain_id)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=stack.env, cwd=str(stack.base))
     try:
         _wait_for_event(stack, "accepted", count=len(outcomes["succeeded"]) + 2)
         time.sleep(1.0)   # into the first goal's motion (its own time, not a bound of the test)
         code, second, err = stack.goal("line", "--to", "0.25", "0.0", "--duration", "2", "--posture", "constant")
-        first_out, first_err = first.communicate(timeout=60)
+        first_out, first_err = first.communicate(timeout=120)
     finally:
         if first.poll() is None:
             first.kill()
@@ -251,7 +255,7 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
     data = read_bag(stack.bag(), ["/path_events", "/cp_target", "/ee_pose"])
     events = [json.loads(m.data) for _, m in data["/path_events"]]
     kinds = [e["event"] for e in events]
-    assert kinds.count("succeeded") == 5 and kinds.count("rejected") == 4, kinds
+    assert kinds.count("succeeded") == 5 and kinds.count("rejected") == 5, kinds
     for kind in ("stream_started", "stream_stale", "stream_stopped"):
         assert kinds.count(kind) == 1, kinds
     assert kinds.count("canceled") == 1 and kinds.count("preempted") == 1 and kinds[0] == "ready", kinds
@@ -281,9 +285,21 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
         dx, dv, da = steps(goal["first_index"] - 5, last + 5)
         assert dx <= caps.speed_max * DT and dv <= caps.acceleration_max * DT, (kind, dx, dv)
         assert da <= ACCEL_STEP, (kind, da)
+    # The second goal's objective: the resolver's for the goal's time (it blends the change
+    # in over resolver.blend_time from when the parameter lands, a few periods after the
+    # acceptance), the stack's own again after its end.
+    cfg = load_scenario(SCENARIO)
+    states = read_bag(stack.bag(), ["/resolver_state"])["/resolver_state"]
+    objective_at = {m.index: m.objective for _, m in states}
+    in_order = [e for e in events if e["event"] == "accepted"]
+    second, third = in_order[1], in_order[2]
+    during = [objective_at[k] for k in range(second["first_index"] + 500, second["last_index"]) if k in objective_at]
+    assert during and set(during) == {OVERRIDE}, sorted(set(during))
+    between = [objective_at[k] for k in range(third["first_index"] - 100, third["first_index"]) if k in objective_at]
+    assert between and set(between) == {cfg["resolver.objective"]}, sorted(set(between))
+    assert [e["objective"] for e in events if e["event"] == "objective"][:2] == [OVERRIDE, cfg["resolver.objective"]]
     # The stream: its targets within the stream's caps (no velocity step), then at rest where
     # the watchdog stopped them, near the teleop's last command (it held there 3 s).
-    cfg = load_scenario(SCENARIO)
     started = next(ev for ev in events if ev["event"] == "stream_started")
     stopped = next(ev for ev in events if ev["event"] == "stream_stopped")
     first = min(k for k in idx if targets[k].header.stamp.sec + targets[k].header.stamp.nanosec * 1e-9 >= started["t"])
@@ -357,6 +373,19 @@ def test_analyze_gives_the_metrics_per_goal(stack, outcomes):
     # Within the bound the goal itself was held to (the path server's own figure is computed
     # from the poses it received, against the target of each step: not the same pairs).
     assert 0.0 < values["tracking_error_max_m"] <= TRACKING_MAX, values["tracking_error_max_m"]
+    # `redlink compare BAG --goals 1 2`: the two goals side by side, each on its own window.
+    compare = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "compare", str(bag), "--goals", "1", "2",
+                              "--json"], capture_output=True, text=True, env=stack.env, timeout=120)
+    assert compare.returncode == 0, compare.stderr
+    runs = json.loads(compare.stdout)["runs"]
+    assert [r["name"].split(" goal ")[1].split(" ")[0] for r in runs] == ["1", "2"], [r["name"] for r in runs]
+    for r, g in zip(runs, goals[:2]):
+        assert 0.5 * (g.t_end - g.t_start) <= r["metrics"]["duration_s"] <= g.t_end - g.t_start + 1e-9, (r, g)
+    wrong = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "compare", str(bag), "--goals", "1",
+                            str(len(goals) + 1)], capture_output=True, text=True, env=stack.env, timeout=120)
+    assert wrong.returncode == 2 and wrong.stderr.strip().splitlines() == [
+        f"redlink compare: --goals {len(goals) + 1} is not allowed: the bag {SCENARIO} holds goals 1 to "
+        f"{len(goals)}"], wrong.stderr
     bad = analyze("--goal", str(len(goals) + 1))
     assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
         f"redlink analyze: --goal {len(goals) + 1} is not allowed: the bag holds goals 1 to {len(goals)}"], bad.stderr

@@ -168,12 +168,34 @@ def test_a_preempting_goal_starts_after_the_old_goal_stops(arm):
     assert new.progress(stop.duration / 2) == 0.0 and np.allclose(new.end().x, [0.3, 0.1])
 
 
-def test_objective_override_is_refused_with_what_to_do(arm):
-    cfg, _, _, start = arm
+def test_a_goals_objective_is_checked_and_the_reachability_check_uses_it(arm):
+    """A goal's ``objective`` names a registered objective defined for the arm (else the
+    field, the value and the names allowed); the reachability check's resolver copy then
+    optimises it (its setpoints differ from the stack's objective's), and the stack's
+    resolver is untouched."""
+    from redlink.goals import first_unreachable, goal_objective
+    cfg, mech, q0, start = arm
     with pytest.raises(ParameterError) as err:
-        plan_goal(GoalRequest(kind="line", points=[0.3, 0.1], duration=2.0, objective="manipulability"), start,
-                  limits(cfg))
-    assert err.value.name == "objective" and "ros2 param set" in str(err.value)
+        goal_objective("no_such_objective", cfg, mech)
+    assert err.value.name == "objective" and "manipulability" in str(err.value), str(err.value)
+    objective = goal_objective("manipulability", cfg, mech)
+    assert objective.name == "manipulability" != cfg["resolver.objective"]
+    resolver = sc.build_resolver(cfg, mech)
+    plan = plan_goal(GoalRequest(kind="line", points=[0.3, 0.1], duration=2.0, objective="manipulability"), start,
+                     limits(cfg))
+    assert first_unreachable(plan, resolver, q0, 20, objective) is None
+    assert resolver.objective.name == cfg["resolver.objective"]
+    import copy
+
+    def end_q(obj):
+        probe = copy.deepcopy(resolver)
+        if obj is not None:
+            probe.set_objective(obj)
+        probe.reset(q0)
+        for i in range(50):
+            step = probe.step(plan.sample(i * 0.04, index=i), 0.04)
+        return step.q
+    assert not np.allclose(end_q(objective), end_q(None), atol=1e-6)
 
 
 # ------------------------------------------------------------------ streaming
