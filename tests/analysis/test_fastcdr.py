@@ -128,10 +128,11 @@ def test_written_bags(fixture_data, tmp_path, variant):
         assert "/joint_setpoint" in run.missing and run.q_sp is run.q_des
 
 
-def test_without_controller_state_the_message_path_reads_joint_states(fixture_data, tmp_path):
+def test_without_controller_state_both_paths_read_joint_states(fixture_data, tmp_path):
     bag = write_run_bag(fixture_data, tmp_path / "js", topics=["/joint_states", "/joint_setpoint", "/ee_pose"])
-    run = both_paths(bag, expect_fast=False)
+    run = both_paths(bag)
     assert "/controller_state" in run.missing and run.q is not None
+    assert run.q.tobytes() == fixture_data.q.tobytes() and run.tau.tobytes() == fixture_data.tau.tobytes()
 
 
 def test_truncated_bag_takes_the_message_path(fixture_data, tmp_path):
@@ -255,9 +256,9 @@ def test_irregular_bag(tmp_path):
     assert np.isnan(run.qd_sp).any() and not np.isnan(run.qd_sp).all()
 
 
-def test_ragged_setpoints_take_the_message_path(fixture_data, tmp_path):
-    """Setpoints of different lengths: whatever the message path does (it raises), the
-    default path does too."""
+def test_ragged_setpoints_keep_the_first_ones_length_on_both_paths(fixture_data, tmp_path):
+    """Setpoints of different lengths (not one arm's): both paths keep those as long as
+    the first one, with a note saying how many were used."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     bag = write_run_bag(fixture_data, tmp_path / "b", topics=["/controller_state"])
@@ -284,11 +285,11 @@ def test_ragged_setpoints_take_the_message_path(fixture_data, tmp_path):
             T["trajectory_msgs/msg/JointTrajectory"](header=h, joint_names=[], points=[p]),
             "trajectory_msgs/msg/JointTrajectory"))
     writer.close()
-    assert _load_bag_columns(ragged) is None
-    with pytest.raises(ValueError):
-        load_bag(ragged, fast=False)
-    with pytest.raises(ValueError):
-        load_bag(ragged)
+    # Once a crash on the message path (numpy refused the ragged rows) and the column path
+    # declined: now both keep the setpoints as long as the first one, and say so.
+    run = both_paths(ragged)
+    assert run.q_sp.shape == (2, 3) and run.t_sp.tolist() == [1.0, 1.000000002]
+    assert any("2 lengths" in note and "the 2 of 3 joints" in note for note in run.notes), run.notes
 
 
 # ----------------------------------------------------------------------------- the decoder

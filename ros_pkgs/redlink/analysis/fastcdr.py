@@ -46,7 +46,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["Column", "Topic", "Spans", "read_columns", "decode_messages", "pack"]
+__all__ = ["Column", "Topic", "Spans", "read_columns", "decode_messages", "columns_from_messages", "pack"]
 
 from ..messages import PRIMITIVES
 
@@ -450,6 +450,77 @@ def decode_messages(raws: list, msgtype: str, fielddefs: Mapping[str, Any],
         return cols
     except _Bail as exc:
         raise ValueError(str(exc)) from None
+
+
+_ABSENT = object()
+
+
+def columns_from_messages(messages: list, wanted: Mapping[str, str]) -> dict[str, Column]:
+    """The columns :func:`decode_messages` gives, from messages already decoded (rosbags'
+    or the mcap reader's objects, the reader of a truncated bag or a bare ``.mcap``): the
+    one form in which every reader hands a topic to the analysis, so that one computation
+    turns it into a run (:func:`redlink.analysis.loaders.load_bag`). Same paths, kinds,
+    ``rows`` (``None`` for a top-level field; the messages that reach it inside a struct
+    sequence) and padding; a field the messages lack is no column when its kind ends in
+    ``?``, else ``ValueError``."""
+    n = len(messages)
+    cols: dict[str, Column] = {}
+    for path, kind in wanted.items():
+        optional, kind = kind.endswith("?"), kind.rstrip("?")
+        parts = path.split(".")
+        rows, vals = [], []
+        lacking = False
+        for i, m in enumerate(messages):
+            v = m
+            for part in parts:
+                if part.isdigit():
+                    if int(part) >= len(v):
+                        v = _ABSENT
+                        break
+                    v = v[int(part)]
+                elif hasattr(v, part):
+                    v = getattr(v, part)
+                else:
+                    lacking = True
+                    break
+            if lacking:
+                break
+            if v is not _ABSENT:
+                rows.append(i)
+                vals.append(v)
+        if lacking:
+            if optional:
+                continue
+            raise ValueError(f"a message has no field {path}")
+        out_rows = None if not any(part.isdigit() for part in parts) else np.array(rows, dtype=np.int64)
+        if not vals:
+            cols[path] = _empty_column(kind)
+            if out_rows is None:
+                cols[path].rows = None
+            continue
+        if kind == "string":
+            data = [str(v).encode() for v in vals]
+            lengths = np.array([len(b) for b in data], dtype=np.int64)
+            starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+            cols[path] = Column(kind, out_rows, _buf=b"".join(data), _starts=starts, _lengths=lengths)
+        elif kind in ("[]", "string[]"):
+            count = np.array([len(v) for v in vals], dtype=np.int64)
+            cols[path] = Column(kind, out_rows, values=count, counts=count)
+        elif kind.endswith("[]"):
+            dtype = DTYPES[kind[:-2]]
+            arrays = [np.asarray(v, dtype=dtype).reshape(-1) for v in vals]
+            count = np.array([a.size for a in arrays], dtype=np.int64)
+            width = int(count.max()) if count.size else 0
+            values = np.full((len(arrays), width), np.nan if dtype.kind == "f" else 0, dtype=dtype)
+            for r, a in enumerate(arrays):
+                values[r, :a.size] = a
+            cols[path] = Column(kind, out_rows, values=values, counts=count)
+        elif "[" in kind:
+            dtype = DTYPES[kind.split("[")[0]]
+            cols[path] = Column(kind, out_rows, values=np.array([np.asarray(v, dtype=dtype) for v in vals]))
+        else:
+            cols[path] = Column(kind, out_rows, values=np.array(vals, dtype=DTYPES[kind]))
+    return cols
 
 
 def _empty_column(kind: str) -> Column:

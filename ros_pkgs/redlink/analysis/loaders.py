@@ -222,28 +222,6 @@ class RunData:
 
 # ----------------------------------------------------------------------------- helpers
 
-def _stamp(msg) -> int:
-    return int(msg.header.stamp.sec) * NS + int(msg.header.stamp.nanosec)
-
-
-def _arr(values, n: int | None = None) -> np.ndarray:
-    a = np.asarray(values, dtype=float).reshape(-1)
-    if n is not None and a.size != n:
-        return np.full(n, np.nan)
-    return a
-
-
-def _unique_sorted(stamps: list[int], rows: list) -> tuple[np.ndarray, list]:
-    """Sort by stamp; of several messages with one stamp keep the last received."""
-    if not stamps:
-        return np.zeros(0, dtype=np.int64), []
-    last: dict[int, Any] = {}
-    for s, r in zip(stamps, rows):
-        last[s] = r
-    keys = sorted(last)
-    return np.array(keys, dtype=np.int64), [last[k] for k in keys]
-
-
 def _cfg_from_yaml(path: Path) -> dict | None:
     from ..config import parse_ros_parameters_yaml, validate
 
@@ -476,112 +454,21 @@ def _missing_problem(run: RunData, path: Path) -> None:
 
 
 def _load_bag_messages(path: Path) -> RunData:
-    """:func:`load_bag` through decoded messages (rosbags' AnyReader, or mcap when recovering)."""
+    """:func:`load_bag` through decoded messages (rosbags' AnyReader, or mcap when
+    recovering): the messages become the columns the column path decodes from the bytes
+    (:func:`.fastcdr.columns_from_messages`), and one computation makes the run."""
+    from .fastcdr import Topic, columns_from_messages
+
     data, notes, truncated = _read(path, ANALYSIS_TOPICS)
-    run, joint_space = _new_run(path, notes, truncated)
-    # --- controller state (the control-step series)
-    ctl = data.get("/controller_state", [])
-    if ctl:
-        stamps, msgs = _unique_sorted([_stamp(m) for _, m in ctl], [m for _, m in ctl])
-        n = len(msgs[0].reference) or len(msgs[0].feedback)
-        run.n = n
-        run.t = stamps / NS
-        run.q_des = np.array([_arr(m.reference, n) for m in msgs])
-        run.qd_des = np.array([_arr(m.reference_velocity, n) for m in msgs])
-        run.qdd_des = np.array([_arr(m.reference_acceleration, n) for m in msgs])
-        run.q = np.array([_arr(m.feedback, n) for m in msgs])
-        run.qd = np.array([_arr(m.feedback_velocity, n) for m in msgs])
-        run.tau = np.array([_arr(m.output, n) for m in msgs])
-        if all(len(m.saturated) == n for m in msgs):
-            run.saturated = np.array([np.asarray(m.saturated, dtype=bool) for m in msgs])
-    else:
-        run.missing.append("/controller_state")
-        js = read_bag_quiet(path, "/joint_states")
-        if js:
-            stamps, msgs = _unique_sorted([_stamp(m) for _, m in js], [m for _, m in js])
-            n = len(msgs[0].position)
-            run.n = n
-            run.t = stamps / NS
-            run.q = np.array([_arr(m.position, n) for m in msgs])
-            run.qd = np.array([_arr(m.velocity, n) for m in msgs])
-            eff = [m.effort for m in msgs]
-            if all(len(e) == n for e in eff):
-                run.tau = np.array([_arr(e, n) for e in eff])
-            run.notes.append("no /controller_state: joint state and applied torque from /joint_states; "
-                             "no joint tracking error")
-
-    # --- setpoint stream
-    sp = data.get("/joint_setpoint", [])
-    rows, stamps = [], []
-    for _, m in sp:
-        if len(m.points) != 1:
-            continue
-        p = m.points[0]
-        nq = len(p.positions)
-        if not nq:
-            continue
-        qd = _arr(p.velocities, nq) if len(p.velocities) else np.full(nq, np.nan)
-        rows.append((_arr(p.positions), qd))
-        stamps.append(_stamp(m))
-    if rows:
-        st, rows = _unique_sorted(stamps, rows)
-        run.t_sp = st / NS
-        run.q_sp = np.array([r[0] for r in rows])
-        run.qd_sp = np.array([r[1] for r in rows])
-        _finish_setpoints(run)
-    else:
-        _setpoints_from_reference(run)
-
-    # --- Cartesian: target and actual end effector at equal stamps
-    poses = {_stamp(m): (m.pose.position.x, m.pose.position.y) for _, m in data.get("/ee_pose", [])}
-    targets = {_stamp(m): (m.x, m.y) for _, m in data.get("/cp_target", [])}
-    if not poses:
-        run.missing.append("/ee_pose")
-    if not targets and not joint_space:
-        run.missing.append("/cp_target")
-    if not poses and run.mechanism is not None and run.q is not None:
-        poses = {int(round(t * NS)): tuple(xy) for t, xy in zip(run.t, _forward_xy(run.mechanism, run.q))}
-        run.notes.append("no /ee_pose: actual end effector from the forward kinematics of the joint state")
-    if not targets and run.mechanism is not None and run.q_sp is not None:
-        targets = {int(round(t * NS)): tuple(xy) for t, xy in zip(run.t_sp, _forward_xy(run.mechanism, run.q_sp))}
-        if joint_space:
-            run.notes.append("joint-space run: desired end effector from the forward kinematics of the "
-                             "joint setpoints")
+    topics = {}
+    for topic, (msgtype, wanted) in column_spec().items():
+        msgs = data.get(topic, [])
+        log_times = np.array([t for t, _ in msgs], dtype=np.int64)
+        if wanted is None:
+            topics[topic] = Topic(msgtype, log_times, messages=list(msgs))
         else:
-            run.notes.append("no /cp_target: desired end effector from the forward kinematics of the "
-                             "joint setpoints")
-    common = sorted(set(poses) & set(targets))
-    if common:
-        run.t_x = np.array(common, dtype=float) / NS
-        run.x = np.array([poses[s] for s in common], dtype=float)
-        run.x_des = np.array([targets[s] for s in common], dtype=float)
-    elif poses and targets:
-        run.problems.append("/ee_pose and /cp_target share no header stamp: no Cartesian tracking error")
-
-    # --- resolver
-    res = data.get("/resolver_state", [])
-    if res:
-        st, msgs = _unique_sorted([_stamp(m) for _, m in res], [m for _, m in res])
-        run.t_res = st / NS
-        # a field the bag's definition lacks (an older bag): NaN
-        run.resolver = {f: np.array([getattr(m, f, np.nan) for m in msgs], dtype=_series_dtype(f))
-                        for f in _resolver_kinds()}
-        run.objective_name = str(msgs[-1].objective)
-    elif not joint_space:
-        run.missing.append("/resolver_state")
-
-    # --- the simulator's final word
-    _sim_final(run, data.get("/diagnostics", []))
-
-    if run.t is None and run.t_sp is None and run.t_x is None and run.t_res is None:
-        present = sorted(t for t, v in data.items() if v)
-        raise LoadError(f"bag {path}: none of the topics of a redlink run "
-                        f"({', '.join(ANALYSIS_TOPICS)}, /joint_states) has messages"
-                        + (f"; it holds {', '.join(present)}" if present else "; it holds no messages"))
-    _missing_problem(run, path)
-    return run
-
-
+            topics[topic] = Topic(msgtype, log_times, columns=columns_from_messages([m for _, m in msgs], wanted))
+    return _run_from_topics(path, topics, notes, truncated, present=sorted(t for t, v in data.items() if v))
 
 
 # ----------------------------------------------------------------------------- bags, column-wise
@@ -621,8 +508,8 @@ def _stamps(topic) -> np.ndarray:
 
 
 def _last_per_stamp(stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_unique_sorted` on arrays: sorted distinct stamps and, for each, the index
-    of the last message received with it."""
+    """Sorted distinct stamps and, for each, the index of the last message received with
+    it (of several messages with one stamp the last received counts)."""
     order = np.argsort(stamps, kind="stable")
     s = stamps[order]
     last = np.ones(s.size, dtype=bool)
@@ -640,7 +527,8 @@ def _row_of(col, n_messages: int) -> np.ndarray:
 
 
 def _fixed_rows(col, rows: np.ndarray, n: int) -> np.ndarray:
-    """``np.array([_arr(seq, n) for seq in col[rows]])``: NaN rows where the length is not n."""
+    """The sequences of messages ``rows`` as an (len(rows), n) array: NaN rows where the
+    length is not n."""
     out = np.full((rows.size, n), np.nan)
     ok = col.counts[rows] == n
     if ok.any():
@@ -660,13 +548,14 @@ def _pairs_of_dict(d: dict) -> tuple[np.ndarray, np.ndarray]:
             np.array([d[k] for k in keys], dtype=float).reshape(len(keys), 2))
 
 
-def _load_bag_columns(path: Path) -> RunData | None:
-    """:func:`load_bag` from column-wise decoded topics; None when the message path must do it.
+#: /joint_states, read only for a bag without /controller_state (its fallback).
+_JOINT_STATES_SPEC = {**_STAMP, "position": _F8S, "velocity": _F8S, "effort": _F8S}
 
-    Every step computes what :func:`_load_bag_messages` computes from the messages, on
-    arrays; whatever it does not cover (no /controller_state, setpoints of differing
-    lengths, ...) is left to the message path.
-    """
+
+def _load_bag_columns(path: Path) -> RunData | None:
+    """:func:`load_bag` from the topics decoded column-wise from the raw bytes
+    (:func:`.fastcdr.read_columns`); None when the bag cannot be read that way (the message
+    path then reads it)."""
     from .fastcdr import read_columns
 
     spec = column_spec()
@@ -676,32 +565,53 @@ def _load_bag_columns(path: Path) -> RunData | None:
     if topics is None:
         return None
     topics = {names.get(k, k): v for k, v in topics.items()}
+    return _run_from_topics(path, topics, [], False, present=sorted(t for t, v in topics.items() if v.size))
+
+
+def _run_from_topics(path: Path, topics: dict, notes: list[str], truncated: bool, present: list[str]) -> RunData:
+    """The run from its topics as columns (:class:`.fastcdr.Topic`, whichever reader made
+    them): the one computation of :func:`load_bag`."""
+    from .fastcdr import columns_from_messages
 
     def get(name):
         t = topics.get(name)
         return t if t is not None and t.size else None
 
+    run, joint_space = _new_run(path, notes, truncated)
+    # --- controller state (the control-step series)
     ctl = get("/controller_state")
-    if ctl is None:       # the /joint_states fallback reads another topic: message path
-        return None
-    run, joint_space = _new_run(path, [], False)
-
-    # --- controller state
-    c = ctl.columns
-    stamps, idx = _last_per_stamp(_stamps(ctl))
-    first = idx[0]
-    n = int(c["reference"].counts[first]) or int(c["feedback"].counts[first])
-    run.n = n
-    run.t = stamps / NS
-    run.q_des = _fixed_rows(c["reference"], idx, n)
-    run.qd_des = _fixed_rows(c["reference_velocity"], idx, n)
-    run.qdd_des = _fixed_rows(c["reference_acceleration"], idx, n)
-    run.q = _fixed_rows(c["feedback"], idx, n)
-    run.qd = _fixed_rows(c["feedback_velocity"], idx, n)
-    run.tau = _fixed_rows(c["output"], idx, n)
-    sat = c["saturated"]
-    if bool((sat.counts[idx] == n).all()):
-        run.saturated = np.ascontiguousarray(sat.values[idx, :n])
+    if ctl is not None:
+        c = ctl.columns
+        stamps, idx = _last_per_stamp(_stamps(ctl))
+        first = idx[0]
+        n = int(c["reference"].counts[first]) or int(c["feedback"].counts[first])
+        run.n = n
+        run.t = stamps / NS
+        run.q_des = _fixed_rows(c["reference"], idx, n)
+        run.qd_des = _fixed_rows(c["reference_velocity"], idx, n)
+        run.qdd_des = _fixed_rows(c["reference_acceleration"], idx, n)
+        run.q = _fixed_rows(c["feedback"], idx, n)
+        run.qd = _fixed_rows(c["feedback_velocity"], idx, n)
+        run.tau = _fixed_rows(c["output"], idx, n)
+        sat = c["saturated"]
+        if bool((sat.counts[idx] == n).all()):
+            run.saturated = np.ascontiguousarray(sat.values[idx, :n])
+    else:
+        run.missing.append("/controller_state")
+        js = [m for _, m in read_bag_quiet(path, "/joint_states")]
+        if js:
+            from .fastcdr import Topic
+            c = columns_from_messages(js, _JOINT_STATES_SPEC)
+            stamps, idx = _last_per_stamp(_stamps(Topic("sensor_msgs/msg/JointState", np.zeros(len(js)), columns=c)))
+            n = int(c["position"].counts[idx[0]])
+            run.n = n
+            run.t = stamps / NS
+            run.q = _fixed_rows(c["position"], idx, n)
+            run.qd = _fixed_rows(c["velocity"], idx, n)
+            if bool((c["effort"].counts[idx] == n).all()):
+                run.tau = _fixed_rows(c["effort"], idx, n)
+            run.notes.append("no /controller_state: joint state and applied torque from /joint_states; "
+                             "no joint tracking error")
 
     # --- setpoint stream
     sp = get("/joint_setpoint")
@@ -717,9 +627,13 @@ def _load_bag_columns(path: Path) -> RunData | None:
         st, keep = _last_per_stamp(_stamps(sp)[valid])
         msg = valid[keep]
         widths = nq[msg]
-        if widths.min() != widths.max():
-            return None                    # ragged setpoints: as the message path has it
         w = int(widths[0])
+        if widths.min() != widths.max():
+            # Setpoints of several lengths (not of one arm): those as long as the first.
+            same = widths == w
+            run.notes.append(f"/joint_setpoint holds setpoints of {len(set(widths.tolist()))} lengths: the "
+                             f"{int(same.sum())} of {w} joints (the first one's) are used")
+            st, msg = st[same], msg[same]
         run.t_sp = st / NS
         run.q_sp = np.ascontiguousarray(pos.values[prow[msg], :w])
         run.qd_sp = np.full((msg.size, w), np.nan)
@@ -779,7 +693,12 @@ def _load_bag_columns(path: Path) -> RunData | None:
         run.missing.append("/resolver_state")
 
     diag = topics.get("/diagnostics")
-    _sim_final(run, diag.messages if diag is not None else [])
+    _sim_final(run, diag.messages if diag is not None and diag.messages is not None else [])
+
+    if run.t is None and run.t_sp is None and run.t_x is None and run.t_res is None:
+        raise LoadError(f"bag {path}: none of the topics of a redlink run "
+                        f"({', '.join(ANALYSIS_TOPICS)}, /joint_states) has messages"
+                        + (f"; it holds {', '.join(present)}" if present else "; it holds no messages"))
     _missing_problem(run, path)
     return run
 

@@ -3,8 +3,8 @@
 ``redlink run`` prints them when a run ends. They are decoded column-wise from the raw
 CDR bytes (:mod:`.fastcdr`, as :func:`.loaders.load_bag` does): 0.24 s for the bag of a
 20 s 4R run (30 MB), where decoding every message with rosbags took 2.3 s. Bags the
-column path cannot vouch for (truncated, unusual) are read message by message, with the
-same result (tested on both paths).
+column path cannot vouch for (truncated, unusual) are read message by message and turned
+into the same columns, so one computation makes the summary (tested on both paths).
 """
 
 from __future__ import annotations
@@ -26,10 +26,6 @@ SUMMARY_SPEC = {
 }
 
 
-def _stamp(msg) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
 def bag_run_summary(path: str | pathlib.Path, *, fast: bool = True) -> dict:
     """Counts per topic, Cartesian tracking error (``/ee_pose`` against ``/cp_target`` at
     equal stamps, the last message of each stamp), joint tracking error and peak torques
@@ -49,9 +45,7 @@ def bag_run_summary(path: str | pathlib.Path, *, fast: bool = True) -> dict:
         inverse = {t: n for n, t in names.items()}
         topics = read_columns(path, {inverse.get(t, t): spec for t, spec in SUMMARY_SPEC.items()})
         if topics is not None:
-            out = _from_columns(path, {names.get(k, k): v for k, v in topics.items()})
-            if out is not None:
-                return out
+            return _from_columns(path, {names.get(k, k): v for k, v in topics.items()})
     return _from_messages(path, names)
 
 
@@ -88,29 +82,27 @@ def _final_status(out: dict, diagnostics) -> None:
 
 
 def _from_messages(path, names: dict | None = None) -> dict:
+    """The summary from decoded messages (a bag the column path cannot read: truncated,
+    unusual): they become the same columns (:func:`.fastcdr.columns_from_messages`) and
+    the one computation (:func:`_from_columns`) makes the summary."""
+    from .fastcdr import Topic, columns_from_messages
     data = read_bag(path, recover=True)
-    out: dict = {"bag": str(path), "counts": {t: len(v) for t, v in data.items()}}
+    counts = {t: len(v) for t, v in data.items()}
     data = {(names or {}).get(k, k): v for k, v in data.items()}
-    targets = {_stamp(m): (m.x, m.y) for _, m in data.get("/cp_target", [])}
-    poses = {_stamp(m): (m.pose.position.x, m.pose.position.y) for _, m in data.get("/ee_pose", [])}
-    if targets and poses:
-        st, sp = sorted(targets), sorted(poses)
-        _tracking(out, np.array(st, dtype=np.int64), np.array([targets[s] for s in st]),
-                  np.array(sp, dtype=np.int64), np.array([poses[s] for s in sp]))
-    ctl = [m for _, m in data.get("/controller_state", [])]
-    if ctl:
-        errs = [np.asarray(m.error, dtype=float) for m in ctl]
-        taus = [np.asarray(m.output, dtype=float) for m in ctl]
-        n = taus[0].size
-        _controller(out, np.concatenate(errs), np.concatenate(taus),
-                    np.array([t for t in taus if t.size == n]).reshape(-1, n))
-    _final_status(out, data.get("/diagnostics", []))
-    return out
+    topics = {}
+    for topic, (msgtype, wanted) in SUMMARY_SPEC.items():
+        msgs = data.get(topic, [])
+        log_times = np.array([t for t, _ in msgs], dtype=np.int64)
+        topics[topic] = (Topic(msgtype, log_times, messages=list(msgs)) if wanted is None else
+                         Topic(msgtype, log_times, columns=columns_from_messages([m for _, m in msgs], wanted)))
+    return _from_columns(path, topics, counts)
 
 
-def _from_columns(path, topics) -> dict | None:
-    """The summary from column-wise decoded topics; None where the message path must do it."""
-    counts = {t: v["count"] for t, v in bag_summary(path)["topics"].items()}
+def _from_columns(path, topics, counts: dict | None = None) -> dict:
+    """The summary from the topics as columns (either reader's); ``counts`` per topic
+    (default: the bag's metadata)."""
+    if counts is None:
+        counts = {t: v["count"] for t, v in bag_summary(path)["topics"].items()}
     out: dict = {"bag": str(path), "counts": counts}
     target, pose = topics.get("/cp_target"), topics.get("/ee_pose")
     if target is not None and target.size and pose is not None and pose.size:
