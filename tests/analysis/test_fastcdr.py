@@ -378,6 +378,36 @@ def _get(msg, path):
     return msg
 
 
+def test_columns_from_messages_equal_the_decoders_on_every_field(test_store):
+    """The message path's columns (built from rosbags' objects) equal the decoder's (built
+    from the bytes) on every leaf of the test type: rows, counts, values and their padding,
+    dtypes, strings; so one computation can take either."""
+    rng = np.random.default_rng(5)
+    msgtype = "test_msgs/msg/Outer"
+    msgs = [random_outer(test_store, rng, k) for k in range(200)]
+    raws = [bytes(test_store.serialize_cdr(m, msgtype)) for m in msgs]
+    ref = [test_store.deserialize_cdr(r, msgtype) for r in raws]
+    decoded = fastcdr.decode_messages(raws, msgtype, test_store.fielddefs, LEAVES)
+    built = fastcdr.columns_from_messages(ref, LEAVES)
+    assert set(built) == set(decoded)
+    for path, kind in LEAVES.items():
+        a, b = decoded[path], built[path]
+        assert a.kind == b.kind and (a.rows is None) == (b.rows is None), path
+        if a.rows is not None:
+            assert a.rows.tolist() == b.rows.tolist(), path
+        if kind == "string":
+            assert [a.text(j) for j in range(len(a._starts))] == [b.text(j) for j in range(len(b._starts))], path
+            continue
+        assert a.values.dtype == b.values.dtype and a.values.shape == b.values.shape, path
+        assert a.values.tobytes() == b.values.tobytes(), path      # padding (NaN / 0) included
+        if a.counts is not None:
+            assert a.counts.tolist() == b.counts.tolist(), path
+    # A field the messages lack: no column when optional, an error when not.
+    assert "nope" not in fastcdr.columns_from_messages(ref, {"nope": "float64?"})
+    with pytest.raises(ValueError, match="nope"):
+        fastcdr.columns_from_messages(ref, {"nope": "float64"})
+
+
 def test_decoder_equals_rosbags_on_every_field(test_store):
     rng = np.random.default_rng(3)
     msgtype = "test_msgs/msg/Outer"

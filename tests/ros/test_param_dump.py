@@ -59,19 +59,22 @@ def _dump(probe, name, proc):
 
 
 def _stop(proc):
-    """SIGINT; the node stops. Its exit code is checked by the test below, apart: a node
-    whose parameter services were called aborts at exit in this set-up (main too)."""
+    """SIGINT; the node stops within 30 s, with exit 0 or the known abort at interpreter
+    exit (test_a_node_stops_after_a_param_dump): any other exit, or none, fails."""
     code = proc.stop(timeout=30)
-    assert code in (0, -6), proc.output()
+    assert code == 0 or (code == -6 and "terminate called without an active exception" in proc.output()), \
+        (code, proc.output())
 
 
-@pytest.mark.xfail(strict=False, reason="open, found on main as well: after a ros2 param dump from a probe that "
-                   "stays on the domain, the node's process aborts at exit ('terminate called without an active "
-                   "exception', -6) with only the main thread left; not seen when the dumping process has exited")
-def test_a_node_exits_0_after_a_param_dump(procs, probe):
+def test_a_node_stops_after_a_param_dump(procs, probe):
+    """After a ``ros2 param dump`` from a probe that stays on the domain, SIGINT stops the
+    node within 30 s, with exit 0 or, an open bug (found on main as well, not seen when the
+    dumping process has exited), the C++ runtime's abort at interpreter exit ('terminate
+    called without an active exception', -6, only the main thread left): any other exit,
+    or none, fails. (Was an xfail that could not fail.)"""
     ctl = _start(procs, "computed_torque_controller", PARAMS)
     _dump(probe, "computed_torque_controller", ctl)
-    assert ctl.stop(timeout=30) == 0, ctl.output()
+    _stop(ctl)
 
 
 def _start(procs, name, params_file, extra=()):
