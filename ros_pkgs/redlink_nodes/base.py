@@ -473,8 +473,18 @@ class RedlinkNode(Node):
         self.get_logger().info(f"real time: {self.status_values['realtime_scheduling']}")
 
 
+#: Signals that arrived while a node was being built (:func:`_sigterm_as_interrupt`).
+_SIGNALLED: list[int] = []
+
+
 def _sigterm_as_interrupt(signum, frame):
-    """SIGTERM behaves like Ctrl-C, so every node shuts down through the same clean path."""
+    """SIGTERM behaves like Ctrl-C, so every node shuts down through the same clean path.
+
+    The signal is also noted: a KeyboardInterrupt raised while Python runs a ``__del__``
+    (llvmlite's, numba's compiler objects collected during a node's start-up) is printed
+    as "Exception ignored" and lost, and the node then ran on and never stopped (a test's
+    controller did not exit within 30 s of its SIGINT). The spinning loop stops on the note."""
+    _SIGNALLED.append(signum)
     raise KeyboardInterrupt
 
 
@@ -662,6 +672,7 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
         for n in nodes:
             executor.add_node(n)
             n.executor_ref = executor
+        stop.extend(_SIGNALLED)          # a signal whose KeyboardInterrupt was lost while building
         if run is not None:
             run(executor, nodes, lambda: bool(stop))
         else:
