@@ -36,6 +36,9 @@ JUMP_MAX = 1.0           # rad/s between two setpoints
 HOLD_DRIFT = 1e-4        # m
 ACCEL_STEP = 0.05        # m/s² per period (a goal's own jerk here is below 0.01)
 DT = 0.001
+#: s: the stream's watchdog here: a teleop process at normal priority on a loaded 2-core
+#: machine was starved for more than the default 0.1 s between two of its commands.
+STREAM_TIMEOUT = 0.5
 OVERRIDE = "manipulability"   # the second goal's objective (the stack's: posture_manipulability)
 
 
@@ -48,7 +51,8 @@ class Stack:
         self.out, self.err = base / "up.stdout", base / "up.stderr"
         with self.out.open("wb") as fo, self.err.open("wb") as fe:
             self.popen = subprocess.Popen([sys.executable, "-m", "redlink_nodes.cli", "up", SCENARIO, "--record",
-                                           "--domain-id", str(domain_id), "--bags", str(base / "bags")],
+                                           "--domain-id", str(domain_id), "--bags", str(base / "bags"),
+                                           "--set", f"goals.stream_timeout={STREAM_TIMEOUT}"],
                                           stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, env=self.env,
                                           cwd=str(base), start_new_session=True)
         self.code = None
@@ -167,10 +171,12 @@ def test_a_cancel_half_way_comes_to_rest_and_a_new_goal_preempts(stack, outcomes
     assert 0.05 < out["progress"] < 1.0, out
     outcomes["canceled"] = out
     # Preemption: a second client's goal while the first one runs (a slow one, 60 s, so that
-    # the second client, which took 24 s to start at load 10, comes in mid-way; it ends the
-    # first one as soon as it comes, so the length costs nothing).
+    # the second client, which took 24 s to start at load 10, comes in mid-way; trapezoidal
+    # with 3 s ramps, because a stop takes the scaling's ramp time: a quintic's is half its
+    # duration, and a 60 s quintic's stop took 30 s).
     first = subprocess.Popen([sys.executable, "-m", "redlink_nodes.cli", "goal", "line", "--to", "0.2", "0.1",
-                              "--duration", "60", "--posture", "constant", "--json", "--domain-id",
+                              "--duration", "60", "--scaling", "trapezoidal", "--blend", "0.05",
+                              "--posture", "constant", "--json", "--domain-id",
                               str(stack.domain_id)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=stack.env, cwd=str(stack.base))
     try:
@@ -210,15 +216,17 @@ def test_a_streamed_teleop_is_followed_and_its_watchdog_brings_the_arm_to_rest(s
     stack.ready_line()
     start, phi = (outcomes["preempting"]["stop_x"], outcomes["preempting"]["stop_y"]), outcomes["preempting"]["stop_phi"]
     end = (start[0] + 0.03, start[1] + 0.05)
-    report = stack.base / "teleop.json"
+    report, stop = stack.base / "teleop.json", stack.base / "teleop.stop"
     teleop = subprocess.Popen([sys.executable, str(Path(__file__).with_name("teleop.py")), *map(str, start),
-                               *map(str, end), str(phi), "6", str(report)], stdout=subprocess.PIPE,
+                               *map(str, end), str(phi), "2", str(stop), str(report)], stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True, env=dict(stack.env, ROS_DOMAIN_ID=str(stack.domain_id)),
                               cwd=str(stack.base))
     try:
         _wait_for_log(stack, "following the stream on /cp_command")
         code, out, err = stack.goal("line", "--to", "0.25", "0.0", "--duration", "1", "--posture", "constant")
         assert code == 2 and "once the stream on /cp_command has stopped" in out["reason"], (out, err)
+        time.sleep(2.5)          # the ramp's end held for a while (it started before the goal client)
+        stop.touch()
         assert teleop.wait(timeout=120) == 0, teleop.communicate()[0]
     finally:
         if teleop.poll() is None:
@@ -256,8 +264,10 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
     events = [json.loads(m.data) for _, m in data["/path_events"]]
     kinds = [e["event"] for e in events]
     assert kinds.count("succeeded") == 5 and kinds.count("rejected") == 5, kinds
-    for kind in ("stream_started", "stream_stale", "stream_stopped"):
-        assert kinds.count(kind) == 1, kinds
+    # One stream, unless the teleop was starved beyond the watchdog mid-way (then each
+    # pause is a stream of its own: started, stale, stopped).
+    streams = kinds.count("stream_started")
+    assert streams >= 1 and kinds.count("stream_stale") == kinds.count("stream_stopped") == streams, kinds
     assert kinds.count("canceled") == 1 and kinds.count("preempted") == 1 and kinds[0] == "ready", kinds
     # Targets by index (the recorder may lose some on a loaded machine: only consecutive pairs count).
     targets = {m.index: m for _, m in data["/cp_target"]}
@@ -301,7 +311,7 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
     # The stream: its targets within the stream's caps (no velocity step), then at rest where
     # the watchdog stopped them, near the teleop's last command (it held there 3 s).
     started = next(ev for ev in events if ev["event"] == "stream_started")
-    stopped = next(ev for ev in events if ev["event"] == "stream_stopped")
+    stopped = [ev for ev in events if ev["event"] == "stream_stopped"][-1]
     first = min(k for k in idx if targets[k].header.stamp.sec + targets[k].header.stamp.nanosec * 1e-9 >= started["t"])
     dx, dv, _ = steps(first, stopped["index"])
     assert dx <= cfg["goals.stream_speed_max"] * DT + 1e-12, dx
@@ -316,7 +326,7 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
             if st.name.endswith("path_server"):
                 diag.update({kv.key: kv.value for kv in st.values})
     assert (diag.get("dropped_stream_non_finite"), diag.get("dropped_stream_unreachable"), diag.get("stream_stale"),
-            diag.get("streams")) == ("1", "1", "1", "1"), diag
+            diag.get("streams")) == ("1", "1", str(streams), str(streams)), diag
     cancel = next(ev for ev in events if ev["event"] == "canceled")
     # Comes to rest: the targets after the canceled goal's result are at rest where it says it stopped.
     rest = [k for k in idx if targets[k].header.stamp.sec + targets[k].header.stamp.nanosec * 1e-9 > cancel["t"]][:50]
