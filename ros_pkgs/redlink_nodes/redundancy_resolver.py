@@ -74,6 +74,9 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         steps = sc.step_count(cfg, self.trajectory)
         schedule = self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism, steps))
         self.resolver.reset(q0)
+        # A standing stack holds for minutes between goals: the same target at rest, answered
+        # by the same setpoint at rest without a solve (RedundancyResolver.resolve).
+        self.resolver.hold_at_rest = bool(cfg["sim.standing"])
         self.dt = cfg["sim.dt"]
         self.step_ns = sc.stamp_ns(1, self.dt)
         self.lockstep = cfg["sim.mode"] == "lockstep"

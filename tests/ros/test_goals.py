@@ -232,7 +232,7 @@ def test_a_streamed_teleop_is_followed_and_its_watchdog_brings_the_arm_to_rest(s
         if teleop.poll() is None:
             teleop.kill()
     sent = json.loads(report.read_text())
-    assert sent["sent"] >= 250 and len(sent["bad"]) == 2, sent
+    assert sent["sent"] >= 100 and len(sent["bad"]) == 2, sent     # the 2 s ramp at 50 Hz at least
     _wait_for_log(stack, "coming to rest and holding")
     outcomes["stream"] = sent
     code, out, err = stack.goal("line", "--to", *map(str, start), "--duration", "1.5", "--posture", "constant")

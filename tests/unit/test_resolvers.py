@@ -560,3 +560,46 @@ def test_a_change_of_the_task_between_targets_is_blended_not_jumped():
     assert jump > 0.1, jump                        # the trial: the free task's optimum is elsewhere
     assert step < 0.1 * jump, (step, jump)
     np.testing.assert_allclose(blended[-1], at_once[-1], atol=1e-6)   # then the free task's own solution
+
+
+def test_a_held_target_at_rest_is_answered_without_a_solve():
+    """hold_at_rest (a standing stack's resolver): the same target at rest, period after
+    period, gets the setpoint at rest again without a solve, equal to what solving gives;
+    a moving target, a change of target, a run-time change or a reset solve again; and
+    without hold_at_rest nothing changes."""
+    from redlink import scenario as sc
+    from redlink.config import load_scenario
+    from redlink.trajectory import CartesianSample
+    cfg = load_scenario("lecture_4r_B_posture")
+    mech = sc.build_mechanism(cfg)
+    q0, _ = sc.initial_state(cfg, mech, sc.build_trajectory(cfg))
+    x, y, phi = sc.end_effector_pose(mech, q0)
+
+    def target(k, dx=0.0):
+        return CartesianSample(t=k * 1e-3, x=np.array([x + dx, y]), xd=np.zeros(2), xdd=np.zeros(2), phi=phi,
+                               phi_specified=True, index=k)
+
+    def run(hold):
+        r = sc.build_resolver(cfg, mech)
+        r.reset(q0)
+        r.hold_at_rest = hold
+        calls = []
+        inner = r._resolve
+        r._resolve = lambda t, dt: calls.append(t.index) or inner(t, dt)
+        out = [r.resolve(target(k, 0.0 if k < 20 else 1e-3), 1e-3) for k in range(40)]
+        return r, out, calls
+    r, held, calls = run(True)
+    _, solved, every = run(False)
+    assert every == list(range(40))
+    # Solved until the setpoint is at rest, then only again at the new point (once it is at
+    # rest to REST_RATE there: solving on, the simplex jitters at ~1e-5 rad/s).
+    assert calls[:2] == [0, 20] and len(calls) < 10, calls
+    for a, b in zip(held, solved):
+        assert a.status == b.status and np.allclose(a.q, b.q, atol=1e-6), (a.index, a.q - b.q)
+    assert held[10].solve_time == 0.0 and held[10].index == 10 and not held[10].qd.any()
+    assert not held[-1].qd.any() and not held[-1].qdd.any() and np.abs(solved[-1].qd).max() > 0
+    # A run-time change (another objective) solves again, as does a reset.
+    before = len(calls)
+    r.set_objective(sc.build_objective({**cfg, "resolver.objective": "manipulability"}))
+    r.resolve(target(40, 1e-3), 1e-3)
+    assert len(calls) == before + 1

@@ -70,6 +70,20 @@ class ResolverStatus(IntEnum):
     LOW_TRANSMISSION = 6
 
 
+#: rad/s: a setpoint this slow on every joint is at rest for ``hold_at_rest``.
+REST_RATE = 1e-4
+
+
+def _rest_key(target: CartesianSample):
+    """What identifies a target at rest (position, and the posture when specified), or
+    None when it moves (any velocity or acceleration not exactly zero)."""
+    if (target.xd.any() or target.xdd.any() or target.phid != 0.0 or target.phidd != 0.0
+            or not target.is_finite()):
+        return None
+    return (float(target.x[0]), float(target.x[1]), bool(target.phi_specified),
+            float(target.phi) if target.phi_specified else 0.0)
+
+
 @dataclass
 class ResolverStep:
     """One resolver output: the joint setpoint (rad, rad/s, rad/s²) and its report."""
@@ -187,6 +201,11 @@ class RedundancyResolver:
         self.task_blend_time = 0.0
         self._last_task = None   # (phi_specified, phi) of the last target resolved
         self._limits = None      # (mechanism, q_min, q_max as floats) for _within_limits
+        #: A standing stack's hold (set by its resolver node): a target at rest equal to
+        #: the previous one, answered by a setpoint at rest, is answered again with that
+        #: setpoint without solving (:meth:`resolve`).
+        self.hold_at_rest = False
+        self._rest = None        # (target key, step, objective, failed joints, q) of that setpoint
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -197,6 +216,7 @@ class RedundancyResolver:
         self.qd = np.zeros(n)
         self._last_index = -1
         self._last_task = None
+        self._rest = None
 
     def set_objective(self, objective: Objective) -> None:
         """Change the objective at run time (e.g. from a ROS parameter)."""
@@ -283,7 +303,32 @@ class RedundancyResolver:
 
     def resolve(self, target: CartesianSample, dt: float) -> ResolverStep:
         """:meth:`step` plus the blend of a run-time change and the joint-limit guarantee
-        (module docstring): what a node publishes and the runner applies."""
+        (module docstring): what a node publishes and the runner applies.
+
+        With ``hold_at_rest`` (a standing stack's hold: the same target at rest period after
+        period, for minutes), a target at rest equal to the previous one, whose answer was
+        a setpoint at rest to :data:`REST_RATE` (status OK) on the same objective, failed
+        joints and configuration, gets that setpoint again, with q̇ = q̈ = 0, without a
+        solve: the arm holds its configuration with a zero velocity setpoint, and the idle
+        resolver does not solve 1000 times a second. (Solving on, the optimum resolver's
+        simplex keeps jittering along the self-motion at ~1e-5 rad/s after a goal, never
+        exactly at rest; a gradient projection still moving along its self-motion faster
+        than REST_RATE keeps solving until it slows.)"""
+        key = _rest_key(target) if self.hold_at_rest else None
+        rest = self._rest
+        if (key is not None and rest is not None and rest[0] == key and self._blend is None
+                and rest[2] is self.objective and rest[3] is getattr(self, "failed_joints", None)
+                and self.q is not None and np.array_equal(self.q, rest[4])):
+            return replace(rest[1], index=target.index, t=target.t, solve_time=0.0, iterations=0)
+        out = self._resolve(target, dt)
+        self._rest = None
+        if (key is not None and self._blend is None and out.status == ResolverStatus.OK and out.has_setpoint
+                and self.q is not None and float(np.max(np.abs(out.qd), initial=0.0)) <= REST_RATE):
+            at_rest = replace(out, qd=np.zeros_like(out.qd), qdd=np.zeros_like(out.qdd), null_space_velocity=0.0)
+            self._rest = (key, at_rest, self.objective, getattr(self, "failed_joints", None), np.array(self.q))
+        return out
+
+    def _resolve(self, target: CartesianSample, dt: float) -> ResolverStep:
         task = (bool(target.phi_specified), float(target.phi))
         if (self._last_task is not None and task[0] != self._last_task[0] and self.task_blend_time > 0.0
                 and self.q is not None):
