@@ -15,6 +15,27 @@ error is driven by ``M_hat^{-1}`` times the model mismatch and stays bounded but
 non-zero. ``tau`` is clipped at the model's ``tau_max`` and the clipped joints are
 reported.
 
+Where the model is evaluated: the middle of the hold. The simulator (like any digital
+drive) holds ``tau`` for the whole period ``dt`` while q and q̇ move on, so the model
+terms cancelled at the sampled state are stale by the end of the period. Evaluating the
+model at the sampled state leaves, per period, an uncancelled velocity change
+``dt²/2 · (∂q̈/∂q) q̇`` of the error, which the loop's damping ``kd dt`` must beat; for a
+mode of ``∂q̈/∂q`` (held torque) with eigenvalue a > 0 (the light links of a long chain
+buckling under the chain's acceleration) that needs ``a dt < 2 kd``
+(:mod:`redlink.control.stability`, "What a held torque leaves uncancelled"). With a
+period given (``dt``), the controller therefore evaluates ``M_hat`` and ``h_hat`` at the
+state its own error dynamics predict for the middle of the hold,
+
+.. math::
+    q_m = q + \tfrac{dt}{2}\dot q + \tfrac{dt^2}{8} v,\qquad
+    \dot q_m = \dot q + \tfrac{dt}{2} v,\qquad
+    \tau = \hat M(q_m)\,v + \hat h(q_m, \dot q_m)
+
+(the midpoint rule for the torque the plant needs on average over the period). That
+removes the first-order term: the loop stays stable up to ``sqrt(a)·dt ≈ 2.4`` instead of
+``sqrt(2 kd dt)`` (0.35 at the default ω_n = 30 rad/s, dt = 1 ms), at the same cost (one
+inverse-dynamics call). ``hold_point="sample"`` keeps the textbook law at the sample.
+
 Reference: S. M. Asif (../shared/seeds/001), "Computed torque control strategy";
 Spong, Hutchinson, Vidyasagar, *Robot Modeling and Control*, 2nd ed., §9.3 (inverse
 dynamics control).
@@ -29,14 +50,17 @@ import numpy as np
 from ..dynamics.backends import make_dynamics  # serial or closed chains
 from ..dynamics.serial_dynamics import checked_vector
 from ..mechanisms.serial_chain import SerialChain
-from ..validation import ParameterError, finite_array
+from ..validation import ParameterError, finite_array, positive_float
 from ..trajectory.time_scaling import Quintic
 from .stability import gain_problem
 
-__all__ = ["ComputedTorqueController", "ControlOutput", "DEFAULT_OMEGA_N"]
+__all__ = ["ComputedTorqueController", "ControlOutput", "DEFAULT_OMEGA_N", "HOLD_POINTS"]
 
 #: Natural frequency (rad/s) used when neither omega_n nor kp/kd is given.
 DEFAULT_OMEGA_N = 10.0
+
+#: Where the controller evaluates its model over a held period (module docstring).
+HOLD_POINTS = ("midpoint", "sample")
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,7 +109,12 @@ class ComputedTorqueController:
         Dynamics backend for ``M_hat``, ``h_hat`` (:func:`~redlink.dynamics.make_dynamics`).
     dt : float, optional
         Control period (s). Given, gains the sampled loop cannot keep stable at it with a
-        gain margin of 2 are refused (:mod:`redlink.control.stability`).
+        gain margin of 2 are refused (:mod:`redlink.control.stability`), and the model is
+        evaluated at the middle of the hold (``hold_point``).
+    hold_point : str
+        Where the model is evaluated (module docstring): ``"midpoint"`` (default) the state
+        predicted for ``t + dt/2``, which needs ``dt``; ``"sample"`` the measured state (the
+        continuous-time law, which is what ``dt=None`` gives too).
 
     With no gains at all, ``omega_n = DEFAULT_OMEGA_N`` (10 rad/s). (The scenario
     config has ``controller.omega_n`` plus optional per-joint ``kp``/``kd`` overrides.)
@@ -99,12 +128,19 @@ class ComputedTorqueController:
     """
 
     def __init__(self, model_chain: SerialChain, omega_n=None, kp=None, kd=None, backend: str = "auto",
-                 dt: float | None = None):
+                 dt: float | None = None, hold_point: str = "midpoint"):
+        if hold_point not in HOLD_POINTS:
+            raise ParameterError("controller.hold_point", hold_point, f"one of {', '.join(HOLD_POINTS)}")
+        if dt is not None:
+            dt = positive_float("sim.dt", dt, unit="s")
         self.model = make_dynamics(model_chain, backend)
         self.chain = model_chain
         self.n = model_chain.n
         self._tau_max = model_chain.tau_max
         self.dt = dt
+        self.hold_point = hold_point
+        # Half the hold over which the model is centred (s); 0 evaluates it at the sample.
+        self._half_hold = 0.5 * dt if (dt is not None and hold_point == "midpoint") else 0.0
         self._blend = None   # a gain change in progress (set_gains with blend_steps)
         self.set_gains(omega_n=omega_n, kp=kp, kd=kd)
 
@@ -203,8 +239,15 @@ class ComputedTorqueController:
         e = q_des - q
         ed = qd_des - qd
         v = qdd_des + self._kd * ed + self._kp * e
+        h = self._half_hold
+        if h > 0.0:
+            # The state the error dynamics q̈ = v predict for the middle of the hold.
+            q_model = q + h * qd + (0.5 * h * h) * v
+            qd_model = qd + h * v
+        else:
+            q_model, qd_model = q, qd
         # M_hat v + h_hat in one inverse-dynamics call (RNEA / O(n^2)), no M formed.
-        tau_u = self.model.inverse_dynamics(q, qd, v)
+        tau_u = self.model.inverse_dynamics(q_model, qd_model, v)
         sat = np.abs(tau_u) > self._tau_max
         tau = np.clip(tau_u, -self._tau_max, self._tau_max) if sat.any() else tau_u.copy()
         return ControlOutput(tau, tau_u, e, ed, sat, v)

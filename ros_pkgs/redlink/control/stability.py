@@ -36,6 +36,45 @@ which are linear in (kp, kd): a blend between two accepted gain sets is accepted
 a sampled double integrator is unstable at every dt). tests/unit/test_parameter_safety.py
 runs the sampled loop and the real plant just inside (stable) and beyond (diverges) the
 bound.
+
+What a held torque leaves uncancelled (issue 16). The double integrator above assumes the
+model terms the controller cancels stay what they were at the sample. They do not: over
+the period q and q̇ move, and with the torque held the plant's acceleration changes as
+``∂q̈/∂q`` (the velocity part ``∂q̈/∂q̇`` is negligible here: dt·|eig| <= 0.009 on the
+200-link arm up to its divergence). Linearised about the path, one modal coordinate y of
+the joint error (the gains are the same on every joint, so the modes of
+``A = ∂q̈/∂q|_τ`` decouple) obeys, inside a period,
+
+.. math::
+    \ddot y = a\,(y - y_e) + u_k,\qquad u_k = -k_p y_k - k_d \dot y_k
+
+where a is an eigenvalue of A (1/s²) and y_e the state at which the controller evaluated
+its model: ``y_e = y_k`` at the sample, ``y_e = y_k + dt/2·ẏ_k + dt²/8·u_k`` at the
+middle of the hold (``controller.hold_point``). With s = √a and z = s·dt the period map is
+exact (:func:`held_torque_mode_map`):
+
+.. math::
+    y_{k+1} = y_k\cosh z + \dot y_k \frac{\sinh z}{s} + (u_k - a y_e)\frac{\cosh z - 1}{a},\qquad
+    \dot y_{k+1} = y_k\,s\sinh z + \dot y_k\cosh z + (u_k - a y_e)\frac{\sinh z}{s}
+
+and the loop is stable when its spectral radius is below 1 for every mode. Two kinds of
+mode matter on a long chain of light links (measured: ``bench/hyper_stability.py``):
+
+* **a > 0, buckling**: while the chain accelerates, the links behind are pushed and the
+  light ones buckle (growth rate √a up to 1100 1/s on the 200-link arm of 2.5 mm, 5 g links,
+  trajectory B over 1 s). Evaluated at the sample, the velocity factor is
+  ``cosh z - kd·dt·sinh(z)/z ≈ 1 + z²/2 - kd·dt``: stable only while
+  **a·dt < 2·kd** (z < √(2 kd dt), 0.35 at ω_n = 30 rad/s, dt = 1 ms). Evaluated at the
+  middle of the hold the z² term cancels (``cosh z - (z/2) sinh z = 1 - z⁴/24 ...``):
+  stable while **√a·dt < 2.4** (2.39 at ω_n·dt = 0.03, 2.13 at 0.5).
+* **a < 0, tension waves** (ω = √-a; the chain under centrifugal tension; ω·dt up to 1.9 on
+  the 200-link arm, 3.0 on the 500-link arm): stable at either point while **ω·dt < π**,
+  the Nyquist limit of a sampled loop; beyond it no choice of evaluation point helps and
+  only a shorter period does. The simulator's RK4 has its own limit on these modes,
+  ω·dt/substeps < 2√2.
+
+:func:`held_torque_modes` computes the eigenvalues of A at a state by central differences
+of the forward dynamics, :func:`held_torque_radius` the largest spectral radius over them.
 """
 
 from __future__ import annotations
@@ -80,3 +119,58 @@ def closed_loop_matrix(kp: float, kd: float, dt: float) -> np.ndarray:
     docstring): its spectral radius below 1 is the exact stability condition."""
     return np.array([[1.0 - 0.5 * kp * dt * dt, dt - 0.5 * kd * dt * dt],
                      [-kp * dt, 1.0 - kd * dt]])
+
+
+HOLD_POINT_OFFSETS = {"sample": (0.0, 0.0), "midpoint": (0.5, 0.125)}
+"""Where the controller evaluates its model, as ``y_e = y + c1·dt·ẏ + c2·dt²·u``."""
+
+
+def held_torque_mode_map(a, kp: float, kd: float, dt: float, hold_point: str = "midpoint") -> np.ndarray:
+    """The exact 2×2 period map ``[y, ẏ]_{k+1} = P [y, ẏ]_k`` of one mode of the error
+    (module docstring, "What a held torque leaves uncancelled").
+
+    ``a`` (1/s², real or complex) an eigenvalue of ``∂q̈/∂q`` at the held torque; ``kp``
+    (1/s²), ``kd`` (1/s) the gains; ``dt`` (s) the period; ``hold_point`` "midpoint" or
+    "sample". ``a = 0`` gives :func:`closed_loop_matrix`.
+    """
+    c1, c2 = HOLD_POINT_OFFSETS[hold_point]
+    a = complex(a)
+    u = np.array([-kp, -kd], dtype=complex)                      # u_k = u · [y, ẏ]
+    y_e = np.array([1.0, c1 * dt], dtype=complex) + c2 * dt * dt * u
+    forcing = u - a * y_e                                          # constant over the period
+    if abs(a) * dt * dt < 1e-8:                                   # series: no cancellation error
+        z2 = a * dt * dt
+        ch, sh_s, cm = 1.0 + z2 / 2, dt * (1.0 + z2 / 6), dt * dt * (0.5 + z2 / 24)
+        s_sh = a * dt * (1.0 + z2 / 6)
+    else:
+        s = np.sqrt(a)
+        z = s * dt
+        ch, sh_s, cm, s_sh = np.cosh(z), np.sinh(z) / s, (np.cosh(z) - 1.0) / a, s * np.sinh(z)
+    P = np.array([[ch, sh_s], [s_sh, ch]], dtype=complex) + np.outer([cm, sh_s], forcing)
+    return P.real if abs(a.imag) == 0.0 else P
+
+
+def held_torque_radius(modes, kp: float, kd: float, dt: float, hold_point: str = "midpoint") -> tuple[float, complex]:
+    """``(largest spectral radius, its mode a)`` of :func:`held_torque_mode_map` over
+    ``modes`` (eigenvalues of ``∂q̈/∂q``, 1/s²): the loop is stable below 1."""
+    worst, worst_a = 0.0, 0j
+    for a in np.atleast_1d(modes):
+        r = float(np.abs(np.linalg.eigvals(held_torque_mode_map(a, kp, kd, dt, hold_point))).max())
+        if r > worst:
+            worst, worst_a = r, complex(a)
+    return worst, worst_a
+
+
+def held_torque_modes(model, q, qd, tau, eps: float = 1e-7) -> np.ndarray:
+    """Eigenvalues (1/s², complex (n,)) of ``A = ∂q̈/∂q`` at ``(q, qd)`` (rad, rad/s) under
+    the held torque ``tau`` (N·m), by central differences of ``model.forward_dynamics``
+    (2n calls, step ``eps`` rad)."""
+    q = np.asarray(q, dtype=float)
+    n = q.size
+    A = np.empty((n, n))
+    for i in range(n):
+        qp, qm = q.copy(), q.copy()
+        qp[i] += eps
+        qm[i] -= eps
+        A[:, i] = (model.forward_dynamics(qp, qd, tau) - model.forward_dynamics(qm, qd, tau)) / (2.0 * eps)
+    return np.linalg.eigvals(A)
