@@ -27,9 +27,9 @@ period given (``dt``), the controller therefore evaluates ``M_hat`` and ``h_hat`
 state its own error dynamics predict for the middle of the hold,
 
 .. math::
-    q_m = q + \tfrac{dt}{2}\dot q + \tfrac{dt^2}{8} v,\qquad
-    \dot q_m = \dot q + \tfrac{dt}{2} v,\qquad
-    \tau = \hat M(q_m)\,v + \hat h(q_m, \dot q_m)
+    q_m = q + \\tfrac{dt}{2}\\dot q + \\tfrac{dt^2}{8} v,\\qquad
+    \\dot q_m = \\dot q + \\tfrac{dt}{2} v,\\qquad
+    \\tau = \\hat M(q_m)\\,v + \\hat h(q_m, \\dot q_m)
 
 (the midpoint rule for the torque the plant needs on average over the period). That
 removes the first-order term: the loop stays stable up to ``sqrt(a)·dt ≈ 2.4`` instead of

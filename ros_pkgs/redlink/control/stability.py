@@ -46,7 +46,7 @@ the joint error (the gains are the same on every joint, so the modes of
 ``A = ∂q̈/∂q|_τ`` decouple) obeys, inside a period,
 
 .. math::
-    \ddot y = a\,(y - y_e) + u_k,\qquad u_k = -k_p y_k - k_d \dot y_k
+    \\ddot y = a\\,(y - y_e) + u_k,\\qquad u_k = -k_p y_k - k_d \\dot y_k
 
 where a is an eigenvalue of A (1/s²) and y_e the state at which the controller evaluated
 its model: ``y_e = y_k`` at the sample, ``y_e = y_k + dt/2·ẏ_k + dt²/8·u_k`` at the
@@ -54,8 +54,8 @@ middle of the hold (``controller.hold_point``). With s = √a and z = s·dt the 
 exact (:func:`held_torque_mode_map`):
 
 .. math::
-    y_{k+1} = y_k\cosh z + \dot y_k \frac{\sinh z}{s} + (u_k - a y_e)\frac{\cosh z - 1}{a},\qquad
-    \dot y_{k+1} = y_k\,s\sinh z + \dot y_k\cosh z + (u_k - a y_e)\frac{\sinh z}{s}
+    y_{k+1} = y_k\\cosh z + \\dot y_k \\frac{\\sinh z}{s} + (u_k - a y_e)\\frac{\\cosh z - 1}{a},\\qquad
+    \\dot y_{k+1} = y_k\\,s\\sinh z + \\dot y_k\\cosh z + (u_k - a y_e)\\frac{\\sinh z}{s}
 
 and the loop is stable when its spectral radius is below 1 for every mode. Two kinds of
 mode matter on a long chain of light links (measured: ``bench/hyper_stability.py``):
@@ -68,10 +68,19 @@ mode matter on a long chain of light links (measured: ``bench/hyper_stability.py
   middle of the hold the z² term cancels (``cosh z - (z/2) sinh z = 1 - z⁴/24 ...``):
   stable while **√a·dt < 2.4** (2.39 at ω_n·dt = 0.03, 2.13 at 0.5).
 * **a < 0, tension waves** (ω = √-a; the chain under centrifugal tension; ω·dt up to 1.9 on
-  the 200-link arm, 3.0 on the 500-link arm): stable at either point while **ω·dt < π**,
-  the Nyquist limit of a sampled loop; beyond it no choice of evaluation point helps and
-  only a shorter period does. The simulator's RK4 has its own limit on these modes,
-  ω·dt/substeps < 2√2.
+  the 200-link arm, 3.0 on the 500-link arm): at the middle of the hold stable while
+  **ω·dt < π**, the Nyquist limit of a sampled loop (at the sample 3.10 at ω_n·dt = 0.03,
+  2.33 at 0.5); beyond it no choice of evaluation point helps, only a shorter period. The
+  loop barely damps these modes (radius 0.9994–0.9997 on the 500-link arm at dt = 0.5 ms),
+  so there what the mode map neglects decides: ``∂q̈/∂q̇`` (dt·|eig| ≈ 0.005) and the
+  coupling of the modes give a measured radius of 1.002–1.005, and that run diverges.
+  The simulator's RK4 has its own limit on these modes, ω·dt/substeps < 2√2.
+
+Measured on the uniform 200-link arm (trajectory B over 1 s, ω_n = 30 rad/s, dt = 1 ms;
+``bench/hyper_stability.py``): the largest buckling mode √a = 574, 884, 1090 1/s at
+t = 0.30, 0.35, 0.38 s; the mode map predicts a period radius of 1.096, 1.346, 1.578 at the
+sample and the whole linearised loop (controller + plant, by finite differences) has
+1.099, 1.346, 1.576; at the middle of the hold the prediction is 0.996–0.998.
 
 :func:`held_torque_modes` computes the eigenvalues of A at a state by central differences
 of the forward dynamics, :func:`held_torque_radius` the largest spectral radius over them.
