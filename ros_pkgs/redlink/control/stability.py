@@ -161,10 +161,13 @@ def held_torque_mode_map(a, kp: float, kd: float, dt: float, hold_point: str = "
 
 def held_torque_radius(modes, kp: float, kd: float, dt: float, hold_point: str = "midpoint") -> tuple[float, complex]:
     """``(largest spectral radius, its mode a)`` of :func:`held_torque_mode_map` over
-    ``modes`` (eigenvalues of ``∂q̈/∂q``, 1/s²): the loop is stable below 1."""
+    ``modes`` (eigenvalues of ``∂q̈/∂q``, 1/s²): the loop is stable below 1; a mode so fast
+    that its map overflows (√a·dt beyond ~700) counts as an infinite radius."""
     worst, worst_a = 0.0, 0j
     for a in np.atleast_1d(modes):
-        r = float(np.abs(np.linalg.eigvals(held_torque_mode_map(a, kp, kd, dt, hold_point))).max())
+        with np.errstate(over="ignore", invalid="ignore"):
+            P = held_torque_mode_map(a, kp, kd, dt, hold_point)
+        r = float(np.abs(np.linalg.eigvals(P)).max()) if np.all(np.isfinite(P)) else np.inf
         if r > worst:
             worst, worst_a = r, complex(a)
     return worst, worst_a

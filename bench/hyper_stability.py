@@ -1,0 +1,138 @@
+"""Why a uniform 200-link arm diverged on trajectory B over 1 s, and why it no longer does
+(issue 16). Not a test: prints the numbers of docs/performance.md, "Hundreds of links".
+
+For one arm (``uniform``, reach 0.5 m, 2 kg/m; gradient projection maximising w, gain 5;
+computed torque ω_n = 30 rad/s; dt = 1 ms; ``trajectory.hold`` 0):
+
+1. ``redlink.runner.run`` with the controller's model evaluated at the sample
+   (``controller.hold_point: sample``, the law before issue 16) and at the middle of the
+   hold (``midpoint``, the default): where each run ends, its tracking.
+2. Along the ``sample`` run, at the given steps: the eigenvalues of ``∂q̈/∂q`` at the held
+   torque (:func:`redlink.control.stability.held_torque_modes`; the largest real part is the
+   buckling mode, the largest magnitude the fastest tension wave), the largest eigenvalue
+   of ``∂q̈/∂q̇`` times dt (the lead of the issue: small), the period radius the mode map
+   predicts for either hold point (:func:`~redlink.control.stability.held_torque_radius`)
+   and the radius measured on the whole loop (controller + RK4 plant) by central
+   differences of one period: above 1 the loop diverges.
+
+Run::
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/hyper_stability.py [--n 200] [--duration 1.0] \\
+        [--steps 100,200,300,350,380]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from redlink import scenario as sc
+from redlink.config import load_scenario
+from redlink.control.stability import held_torque_modes, held_torque_radius
+from redlink.dynamics.backends import make_dynamics
+from redlink.runner import run, summary
+
+
+def scenario(n: int, duration: float, hold_point: str, q0=None, dt: float = 1e-3) -> dict:
+    over = {"mechanism.preset": "uniform", "mechanism.n": n, "mechanism.reach": 0.5,
+            "trajectory.kind": "lecture", "trajectory.name": "B", "trajectory.duration": duration,
+            "trajectory.hold": 0.0, "resolver.method": "gradient_projection",
+            "resolver.objective": "manipulability", "resolver.gain": 5.0, "controller.omega_n": 30.0,
+            "controller.hold_point": hold_point, "sim.dt": dt, "scenario.name": f"hyper_uniform{n}"}
+    if q0 is not None:
+        over["sim.q0"] = [float(v) for v in q0]
+    return load_scenario("lecture_4r_B", over)
+
+
+def period_radius(cfg: dict, mechanism, q, qd, setpoint, eps: float = 1e-8) -> float:
+    """Spectral radius of ∂x_{k+1}/∂x_k, x = (q, q̇), over one period of the scenario's
+    controller and plant (central differences, 4n periods)."""
+    controller = sc.build_controller(cfg, mechanism)
+    model = make_dynamics(mechanism, cfg["sim.backend"])
+    dt, sub = cfg["sim.dt"], cfg["sim.substeps"]
+    n = mechanism.n
+
+    def period(x):
+        qq, vv = x[:n], x[n:]
+        tau = controller.compute(qq, vv, *setpoint).tau
+        for _ in range(sub):
+            qq, vv = model.rk4_step(qq, vv, tau, dt / sub)
+        return np.concatenate((qq, vv))
+
+    x0 = np.concatenate((q, qd))
+    jac = np.empty((2 * n, 2 * n))
+    for i in range(2 * n):
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += eps
+        xm[i] -= eps
+        jac[:, i] = (period(xp) - period(xm)) / (2.0 * eps)
+    return float(np.abs(np.linalg.eigvals(jac)).max())
+
+
+def velocity_modes_dt(model, q, qd, tau, dt: float, eps: float = 1e-6) -> float:
+    """dt · the largest |eigenvalue| of ∂q̈/∂q̇ at the held torque (central differences)."""
+    n = q.size
+    jac = np.empty((n, n))
+    for i in range(n):
+        vp, vm = qd.copy(), qd.copy()
+        vp[i] += eps
+        vm[i] -= eps
+        jac[:, i] = (model.forward_dynamics(q, vp, tau) - model.forward_dynamics(q, vm, tau)) / (2.0 * eps)
+    return float(np.abs(np.linalg.eigvals(jac)).max() * dt)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--n", type=int, default=200, help="links of the uniform arm")
+    parser.add_argument("--duration", type=float, default=1.0, help="trajectory B's duration (s)")
+    parser.add_argument("--dt", type=float, default=1e-3, help="control period sim.dt (s)")
+    parser.add_argument("--steps", default="100,200,300,350,380", help="steps of the sample run to analyse")
+    args = parser.parse_args(argv)
+    base = scenario(args.n, args.duration, "midpoint", dt=args.dt)
+    mech = sc.build_mechanism(base)
+    t0 = time.perf_counter()
+    q0, _ = sc.initial_state(base, mech, sc.build_trajectory(base))
+    print(f"uniform{args.n}: start configuration in {time.perf_counter() - t0:.1f} s; trajectory B over "
+          f"{args.duration:g} s, dt = {args.dt:g} s, omega_n = 30 rad/s")
+    runs = {}
+    for hold_point in ("sample", "midpoint"):
+        cfg = scenario(args.n, args.duration, hold_point, q0, args.dt)
+        result = run(cfg)
+        s = summary(result)
+        runs[hold_point] = (cfg, result)
+        end = "finished" if result.ok else f"diverged: {result.reason}"
+        print(f"  hold_point {hold_point:8s}: {s['steps']} steps, {end}; tracking error max "
+              f"{s['tracking_error_max_m']:.3g} m, joint error max {s['joint_error_max_rad']:.3g} rad, "
+              f"|qd| max {np.abs(result.qd).max():.3g} rad/s (reference {np.abs(result.qd_des).max():.3g})")
+    cfg, result = runs["sample"]
+    model = make_dynamics(mech, "numpy")
+    kp = kd = None
+    wn = cfg["controller.omega_n"]
+    kp, kd = wn * wn, 2.0 * wn
+    dt = cfg["sim.dt"]
+    print()
+    print("| step | t (s) | buckling mode: max Re a (1/s²), √a·dt | fastest tension wave: max |a| (1/s²), ω·dt | "
+          "dt·max|eig ∂q̈/∂q̇| | radius predicted, sample | radius measured, sample | radius predicted, midpoint |"
+          " radius measured, midpoint |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for k in (int(v) for v in args.steps.split(",")):
+        if k >= result.steps:
+            continue
+        q, qd, tau = result.q[k], result.qd[k], result.tau[k]
+        setpoint = (result.q_des[k], result.qd_des[k], result.qdd_des[k])
+        modes = held_torque_modes(model, q, qd, tau)
+        buckling = modes[np.argmax(modes.real)]
+        wave = modes[np.argmax(np.abs(modes))]
+        root = np.sqrt(complex(buckling)).real * dt
+        predicted = {hp: held_torque_radius(modes, kp, kd, dt, hp)[0] for hp in ("sample", "midpoint")}
+        measured = {hp: period_radius(runs[hp][0], mech, q, qd, setpoint) for hp in ("sample", "midpoint")}
+        print(f"| {k} | {k * dt:.3f} | {buckling.real:.3g}, {root:.3f} | {abs(wave):.3g}, "
+              f"{np.sqrt(abs(wave)) * dt:.2f} | {velocity_modes_dt(model, q, qd, tau, dt):.2g} | "
+              f"{predicted['sample']:.4f} | {measured['sample']:.4f} | {predicted['midpoint']:.4f} | "
+              f"{measured['midpoint']:.4f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
