@@ -1,0 +1,52 @@
+"""Hundreds of links through the stack (issue 16): a uniform 200-link arm on trajectory B
+over 1 s, lockstep, five processes, recorded, finishes and equals redlink.runner.
+
+Before issue 16 the same run diverged at t = 0.504 s (the controller's model evaluated at
+the sample: tests/unit/test_held_torque.py). One run of 10.6 s wall time here (the
+launcher's start configuration ~2 s, five node start-ups, 1000 periods at a real-time
+factor of 0.89); 96 s once with a 1000-link simulation and another engineer's ROS tests
+on the same two cores, hence the generous bound.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from redlink.analysis.run_summary import bag_run_summary
+from redlink.config import load_scenario
+from redlink.runner import run
+
+from stack_runs import run_cli
+
+SCENARIO = "lecture_4r_B"
+UNIFORM200_B_1S = {"mechanism.preset": "uniform", "mechanism.n": 200, "mechanism.reach": 0.5,
+                   "trajectory.kind": "lecture", "trajectory.name": "B", "trajectory.duration": 1.0,
+                   "trajectory.hold": 0.0, "resolver.method": "gradient_projection",
+                   "resolver.objective": "manipulability", "resolver.gain": 5.0, "controller.omega_n": 30.0,
+                   "scenario.name": "uniform200_B_1s"}
+#: CI budget for the whole run (s of wall time); measured 10.6 s on a quiet machine.
+WALL_TIME_MAX = 120.0
+
+
+def test_uniform200_lockstep_finishes_and_equals_the_runner(tmp_path):
+    t0 = time.monotonic()
+    r = run_cli(tmp_path / "uniform200", SCENARIO, UNIFORM200_B_1S)
+    wall = time.monotonic() - t0
+    assert r.returncode == 0, r.explain()
+    assert r.steps == 1000
+    d = r.data
+    assert len(d["/joint_states"]) == 1000 and len(d["/effort_command"]) == 1000, r.counts()
+    summary = bag_run_summary(r.bag)
+    assert summary["tracking_error_max_m"] < 5e-4, summary
+    ref = run(load_scenario(SCENARIO, UNIFORM200_B_1S))
+    assert ref.ok and ref.steps == 1000
+    q = np.array([m.position for _, m in d["/joint_states"]])
+    tau = np.array([m.data for _, m in d["/effort_command"]])
+    np.testing.assert_allclose(q, ref.q, rtol=1e-12, atol=1e-12, err_msg="/joint_states position vs runner q")
+    np.testing.assert_allclose(tau, ref.tau, rtol=1e-12, atol=1e-12, err_msg="/effort_command vs runner tau")
+    print(next((line for line in r.stdout.splitlines() if "finished;" in line), r.stdout[-300:]))
+    print(f"uniform200 B 1 s lockstep: {wall:.1f} s wall time, tracking error max "
+          f"{summary['tracking_error_max_m']:.3g} m")
+    assert wall < WALL_TIME_MAX, f"{wall:.1f} s"
