@@ -20,9 +20,29 @@ computed once here and passed as ``sim.q0``.
 
 The growth with n is the slope p of a least-squares fit t ∝ n^p over the five sizes.
 
+Hundreds of links (issue 16), ``--sizes 200 500 1000``: the same columns, plus per n
+
+* the dynamics against a reference measured in the same run: ``controller.compute`` and
+  ``plant.step`` with ``sim.backend: pinocchio`` over the same states, and the ratios
+  (ours / reference; below 1 is faster). Pinocchio's ``Data`` grows as n³ (0.1, 0.55,
+  1.7 GB at n = 100, 200, 300 here; ~8 GB at 500), so from n = 1000 (~60 GB) the
+  reference is the numpy backend (:data:`PINOCCHIO_MAX_N`);
+* the bag's size on disk and the wall time of ``redlink analyze --json`` on it (a new
+  process);
+* the start-up: the start configuration (``initial_state``, in this process, as the
+  launcher computes it), and the stack's wall time outside the control loop (process
+  start-ups to the first period, and the shutdown: the launcher's wall time minus the
+  simulated time over the loop's real-time factor).
+
+Per-size parameters (:data:`SIZE_OVERRIDES`) where the defaults cannot work, each with its
+reason: the 1000-link arm takes ``resolver.gain`` 2.5 (with 5 the resolver's own
+null-space step is unstable: the period map of its setpoint has an eigenvalue −2.49 at the
+path start, so the reference itself diverges in 15 periods; ``bench/hyper_stability.py``).
+
 Run::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_hyper.py [--duration 1.0] [--steps 500]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_hyper.py --sizes 200 500 1000
 """
 
 from __future__ import annotations
@@ -31,6 +51,8 @@ import argparse
 import math
 import pathlib
 import platform
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -42,6 +64,12 @@ from redlink.config import load_scenario
 from redlink_nodes.launcher import launch
 
 SIZES = (5, 10, 20, 50, 100)
+#: Sizes from which the table gets the Pinocchio, bag, analysis and start-up columns.
+HUNDREDS = 200
+#: Largest n with Pinocchio as the dynamics reference (its Data needs ~8 GB at 500).
+PINOCCHIO_MAX_N = 500
+#: Parameters a size needs that the defaults do not give (module docstring).
+SIZE_OVERRIDES = {1000: {"resolver.gain": 2.5}}
 
 
 def scenario(n: int, duration: float, q0=None) -> dict:
@@ -49,32 +77,41 @@ def scenario(n: int, duration: float, q0=None) -> dict:
             "trajectory.kind": "lecture", "trajectory.name": "B", "trajectory.duration": 4.0,
             "trajectory.hold": 0.0, "resolver.method": "gradient_projection", "resolver.objective": "manipulability",
             "resolver.gain": 5.0, "controller.omega_n": 30.0, "sim.duration": duration,
-            "scenario.name": f"hyper_uniform{n}"}
+            "scenario.name": f"hyper_uniform{n}", **SIZE_OVERRIDES.get(n, {})}
     if q0 is not None:
         over["sim.q0"] = [float(v) for v in q0]
     return load_scenario("lecture_4r_B", over)
 
 
-def start_configurations(sizes, duration) -> dict:
-    out = {}
+def start_configurations(sizes, duration) -> tuple[dict, dict]:
+    """The start configuration per n and the seconds its search took."""
+    out, seconds = {}, {}
     for n in sorted(sizes):
         cfg = scenario(n, duration)
+        t0 = time.perf_counter()
         out[n] = sc.initial_state(cfg, sc.build_mechanism(cfg), sc.build_trajectory(cfg))[0]
-    return out
+        seconds[n] = time.perf_counter() - t0
+    return out, seconds
 
 
-def in_process(cfg: dict, steps: int) -> dict:
-    """Median µs per call of resolver.step, controller.compute and plant.step over the path."""
+def in_process(cfg: dict, steps: int, reference_backend: str | None = None) -> dict:
+    """Median µs per call of resolver.step, controller.compute and plant.step over the path;
+    with ``reference_backend``, also controller.compute and plant.step of a controller and a
+    plant on that backend, on the same states and setpoints (keys ``controller_ref``,
+    ``plant_ref``)."""
     mech = sc.build_mechanism(cfg)
     traj = sc.build_trajectory(cfg)
     resolver = sc.build_resolver(cfg, mech)
     controller = sc.build_controller(cfg, mech)
     plant = sc.build_plant(cfg, mech)
+    ref_cfg = dict(cfg, **{"sim.backend": reference_backend}) if reference_backend else None
+    ref_controller = sc.build_controller(ref_cfg, mech) if ref_cfg else None
+    ref_plant = sc.build_plant(ref_cfg, mech) if ref_cfg else None
     q0, qd0 = sc.initial_state(cfg, mech, traj)
     plant.reset(q0, qd0)
     resolver.reset(q0)
     dt = cfg["sim.dt"]
-    times = {"resolver": [], "controller": [], "plant": []}
+    times = {"resolver": [], "controller": [], "plant": [], "controller_ref": [], "plant_ref": []}
     clock = time.perf_counter
     for k in range(steps):
         target = traj.sample(k * dt, index=k)
@@ -84,12 +121,22 @@ def in_process(cfg: dict, steps: int) -> dict:
         s = plant.state
         out = controller.compute(s.q, s.qd, rs.q, rs.qd, rs.qdd)
         t2 = clock()
+        if ref_plant is not None:    # the reference from the same state, before the step
+            ref_plant.reset(s.q, s.qd)
+            t4 = clock()
+            ref_controller.compute(s.q, s.qd, rs.q, rs.qd, rs.qdd)
+            t5 = clock()
+            ref_plant.step(out.tau)
+            t6 = clock()
+            times["controller_ref"].append(t5 - t4)
+            times["plant_ref"].append(t6 - t5)
+        t2b = clock()
         plant.step(out.tau)
         t3 = clock()
         times["resolver"].append(t1 - t0)
         times["controller"].append(t2 - t1)
-        times["plant"].append(t3 - t2)
-    return {k: 1e6 * float(np.median(v)) for k, v in times.items()}
+        times["plant"].append(t3 - t2b)
+    return {k: 1e6 * float(np.median(v)) if v else math.nan for k, v in times.items()}
 
 
 def through_stack(cfg: dict, bags: pathlib.Path) -> dict:
@@ -99,10 +146,20 @@ def through_stack(cfg: dict, bags: pathlib.Path) -> dict:
     summary = bag_run_summary(result.bag)
     values = summary.get("sim_values", {})
     solve = [m.solve_time for _, m in read_bag(result.bag, ["/resolver_state"])["/resolver_state"]]
-    return {"rtf": float(values.get("real_time_factor", "nan")), "solve_us": 1e6 * float(np.median(solve)),
+    rtf = float(values.get("real_time_factor", "nan"))
+    bag_bytes = sum(f.stat().st_size for f in pathlib.Path(result.bag).rglob("*") if f.is_file())
+    t0 = time.perf_counter()
+    analyze = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "analyze", str(result.bag), "--json"],
+                             capture_output=True, text=True)
+    analyze_s = time.perf_counter() - t0
+    if analyze.returncode != 0:
+        raise SystemExit(f"bench_hyper: redlink analyze {result.bag} failed: {analyze.stderr[-500:]}")
+    return {"rtf": rtf, "solve_us": 1e6 * float(np.median(solve)),
             "rtf_total": result.real_time_factor, "bag": result.bag, "steps": len(solve),
             "tracking_error_max_m": summary.get("tracking_error_max_m", math.nan),
-            "latency_median_ms": values.get("latency_median_ms", "–")}
+            "latency_median_ms": values.get("latency_median_ms", "–"),
+            "outside_loop_s": result.wall_time - result.simulated_time / rtf, "wall_s": result.wall_time,
+            "bag_mb": bag_bytes / 1e6, "analyze_s": analyze_s}
 
 
 def slope(ns, ts) -> float:
@@ -121,14 +178,17 @@ def main(argv=None):
     parser.add_argument("--bags", default="bags/bench_hyper", help="where the stack runs are recorded")
     args = parser.parse_args(argv)
     bags = pathlib.Path(args.bags).resolve()
-    starts = start_configurations(args.sizes, args.duration)
+    starts, start_seconds = start_configurations(args.sizes, args.duration)
     rows = []
     for n in args.sizes:
         cfg = scenario(n, args.duration, starts[n])
-        core = in_process(cfg, args.steps)
+        reference = None if n < HUNDREDS else ("pinocchio" if n <= PINOCCHIO_MAX_N else "numpy")
+        core = in_process(cfg, args.steps, reference)
+        core["reference"] = reference
         stack = through_stack(cfg, bags)
         rows.append((n, core, stack))
-        print(f"n = {n}: done ({stack['bag']})", flush=True)
+        print(f"n = {n}: done ({stack['bag']}); in process {core}; stack "
+              f"{ {k: v for k, v in stack.items() if k != 'bag'} }", flush=True)
     import numpy, pinocchio  # noqa: E401  (versions for the record)
     print()
     print(f"python {platform.python_version()}, numpy {numpy.__version__}, pinocchio {pinocchio.__version__}, "
@@ -148,10 +208,23 @@ def main(argv=None):
           f"{slope(ns, [c['controller'] for _, c, _ in rows]):.2f} | "
           f"{slope(ns, [c['plant'] for _, c, _ in rows]):.2f} | "
           f"{slope(ns, [1.0 / s['rtf'] for _, _, s in rows]):.2f} (of 1/RTF) | |")
+    big = [(n, c, s) for n, c, s in rows if n >= HUNDREDS]
+    if big:
+        print()
+        print("| n | reference | controller compute: ours / reference (µs) | plant step: ours / reference (µs) | bag (MB) | "
+              "redlink analyze --json (s) | start configuration (s) | stack outside the control loop: start-ups "
+              "+ shutdown (s) | stack wall time (s) |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+        for n, core, stack in big:
+            print(f"| {n} | {core['reference']} | {core['controller']:.0f} / {core['controller_ref']:.0f} = "
+                  f"{core["controller"] / core["controller_ref"]:.2g} | {core['plant']:.0f} / {core['plant_ref']:.0f} = "
+                  f"{core["plant"] / core["plant_ref"]:.2g} | {stack['bag_mb']:.1f} | {stack['analyze_s']:.2f} | "
+                  f"{start_seconds[n]:.1f} | {stack['outside_loop_s']:.1f} | {stack['wall_s']:.1f} |")
     print()
     for n, _, stack in rows:
+        extra = f", overrides {SIZE_OVERRIDES[n]}" if n in SIZE_OVERRIDES else ""
         print(f"n = {n}: bag {stack['bag']} ({stack['steps']} /resolver_state messages, tracking error max "
-              f"{stack['tracking_error_max_m']:.3g} m, RTF with start-up {stack['rtf_total']:.3f})")
+              f"{stack['tracking_error_max_m']:.3g} m, RTF with start-up {stack['rtf_total']:.3f}{extra})")
 
 
 if __name__ == "__main__":

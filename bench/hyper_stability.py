@@ -14,11 +14,17 @@ computed torque ω_n = 30 rad/s; dt = 1 ms; ``trajectory.hold`` 0):
    predicts for either hold point (:func:`~redlink.control.stability.held_torque_radius`)
    and the radius measured on the whole loop (controller + RK4 plant) by central
    differences of one period: above 1 the loop diverges.
+3. With ``--resolver-gains``: the largest |eigenvalue| of the gradient-projection
+   resolver's own setpoint map ``q_k -> q_{k+1}`` at the path start (central differences of
+   one ``step`` from ``reset(q)``), per gain: above 1 the reference itself diverges (the
+   1000-link arm at gain 5; :mod:`redlink.redundancy.gradient_projection`).
 
 Run::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/hyper_stability.py [--n 200] [--duration 1.0] \\
         [--steps 100,200,300,350,380]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/hyper_stability.py --n 1000 --duration 4 --steps "" \
+        --resolver-gains 5,3,2.5
 """
 
 from __future__ import annotations
@@ -83,12 +89,34 @@ def velocity_modes_dt(model, q, qd, tau, dt: float, eps: float = 1e-6) -> float:
     return float(np.abs(np.linalg.eigvals(jac)).max() * dt)
 
 
+def resolver_map_radius(cfg: dict, mechanism, q0, gain: float, eps: float = 1e-7) -> float:
+    """Largest |eigenvalue| of ∂q_{k+1}/∂q_k of the resolver's step at the path's first
+    target (central differences; the resolver reset to each perturbed q)."""
+    resolver = sc.build_resolver(dict(cfg, **{"resolver.gain": gain}), mechanism)
+    target = sc.build_trajectory(cfg).sample(0.0, index=0)
+    dt = cfg["sim.dt"]
+
+    def step(q):
+        resolver.reset(q)
+        return resolver.step(target, dt).q
+
+    n = q0.size
+    jac = np.empty((n, n))
+    for i in range(n):
+        qp, qm = q0.copy(), q0.copy()
+        qp[i] += eps
+        qm[i] -= eps
+        jac[:, i] = (step(qp) - step(qm)) / (2.0 * eps)
+    return float(np.abs(np.linalg.eigvals(jac)).max())
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--n", type=int, default=200, help="links of the uniform arm")
     parser.add_argument("--duration", type=float, default=1.0, help="trajectory B's duration (s)")
     parser.add_argument("--dt", type=float, default=1e-3, help="control period sim.dt (s)")
     parser.add_argument("--steps", default="100,200,300,350,380", help="steps of the sample run to analyse")
+    parser.add_argument("--resolver-gains", default="", help="gains at which to measure the resolver's setpoint map")
     args = parser.parse_args(argv)
     base = scenario(args.n, args.duration, "midpoint", dt=args.dt)
     mech = sc.build_mechanism(base)
@@ -96,6 +124,11 @@ def main(argv=None):
     q0, _ = sc.initial_state(base, mech, sc.build_trajectory(base))
     print(f"uniform{args.n}: start configuration in {time.perf_counter() - t0:.1f} s; trajectory B over "
           f"{args.duration:g} s, dt = {args.dt:g} s, omega_n = 30 rad/s")
+    for gain in (float(v) for v in args.resolver_gains.split(",") if v):
+        print(f"  resolver.gain {gain:g}: setpoint map at the path start, largest |eigenvalue| "
+              f"{resolver_map_radius(base, mech, q0, gain):.4f}", flush=True)
+    if not args.steps:
+        return
     runs = {}
     for hold_point in ("sample", "midpoint"):
         cfg = scenario(args.n, args.duration, hold_point, q0, args.dt)

@@ -212,9 +212,10 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("controller.model_tip_mass", "float", -1.0, "Tip mass the controller's model assumes; negative: the "
        "true one (a different value studies model error).", "kg"),
     _p("controller.hold_point", "str", "midpoint", "Where the model is evaluated over the period the torque is "
-       "held: midpoint, the state predicted for t + dt/2 (stable while sqrt(a)*dt < 2.4 for every mode a of "
-       "d(qdd)/dq); sample, the measured state (needs a*dt < 2 kd: long chains of light links diverge) "
-       "(redlink.control.stability).", choices=("midpoint", "sample")),
+       "held: midpoint, the state predicted for t + dt/2 (stable while sqrt(a)*dt < 2.4 for every real mode a > 0 "
+       "of d(qdd)/dq at the held torque and omega*dt < pi for every a = -omega^2); sample, the measured state "
+       "(needs a*dt < 2 kd: long chains of light links diverge) (redlink.control.stability).",
+       choices=("midpoint", "sample")),
     # --- simulator
     _p("sim.dt", "float", 0.001, "Control and simulation period.", "s", low=1e-6, high=1.0),
     _p("sim.clock_every", "int", 0, "Publish /clock every N control periods (and at the first and the last); "

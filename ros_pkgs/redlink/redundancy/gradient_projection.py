@@ -16,6 +16,15 @@ path (Liégeois 1977). Each step:
 The null-space term is applied as ``g − J⁺(J g)``, never forming the n×n projector, so a
 step is O(n) for a planar chain.
 
+The self-motion is a gradient step of length k·dt along the task manifold, so it has a
+step-size limit like any gradient ascent: linearised, the setpoint map multiplies a
+deviation along the manifold's most curved direction by ``1 − k·dt·μ``, with μ the largest
+curvature of −Φ there (the Hessian of the Lagrangian Φ − λᵀ(x(q) − x_d) on the null
+space); stable while **k·dt·μ < 2**. Measured (``bench/hyper_stability.py --resolver-gains``):
+on a uniform 1000-link arm at the start of trajectory B, w = 13.6 and μ ≈ 700, so the map's
+eigenvalue is −2.49 at k = 5 (the reference diverges in 15 periods), −1.09 at k = 3, −0.74
+at k = 2.5: k < 2.9 at dt = 1 ms. At n = 500 the eigenvalues stay in [0, 1] at k = 5.
+
 Failed joints (:meth:`~redlink.redundancy.base.RedundancyResolver.set_failed_joints`):
 J is replaced by ``J W`` (failed columns zeroed) and ∇Φ by ``W ∇Φ`` in every pass, so the
 task and the self-motion use the remaining joints only and the failed joints keep their
