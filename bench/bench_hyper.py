@@ -217,8 +217,8 @@ def main(argv=None):
         print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for n, core, stack in big:
             print(f"| {n} | {core['reference']} | {core['controller']:.0f} / {core['controller_ref']:.0f} = "
-                  f"{core["controller"] / core["controller_ref"]:.2g} | {core['plant']:.0f} / {core['plant_ref']:.0f} = "
-                  f"{core["plant"] / core["plant_ref"]:.2g} | {stack['bag_mb']:.1f} | {stack['analyze_s']:.2f} | "
+                  f"{core['controller'] / core['controller_ref']:.2g} | {core['plant']:.0f} / {core['plant_ref']:.0f} = "
+                  f"{core['plant'] / core['plant_ref']:.2g} | {stack['bag_mb']:.1f} | {stack['analyze_s']:.2f} | "
                   f"{start_seconds[n]:.1f} | {stack['outside_loop_s']:.1f} | {stack['wall_s']:.1f} |")
     print()
     for n, _, stack in rows:
