@@ -179,7 +179,7 @@ def build_controller(cfg: Mapping[str, Any], mechanism) -> FaultTolerantControll
         if v is not None and len(v) != mechanism.n:
             raise ParameterError(key, v, f"{mechanism.n} gains, one per joint (or empty)")
     return FaultTolerantController(ComputedTorqueController(model, omega_n=cfg["controller.omega_n"], kp=kp,
-                                                            kd=kd, backend=_backend(cfg), dt=cfg["sim.dt"],
+                                                            kd=kd, backend=_backend(cfg), hold_time=cfg["sim.dt"],
                                                             hold_point=cfg["controller.hold_point"]))
 
 

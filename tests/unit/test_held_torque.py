@@ -97,6 +97,9 @@ def test_hold_point_is_checked_and_needs_a_period_to_matter():
     expected = model.inverse_dynamics(q + h * qd + 0.5 * h * h * v, qd + h * v, v)
     assert np.allclose(midpoint.tau, expected, rtol=1e-10, atol=1e-14)
     assert not np.allclose(midpoint.tau, at_sample.tau, rtol=1e-6, atol=0)
+    # The scenario's controller: the hold given alone (the gains are the config's to check).
+    held = ComputedTorqueController(arm, omega_n=WN, hold_time=DT).compute(q, qd, q, qd, v)
+    assert np.array_equal(held.tau, midpoint.tau)
 
 
 # ---------------------------------------------------------- the 200-link arm

@@ -23,8 +23,8 @@ model at the sampled state leaves, per period, an uncancelled velocity change
 mode of ``∂q̈/∂q`` (held torque) with eigenvalue a > 0 (the light links of a long chain
 buckling under the chain's acceleration) that needs ``a dt < 2 kd``
 (:mod:`redlink.control.stability`, "What a held torque leaves uncancelled"). With a
-period given (``dt``), the controller therefore evaluates ``M_hat`` and ``h_hat`` at the
-state its own error dynamics predict for the middle of the hold,
+hold given (``hold_time``, default ``dt``), the controller therefore evaluates ``M_hat`` and
+``h_hat`` at the state its own error dynamics predict for the middle of the hold,
 
 .. math::
     q_m = q + \\tfrac{dt}{2}\\dot q + \\tfrac{dt^2}{8} v,\\qquad
@@ -109,12 +109,16 @@ class ComputedTorqueController:
         Dynamics backend for ``M_hat``, ``h_hat`` (:func:`~redlink.dynamics.make_dynamics`).
     dt : float, optional
         Control period (s). Given, gains the sampled loop cannot keep stable at it with a
-        gain margin of 2 are refused (:mod:`redlink.control.stability`), and the model is
-        evaluated at the middle of the hold (``hold_point``).
+        gain margin of 2 are refused (:mod:`redlink.control.stability`), and it is the
+        default ``hold_time``.
     hold_point : str
         Where the model is evaluated (module docstring): ``"midpoint"`` (default) the state
-        predicted for ``t + dt/2``, which needs ``dt``; ``"sample"`` the measured state (the
-        continuous-time law, which is what ``dt=None`` gives too).
+        predicted for ``t + hold_time/2``; ``"sample"`` the measured state (the
+        continuous-time law, which is also what no ``hold_time`` and no ``dt`` give).
+    hold_time : float, optional
+        How long each torque is held (s), the simulator's period; default ``dt``. (The
+        scenario passes ``sim.dt`` here and leaves the gain check to the config, so that
+        studies may run a loop beyond the bound on purpose.)
 
     With no gains at all, ``omega_n = DEFAULT_OMEGA_N`` (10 rad/s). (The scenario
     config has ``controller.omega_n`` plus optional per-joint ``kp``/``kd`` overrides.)
@@ -128,19 +132,21 @@ class ComputedTorqueController:
     """
 
     def __init__(self, model_chain: SerialChain, omega_n=None, kp=None, kd=None, backend: str = "auto",
-                 dt: float | None = None, hold_point: str = "midpoint"):
+                 dt: float | None = None, hold_point: str = "midpoint", hold_time: float | None = None):
         if hold_point not in HOLD_POINTS:
             raise ParameterError("controller.hold_point", hold_point, f"one of {', '.join(HOLD_POINTS)}")
         if dt is not None:
             dt = positive_float("sim.dt", dt, unit="s")
+        hold_time = dt if hold_time is None else positive_float("sim.dt", hold_time, unit="s")
         self.model = make_dynamics(model_chain, backend)
         self.chain = model_chain
         self.n = model_chain.n
         self._tau_max = model_chain.tau_max
         self.dt = dt
         self.hold_point = hold_point
+        self.hold_time = hold_time
         # Half the hold over which the model is centred (s); 0 evaluates it at the sample.
-        self._half_hold = 0.5 * dt if (dt is not None and hold_point == "midpoint") else 0.0
+        self._half_hold = 0.5 * hold_time if (hold_time is not None and hold_point == "midpoint") else 0.0
         self._blend = None   # a gain change in progress (set_gains with blend_steps)
         self.set_gains(omega_n=omega_n, kp=kp, kd=kd)
 

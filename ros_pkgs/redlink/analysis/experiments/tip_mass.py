@@ -35,8 +35,13 @@ def tip_mass_sweep(mus=(0.0, 0.25, 0.5, 1.0, 2.0), overrides: dict | None = None
 
 def _closed_loop_accel(cfg):
     """accel(q_aug, qd_aug) of the continuous closed loop, the time carried as the last
-    coordinate (q_aug = [q, t], qd_aug = [q̇, 1]) so the core's fixed-step integrators apply."""
+    coordinate (q_aug = [q, t], qd_aug = [q̇, 1]) so the core's fixed-step integrators apply.
+    The torque is re-evaluated at every stage of the integrator, never held, so the
+    controller's model is evaluated at the state itself (``controller.hold_point: sample``:
+    the continuous-time law; the midpoint of a hold would be a prediction of a hold that
+    does not happen)."""
     from ... import scenario as sc
+    cfg = dict(cfg, **{"controller.hold_point": "sample"})
     mech = sc.build_mechanism(cfg)
     ctl = sc.build_controller(cfg, mech)
     plant = sc.build_plant(cfg, mech)
