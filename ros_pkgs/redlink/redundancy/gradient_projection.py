@@ -22,8 +22,10 @@ deviation along the manifold's most curved direction by ``1 − k·dt·μ``, wit
 curvature of −Φ there (the Hessian of the Lagrangian Φ − λᵀ(x(q) − x_d) on the null
 space); stable while **k·dt·μ < 2**. Measured (``bench/hyper_stability.py --resolver-gains``):
 on a uniform 1000-link arm at the start of trajectory B, w = 13.6 and μ ≈ 700, so the map's
-eigenvalue is −2.49 at k = 5 (the reference diverges in 15 periods), −1.09 at k = 3, −0.74
-at k = 2.5: k < 2.9 at dt = 1 ms. At n = 500 the eigenvalues stay in [0, 1] at k = 5.
+eigenvalue is −2.49 at k = 5 (the reference diverges in 15 periods), −1.09 at k = 3; at
+k = 2.5 the largest |eigenvalue| is 1.000 (directions along which w is flat; the curved one
+is at 1 − 2.5·10⁻³·700 ≈ −0.74): k < 2.9 at dt = 1 ms. At n = 500 the eigenvalues stay in
+[0, 1] at k = 5.
 
 Failed joints (:meth:`~redlink.redundancy.base.RedundancyResolver.set_failed_joints`):
 J is replaced by ``J W`` (failed columns zeroed) and ∇Φ by ``W ∇Φ`` in every pass, so the
