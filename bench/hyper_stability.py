@@ -146,8 +146,8 @@ def main(argv=None):
     kp, kd = wn * wn, 2.0 * wn
     dt = cfg["sim.dt"]
     print()
-    print("| step | t (s) | buckling mode: max Re a (1/s²), √a·dt | fastest tension wave: max |a| (1/s²), ω·dt | "
-          "dt·max|eig ∂q̈/∂q̇| | radius predicted, sample | radius measured, sample | radius predicted, midpoint |"
+    print("| step | t (s) | buckling mode: max Re a (1/s²), √a·dt | fastest tension wave: max \\|a\\| (1/s²), ω·dt | "
+          "dt·max\\|eig ∂q̈/∂q̇\\| | radius predicted, sample | radius measured, sample | radius predicted, midpoint |"
           " radius measured, midpoint |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for k in (int(v) for v in args.steps.split(",")):
@@ -161,7 +161,8 @@ def main(argv=None):
         root = np.sqrt(complex(buckling)).real * dt
         predicted = {hp: held_torque_radius(modes, kp, kd, dt, hp)[0] for hp in ("sample", "midpoint")}
         measured = {hp: period_radius(runs[hp][0], mech, q, qd, setpoint) for hp in ("sample", "midpoint")}
-        print(f"| {k} | {k * dt:.3f} | {buckling.real:.3g}, {root:.3f} | {abs(wave):.3g}, "
+        buckling_text = f"{buckling.real:.3g}, {root:.3f}" if buckling.real > 0 else "–, 0"
+        print(f"| {k} | {k * dt:.3f} | {buckling_text} | {abs(wave):.3g}, "
               f"{np.sqrt(abs(wave)) * dt:.2f} | {velocity_modes_dt(model, q, qd, tau, dt):.2g} | "
               f"{predicted['sample']:.4f} | {measured['sample']:.4f} | {predicted['midpoint']:.4f} | "
               f"{measured['midpoint']:.4f} |", flush=True)
