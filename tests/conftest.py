@@ -17,6 +17,11 @@ Real processes, real DDS, no mocks. Discovery usually takes ~0.1 s but sometimes
 from __future__ import annotations
 
 import os
+
+# The nodes' linear algebra runs single-threaded (the launcher's processes, scripts/test.sh):
+# so does this process's, before numpy loads OpenBLAS, so that a runner run here sums as
+# the nodes do (a 200-joint arm's runs differed by 6.7e-12 rad with OpenBLAS's threads).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import signal
 import subprocess
 import sys

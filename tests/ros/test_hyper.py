@@ -5,7 +5,10 @@ Before issue 16 the same run diverged at t = 0.504 s (the controller's model eva
 the sample: tests/unit/test_held_torque.py). One run of 10.6 s wall time here (the
 launcher's start configuration ~2 s, five node start-ups, 1000 periods at a real-time
 factor of 0.89); 96 s once with a 1000-link simulation and another engineer's ROS tests
-on the same two cores, hence the generous bound.
+on the same two cores (printed, not asserted: a test never bounds a wall-clock time).
+The runner here and the nodes must do their linear algebra alike (OPENBLAS_NUM_THREADS=1,
+as scripts/test.sh sets): with OpenBLAS's threads in this process the 200-joint sums
+round differently, 6.7e-12 rad apart after 120 periods.
 """
 
 from __future__ import annotations
@@ -26,8 +29,6 @@ UNIFORM200_B_1S = {"mechanism.preset": "uniform", "mechanism.n": 200, "mechanism
                    "trajectory.hold": 0.0, "resolver.method": "gradient_projection",
                    "resolver.objective": "manipulability", "resolver.gain": 5.0, "controller.omega_n": 30.0,
                    "scenario.name": "uniform200_B_1s"}
-#: CI budget for the whole run (s of wall time); measured 10.6 s on a quiet machine.
-WALL_TIME_MAX = 120.0
 
 
 def test_uniform200_lockstep_finishes_and_equals_the_runner(tmp_path):
@@ -49,4 +50,3 @@ def test_uniform200_lockstep_finishes_and_equals_the_runner(tmp_path):
     print(next((line for line in r.stdout.splitlines() if "finished;" in line), r.stdout[-300:]))
     print(f"uniform200 B 1 s lockstep: {wall:.1f} s wall time, tracking error max "
           f"{summary['tracking_error_max_m']:.3g} m")
-    assert wall < WALL_TIME_MAX, f"{wall:.1f} s"
