@@ -46,6 +46,7 @@ EXECUTABLES: dict[str, str] = {
     "realtime_control_loop": "redlink_sim.control_loop:main",
     "recorder": "redlink_nodes.recorder:main",
     "path_server": "redlink_nodes.path_server:main",
+    "foxglove_view": "redlink_nodes.foxglove_view:main",
 }
 
 #: The standard ROS 2 launch files, copied to ``share/redlink/launch/`` for ``ros2 launch redlink``:

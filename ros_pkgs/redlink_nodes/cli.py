@@ -14,6 +14,7 @@
     redlink experiment NAME [--no-ros] [--out DIR] [--json]   # max-manipulability, cp-control, ...
     redlink play BAG [--rate R] [--topics T ...] [--loop]     # replay a bag onto live topics
     redlink param dump NODE [-o FILE]                        # a running node's parameters, as ros2 param dump
+    redlink view [BAG] [--domain-id N] [--namespace NS] [--rate HZ] [--port P]   # the arm in Foxglove
 
 Exit codes of run: 0 finished; 2 bad input; 3 diverged; 4 stalled; 5 a node died (or the
 disk filled); 6 tracking impossible; 130 interrupted (docs/interfaces.md).
@@ -430,6 +431,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["play"]:     # everything after `play` belongs to the player (its own --help)
         from .player import main as player_main
         return player_main(argv[1:])
+    if argv[:1] == ["view"]:     # the Foxglove view parses its own arguments (redlink_nodes.foxglove_view)
+        from .foxglove_view import main as view_main
+        return view_main(argv[1:])
     if argv[:2] == ["param", "dump"]:   # ros2 param dump, without the ros2 CLI
         from .param_dump import main as dump_main
         return dump_main(argv[2:])
@@ -496,6 +500,9 @@ def main(argv=None) -> int:
                        description="see `redlink play --help`")
     p.add_argument("args", nargs=argparse.REMAINDER)
     p.set_defaults(func=cmd_play)
+    p = sub.add_parser("view", add_help=False, help="serve a running stack (or a bag) to Foxglove on its WebSocket "
+                       "protocol", description="see `redlink view --help`")
+    p.add_argument("args", nargs=argparse.REMAINDER)
     p = sub.add_parser("param", add_help=False, help="param dump NODE: a running node's parameters as a "
                        "--params-file YAML (ros2 param dump)", description="see `redlink param dump --help`")
     p.add_argument("args", nargs=argparse.REMAINDER)
