@@ -56,7 +56,7 @@ DEFAULT_PORT = 8765
 TRAIL_POINTS = 300
 PATH_POINTS = 2000
 #: m: a CP target closer than this to the last kept path point is not kept.
-PATH_SPACING = 1e-3
+PATH_SPACING = 1e-4
 #: Targets kept by stamp to pair the end effector with the target of its own step.
 TARGETS_BY_STAMP = 4096
 

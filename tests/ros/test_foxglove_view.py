@@ -1,0 +1,188 @@
+"""``redlink view``: a lockstep stack served on the Foxglove WebSocket protocol, read by
+Foxglove's own client (``@foxglove/ws-protocol`` from npm, run with Node.js:
+tests/js/foxglove_probe.mjs), and what it drew checked against the run's bag.
+
+The probe decodes the protobuf channels from the schema the server advertises (protobufjs)
+and the JSON channels with JSON.parse; nothing on the client side knows redlink. The
+checks: the channels and their Foxglove schemas; the angles the view sent are the
+simulator's /joint_states of that step, bit for bit; the drawn links (the scene's line
+strip, the joint spheres, the end effector's arrow and posture, the frames) are the forward
+kinematics of those angles to 1e-9 m, by the core and by an independent sum; the plot
+channels carry the recorded /resolver_state values and the tracking error of the step;
+the view decimates (its frames are steps apart, not every step).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from redlink.analysis.bag import read_bag
+from redlink.config import load_scenario
+from redlink.scenario import build_mechanism
+
+ROOT = Path(__file__).resolve().parents[2]
+JS = ROOT / "tests" / "js"
+SCENARIO = "lecture_4r_B_posture"
+SETS = {"trajectory.duration": 12.0}     # long enough for the view to join and the probe to read
+FRAMES = 40                              # messages the probe collects per channel (>1 s of frames)
+TOL = 1e-9                               # m: drawn geometry against the forward kinematics
+
+
+@pytest.fixture(scope="module")
+def foxglove_client() -> Path:
+    """tests/js installed from its package-lock (``npm ci``) unless already there."""
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if node is None or npm is None:
+        pytest.fail("Node.js and npm are needed for the Foxglove client test (Debian: apt-get install nodejs npm)")
+    lock = JS / "package-lock.json"
+    stamp = JS / "node_modules" / ".redlink-lock"
+    if not stamp.is_file() or stamp.read_text() != lock.read_text():
+        out = subprocess.run([npm, "ci", "--no-audit", "--no-fund"], cwd=JS, capture_output=True, text=True,
+                             timeout=300)
+        assert out.returncode == 0, f"npm ci failed in {JS}:\n{out.stdout}\n{out.stderr}"
+        stamp.write_text(lock.read_text())
+    return JS / "foxglove_probe.mjs"
+
+
+def probe(script: Path, port: int, count: int = FRAMES, timeout: float = 60.0) -> dict:
+    out = subprocess.run(["node", str(script), f"ws://127.0.0.1:{port}", "--count", str(count),
+                          "--timeout", str(timeout)], capture_output=True, text=True, timeout=timeout + 30)
+    assert out.returncode == 0, f"probe exit {out.returncode}\nstdout: {out.stdout[:2000]}\nstderr: {out.stderr}"
+    return json.loads(out.stdout)
+
+
+def served_port(view, wait_until) -> int:
+    line = wait_until(lambda: next((ln for ln in view.stdout().splitlines() if ln.startswith("port ")), None)
+                      or (not view.alive() and "dead"), timeout=60, message=view.output)
+    assert line != "dead", view.output()
+    return int(line.split()[1])
+
+
+class ByStamp(dict):
+    """A bag topic's messages by header stamp (ns); a missing stamp fails naming the topic."""
+
+    def __init__(self, data, topic: str):
+        super().__init__((m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, m) for _, m in data[topic])
+        self.topic = topic
+
+    def __missing__(self, stamp):
+        raise AssertionError(f"the bag has no {self.topic} at stamp {stamp} ns ({len(self)} recorded)")
+
+
+def test_live_view_of_a_lockstep_run(procs, run_dir, domain_id, wait_until, foxglove_client):
+    sets = [a for k, v in SETS.items() for a in ("--set", f"{k}={v}")]
+    stack = procs.start_python(["-m", "redlink_nodes.cli", "run", SCENARIO, *sets, "--bags", str(run_dir / "bags"),
+                                "--domain-id", str(domain_id)], name="redlink_run")
+    view = procs.start_python(["-m", "redlink_nodes.cli", "view", "--domain-id", str(domain_id), "--port", "0",
+                               "--rate", "30"], name="redlink_view")
+    port = served_port(view, wait_until)
+    got = probe(foxglove_client, port)
+    assert stack.wait(timeout=300) == 0, stack.output()
+    assert view.alive(), view.output()
+    assert view.stop() == 0, view.output()
+
+    # The channels, in Foxglove's own schemas where Foxglove has one.
+    channels = {c["topic"]: c for c in got["channels"]}
+    assert {t: (c["encoding"], c["schemaName"]) for t, c in channels.items()} == {
+        "/redlink/scene": ("protobuf", "foxglove.SceneUpdate"),
+        "/redlink/tf": ("protobuf", "foxglove.FrameTransforms"),
+        "/redlink/joints": ("json", "redlink.Joints"),
+        "/redlink/resolver": ("json", "redlink.Resolver"),
+        "/redlink/tracking": ("json", "redlink.Tracking"),
+        "/redlink/torques": ("json", "redlink.Torques"),
+    }
+    assert all(len(got["messages"][t]) == FRAMES for t in channels), {t: len(m) for t, m in got["messages"].items()}
+    assert got["times"] and got["times"] == sorted(got["times"]), "the server's time (Capability.Time) runs forward"
+
+    (folder,) = [p for p in (run_dir / "bags").iterdir() if p.is_dir() and not p.name.startswith(".")]
+    bag = read_bag(folder)
+    states, resolver = ByStamp(bag, "/joint_states"), ByStamp(bag, "/resolver_state")
+    targets, poses = ByStamp(bag, "/cp_target"), ByStamp(bag, "/ee_pose")
+    cfg = load_scenario(SCENARIO, SETS)
+    arm = build_mechanism(cfg)
+    lengths = np.asarray(arm.lengths)
+    base = np.asarray(arm.base, dtype=float)
+    dt_ns = round(cfg["sim.dt"] * 1e9)
+
+    joints = {m["logTime"]: m["data"] for m in got["messages"]["/redlink/joints"]}
+    frames = {m["logTime"]: m["data"] for m in got["messages"]["/redlink/tf"]}
+    checked = with_target = with_path = 0
+    for message in got["messages"]["/redlink/scene"]:
+        t_ns = message["logTime"]
+        entities = {e["id"]: e for e in message["data"]["entities"]}
+        a = entities["arm"]
+        assert a["timestamp"]["seconds"] * 1_000_000_000 + a["timestamp"]["nanos"] == t_ns
+        if t_ns not in joints or t_ns not in frames:   # the channels' first/last frames may differ by one
+            continue
+        q = joints[t_ns]["position"]
+        # The angles are the simulator's of that very step, bit for bit.
+        assert q == list(states[t_ns].position), (t_ns, q, states[t_ns].position)
+        # Forward kinematics, two ways: the core's and a plain cumulative sum.
+        fk = arm.joint_positions(np.array(q))
+        phi = np.cumsum(q)
+        plain = base + np.vstack(([0.0, 0.0], np.cumsum(np.c_[lengths * np.cos(phi), lengths * np.sin(phi)], axis=0)))
+        assert np.max(np.abs(fk - plain)) < 1e-12
+        drawn = np.array([[p["x"], p["y"]] for p in a["lines"][0]["points"]])
+        assert drawn.shape == fk.shape and np.max(np.abs(drawn - fk)) < TOL, (drawn, fk)
+        spheres = np.array([[s["pose"]["position"]["x"], s["pose"]["position"]["y"]] for s in a["spheres"]])
+        assert np.max(np.abs(spheres - fk[:-1])) < TOL
+        (arrow,) = a["arrows"]
+        ee = [arrow["pose"]["position"]["x"], arrow["pose"]["position"]["y"]]
+        assert np.max(np.abs(np.array(ee) - fk[-1])) < TOL
+        o = arrow["pose"]["orientation"]
+        assert abs(2 * math.atan2(o["z"], o["w"]) - math.remainder(phi[-1], 2 * math.pi)) < 1e-9
+        # The end effector the simulator reported is where the view drew it.
+        p = poses[t_ns].pose.position
+        assert math.hypot(p.x - ee[0], p.y - ee[1]) < TOL
+        # One frame per link: origin at the link's first joint, x along the link.
+        tf = {f["child_frame_id"]: f for f in frames[t_ns]["transforms"]}
+        assert sorted(tf) == sorted([f"link{i}" for i in range(len(q))] + ["end_effector"])
+        for i in range(len(q)):
+            f = tf[f"link{i}"]
+            assert abs(f["translation"]["x"] - fk[i][0]) < TOL and abs(f["translation"]["y"] - fk[i][1]) < TOL
+            assert abs(math.remainder(2 * math.atan2(f["rotation"]["z"], f["rotation"]["w"]) - phi[i],
+                                      2 * math.pi)) < 1e-9
+        # The target of the step (once the view has seen it: the generator runs ahead) and the path.
+        if "target" in entities:
+            tgt = targets[t_ns]
+            (sphere,) = entities["target"]["spheres"]
+            assert (sphere["pose"]["position"]["x"], sphere["pose"]["position"]["y"]) == (tgt.x, tgt.y)
+            with_target += 1
+        with_path += "path" in entities and len(entities["path"]["lines"][0]["points"]) >= 2
+        checked += 1
+    assert checked >= FRAMES - 2, checked
+    assert with_target >= FRAMES // 2 and with_path >= FRAMES // 4, (with_target, with_path)
+
+    # Plot channels: the recorded values of their step.
+    for m in got["messages"]["/redlink/resolver"]:
+        d = m["data"]
+        r = resolver[d["stamp_ns"]]
+        assert (d["w"], d["w_p"], d["status"], d["index"]) == (r.w, r.w_p, r.status, r.index)
+        assert d["tau"] is None and math.isnan(r.tau)      # a serial arm has no transmission index: null
+    for m in got["messages"]["/redlink/tracking"]:
+        d = m["data"]
+        p, tgt = poses[d["stamp_ns"]].pose.position, targets[d["stamp_ns"]]
+        assert abs(d["position_error"] - math.hypot(p.x - tgt.x, p.y - tgt.y)) < 1e-12
+        assert d["position_error"] < 1e-3
+
+    # Decimated: a display frame every few steps, not every step (30 Hz against ~1 kHz of steps).
+    stamps = sorted(joints)
+    gaps = np.diff(stamps) / dt_ns
+    assert np.median(gaps) > 3, gaps
+
+
+def test_view_refuses_bad_input():
+    for args, name in ((["--rate", "0"], "--rate"), (["--port", "70000"], "--port"),
+                       (["--set", "mechanism.preset=7R"], "mechanism.preset")):
+        out = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "view", *args], capture_output=True,
+                             text=True, timeout=60)
+        lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+        assert out.returncode == 2 and len(lines) == 1 and name in lines[0], (args, out.returncode, out.stderr)
