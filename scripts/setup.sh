@@ -11,6 +11,7 @@
 #   3. build + install every interface package in msgs/ into the venv prefix with cmake
 #      (stamp: hash of msgs/<pkg>/; rebuilt only when msgs/ changed or it is not importable)
 #   4. ament index markers + `ros2 run redlink <exe>` wrappers (redlink_nodes.ament_index)
+#   5. tests/js: Foxglove's WebSocket client for the view's test (npm ci, when npm is there)
 # A second run reuses everything and takes a few seconds.
 set -euo pipefail
 
@@ -147,7 +148,25 @@ else
     echo "[setup] $("$PY" -m redlink_nodes.ament_index)"
 fi
 
-# ---------------------------------------------------------------- 5. numba kernels
+# ---------------------------------------------------------------- 5. the Foxglove test client
+# tests/ros/test_foxglove_view.py drives `redlink view` with Foxglove's own WebSocket client
+# (@foxglove/ws-protocol, npm), pinned by tests/js/package-lock.json; `npm ci` installs exactly
+# that (the test's fixture does the same when this step was skipped). Needs Node.js >= 18 + npm.
+JS_LOCK="tests/js/package-lock.json"
+JS_STAMP="tests/js/node_modules/.redlink-lock"
+if [[ -f "$JS_LOCK" ]]; then
+    if [[ -f "$JS_STAMP" ]] && cmp -s "$JS_LOCK" "$JS_STAMP"; then
+        say "tests/js (Foxglove client): up to date"
+    elif command -v npm >/dev/null 2>&1; then
+        say "tests/js: npm ci (Foxglove's ws-protocol client; log: ${LOGDIR#$ROOT/}/npm-ci.log)"
+        run_logged "$LOGDIR/npm-ci.log" npm ci --prefix tests/js --no-audit --no-fund
+        cp "$JS_LOCK" "$JS_STAMP"
+    else
+        say "warning: npm not found: tests/ros/test_foxglove_view.py needs Node.js and npm (Debian: apt-get install nodejs npm)"
+    fi
+fi
+
+# ---------------------------------------------------------------- 6. numba kernels
 # The compiled dynamics backend and the resolvers' kernels (serial chain, small-chain
 # simplex) cache their machine code beside their source; compiling them
 # here once (~3 s, then ~0.3 s to load) keeps the nodes of the first run, which would all

@@ -212,10 +212,11 @@ class FoxgloveOutput:
                                points=[self._point(x, y) for x, y in points], color=self._color(rgba))
 
     def publish(self, geometry: ArmGeometry, state: ViewState, t_ns: int, scale: float) -> None:
-        """One display frame at simulated time ``t_ns``: scene, frames and plot values."""
+        """One display frame at simulated time ``t_ns``: the scene and the frames; ``scale``
+        the arm's total link length (m), to which the drawing's sizes are proportional."""
         s = self.fg.schemas
         ts = s.Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
-        thick, joint_d = 0.04 * scale, 0.07 * scale
+        thick, joint_d = 0.035 * scale, 0.06 * scale     # link width and joint diameter (m)
         modes = state.modes or [0] * len(geometry.joints)
         arm = s.SceneEntity(
             timestamp=ts, frame_id="world", id="arm",
@@ -340,8 +341,9 @@ class View:
         self.decode = {topic: messages.decoder(msgtype) for topic, msgtype in TYPES.items()
                        if topic not in ("joint_modes", )}
         self.decode["joint_modes"] = messages.decoder(TYPES["joint_modes"])
-        self.scale = max(float(np.sum(getattr(mechanism, "lengths", None) if hasattr(mechanism, "lengths")
-                                      else mechanism.link_lengths())) / 6.0, 1e-3) / 0.2
+        # Drawing sizes scale with the arm: its total link length (m).
+        lengths = getattr(mechanism, "link_lengths", None)
+        self.scale = float(np.sum(mechanism.lengths if lengths is None else lengths))
         self.frames = 0
         self.last_stamp = -1
 
