@@ -333,18 +333,24 @@ _TORQUES_SCHEMA = _schema("redlink.Torques", {"t": _NUM, "stamp_ns": {"type": "i
 class View:
     """Turns decoded messages into display frames (shared by the live node and the bag player)."""
 
-    def __init__(self, mechanism, output: FoxgloveOutput):
+    def __init__(self, mechanism, output: FoxgloveOutput, decoders: dict | None = None):
+        """``decoders``: {topic: raw CDR -> message} (default: the project's generated ones,
+        :func:`redlink.messages.decoder`; a bag brings its own schemas)."""
         from redlink import messages
         self.mechanism = mechanism
         self.out = output
         self.state = ViewState()
-        self.decode = {topic: messages.decoder(msgtype) for topic, msgtype in TYPES.items()
-                       if topic not in ("joint_modes", )}
-        self.decode["joint_modes"] = messages.decoder(TYPES["joint_modes"])
+        self.decode = {topic: messages.decoder(msgtype) for topic, msgtype in TYPES.items()}
+        self.decode.update(decoders or {})
         # Drawing sizes scale with the arm: its total link length (m).
         lengths = getattr(mechanism, "link_lengths", None)
         self.scale = float(np.sum(mechanism.lengths if lengths is None else lengths))
         self.frames = 0
+        self.last_stamp = -1
+
+    def reset(self) -> None:
+        """Forget everything seen (a bag's seek rebuilds the histories from the start)."""
+        self.state = ViewState()
         self.last_stamp = -1
 
     def on_target(self, raw: bytes) -> None:
@@ -555,6 +561,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="redlink view", description=__doc__.splitlines()[0])
     parser.add_argument("bag", nargs="?", default=None, help="a recorded bag to serve instead of a live stack")
     add_arguments(parser)
+    bag = parser.add_argument_group("with BAG")
+    bag.add_argument("--speed", type=float, default=1.0, help="playback speed, a factor of the run's pace "
+                     "(default 1; 0.01 to 100)")
+    bag.add_argument("--start", type=float, default=None, metavar="T", help="start at T s of simulated time")
+    bag.add_argument("--loop", action="store_true", help="start over at the end instead of pausing")
     args = parser.parse_args(argv)
     args.set = (args.set or []) + ros_sets
     if args.bag:

@@ -8,7 +8,7 @@
 // Connects, lists the advertised channels, subscribes to every one (or to --topics), and
 // collects N decoded messages per channel (default 20). Prints one JSON object on stdout:
 //   {serverInfo, channels: [{id, topic, encoding, schemaName, schemaEncoding}],
-//    messages: {topic: [{logTime, receiveTime, data}]}, times: [server time ns, ...]}
+//    messages: {topic: [{logTime, receiveTime, data}]}, times: [server time ns, ...], errors: [...]}
 // Exit codes: 0 done; 3 timed out before every subscribed channel had N messages (the JSON is
 // still printed, with what arrived); 4 connection failed.
 import wsProtocol from "@foxglove/ws-protocol";
@@ -34,7 +34,7 @@ const wanted = opt("--topics", "") ? new Set(opt("--topics", "").split(",")) : n
 const ws = new WebSocket(url, ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
 const client = new FoxgloveClient({ ws });
 
-const out = { serverInfo: null, channels: [], messages: {}, times: [] };
+const out = { serverInfo: null, channels: [], messages: {}, times: [], errors: [] };
 const decoders = new Map(); // subscription id -> {topic, decode}
 const textDecoder = new TextDecoder();
 
@@ -106,9 +106,12 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   list.push({ logTime: Number(timestamp), receiveTime: Date.now(), data: d.decode(bytes) });
   if (complete()) finish(0);
 });
+// An error event (e.g. a server message newer than this client knows) is recorded, not
+// fatal: the test decides. A socket that cannot connect closes, and that ends the probe.
 client.on("error", (err) => {
-  process.stderr.write(`foxglove_probe: ${err && err.message ? err.message : err}\n`);
-  finish(4);
+  const text = err && err.message ? err.message : String(err);
+  process.stderr.write(`foxglove_probe: ${text}\n`);
+  if (out.errors.length < 100) out.errors.push(text);
 });
 client.on("close", () => finish(complete() ? 0 : 4));
 setTimeout(() => finish(3), timeoutS * 1000);

@@ -77,41 +77,12 @@ class ByStamp(dict):
         raise AssertionError(f"the bag has no {self.topic} at stamp {stamp} ns ({len(self)} recorded)")
 
 
-def test_live_view_of_a_lockstep_run(procs, run_dir, domain_id, wait_until, foxglove_client):
-    sets = [a for k, v in SETS.items() for a in ("--set", f"{k}={v}")]
-    stack = procs.start_python(["-m", "redlink_nodes.cli", "run", SCENARIO, *sets, "--bags", str(run_dir / "bags"),
-                                "--domain-id", str(domain_id)], name="redlink_run")
-    view = procs.start_python(["-m", "redlink_nodes.cli", "view", "--domain-id", str(domain_id), "--port", "0",
-                               "--rate", "30"], name="redlink_view")
-    port = served_port(view, wait_until)
-    got = probe(foxglove_client, port)
-    assert stack.wait(timeout=300) == 0, stack.output()
-    assert view.alive(), view.output()
-    assert view.stop() == 0, view.output()
-
-    # The channels, in Foxglove's own schemas where Foxglove has one.
-    channels = {c["topic"]: c for c in got["channels"]}
-    assert {t: (c["encoding"], c["schemaName"]) for t, c in channels.items()} == {
-        "/redlink/scene": ("protobuf", "foxglove.SceneUpdate"),
-        "/redlink/tf": ("protobuf", "foxglove.FrameTransforms"),
-        "/redlink/joints": ("json", "redlink.Joints"),
-        "/redlink/resolver": ("json", "redlink.Resolver"),
-        "/redlink/tracking": ("json", "redlink.Tracking"),
-        "/redlink/torques": ("json", "redlink.Torques"),
-    }
-    assert all(len(got["messages"][t]) == FRAMES for t in channels), {t: len(m) for t, m in got["messages"].items()}
-    assert got["times"] and got["times"] == sorted(got["times"]), "the server's time (Capability.Time) runs forward"
-
-    (folder,) = [p for p in (run_dir / "bags").iterdir() if p.is_dir() and not p.name.startswith(".")]
-    bag = read_bag(folder)
-    states, resolver = ByStamp(bag, "/joint_states"), ByStamp(bag, "/resolver_state")
-    targets, poses = ByStamp(bag, "/cp_target"), ByStamp(bag, "/ee_pose")
-    cfg = load_scenario(SCENARIO, SETS)
-    arm = build_mechanism(cfg)
+def check_drawing(got: dict, arm, states, targets, poses) -> tuple[int, int, int]:
+    """Every scene frame the probe decoded against the bag: the angles are the simulator's of
+    that step, bit for bit; links, joints, end effector and frames are their forward
+    kinematics to TOL. Returns (frames checked, with a target, with a path)."""
     lengths = np.asarray(arm.lengths)
     base = np.asarray(arm.base, dtype=float)
-    dt_ns = round(cfg["sim.dt"] * 1e9)
-
     joints = {m["logTime"]: m["data"] for m in got["messages"]["/redlink/joints"]}
     frames = {m["logTime"]: m["data"] for m in got["messages"]["/redlink/tf"]}
     checked = with_target = with_path = 0
@@ -158,6 +129,45 @@ def test_live_view_of_a_lockstep_run(procs, run_dir, domain_id, wait_until, foxg
             with_target += 1
         with_path += "path" in entities and len(entities["path"]["lines"][0]["points"]) >= 2
         checked += 1
+    return checked, with_target, with_path
+
+
+
+def test_live_view_of_a_lockstep_run(procs, run_dir, domain_id, wait_until, foxglove_client):
+    sets = [a for k, v in SETS.items() for a in ("--set", f"{k}={v}")]
+    stack = procs.start_python(["-m", "redlink_nodes.cli", "run", SCENARIO, *sets, "--bags", str(run_dir / "bags"),
+                                "--domain-id", str(domain_id)], name="redlink_run")
+    view = procs.start_python(["-m", "redlink_nodes.cli", "view", "--domain-id", str(domain_id), "--port", "0",
+                               "--rate", "30"], name="redlink_view")
+    port = served_port(view, wait_until)
+    got = probe(foxglove_client, port)
+    assert got["errors"] == [], got["errors"]
+    assert stack.wait(timeout=300) == 0, stack.output()
+    assert view.alive(), view.output()
+    assert view.stop() == 0, view.output()
+
+    # The channels, in Foxglove's own schemas where Foxglove has one.
+    channels = {c["topic"]: c for c in got["channels"]}
+    assert {t: (c["encoding"], c["schemaName"]) for t, c in channels.items()} == {
+        "/redlink/scene": ("protobuf", "foxglove.SceneUpdate"),
+        "/redlink/tf": ("protobuf", "foxglove.FrameTransforms"),
+        "/redlink/joints": ("json", "redlink.Joints"),
+        "/redlink/resolver": ("json", "redlink.Resolver"),
+        "/redlink/tracking": ("json", "redlink.Tracking"),
+        "/redlink/torques": ("json", "redlink.Torques"),
+    }
+    assert all(len(got["messages"][t]) == FRAMES for t in channels), {t: len(m) for t, m in got["messages"].items()}
+    assert got["times"] and got["times"] == sorted(got["times"]), "the server's time (Capability.Time) runs forward"
+
+    (folder,) = [p for p in (run_dir / "bags").iterdir() if p.is_dir() and not p.name.startswith(".")]
+    bag = read_bag(folder)
+    states, resolver = ByStamp(bag, "/joint_states"), ByStamp(bag, "/resolver_state")
+    targets, poses = ByStamp(bag, "/cp_target"), ByStamp(bag, "/ee_pose")
+    cfg = load_scenario(SCENARIO, SETS)
+    arm = build_mechanism(cfg)
+    dt_ns = round(cfg["sim.dt"] * 1e9)
+
+    checked, with_target, with_path = check_drawing(got, arm, states, targets, poses)
     assert checked >= FRAMES - 2, checked
     assert with_target >= FRAMES // 2 and with_path >= FRAMES // 4, (with_target, with_path)
 
@@ -174,7 +184,7 @@ def test_live_view_of_a_lockstep_run(procs, run_dir, domain_id, wait_until, foxg
         assert d["position_error"] < 1e-3
 
     # Decimated: a display frame every few steps, not every step (30 Hz against ~1 kHz of steps).
-    stamps = sorted(joints)
+    stamps = sorted(m["logTime"] for m in got["messages"]["/redlink/joints"])
     gaps = np.diff(stamps) / dt_ns
     assert np.median(gaps) > 3, gaps
 
@@ -186,3 +196,68 @@ def test_view_refuses_bad_input():
                              text=True, timeout=60)
         lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
         assert out.returncode == 2 and len(lines) == 1 and name in lines[0], (args, out.returncode, out.stderr)
+
+
+FIXTURE = ROOT / "bags" / "fixtures" / "fixture_4r_B"     # a recorded lockstep run (dt 10 ms, 0.69 s)
+
+
+def serve_bag(procs, wait_until, *extra) -> tuple[object, int]:
+    view = procs.start_python(["-m", "redlink_nodes.cli", "view", str(FIXTURE), "--port", "0", "--speed", "0.2",
+                               *extra], name="redlink_view_bag")
+    return view, served_port(view, wait_until)
+
+
+def test_view_of_a_bag(procs, wait_until, foxglove_client):
+    view, port = serve_bag(procs, wait_until)
+    got = probe(foxglove_client, port, count=20)
+    assert view.stop() == 0, view.output()
+    assert got["errors"] == [], got["errors"]
+    bag = read_bag(FIXTURE)
+    states, resolver = ByStamp(bag, "/joint_states"), ByStamp(bag, "/resolver_state")
+    targets, poses = ByStamp(bag, "/cp_target"), ByStamp(bag, "/ee_pose")
+    # The bag's time range is advertised for Foxglove's playback bar (PlaybackControl).
+    info = got["serverInfo"]
+    assert "playbackControl" in info["capabilities"] and "time" in info["capabilities"]
+    first, last = min(states), max(states)
+    assert info["dataStartTime"]["sec"] * 10**9 + info["dataStartTime"]["nsec"] == first
+    assert info["dataEndTime"]["sec"] * 10**9 + info["dataEndTime"]["nsec"] >= last
+    arm = build_mechanism(load_scenario(FIXTURE / "scenario.yaml"))
+    checked, with_target, _ = check_drawing(got, arm, states, targets, poses)
+    assert checked >= 18 and with_target >= 18, (checked, with_target)
+    # Played from the start, in order, every frame a recorded step.
+    stamps = [m["logTime"] for m in got["messages"]["/redlink/joints"]]
+    assert stamps[0] == first and stamps == sorted(stamps) and all(t in states for t in stamps)
+    # The plots carry the bag's values (this bag predates ResolverState.null_space_velocity: null).
+    for m in got["messages"]["/redlink/resolver"]:
+        d, r = m["data"], resolver[m["data"]["stamp_ns"]]
+        assert (d["w"], d["w_p"], d["iterations"]) == (r.w, r.w_p, r.iterations)
+        assert d["null_space_velocity"] is None
+
+
+def test_view_of_a_bag_from_a_seek(procs, wait_until, foxglove_client):
+    """--start T (a seek before the first client): frames from T on, the CP path rebuilt
+    from the bag's start."""
+    view, port = serve_bag(procs, wait_until, "--start", "0.4")
+    got = probe(foxglove_client, port, count=5)
+    assert view.stop() == 0, view.output()
+    bag = read_bag(FIXTURE)
+    targets = ByStamp(bag, "/cp_target")
+    scenes = got["messages"]["/redlink/scene"]
+    stamps = [m["logTime"] for m in scenes]
+    assert 400_000_000 <= stamps[0] <= 500_000_000 and stamps == sorted(stamps), stamps
+    entities = {e["id"]: e for e in scenes[0]["data"]["entities"]}
+    path = entities["path"]["lines"][0]["points"]
+    t0 = targets[min(targets)]
+    assert (path[0]["x"], path[0]["y"]) == (t0.x, t0.y)
+
+
+def test_view_of_a_bag_refuses_bad_input(tmp_path):
+    cases = ((["--speed", "0"], "--speed"), (["--start", "99"], "--start"))
+    for args, name in cases:
+        out = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "view", str(FIXTURE), *args],
+                             capture_output=True, text=True, timeout=60)
+        lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+        assert out.returncode == 2 and len(lines) == 1 and name in lines[0], (args, out.stderr)
+    out = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "view", str(tmp_path / "nope")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "BAG" in out.stderr and "nope" in out.stderr, out.stderr
