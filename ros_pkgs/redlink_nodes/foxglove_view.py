@@ -13,12 +13,12 @@ Where the arm comes from: the running simulator's own parameters (``mechanism.*`
 does), or ``--scenario`` (then nothing is asked). The forward kinematics is the core's
 (:mod:`redlink.mechanisms`), as everywhere in the project.
 
-What it subscribes to (raw CDR, best effort, keep-last 1: the publishers never wait for
-it, and a slow viewer only skips messages): ``joint_states``, ``ee_pose``, ``cp_target``,
-``resolver_state``, ``controller_state``, ``joint_modes`` (reliable, transient-local: a
-change is never missed). It keeps only the latest message of each and decodes at the
-display rate (``--rate``, 30 Hz), except the CP targets, which it keeps (decimated) as the
-path and to pair the end effector with its target by stamp.
+What it subscribes to (raw CDR, best effort: the publishers never wait for it): 
+``joint_states``, ``resolver_state``, ``controller_state`` (keep-last 1), ``cp_target``
+(keep-last 200: the path, and the target of each step) and ``joint_modes`` (reliable,
+transient-local: a change is never missed). No callback runs per message: the queued
+messages are taken once per display frame (``--rate``, 30 Hz), see :class:`Poller`. The end
+effector is the forward kinematics of ``joint_states`` (``/ee_pose`` is not needed).
 
 Channels (docs/interfaces.md, "Foxglove view", lists every field):
 
@@ -74,8 +74,8 @@ TRAIL_COLOR = (0.1, 0.7, 0.2, 0.8)
 TARGET_TRAIL_COLOR = (0.95, 0.2, 0.6, 0.6)
 PATH_COLOR = (0.5, 0.5, 0.5, 0.7)
 
-TOPICS = ("joint_states", "ee_pose", "cp_target", "resolver_state", "controller_state", "joint_modes")
-TYPES = {"joint_states": "sensor_msgs/msg/JointState", "ee_pose": "geometry_msgs/msg/PoseStamped",
+TOPICS = ("joint_states", "cp_target", "resolver_state", "controller_state", "joint_modes")
+TYPES = {"joint_states": "sensor_msgs/msg/JointState",
          "cp_target": "redlink_msgs/msg/CartesianTarget", "resolver_state": "redlink_msgs/msg/ResolverState",
          "controller_state": "redlink_msgs/msg/ControllerState", "joint_modes": "redlink_msgs/msg/JointModes"}
 
@@ -489,10 +489,13 @@ def run_live(args) -> int:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     rclpy.init(args=None)
     node = Node("foxglove_view", namespace=namespace, start_parameter_services=False)
+    # The subscriptions live on a second node that no executor spins: their messages wait in
+    # Fast DDS's own history (keep-last) and are taken once per frame, so a message costs
+    # this process nothing until then (no callback per message).
+    poll_node = Node("_foxglove_view_subscriptions", namespace=namespace, start_parameter_services=False)
     executor = EventsExecutor()
     executor.add_node(node)
     stop: list[int] = []
@@ -513,20 +516,21 @@ def run_live(args) -> int:
                   f"the server could not start: {err}", file=sys.stderr)
             return 2
         view = View(mechanism, output)
+        poller = Poller(poll_node)
         latest: dict[str, bytes] = {}
-        sensor = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
-                            durability=DurabilityPolicy.VOLATILE)
-        targets = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.VOLATILE)
-        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        msg_types = _message_classes()
-        for topic in ("joint_states", "ee_pose", "resolver_state", "controller_state"):
-            node.create_subscription(msg_types[topic], topic, lambda raw, t=topic: latest.__setitem__(t, raw),
-                                     sensor, raw=True)
-        node.create_subscription(msg_types["cp_target"], "cp_target", view.on_target, targets, raw=True)
-        node.create_subscription(msg_types["joint_modes"], "joint_modes", view.on_modes, latched, raw=True)
-        node.create_timer(1.0 / args.rate, lambda: view.frame(latest))
+
+        def tick():
+            for topic, raws in poller.take().items():
+                if topic == "cp_target":
+                    for raw in raws:
+                        view.on_target(raw)
+                elif topic == "joint_modes":
+                    for raw in raws:
+                        view.on_modes(raw)
+                else:
+                    latest[topic] = raws[-1]
+            view.frame(latest)
+        node.create_timer(1.0 / args.rate, tick)
         print(f"redlink view: serving {node.get_namespace()} of ROS_DOMAIN_ID {domain} on "
               f"ws://{args.host}:{output.port} at {args.rate:g} Hz", file=sys.stderr, flush=True)
         print(f"port {output.port}", flush=True)
@@ -538,15 +542,52 @@ def run_live(args) -> int:
         if output is not None:
             output.stop()
         executor.shutdown()
+        poll_node.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown()
 
 
+class Poller:
+    """The view's subscriptions, read by taking their queued messages once per frame (raw CDR).
+
+    QoS: ``joint_states``, ``resolver_state``, ``controller_state`` best effort, volatile,
+    keep-last 1 (only the newest matters); ``cp_target`` best effort, keep-last 200 (the
+    path and the target of each step; the generator runs ahead of the clock);
+    ``joint_modes`` reliable, transient-local, keep-last 10 (a change is never missed). No
+    publisher waits for a best-effort reader."""
+
+    DEPTHS = {"joint_states": 1, "resolver_state": 1, "controller_state": 1, "cp_target": 200}
+
+    def __init__(self, node):
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        types = _message_classes()
+        self.subs = {}
+        for topic, depth in self.DEPTHS.items():
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
+            self.subs[topic] = node.create_subscription(types[topic], topic, lambda _m: None, qos, raw=True)
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.subs["joint_modes"] = node.create_subscription(types["joint_modes"], "joint_modes", lambda _m: None,
+                                                            latched, raw=True)
+
+    def take(self) -> dict[str, list[bytes]]:
+        """Every queued message per topic, oldest first (topics with none left out)."""
+        out: dict[str, list[bytes]] = {}
+        for topic, sub in self.subs.items():
+            with sub.handle:
+                while True:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        break
+                    out.setdefault(topic, []).append(taken[0])
+        return out
+
+
 def _message_classes() -> dict:
-    from geometry_msgs.msg import PoseStamped
     from redlink_msgs.msg import CartesianTarget, ControllerState, JointModes, ResolverState
     from sensor_msgs.msg import JointState
-    return {"joint_states": JointState, "ee_pose": PoseStamped, "cp_target": CartesianTarget,
+    return {"joint_states": JointState, "cp_target": CartesianTarget,
             "resolver_state": ResolverState, "controller_state": ControllerState, "joint_modes": JointModes}
 
 
