@@ -138,6 +138,7 @@ class ViewState:
     controller: object = None
     modes: list[int] = field(default_factory=list)
     mode_reason: str = ""
+    mode_changes: list = field(default_factory=list)   # (stamp ns, modes, reason) not yet reached
     targets: dict[int, tuple[float, float, float, bool]] = field(default_factory=dict)   # stamp ns -> x, y, φ, φ given
     path: list[tuple[float, float]] = field(default_factory=list)
     trail: deque = field(default_factory=lambda: deque(maxlen=TRAIL_POINTS))
@@ -359,10 +360,17 @@ class View:
             self.state.add_target(int(t.stamp_ns), float(t.x), float(t.y), float(t.phi), bool(t.phi_specified))
 
     def on_modes(self, raw: bytes) -> None:
+        """A mode change holds from its own step on: kept until a frame reaches that step (the
+        message comes before the step's /joint_states, and may be taken a frame earlier)."""
         m = self.decode["joint_modes"](raw)
         if m is not None:
-            self.state.modes = [int(v) for v in m.modes]
-            self.state.mode_reason = m.reason
+            self.state.mode_changes.append((int(m.stamp_ns), [int(v) for v in m.modes], m.reason))
+            self.state.mode_changes.sort(key=lambda c: c[0])
+
+    def _apply_modes(self, t_ns: int) -> None:
+        st = self.state
+        while st.mode_changes and st.mode_changes[0][0] <= t_ns:
+            _, st.modes, st.mode_reason = st.mode_changes.pop(0)
 
     def frame(self, latest: dict[str, bytes]) -> bool:
         """Publish one frame from the latest raw message per topic; False when there is no
@@ -379,6 +387,7 @@ class View:
         self.last_stamp = t_ns
         st = self.state
         st.joints = js
+        self._apply_modes(t_ns)
         for topic, attr in (("resolver_state", "resolver"), ("controller_state", "controller")):
             if latest.get(topic) is not None:
                 setattr(st, attr, self.decode[topic](latest[topic]))

@@ -31,9 +31,11 @@ from redlink.scenario import build_mechanism
 ROOT = Path(__file__).resolve().parents[2]
 JS = ROOT / "tests" / "js"
 SCENARIO = "lecture_4r_B_posture"
-SETS = {"trajectory.duration": 12.0}     # long enough for the view to join and the probe to read
+# Long enough for the view to join and the probe to read; joint 2 locks early, to be drawn locked.
+SETS = {"trajectory.duration": 12.0, "sim.failures": ["2:locked@0.2"]}
 FRAMES = 40                              # messages the probe collects per channel (>1 s of frames)
 TOL = 1e-9                               # m: drawn geometry against the forward kinematics
+HEALTHY, LOCKED = (0.85, 0.85, 0.85, 1.0), (0.9, 0.15, 0.15, 1.0)   # the view's joint colours (rgba)
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +52,10 @@ def foxglove_client() -> Path:
         assert out.returncode == 0, f"npm ci failed in {JS}:\n{out.stdout}\n{out.stderr}"
         stamp.write_text(lock.read_text())
     return JS / "foxglove_probe.mjs"
+
+
+def set_arg(key, value) -> str:
+    return f"{key}=" + (json.dumps(value) if isinstance(value, list) else str(value))
 
 
 def probe(script: Path, port: int, count: int = FRAMES, timeout: float = 60.0) -> dict:
@@ -134,7 +140,7 @@ def check_drawing(got: dict, arm, states, targets, poses) -> tuple[int, int, int
 
 
 def test_live_view_of_a_lockstep_run(procs, run_dir, domain_id, wait_until, foxglove_client):
-    sets = [a for k, v in SETS.items() for a in ("--set", f"{k}={v}")]
+    sets = [a for k, v in SETS.items() for a in ("--set", set_arg(k, v))]
     stack = procs.start_python(["-m", "redlink_nodes.cli", "run", SCENARIO, *sets, "--bags", str(run_dir / "bags"),
                                 "--domain-id", str(domain_id)], name="redlink_run")
     view = procs.start_python(["-m", "redlink_nodes.cli", "view", "--domain-id", str(domain_id), "--port", "0",
@@ -181,7 +187,27 @@ def test_live_view_of_a_lockstep_run(procs, run_dir, domain_id, wait_until, foxg
         d = m["data"]
         p, tgt = poses[d["stamp_ns"]].pose.position, targets[d["stamp_ns"]]
         assert abs(d["position_error"] - math.hypot(p.x - tgt.x, p.y - tgt.y)) < 1e-12
-        assert d["position_error"] < 1e-3
+
+    # The locked joint is drawn locked from the step of its /joint_modes on, healthy before.
+    (change,) = [m for _, m in bag["/joint_modes"]]
+    locked_from = change.header.stamp.sec * 1_000_000_000 + change.header.stamp.nanosec
+    after = late = 0
+    for message in got["messages"]["/redlink/scene"]:
+        arm_entity = next(e for e in message["data"]["entities"] if e["id"] == "arm")
+        colors = [tuple(round(s["color"][c], 6) for c in "rgba") for s in arm_entity["spheres"]]
+        modes = next(kv["value"] for kv in arm_entity["metadata"] if kv["key"] == "modes")
+        if message["logTime"] >= locked_from:
+            after += 1
+            if after == 1 and modes == "healthy,healthy,healthy,healthy":
+                late += 1        # the reliable /joint_modes may arrive after the best-effort state
+                continue
+            assert modes == "healthy,healthy,locked,healthy", (message["logTime"], modes)
+            assert colors[2] == LOCKED and colors[0] == colors[1] == colors[3] == HEALTHY, colors
+        elif modes != "healthy,healthy,healthy,healthy":
+            pytest.fail(f"joint drawn {modes} at {message['logTime']} ns, before the change at {locked_from} ns")
+    assert after - late >= 1, "no frame after the joint locked"
+    modes_after = [m["data"]["modes"] for m in got["messages"]["/redlink/joints"] if m["logTime"] >= locked_from]
+    assert modes_after[late:] == [[0, 0, 1, 0]] * (len(modes_after) - late), modes_after
 
     # Decimated: a display frame every few steps, not every step (30 Hz against ~1 kHz of steps).
     stamps = sorted(m["logTime"] for m in got["messages"]["/redlink/joints"])
