@@ -282,7 +282,7 @@ def cmd_analyze(args) -> int:
             figures = run_figures(data, m, outdir)
             if args.plots:
                 print(f"redlink: {len(figures)} figure(s) in {outdir}", file=sys.stderr)
-        _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html)
+        _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html, runs=[data])
     if goals and args.json != "-" and args.csv != "-":
         print(_goal_table(data, goals, args))
     return _finish("analyze", [m], failed)
@@ -308,7 +308,7 @@ def _goal_table(data, goals, args) -> str:
          "largest velocity jump (rad/s)"), rows)
 
 
-def _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html) -> None:
+def _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html, runs=()) -> None:
     if args.json == "-":
         _emit(to_json_text(m), "-")
     elif args.csv == "-":
@@ -320,7 +320,7 @@ def _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_h
     if args.csv not in (None, "-"):
         _emit(to_csv(m), args.csv)
     if args.report:
-        write_html(m, figures, args.report)
+        write_html(m, figures, args.report, runs=runs)
         print(f"redlink: report {args.report}", file=sys.stderr)
 
 
@@ -367,7 +367,7 @@ def cmd_compare(args) -> int:
             outdir = pathlib.Path(args.plots) if args.plots else pathlib.Path(
                 stack.enter_context(tempfile.TemporaryDirectory(prefix="redlink_fig_")))
             figures = compare_figures(datas, ms, outdir, _labels(ms))
-        _print_outputs(args, ms, figures, format_compare, to_csv, to_json_text, write_html)
+        _print_outputs(args, ms, figures, format_compare, to_csv, to_json_text, write_html, runs=datas)
     return _finish("compare", ms, failed)
 
 
@@ -379,7 +379,8 @@ def _analysis_parser(p, many: bool) -> None:
     p.add_argument("--csv", nargs="?", const="-", metavar="FILE",
                    help="the metrics as CSV: on stdout instead of the table, or into FILE")
     p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
-    p.add_argument("--report", metavar="FILE.html", help="one self-contained HTML page (table + figures)")
+    p.add_argument("--report", metavar="FILE.html", help="one self-contained HTML page (table, the motion animated, "
+                   "figures)")
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
                    help=f"path tolerance of the time ratio (m, default {DEFAULT_TOLERANCE:g})")
     p.add_argument("--accel-bound", type=float, default=DEFAULT_ACCEL_BOUND,

@@ -153,8 +153,11 @@ def _img(path: Path) -> str:
 
 
 def write_html(ms: Metrics | Sequence[Metrics], figures: Sequence[Path], path: str | Path,
-               title: str | None = None) -> Path:
-    """One self-contained page: the metrics table and every figure embedded as base64."""
+               title: str | None = None, runs: Sequence[Any] = ()) -> Path:
+    """One self-contained page: the metrics table, the motion of each of ``runs`` (RunData)
+    animated (:mod:`redlink.analysis.animation`) and every figure embedded as base64."""
+    from .animation import animation_data, animations_block
+    motion = animations_block([d for d in (animation_data(r) for r in runs) if d is not None])
     ms = [ms] if isinstance(ms, Metrics) else list(ms)
     labels = _labels(ms)
     vals = [_json_metrics(m) for m in ms]
@@ -183,6 +186,7 @@ figure {{ display: inline-block; margin: 0.5em; }} img {{ max-width: 100%; }}
 {''.join(body)}
 </table>
 <ul>{notes}</ul>
+{motion}
 <h2>Figures</h2>
 {figs or '<p>no figures</p>'}
 <p>Definitions of the metrics: <code>redlink.analysis.metrics</code> (docs/experiments.md).</p>
