@@ -100,3 +100,28 @@ def test_report_animates_the_recorded_motion(report, tmp_path):
     pixels = mpimg.imread(shot)
     r, g, b = (pixels[round(want[1]), round(want[0]), :3] * 255).round()
     assert max(abs(r - EE_RGB[0]), abs(g - EE_RGB[1]), abs(b - EE_RGB[2])) < 30, (r, g, b)
+
+
+def test_compare_report_moves_the_runs_in_step(tmp_path):
+    """``redlink compare --report``: one animation per run, and moving one moves the others to
+    the same simulated time."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    out = tmp_path / "compare.html"
+    run = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "compare", str(FIXTURE), "--scenario",
+                          "lecture_4r_B_posture", "--set", "trajectory.duration=0.4", "--set", "sim.dt=0.01",
+                          "--report", str(out)], capture_output=True, text=True, timeout=300)
+    assert out.is_file(), run.stderr
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium(), args=["--no-sandbox"])
+        page = browser.new_page()
+        page.route("**/*", lambda route: route.abort() if not route.request.url.startswith(("file:", "data:"))
+                   else route.continue_())
+        page.goto(out.as_uri())
+        assert page.evaluate("window.redlinkAnimations.length") == 2
+        sliders = page.locator("section.redlink-animation input[type=range]")
+        sliders.nth(0).fill("20")
+        t = page.evaluate("window.redlinkAnimations.map(a => a.data.t[a.frame])")
+        ends = page.evaluate("window.redlinkAnimations.map(a => a.data.t[a.count - 1])")
+        browser.close()
+    # The second run is shown at the first run's time, or at its own end if it is shorter.
+    assert t[0] > 0 and (abs(t[1] - t[0]) < 0.011 or t[1] == ends[1]), (t, ends)
