@@ -449,7 +449,7 @@ def add_arguments(p) -> None:
     p.add_argument("--scenario", default=None, help="the arm from this scenario (name or YAML) instead of asking "
                    "the running simulator")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="with --scenario: override a parameter")
-    p.add_argument("--param-timeout", type=float, default=20.0, metavar="S",
+    p.add_argument("--param-timeout", type=float, default=60.0, metavar="S",
                    help="s to wait for the simulator's parameter services")
 
 
