@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 from collections import deque
 from dataclasses import dataclass, field
 

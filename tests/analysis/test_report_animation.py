@@ -42,7 +42,7 @@ def report(tmp_path_factory) -> Path:
 
 
 def test_report_animates_the_recorded_motion(report, tmp_path):
-    sync_api = pytest.importorskip("playwright.sync_api")
+    from playwright import sync_api      # the test extra (pyproject.toml)
     bag = read_bag(FIXTURE)
     states = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: np.asarray(m.position) for _, m in bag["/joint_states"]}
     arm = build_mechanism(load_scenario(FIXTURE / "scenario.yaml"))
@@ -105,7 +105,7 @@ def test_report_animates_the_recorded_motion(report, tmp_path):
 def test_compare_report_moves_the_runs_in_step(tmp_path):
     """``redlink compare --report``: one animation per run, and moving one moves the others to
     the same simulated time."""
-    sync_api = pytest.importorskip("playwright.sync_api")
+    from playwright import sync_api      # the test extra (pyproject.toml)
     out = tmp_path / "compare.html"
     run = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "compare", str(FIXTURE), "--scenario",
                           "lecture_4r_B_posture", "--set", "trajectory.duration=0.4", "--set", "sim.dt=0.01",

@@ -8,9 +8,6 @@ import json
 import math
 
 import numpy as np
-import pytest
-
-pytest.importorskip("foxglove")
 
 from redlink.config import load_scenario
 from redlink.scenario import build_mechanism
