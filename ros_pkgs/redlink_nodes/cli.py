@@ -14,6 +14,7 @@
     redlink experiment NAME [--no-ros] [--out DIR] [--json]   # max-manipulability, cp-control, ...
     redlink play BAG [--rate R] [--topics T ...] [--loop]     # replay a bag onto live topics
     redlink param dump NODE [-o FILE]                        # a running node's parameters, as ros2 param dump
+    redlink view [BAG] [--domain-id N] [--namespace NS] [--rate HZ] [--port P]   # the arm in Foxglove
 
 Exit codes of run: 0 finished; 2 bad input; 3 diverged; 4 stalled; 5 a node died (or the
 disk filled); 6 tracking impossible; 130 interrupted (docs/interfaces.md).
@@ -281,7 +282,7 @@ def cmd_analyze(args) -> int:
             figures = run_figures(data, m, outdir)
             if args.plots:
                 print(f"redlink: {len(figures)} figure(s) in {outdir}", file=sys.stderr)
-        _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html)
+        _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html, runs=[data])
     if goals and args.json != "-" and args.csv != "-":
         print(_goal_table(data, goals, args))
     return _finish("analyze", [m], failed)
@@ -307,7 +308,7 @@ def _goal_table(data, goals, args) -> str:
          "largest velocity jump (rad/s)"), rows)
 
 
-def _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html) -> None:
+def _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_html, runs=()) -> None:
     if args.json == "-":
         _emit(to_json_text(m), "-")
     elif args.csv == "-":
@@ -319,7 +320,7 @@ def _print_outputs(args, m, figures, format_table, to_csv, to_json_text, write_h
     if args.csv not in (None, "-"):
         _emit(to_csv(m), args.csv)
     if args.report:
-        write_html(m, figures, args.report)
+        write_html(m, figures, args.report, runs=runs)
         print(f"redlink: report {args.report}", file=sys.stderr)
 
 
@@ -366,7 +367,7 @@ def cmd_compare(args) -> int:
             outdir = pathlib.Path(args.plots) if args.plots else pathlib.Path(
                 stack.enter_context(tempfile.TemporaryDirectory(prefix="redlink_fig_")))
             figures = compare_figures(datas, ms, outdir, _labels(ms))
-        _print_outputs(args, ms, figures, format_compare, to_csv, to_json_text, write_html)
+        _print_outputs(args, ms, figures, format_compare, to_csv, to_json_text, write_html, runs=datas)
     return _finish("compare", ms, failed)
 
 
@@ -378,7 +379,8 @@ def _analysis_parser(p, many: bool) -> None:
     p.add_argument("--csv", nargs="?", const="-", metavar="FILE",
                    help="the metrics as CSV: on stdout instead of the table, or into FILE")
     p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
-    p.add_argument("--report", metavar="FILE.html", help="one self-contained HTML page (table + figures)")
+    p.add_argument("--report", metavar="FILE.html", help="one self-contained HTML page (table, the motion animated, "
+                   "figures)")
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
                    help=f"path tolerance of the time ratio (m, default {DEFAULT_TOLERANCE:g})")
     p.add_argument("--accel-bound", type=float, default=DEFAULT_ACCEL_BOUND,
@@ -430,6 +432,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["play"]:     # everything after `play` belongs to the player (its own --help)
         from .player import main as player_main
         return player_main(argv[1:])
+    if argv[:1] == ["view"]:     # the Foxglove view parses its own arguments (redlink_nodes.foxglove_view)
+        from .foxglove_view import main as view_main
+        return view_main(argv[1:])
     if argv[:2] == ["param", "dump"]:   # ros2 param dump, without the ros2 CLI
         from .param_dump import main as dump_main
         return dump_main(argv[2:])
@@ -496,6 +501,9 @@ def main(argv=None) -> int:
                        description="see `redlink play --help`")
     p.add_argument("args", nargs=argparse.REMAINDER)
     p.set_defaults(func=cmd_play)
+    p = sub.add_parser("view", add_help=False, help="serve a running stack (or a bag) to Foxglove on its WebSocket "
+                       "protocol", description="see `redlink view --help`")
+    p.add_argument("args", nargs=argparse.REMAINDER)
     p = sub.add_parser("param", add_help=False, help="param dump NODE: a running node's parameters as a "
                        "--params-file YAML (ros2 param dump)", description="see `redlink param dump --help`")
     p.add_argument("args", nargs=argparse.REMAINDER)
