@@ -7,6 +7,21 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
+# What the tests need beyond the main job, from Debian, on a fresh machine (CI's; root there):
+# chromium for the report's browser test (tests/analysis/test_report_animation.py, driven by
+# Playwright without its own browser download) and npm for Foxglove's ws-protocol client
+# (setup.sh's npm ci, tests/ros/test_foxglove_view.py). Left alone when already there.
+need=()
+command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || need+=(chromium)
+command -v npm >/dev/null 2>&1 || need+=(nodejs npm)
+if (( ${#need[@]} )); then
+    if [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null 2>&1; then
+        echo "[test] installing ${need[*]} from Debian (apt-get) for the browser and Foxglove tests"
+        apt-get update -qq >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
+    else
+        echo "[test] warning: ${need[*]} missing (apt-get install ${need[*]}): the browser and Foxglove tests will fail"
+    fi
+fi
 bash scripts/setup.sh --quiet
 export OPENBLAS_NUM_THREADS=1
 if [[ $# -eq 0 ]]; then
