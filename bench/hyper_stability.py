@@ -36,7 +36,7 @@ import numpy as np
 
 from redlink import scenario as sc
 from redlink.config import load_scenario
-from redlink.control.stability import held_torque_modes, held_torque_radius
+from redlink.control.stability import held_torque_modes, held_torque_radius, spectral_radius
 from redlink.dynamics.backends import make_dynamics
 from redlink.runner import run, summary
 
@@ -67,26 +67,12 @@ def period_radius(cfg: dict, mechanism, q, qd, setpoint, eps: float = 1e-8) -> f
             qq, vv = model.rk4_step(qq, vv, tau, dt / sub)
         return np.concatenate((qq, vv))
 
-    x0 = np.concatenate((q, qd))
-    jac = np.empty((2 * n, 2 * n))
-    for i in range(2 * n):
-        xp, xm = x0.copy(), x0.copy()
-        xp[i] += eps
-        xm[i] -= eps
-        jac[:, i] = (period(xp) - period(xm)) / (2.0 * eps)
-    return float(np.abs(np.linalg.eigvals(jac)).max())
+    return spectral_radius(period, np.concatenate((q, qd)), eps)
 
 
 def velocity_modes_dt(model, q, qd, tau, dt: float, eps: float = 1e-6) -> float:
     """dt · the largest |eigenvalue| of ∂q̈/∂q̇ at the held torque (central differences)."""
-    n = q.size
-    jac = np.empty((n, n))
-    for i in range(n):
-        vp, vm = qd.copy(), qd.copy()
-        vp[i] += eps
-        vm[i] -= eps
-        jac[:, i] = (model.forward_dynamics(q, vp, tau) - model.forward_dynamics(q, vm, tau)) / (2.0 * eps)
-    return float(np.abs(np.linalg.eigvals(jac)).max() * dt)
+    return spectral_radius(lambda v: model.forward_dynamics(q, v, tau), qd, eps) * dt
 
 
 def resolver_map_radius(cfg: dict, mechanism, q0, gain: float, eps: float = 1e-7) -> float:
@@ -100,14 +86,7 @@ def resolver_map_radius(cfg: dict, mechanism, q0, gain: float, eps: float = 1e-7
         resolver.reset(q)
         return resolver.step(target, dt).q
 
-    n = q0.size
-    jac = np.empty((n, n))
-    for i in range(n):
-        qp, qm = q0.copy(), q0.copy()
-        qp[i] += eps
-        qm[i] -= eps
-        jac[:, i] = (step(qp) - step(qm)) / (2.0 * eps)
-    return float(np.abs(np.linalg.eigvals(jac)).max())
+    return spectral_radius(step, q0, eps)
 
 
 def main(argv=None):

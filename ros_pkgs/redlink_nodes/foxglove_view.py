@@ -470,29 +470,19 @@ def run_live(args) -> int:
     """The live view (see the module docstring); runs until SIGINT/SIGTERM (exit 0)."""
     import os
     import signal
-    import tempfile
 
-    from .names import normalize_namespace
-    from .ros_env import ros_environment
+    from .ros_env import join_stack
 
     code = check_arguments(args)
     if code:
         return code
-    domain = args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
-    try:
-        namespace = normalize_namespace(args.namespace)
-        env = ros_environment(tempfile.mkdtemp(prefix="redlink_view_"), domain)
-    except ValueError as err:
-        print(f"redlink view: invalid parameter: {err}", file=sys.stderr)
-        return 2
     try:
         mechanism = mechanism_from_arguments(args)
-    except ParameterError as err:
+        namespace = join_stack(args.domain_id, args.namespace, "redlink_view_")
+    except (ValueError, ParameterError) as err:
         print(f"redlink view: invalid parameter: {err}", file=sys.stderr)
         return 2
-    for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                "AMENT_PREFIX_PATH", "OPENBLAS_NUM_THREADS"):
-        os.environ[key] = env[key]
+    domain = os.environ["ROS_DOMAIN_ID"]
 
     import rclpy
     from rclpy.experimental import EventsExecutor

@@ -28,7 +28,6 @@ import math
 import os
 import signal
 import sys
-import tempfile
 import time
 import uuid
 
@@ -120,19 +119,14 @@ class _ReachProbe:
 
 
 def run(args) -> int:
-    from .names import normalize_namespace
-    from .ros_env import ros_environment
+    from .ros_env import join_stack
     fields = goal_fields(args)
     domain = args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
     try:
-        namespace = normalize_namespace(args.namespace)
-        env = ros_environment(tempfile.mkdtemp(prefix="redlink_goal_"), domain)
+        namespace = join_stack(args.domain_id, args.namespace, "redlink_goal_")
     except ValueError as err:
         print(f"redlink: invalid parameter: {err}", file=sys.stderr)
         return EXIT_REJECTED
-    for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                "AMENT_PREFIX_PATH"):
-        os.environ[key] = env[key]
     import rclpy
     from rclpy.action import ActionClient
     from rclpy.experimental import EventsExecutor

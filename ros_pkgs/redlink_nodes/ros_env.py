@@ -345,3 +345,26 @@ def die_with_parent(sig: int = signal.SIGTERM) -> bool:
     if os.getppid() != int(parent):
         os.kill(os.getpid(), sig)
     return True
+
+
+#: What a client of a running stack takes from :func:`ros_environment` into its own process.
+CLIENT_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "FASTRTPS_DEFAULT_PROFILES_FILE",
+               "AMENT_PREFIX_PATH", "OPENBLAS_NUM_THREADS")
+
+
+def join_stack(domain_id: int | None, namespace: str | None, prefix: str) -> str:
+    """Set this process up as a client of a running stack (``redlink goal``, ``redlink
+    view``), before it imports rclpy: the stack's domain (``domain_id``, default
+    ``$ROS_DOMAIN_ID``) and transport settings, ROS logs in a temporary folder named from
+    ``prefix``. Returns the arm's namespace, normalised; raises ValueError for a domain id
+    or a namespace that is not allowed."""
+    import tempfile
+    from .names import normalize_namespace
+    domain = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+    namespace = normalize_namespace(namespace)
+    env = ros_environment(tempfile.mkdtemp(prefix=prefix), domain)
+    for key in CLIENT_KEYS:
+        if key in env:
+            os.environ[key] = env[key]
+    return namespace
+

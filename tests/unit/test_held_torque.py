@@ -19,7 +19,7 @@ from redlink import scenario as sc
 from redlink.config import load_scenario
 from redlink.control import ComputedTorqueController
 from redlink.control.stability import (closed_loop_matrix, held_torque_mode_map, held_torque_modes,
-                                       held_torque_radius)
+                                       held_torque_radius, spectral_radius)
 from redlink.dynamics.backends import make_dynamics
 from redlink.mechanisms import make_mechanism
 from redlink.runner import run, summary
@@ -154,14 +154,7 @@ def _period_radius(cfg, mechanism, q, qd, setpoint, eps=1e-8) -> float:
         tau = controller.compute(x[:n], x[n:], *setpoint).tau
         return np.concatenate(model.rk4_step(x[:n], x[n:], tau, cfg["sim.dt"]))
 
-    x0 = np.concatenate((q, qd))
-    jac = np.empty((2 * n, 2 * n))
-    for i in range(2 * n):
-        xp, xm = x0.copy(), x0.copy()
-        xp[i] += eps
-        xm[i] -= eps
-        jac[:, i] = (period(xp) - period(xm)) / (2 * eps)
-    return float(np.abs(np.linalg.eigvals(jac)).max())
+    return spectral_radius(period, np.concatenate((q, qd)), eps)
 
 
 def test_the_mechanism_is_a_buckling_mode_the_sampled_law_cannot_hold(runs):

@@ -173,16 +173,25 @@ def held_torque_radius(modes, kp: float, kd: float, dt: float, hold_point: str =
     return worst, worst_a
 
 
+def central_jacobian(f, x, eps: float) -> np.ndarray:
+    """∂f/∂x at ``x`` by central differences: column i is (f(x + eps·e_i) − f(x − eps·e_i)) / (2 eps)."""
+    x = np.asarray(x, dtype=float)
+    columns = []
+    for i in range(x.size):
+        xp, xm = x.copy(), x.copy()
+        xp[i] += eps
+        xm[i] -= eps
+        columns.append((np.asarray(f(xp)) - np.asarray(f(xm))) / (2.0 * eps))
+    return np.column_stack(columns)
+
+
+def spectral_radius(f, x, eps: float) -> float:
+    """Largest |eigenvalue| of :func:`central_jacobian` of ``f`` at ``x`` (a map's local radius)."""
+    return float(np.abs(np.linalg.eigvals(central_jacobian(f, x, eps))).max())
+
+
 def held_torque_modes(model, q, qd, tau, eps: float = 1e-7) -> np.ndarray:
     """Eigenvalues (1/s², complex (n,)) of ``A = ∂q̈/∂q`` at ``(q, qd)`` (rad, rad/s) under
     the held torque ``tau`` (N·m), by central differences of ``model.forward_dynamics``
     (2n calls, step ``eps`` rad)."""
-    q = np.asarray(q, dtype=float)
-    n = q.size
-    A = np.empty((n, n))
-    for i in range(n):
-        qp, qm = q.copy(), q.copy()
-        qp[i] += eps
-        qm[i] -= eps
-        A[:, i] = (model.forward_dynamics(qp, qd, tau) - model.forward_dynamics(qm, qd, tau)) / (2.0 * eps)
-    return np.linalg.eigvals(A)
+    return np.linalg.eigvals(central_jacobian(lambda p: model.forward_dynamics(p, qd, tau), q, eps))
