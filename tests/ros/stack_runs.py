@@ -247,7 +247,10 @@ def run_cli(folder: Path, scenario: str, sets: dict, single: bool = False, timeo
 
 
 # ---------------------------------------------- long runs stopped half way
-LONG = {"trajectory.duration": 20.0, "trajectory.hold": 0.1}   # 20 s simulated: never ends by itself here
+#: A run the test stops itself: 120 s simulated (the 20 s path, then holding). 20 s alone
+#: once ran its course in 7 s of wall time (lockstep at a real-time factor of 2.75) while
+#: a test still watched it (test_loopback_only's probe, test_lifecycle's transitions).
+LONG = {"trajectory.duration": 20.0, "trajectory.hold": 100.0}
 
 
 def flushed_count(bags: Path, topic: str) -> int:
