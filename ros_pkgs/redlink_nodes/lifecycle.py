@@ -279,10 +279,27 @@ def get_state(node, executor, target: str, *, timeout: float = 20.0) -> str | No
     client = _client(node, GetState, target, "get_state")
     if not _wait(executor, client.service_is_ready, timeout, lambda: True):
         return None
-    future = client.call_async(GetState.Request())
-    if not _wait(executor, future.done, timeout, lambda: True):
-        return None
-    return future.result().current_state.label
+    future = _ask(executor, client, GetState.Request(), timeout)
+    return None if future is None else future.result().current_state.label
+
+
+#: s: a read-only query (get_state, get_available_transitions) unanswered this long is sent
+#: again: rmw_fastrtps drops a response to a client it has not matched yet ("failed to send
+#: response (timeout)"), and a test's probe then waited its whole timeout for nothing.
+ASK_AGAIN = 2.0
+
+
+def _ask(executor, client, request, timeout: float):
+    """The first answered future of ``request``, sent again every :data:`ASK_AGAIN` s
+    until ``timeout`` (only for requests that change nothing); None without an answer."""
+    deadline = time.monotonic() + timeout
+    futures = []
+    while time.monotonic() < deadline:
+        futures.append(client.call_async(request))
+        if _wait(executor, lambda: any(f.done() for f in futures), min(ASK_AGAIN, deadline - time.monotonic()),
+                 lambda: True):
+            return next(f for f in futures if f.done())
+    return None
 
 
 def available_transitions(node, executor, target: str, *, timeout: float = 20.0) -> list[str] | None:
@@ -291,10 +308,8 @@ def available_transitions(node, executor, target: str, *, timeout: float = 20.0)
     client = _client(node, GetAvailableTransitions, target, "get_available_transitions")
     if not _wait(executor, client.service_is_ready, timeout, lambda: True):
         return None
-    future = client.call_async(GetAvailableTransitions.Request())
-    if not _wait(executor, future.done, timeout, lambda: True):
-        return None
-    return [t.transition.label for t in future.result().available_transitions]
+    future = _ask(executor, client, GetAvailableTransitions.Request(), timeout)
+    return None if future is None else [t.transition.label for t in future.result().available_transitions]
 
 
 def _client(node, srv_type, target: str, service: str):
