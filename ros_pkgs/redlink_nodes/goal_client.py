@@ -121,12 +121,12 @@ class _ReachProbe:
 def run(args) -> int:
     from .ros_env import join_stack
     fields = goal_fields(args)
-    domain = args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
     try:
         namespace = join_stack(args.domain_id, args.namespace, "redlink_goal_")
     except ValueError as err:
         print(f"redlink: invalid parameter: {err}", file=sys.stderr)
         return EXIT_REJECTED
+    domain = os.environ["ROS_DOMAIN_ID"]          # the one join_stack chose
     import rclpy
     from rclpy.action import ActionClient
     from rclpy.experimental import EventsExecutor
