@@ -1,6 +1,6 @@
 """The ``redlink`` command line.
 
-    redlink run [SCENARIO] [--single-process] [--set KEY=VALUE ...] [--bags DIR] [--dds-interface ADDR]
+    redlink run [SCENARIO] [--single-process] [--set KEY=VALUE ...] [--bags DIR] [--dds-interface ADDR] [--nodes LIST]
                 [--namespace NS] [--domain-id N]                # NS: a whole arm under /NS
     redlink up [SCENARIO] [--record] [--domain-id N] [--namespace NS] [--set KEY=VALUE ...]
                                                            # a standing stack, real time, until Ctrl-C
@@ -101,7 +101,8 @@ def cmd_run(args) -> int:
     arm = f", namespace {args.namespace}" if args.namespace else ""
     print(f"redlink: running {cfg['scenario.name']} ({mode}, {cfg['sim.mode']}{arm})")
     result = launch(cfg, bags_dir=args.bags, single_process=args.single_process, domain_id=args.domain_id,
-                    log=lambda s: print("redlink: " + s), dds_interface=args.dds_interface, namespace=args.namespace)
+                    log=lambda s: print("redlink: " + s), dds_interface=args.dds_interface, namespace=args.namespace,
+                    nodes=None if args.nodes is None else args.nodes.split(","))
     summary = bag_run_summary(result.bag) if result.bag.exists() else None
     loop = (summary or {}).get("sim_values", {}).get("real_time_factor")
     print(f"redlink: {result.message}; {result.simulated_time:.3g} s simulated in {result.wall_time:.3g} s "
@@ -453,6 +454,10 @@ def main(argv=None) -> int:
     p.add_argument("--dds-interface", metavar="ADDRESS|NAME", default=None,
                    help="also open DDS to this interface, for nodes on other hosts (default: loopback and shared "
                         "memory only; or $REDLINK_DDS_INTERFACE)")
+    p.add_argument("--nodes", metavar="LIST", default=None,
+                   help="start only these of the run's processes (comma-separated, e.g. recorder,manipulator_sim,"
+                        "computed_torque_controller); launchers on other hosts start the rest, with the same "
+                        "scenario, --domain-id and $REDLINK_RUN_KEY (docs/interfaces.md, Multi-host)")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("up", help="bring up a standing stack (real time, holding) for goals, until Ctrl-C")
     p.add_argument("scenario", nargs="?", default="lecture_4r_B", help="shipped scenario name or YAML file: the "

@@ -37,6 +37,12 @@ ENV_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "OP
             "AMENT_PREFIX_PATH", "FASTRTPS_DEFAULT_PROFILES_FILE")
 
 
+def part_claim_name(nodes: tuple[str, ...]) -> str:
+    """The claim node of a launcher that starts only ``nodes`` (a valid node name)."""
+    import zlib
+    return f"{CLAIM_NODE}_part_{zlib.crc32(','.join(sorted(nodes)).encode()):08x}"
+
+
 def _full(name: str, namespace: str) -> str:
     return namespace.rstrip("/") + "/" + name
 
@@ -77,11 +83,16 @@ class Claim:
                 rclpy.try_shutdown(context=context)
 
 
-def claim(env: dict, namespace: str = "/", wait: float = WAIT) -> Claim:
+def claim(env: dict, namespace: str = "/", wait: float = WAIT, nodes: tuple[str, ...] | None = None) -> Claim:
     """Take this arm's place in the domain of ``env`` (its ``ROS_DOMAIN_ID``): a node
     :data:`CLAIM_NODE` in ``namespace``, kept until :meth:`Claim.release`; returns the
     claim with what it found within ``wait`` s (stops early at the first collision). A busy
-    claim is released already."""
+    claim is released already.
+
+    ``nodes``: a launcher that starts only these processes of the run (``redlink run
+    --nodes``, the others started by launchers on other hosts) claims only their names,
+    with a claim node of its own part's name, so that the parts of one run do not refuse
+    each other and a second copy of any part is still refused."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -90,11 +101,14 @@ def claim(env: dict, namespace: str = "/", wait: float = WAIT) -> Claim:
     with environment(env, [k for k in ENV_KEYS if k in env]):
         context = rclpy.Context()
         rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
-        node = rclpy.create_node(CLAIM_NODE, namespace=namespace, context=context, use_global_arguments=False,
+        claim_name = CLAIM_NODE if nodes is None else part_claim_name(nodes)
+        node = rclpy.create_node(claim_name, namespace=namespace, context=context, use_global_arguments=False,
                                  start_parameter_services=False, enable_rosout=False)
     result = Claim(int(env["ROS_DOMAIN_ID"]), namespace, _context=context, _node=node)
-    ours = {_full(n, namespace) for n in ARM_NODES}
-    own = _full(CLAIM_NODE, namespace)
+    names_claimed = ARM_NODES if nodes is None else (*nodes, claim_name, CLAIM_NODE) + (
+        ("_recorder_taker",) if "recorder" in nodes else ())
+    ours = {_full(n, namespace) for n in names_claimed}
+    own = _full(claim_name, namespace)
     deadline = time.monotonic() + wait
     while True:
         names = [_full(n, ns) for n, ns in node.get_node_names_and_namespaces()]

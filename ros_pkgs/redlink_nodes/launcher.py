@@ -277,6 +277,31 @@ class _Stop(Exception):
     pass
 
 
+class _Done(Exception):
+    """A part of a run without the simulator is over (:func:`_wait_part` said how)."""
+
+
+#: A recorder in a part without the simulator: how long it waits, after the simulator's
+#: final status, for nothing more to arrive before it closes the bag (s).
+PART_QUIET_PERIOD = 2.0
+
+
+def _wait_part(procs: dict, logs: dict, part: "Part") -> tuple[bool, str, int]:
+    """Wait until every process of a part without the simulator has ended (they end by
+    themselves at the run's end); the first that fails ends the part with its code."""
+    while True:
+        failed = [(n, p.returncode) for n, p in procs.items() if p.poll() is not None and p.returncode != 0]
+        if failed:
+            n, node_code = failed[0]
+            code = EXIT_BAD_INPUT if node_code == EXIT_BAD_INPUT else EXIT_NODE_DIED
+            if n == "recorder" and node_code == RECORDER_DISK_FULL:
+                return False, "the disk filled, the run stopped early", code
+            return False, f"{n} died (exit code {node_code}):\n{_tail(logs[n])}", code
+        if all(p.poll() is not None for p in procs.values()):
+            return True, f"finished (this host's part: {', '.join(part.nodes)})", EXIT_OK
+        time.sleep(0.05)
+
+
 def check_scenario(cfg: dict) -> None:
     """Build the core objects the nodes build from ``cfg`` (all but the start configuration's
     global search), so that an invalid name, size or value (``mechanism.preset: 7R``, a
@@ -316,7 +341,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
            domain_id: int | None = None, record: bool = True, log: Callable[[str], None] = print,
            name: str | None = None, topics: list[str] | None = None,
            dds_interface: str | None = None, namespace: str | None = None,
-           ready: Callable[[str], None] | None = None) -> LaunchResult:
+           ready: Callable[[str], None] | None = None, nodes: list[str] | None = None) -> LaunchResult:
     """Run a validated scenario through the stack; returns where the bag is and how it went.
 
     ``topics``: what the recorder records (default: every topic of the run, :data:`TOPICS`);
@@ -328,6 +353,8 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     (a standing stack, ``sim.standing``; multi-process only).
     ``domain_id`` given: claimed first; busy (this arm's nodes already there) stops the
     run with one line and ``SystemExit(2)`` (:mod:`redlink_nodes.domain_check`).
+    ``nodes``: start only these processes of the plan (:func:`part_of_run`), for a run
+    whose other processes another launcher starts on another host.
 
     A parameter the core objects reject stops the run before anything starts, like a node's
     start-up failure: one line on stderr naming the parameter, then ``SystemExit(2)``.
@@ -336,6 +363,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     try:
         namespace = normalize_namespace(namespace)
         check_scenario(cfg)
+        part = part_of_run(cfg, nodes, single_process)
         cfg = with_start_configuration(cfg)
     except ParameterError as err:
         print(f"redlink: invalid parameter: {err}", file=sys.stderr, flush=True)
@@ -360,7 +388,7 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     claim = None
     if domain_id is not None:   # an id of the caller's choosing: is this arm's place in it free?
         from .domain_check import claim as claim_domain
-        claim = claim_domain(env, namespace)
+        claim = claim_domain(env, namespace, nodes=None if part is None else part.nodes)
         if claim.busy:
             shutil.rmtree(work, ignore_errors=True)
             print(claim.refusal(), file=sys.stderr, flush=True)
@@ -381,7 +409,8 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
         if single_process:
             result = _launch_single(cfg, bag, params_file, env, record, log, topics, arm)
         else:
-            result = _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm, namespace, ready)
+            result = _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm, namespace, ready,
+                                   part)
     finally:
         if claim is not None:
             claim.release()
@@ -411,8 +440,47 @@ class _Refused(RuntimeError):
         self.code = code
 
 
+@dataclass(frozen=True)
+class Part:
+    """The processes of a run one launcher starts when the others run elsewhere (``redlink
+    run --nodes``, one launcher per host, docs/interfaces.md "Multi-host").
+
+    The part that holds the simulator (the process that owns time) drives the managed
+    nodes' lifecycle, wherever they run, and ends as a whole run does, when the simulator
+    exits. A part without it ends once its own processes have ended: the other nodes
+    stop by themselves at the simulator's last word, and its recorder (if it holds it)
+    closes the bag after the simulator's final status (``finish_on``) once nothing more
+    arrives."""
+
+    nodes: tuple[str, ...]
+
+    @property
+    def owns_time(self) -> bool:
+        return any(n in self.nodes for n in ("manipulator_sim", COMPOSED))
+
+    @property
+    def records(self) -> bool:
+        return "recorder" in self.nodes
+
+
+def part_of_run(cfg: dict, nodes: list[str] | None, single_process: bool = False) -> Part | None:
+    """The :class:`Part` named by ``nodes`` (None: the whole run); ParameterError naming
+    the value and the processes of this run otherwise."""
+    if nodes is None:
+        return None
+    allowed = ["recorder", *processes_for(cfg)]
+    names = [n.strip() for n in nodes if n.strip()]
+    unknown = [n for n in names if n not in allowed]
+    if not names or unknown or len(set(names)) != len(names):
+        raise ParameterError("--nodes", ",".join(nodes), "a comma-separated subset, each once, of this run's "
+                             "processes: " + ", ".join(allowed))
+    if single_process:
+        raise ParameterError("--nodes", ",".join(nodes), "separate processes only (not with --single-process)")
+    return Part(tuple(n for n in allowed if n in names))
+
+
 def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(), namespace="/",
-                  ready=None) -> LaunchResult:
+                  ready=None, part: Part | None = None) -> LaunchResult:
     # Each child arms its parent-death signal against this pid (ros_env.die_with_parent).
     env = dict(env, **{PARENT_PID_ENV: str(os.getpid())})
     procs: dict[str, subprocess.Popen] = {}
@@ -442,10 +510,17 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     ok, message, code = False, "", EXIT_NODE_DIED
+    local = (lambda n: True) if part is None else (lambda n: n in part.nodes)
+    owns_time = part is None or part.owns_time
     try:
-        if record:
+        if record and local("recorder"):
+            wanted = recorder_parameters(bag, topics, cfg)
+            if not owns_time:   # no launcher here sees the simulator end: the recorder itself does
+                from .base import RUN_STATUS
+                # Quiet for 2 s, not 0.3: the nodes' last words cross a network to get here.
+                wanted.update(finish_on=RUN_STATUS, quiet_period=PART_QUIET_PERIOD)
             start("recorder", [sys.executable, "-m", "redlink_nodes.recorder", "--ros-args", *arm,
-                               *_parameter_arguments(recorder_parameters(bag, topics, cfg))])
+                               *_parameter_arguments(wanted)])
             deadline = time.monotonic() + 30.0
             while not bag.exists():
                 if procs["recorder"].poll() is not None:
@@ -456,14 +531,18 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
                     raise RuntimeError("recorder did not create the bag within 30 s")
                 time.sleep(0.02)
         processes = processes_for(cfg)
-        for node in processes:
+        for node in filter(local, processes):
             # Each process gets its own nodes' parameters only; the whole scenario goes into the bag.
             managed = node in MANAGED or node == COMPOSED
             own = work / f"{node}.params.yaml"
             own.write_text(to_ros_parameters_yaml(process_parameters(cfg, node)))
             start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", *arm, "--params-file", str(own),
                          *(_parameter_arguments(MANAGED_PARAMETERS) if managed else [])])
-        log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})")
+        log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})"
+            + ("" if part is None else f"; the run's other processes start elsewhere"))
+        if not owns_time:
+            ok, message, code = _wait_part(procs, logs, part)
+            raise _Done
         sim_name = processes[-1]
         sim = procs[sim_name]
         # configure, then activate, the controller and the simulator (redlink_nodes.lifecycle);
@@ -483,7 +562,8 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
             except subprocess.TimeoutExpired:
                 node_code = None
             code = EXIT_BAD_INPUT if node_code == EXIT_BAD_INPUT else EXIT_NODE_DIED
-            said = _tail(logs[failed[0] if failed[0] in logs else COMPOSED], 3)
+            where = failed[0] if failed[0] in logs else COMPOSED
+            said = _tail(logs[where], 3) if where in logs else "(it runs on another host: see its log there)"
             raise _Refused(code, f"{failed[0]} refused its lifecycle transition {failed[1]}: {said}")
         said_ready = ready is None
         while True:
@@ -516,6 +596,8 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
                     message = f"{n} died (exit code {node_code}):\n{_tail(logs[n])}"
                 break
             time.sleep(0.02)
+    except _Done:
+        pass
     except _Stop:
         message = f"interrupted by signal {interrupted[0]}; the bag is kept"
         code = EXIT_INTERRUPTED

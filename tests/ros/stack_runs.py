@@ -295,3 +295,45 @@ def assert_bag_complete(bags: Path) -> dict:
     assert ca == cb
     assert ca["/joint_states"] > 0, ca
     return a
+
+
+# ------------------------------------------- two runs with the same payloads
+#: Topics whose payload is not a function of the scenario: /diagnostics (several
+#: publishers, wall-clock timing values); /resolver_state is compared without solve_time.
+NOT_DETERMINISTIC = {"/diagnostics"}
+
+
+def without_solve_time(msgs) -> list:
+    out = []
+    for _, m in msgs:
+        p = plain(m)
+        p.pop("solve_time")
+        out.append(p)
+    return out
+
+
+def same_cdr(x: bytes, y: bytes) -> bool:
+    """Byte-identical CDR payloads, up to the trailing alignment padding: a message that
+    crossed the wire is padded with zeros to a multiple of 4 bytes, one delivered inside
+    the process (``--single-process``) is not (e.g. 112 against 109 bytes for /cp_target)."""
+    if x == y:
+        return True
+    short, long_ = sorted((x, y), key=len)
+    extra = long_[len(short):]
+    return long_.startswith(short) and len(extra) < 4 and not any(extra) and len(long_) % 4 == 0
+
+
+def assert_same_payloads(a: Run, b: Run) -> None:
+    """Identical payloads on every topic, bit for bit (see :func:`same_cdr`), except
+    /diagnostics (not compared) and /resolver_state's solve_time (a wall-clock measurement)."""
+    assert set(a.raw) == set(b.raw)
+    for topic in sorted(set(a.raw) - NOT_DETERMINISTIC):
+        assert len(a.raw[topic]) == len(b.raw[topic]), f"{topic}: {len(a.raw[topic])} vs {len(b.raw[topic])} messages"
+        if topic == "/resolver_state":
+            ra, rb = without_solve_time(a.data[topic]), without_solve_time(b.data[topic])
+            bad = [i for i, (x, y) in enumerate(zip(ra, rb)) if x != y]
+            assert not bad, f"{topic}: message {bad[0]} differs (besides solve_time):\n{ra[bad[0]]}\n{rb[bad[0]]}"
+            continue
+        bad = [i for i, (x, y) in enumerate(zip(a.raw[topic], b.raw[topic])) if not same_cdr(x, y)]
+        assert not bad, (f"{topic}: {len(bad)} of {len(a.raw[topic])} payloads differ, first at message {bad[0]}:\n"
+                         f"{a.data[topic][bad[0]][1]}\n{b.data[topic][bad[0]][1]}")

@@ -26,16 +26,13 @@ import yaml
 from redlink import scenario as sc
 from redlink.analysis.run_summary import bag_run_summary
 from redlink.config import load_scenario
-from stack_runs import (Run, assert_bag_complete, cli_args, final_status, float_leaves, gone, mcap_file, plain, run_cli,
-                        start_long_run)
+from stack_runs import (Run, assert_bag_complete, assert_same_payloads, cli_args, final_status, float_leaves, gone,
+                        mcap_file, plain, run_cli, start_long_run)
 
 SHORT = {"trajectory.duration": 0.5, "trajectory.hold": 0.1}
 
 CP_TOPICS = ["/cp_target", "/resolver_state"]
 JOINT_TOPICS = ["/joint_setpoint", "/effort_command", "/controller_state", "/joint_states", "/ee_pose"]
-#: Topics whose payload is not a function of the scenario: /diagnostics (several
-#: publishers, wall-clock timing values); /resolver_state is compared without solve_time.
-NOT_DETERMINISTIC = {"/diagnostics"}
 #: Float fields documented as NaN where undefined (redlink_msgs/ResolverState.msg):
 #: the transmission index tau of a serial chain and, where undefined, w_p.
 NAN_ALLOWED = {("/resolver_state", "tau"), ("/resolver_state", "w_p")}
@@ -44,15 +41,6 @@ NAN_ALLOWED = {("/resolver_state", "tau"), ("/resolver_state", "w_p")}
 # ------------------------------------------------------------------- helpers
 def stamp_ns(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
-def without_solve_time(msgs) -> list:
-    out = []
-    for _, m in msgs:
-        p = plain(m)
-        p.pop("solve_time")
-        out.append(p)
-    return out
 
 
 class Runs:
@@ -81,33 +69,6 @@ def oracle():
     """redlink.runner results for the shortened scenarios (the one-process oracle)."""
     from redlink.runner import run
     return functools.lru_cache(maxsize=None)(lambda scenario: run(load_scenario(scenario, SHORT)))
-
-
-def same_cdr(x: bytes, y: bytes) -> bool:
-    """Byte-identical CDR payloads, up to the trailing alignment padding: a message that
-    crossed the wire is padded with zeros to a multiple of 4 bytes, one delivered inside
-    the process (``--single-process``) is not (e.g. 112 against 109 bytes for /cp_target)."""
-    if x == y:
-        return True
-    short, long_ = sorted((x, y), key=len)
-    extra = long_[len(short):]
-    return long_.startswith(short) and len(extra) < 4 and not any(extra) and len(long_) % 4 == 0
-
-
-def assert_same_payloads(a: Run, b: Run) -> None:
-    """Identical payloads on every topic, bit for bit (see :func:`same_cdr`), except
-    /diagnostics (not compared) and /resolver_state's solve_time (a wall-clock measurement)."""
-    assert set(a.raw) == set(b.raw)
-    for topic in sorted(set(a.raw) - NOT_DETERMINISTIC):
-        assert len(a.raw[topic]) == len(b.raw[topic]), f"{topic}: {len(a.raw[topic])} vs {len(b.raw[topic])} messages"
-        if topic == "/resolver_state":
-            ra, rb = without_solve_time(a.data[topic]), without_solve_time(b.data[topic])
-            bad = [i for i, (x, y) in enumerate(zip(ra, rb)) if x != y]
-            assert not bad, f"{topic}: message {bad[0]} differs (besides solve_time):\n{ra[bad[0]]}\n{rb[bad[0]]}"
-            continue
-        bad = [i for i, (x, y) in enumerate(zip(a.raw[topic], b.raw[topic])) if not same_cdr(x, y)]
-        assert not bad, (f"{topic}: {len(bad)} of {len(a.raw[topic])} payloads differ, first at message {bad[0]}:\n"
-                         f"{a.data[topic][bad[0]][1]}\n{b.data[topic][bad[0]][1]}")
 
 
 # ----------------------------------------------------------- 1. end to end
