@@ -298,7 +298,7 @@ def _wait_part(procs: dict, logs: dict, part: "Part") -> tuple[bool, str, int]:
                 return False, "the disk filled, the run stopped early", code
             return False, f"{n} died (exit code {node_code}):\n{_tail(logs[n])}", code
         if all(p.poll() is not None for p in procs.values()):
-            return True, f"finished (this host's part: {', '.join(part.nodes)})", EXIT_OK
+            return True, f"this host's part ({', '.join(part.nodes)}) ended with the run", EXIT_OK
         time.sleep(0.05)
 
 
@@ -415,7 +415,9 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
         if claim is not None:
             claim.release()
     result.wall_time = time.monotonic() - start
-    result.simulated_time = simulated if result.ok else result.simulated_time
+    # A part without the simulator does not know how far the run went (its bag's summary does).
+    owned = part is None or part.owns_time
+    result.simulated_time = simulated if result.ok and owned else result.simulated_time
     if bag.exists():
         try:
             shutil.copy(params_file, bag / "scenario.yaml")
