@@ -81,3 +81,24 @@ def test_grid_search_start_is_unchanged():
     q_global = seeker.step(traj.sample(0.0), cfg["sim.dt"]).q
     q0, _ = sc.initial_state(cfg, mech, traj)
     assert np.array_equal(q0, q_global)
+
+
+@pytest.mark.parametrize("posture", [False, True])
+def test_long_arm_start_by_lbfgs_on_the_pose_manifold_matches_slsqp(posture):
+    """Beyond LONG_ARM_FREE free angles: no global search, and L-BFGS-B on the pose manifold
+    reaches the optimum SLSQP (dense, O(n³) per iteration) finds, to 1e-6."""
+    from redlink.redundancy.start import LONG_ARM_FREE, manifold_optimum, optimum_start
+    n = LONG_ARM_FREE + 20
+    cfg, mech, traj, obj = uniform(n, **({"resolver.objective": "posture_manipulability"} if posture else {}))
+    s = traj.sample(0.0)
+    target = (s.x[0], s.x[1]) + ((0.3,) if posture else ())
+    q_manifold = manifold_optimum(mech, obj, target)
+    q_slsqp = constrained_optimum(mech, obj, target)
+    assert pose_error(mech, q_manifold, target) < POSE_TOLERANCE * mech.reach
+    assert np.all(q_manifold >= mech.q_min) and np.all(q_manifold <= mech.q_max)
+    w_m, w_s = obj.value(mech, q_manifold), obj.value(mech, q_slsqp)
+    print(f"n = {n}, posture {posture}: w L-BFGS-B {w_m:.8g}, SLSQP {w_s:.8g}, reach {obj.value(mech, reach_pose(mech, target)):.8g}")
+    assert w_m == pytest.approx(w_s, rel=1e-6)
+    if not posture:
+        q0, text = optimum_start(mech, obj, s, cfg["sim.dt"])
+        assert "global search skipped" in text and np.array_equal(q0, q_manifold)

@@ -20,6 +20,15 @@ finds no feasible start.
 It is a local optimum near the first configuration that reaches the target, not the
 global one the lecture's downhill simplex looks for (Yoshikawa 1985 for w; the lecture's
 §3 for the optimum configuration).
+
+Long arms (more than :data:`LONG_ARM_FREE` free angles, e.g. 200-1000 equal links): the
+global search is skipped (it found no feasible start at any such size, 1.7 s at n = 200
+and 15 s at 1000 spent for nothing) and step 2 is :func:`manifold_optimum` instead of
+SLSQP, whose dense quadratic subproblem costs O(n³) per iteration (25 s for 323
+iterations at n = 1000): SciPy's L-BFGS-B on ``z ↦ −Φ(P(z))``, where P brings z back onto
+the pose manifold by minimum-norm Newton steps ``q ← q + J⁺ e``, with the gradient
+``−N ∇Φ`` (``N = I − J⁺J``, the derivative of P on the manifold). O(n) per iteration;
+at n = 200 and 1000 it reaches SLSQP's w to 6 digits, in 0.1 and 0.7 s.
 """
 
 from __future__ import annotations
@@ -33,6 +42,11 @@ from .optimum import GRID_MAX_FREE, OptimumConfigurationResolver
 
 #: Pose error (relative to the reach) below which the pose counts as reached.
 POSE_TOLERANCE = 1e-9
+#: Free angles (n − 2, or n − 3 with the posture) beyond which a serial arm's start skips
+#: the global search and is found by :func:`manifold_optimum` (module docstring).
+LONG_ARM_FREE = 100
+#: Minimum-norm Newton steps of the projection onto the pose manifold per evaluation.
+PROJECTION_STEPS = 4
 
 
 def _task(mechanism, q, posture: bool):
@@ -84,9 +98,16 @@ def optimum_start(mechanism, objective, sample, dt: float, *, elbow: int = 1, se
     (with its :class:`~redlink.redundancy.optimum.GlobalSearch` report beyond
     ``GRID_MAX_FREE`` free angles)."""
     seeker = OptimumConfigurationResolver(mechanism, objective, mode="global", elbow=elbow, seed=seed)
-    first = seeker.step(sample, dt)
     serial = isinstance(mechanism, SerialChain)
     pose = (sample.x[0], sample.x[1]) + ((sample.phi,) if seeker.uses_posture(sample) else ())
+    if serial and mechanism.n - len(pose) > LONG_ARM_FREE:
+        text = (f"{mechanism.n - len(pose)} free angles: global search skipped (above {LONG_ARM_FREE} it finds no "
+                f"feasible start); local optimum by L-BFGS-B on the pose manifold")
+        try:
+            return manifold_optimum(mechanism, objective, pose), text
+        except ValueError as err:
+            return None, f"{text}; {err}"
+    first = seeker.step(sample, dt)
     if first.has_setpoint:
         if serial and mechanism.n - len(pose) > GRID_MAX_FREE:
             # Nelder–Mead over many free angles stops short of the optimum (uniform 20-link
@@ -126,6 +147,48 @@ def constrained_optimum(mechanism, objective, target, q_guess=None, *, maxiter: 
                    options={"maxiter": maxiter, "ftol": 1e-12})
     q = np.asarray(res.x, dtype=float)
     if (np.all(np.isfinite(q)) and float(np.linalg.norm(constraint(q))) < tol
+            and objective.value(mechanism, q) > objective.value(mechanism, q_reach)):
+        return q
+    return q_reach
+
+
+def _project(mechanism, target, z, posture: bool, steps: int = PROJECTION_STEPS,
+             tolerance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """P(z): ``z`` moved onto the pose manifold x(q) = target by up to ``steps``
+    minimum-norm Newton steps q ← q + Jᵀ(J Jᵀ)⁻¹ e (fewer once |e| < ``tolerance``);
+    returns (q, J at q)."""
+    q = np.array(z, dtype=float)
+    for _ in range(steps):
+        pose, J = _task(mechanism, q, posture)
+        e = _error(target, pose)
+        if float(np.linalg.norm(e)) < tolerance:
+            return q, J
+        q = q + J.T @ np.linalg.solve(J @ J.T, e)
+    return q, _task(mechanism, q, posture)[1]
+
+
+def manifold_optimum(mechanism, objective, target, q_guess=None, *, maxiter: int = 5000) -> np.ndarray:
+    """Joint angles (rad) that maximise ``objective`` with the end effector at ``target``
+    (as :func:`constrained_optimum`), for long arms: :func:`reach_pose`, then SciPy's
+    L-BFGS-B on ``−Φ(P(z))`` with the gradient ``−N∇Φ(P(z))`` (module docstring). Returns
+    the better of the two that keeps the pose within :data:`POSE_TOLERANCE` of the reach and
+    the joint limits; raises ValueError when the pose is not reached."""
+    posture = len(target) == 3
+    q_reach = reach_pose(mechanism, target, q_guess)
+    tol = POSE_TOLERANCE * mechanism.reach
+
+    def cost(z):
+        q, J = _project(mechanism, target, z, posture)
+        g = np.asarray(objective.gradient(mechanism, q), dtype=float)
+        g_null = g - J.T @ np.linalg.solve(J @ J.T, J @ g)     # N ∇Φ, N = I − J⁺J
+        return -objective.value(mechanism, q), -g_null
+
+    from scipy.optimize import minimize   # here: only a start search needs it (0.4 s to import)
+    res = minimize(cost, q_reach, jac=True, method="L-BFGS-B", bounds=list(zip(mechanism.q_min, mechanism.q_max)),
+                   options={"maxiter": maxiter, "ftol": 1e-15, "gtol": 1e-10})
+    q, _ = _project(mechanism, target, res.x, posture, steps=50, tolerance=1e-3 * tol)   # the pose to rounding
+    inside = np.all(q >= mechanism.q_min) and np.all(q <= mechanism.q_max)
+    if (inside and np.all(np.isfinite(q)) and float(np.linalg.norm(_error(target, _task(mechanism, q, posture)[0]))) < tol
             and objective.value(mechanism, q) > objective.value(mechanism, q_reach)):
         return q
     return q_reach
