@@ -244,7 +244,8 @@ def _goal_window(data, goals, number: int, option: str, verb: str):
               file=sys.stderr)
         return None
     g = goals[number - 1]
-    return window(data, g.t_start, g.t_end, name=f"{data.name} {g.describe()}")
+    default = (data.cfg or {}).get("resolver.objective") or data.objective_name
+    return window(data, g.t_start, g.t_end, name=f"{data.name} {g.describe()}", objective=g.objective(default))
 
 
 def cmd_analyze(args) -> int:

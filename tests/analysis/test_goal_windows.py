@@ -41,3 +41,19 @@ def test_a_window_cuts_every_time_base_and_keeps_the_rest():
     np.testing.assert_allclose(w.resolver["w"], [0.3, 0.4, 0.5])
     assert (w.name, w.sim_status, data.t.size) == ("goal 1", "finished", 10)     # the original untouched
     assert window(data, 0.85, None).t.tolist() == [0.9]
+
+
+def test_a_goal_with_an_objective_override_is_analysed_with_its_objective():
+    events = [{"event": "accepted", "t": 1.0, "goal": "a", "request": {"kind": "line"}},
+              {"event": "succeeded", "t": 2.0, "goal": "a"},
+              {"event": "accepted", "t": 3.0, "goal": "b", "request": {"kind": "line", "objective": "joint_limit_margin"}},
+              {"event": "succeeded", "t": 4.0, "goal": "b"}]
+    a, b = parse_events(json.dumps(e) for e in events)
+    assert (a.objective("manipulability"), b.objective("manipulability")) == ("manipulability", "joint_limit_margin")
+    t = np.arange(0.0, 5.0, 0.5)
+    data = RunData(source="x", kind="bag", name="run", n=1, t=t, t_res=t, resolver={"w": t.copy()},
+                   objective_name="joint_limit_margin")     # the bag's last /resolver_state: goal b's
+    assert window(data, a.t_start, a.t_end, objective=a.objective("manipulability")).objective_name == "manipulability"
+    assert window(data, b.t_start, b.t_end, objective=b.objective("manipulability")).objective_name == "joint_limit_margin"
+    assert window(data, 0.0, 1.0).objective_name == "joint_limit_margin"
+

@@ -42,6 +42,11 @@ class GoalWindow:
     t_end: float | None
     result: dict = field(default_factory=dict)
 
+    def objective(self, default: str) -> str:
+        """The objective the resolver maximised during this goal: the goal's override
+        (``objective`` in its request), else ``default`` (the stack's own)."""
+        return self.request.get("objective") or default
+
     def describe(self) -> str:
         r = self.request
         what = r.get("kind", "?") + (f" {r['lecture']}" if r.get("lecture") else "")
@@ -78,10 +83,13 @@ def goal_windows(path: str | os.PathLike[str]) -> list[GoalWindow]:
     return parse_events(m.data for _, m in events)
 
 
-def window(data: RunData, t0: float, t1: float | None, name: str | None = None) -> RunData:
+def window(data: RunData, t0: float, t1: float | None, name: str | None = None,
+           objective: str | None = None) -> RunData:
     """``data`` cut to ``t0 <= t <= t1`` (s; ``t1`` None: to the end) on each of its time
     bases (control steps, setpoints, end-effector poses, resolver states); the rest (the
-    scenario, the mechanism, the simulator's final word) as it is."""
+    scenario, the mechanism, the simulator's final word) as it is, but for the name of the
+    objective the resolver maximised in that time when ``objective`` is given (a goal's
+    override: the bag's last /resolver_state names the objective of the last goal)."""
     end = np.inf if t1 is None else t1
 
     def cut(t, *series):
@@ -90,7 +98,8 @@ def window(data: RunData, t0: float, t1: float | None, name: str | None = None) 
         keep = (t >= t0) & (t <= end)
         return (t[keep], *(None if s is None else s[keep] for s in series))
 
-    out = dataclasses.replace(data, name=name or data.name, notes=list(data.notes), problems=list(data.problems))
+    out = dataclasses.replace(data, name=name or data.name, notes=list(data.notes), problems=list(data.problems),
+                              objective_name=objective or data.objective_name)
     out.t, out.q, out.qd, out.q_des, out.qd_des, out.qdd_des, out.tau, out.saturated = cut(
         data.t, data.q, data.qd, data.q_des, data.qd_des, data.qdd_des, data.tau, data.saturated)
     out.t_sp, out.q_sp, out.qd_sp = cut(data.t_sp, data.q_sp, data.qd_sp)
