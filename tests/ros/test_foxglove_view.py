@@ -58,9 +58,9 @@ def set_arg(key, value) -> str:
     return f"{key}=" + (json.dumps(value) if isinstance(value, list) else str(value))
 
 
-def probe(script: Path, port: int, count: int = FRAMES, timeout: float = 60.0) -> dict:
+def probe(script: Path, port: int, count: int = FRAMES, timeout: float = 60.0, extra: tuple = ()) -> dict:
     out = subprocess.run(["node", str(script), f"ws://127.0.0.1:{port}", "--count", str(count),
-                          "--timeout", str(timeout)], capture_output=True, text=True, timeout=timeout + 30)
+                          "--timeout", str(timeout), *extra], capture_output=True, text=True, timeout=timeout + 30)
     assert out.returncode == 0, f"probe exit {out.returncode}\nstdout: {out.stdout[:2000]}\nstderr: {out.stderr}"
     return json.loads(out.stdout)
 
@@ -272,6 +272,39 @@ def test_view_of_a_bag_from_a_seek(procs, wait_until, foxglove_client):
     stamps = [m["logTime"] for m in scenes]
     assert 400_000_000 <= stamps[0] <= 500_000_000 and stamps == sorted(stamps), stamps
     entities = {e["id"]: e for e in scenes[0]["data"]["entities"]}
+    path = entities["path"]["lines"][0]["points"]
+    t0 = targets[min(targets)]
+    assert (path[0]["x"], path[0]["y"]) == (t0.x, t0.y)
+
+
+def test_view_of_a_bag_paused_and_seeked_by_the_client(procs, wait_until, foxglove_client):
+    """Foxglove's playback controls as its app sends them (PlaybackControlRequest): pause holds
+    the frame, play with a seek back restarts from there with the CP path rebuilt from the
+    bag's start, and each request is answered with a PlaybackState carrying its id."""
+    bag = read_bag(FIXTURE)
+    first = min(ByStamp(bag, "/joint_states"))
+    seek = first + 50_000_000
+    view, port = serve_bag(procs, wait_until)        # --speed 0.2: 0.69 s of run in 3.45 s
+    got = probe(foxglove_client, port, count=5,
+                extra=("--pause-after", "30", "--pause-ms", "1000", "--seek-ns", str(seek)))
+    assert view.stop() == 0, view.output()
+    # The client library knows no PlaybackState (opcode 5) yet and says so; nothing else may go wrong.
+    assert set(got["errors"]) <= {"Unrecognized server opcode in binary message: 5"}, got["errors"]
+    answers = {p["requestId"]: p for p in got["playback"] if p["requestId"]}
+    assert set(answers) == {"pause-1", "seek-1"}, got["playback"]
+    paused, seeked = answers["pause-1"], answers["seek-1"]
+    assert paused["status"] == "Paused" and not paused["didSeek"], paused
+    assert seeked["status"] == "Playing" and seeked["didSeek"] and seeked["currentTime"] == seek, seeked
+    assert paused["currentTime"] > seek, (paused, seek)          # the seek went back
+    scenes = got["messages"]["/redlink/scene"]
+    sent_seek = next(s["time"] for s in got["sent"] if s["requestId"] == "seek-1")
+    while_paused = [m["logTime"] for m in scenes if paused["time"] < m["receiveTime"] < sent_seek]
+    assert set(while_paused) <= {paused["currentTime"]}, (while_paused, paused)    # the frame held
+    after = [m for m in scenes if m["receiveTime"] > seeked["time"]]
+    stamps = [m["logTime"] for m in after]
+    assert len(after) >= 5 and seek <= stamps[0] < paused["currentTime"] and stamps == sorted(stamps), stamps
+    entities = {e["id"]: e for e in after[0]["data"]["entities"]}
+    targets = ByStamp(bag, "/cp_target")
     path = entities["path"]["lines"][0]["points"]
     t0 = targets[min(targets)]
     assert (path[0]["x"], path[0]["y"]) == (t0.x, t0.y)
