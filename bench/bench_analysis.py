@@ -11,8 +11,13 @@
    what ``redlink analyze`` did before) and checks that both give the same data.
 2. ``redlink experiment cp-control --no-ros`` (the whole table: 4 arms × 5 trajectories ×
    3 methods).
+3. ``--hyper N``: instead of 1., a 10 s run of the ``uniform`` N-link arm of
+   bench/bench_hyper.py (issue 16: "analysis of its 10 s bag in < 10 s"), on trajectory B
+   stretched to 400 s (its first 10 s: the 1000-link arm diverges on B over 4 s, see
+   docs/performance.md), made by the runner and written with rosbags into
+   ``bags/bench/hyper<N>_10s``, then the same timings.
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_analysis.py [--skip-cp] [--rebuild] [--compare]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_analysis.py [--skip-cp] [--rebuild] [--compare] [--hyper 1000]
 """
 
 from __future__ import annotations
@@ -30,13 +35,18 @@ ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT / "bags" / "bench" / "bench_5r_C_60s"
 
 
-def make_bag(path: Path) -> dict:
+def make_bag(path: Path, hyper: int | None = None) -> dict:
     from redlink.analysis.loaders import from_run_result, write_run_bag
     from redlink.config import load_scenario
     from redlink.runner import run
 
-    cfg = load_scenario("lecture_5r_C_gradient", {"trajectory.duration": 59.5, "trajectory.hold": 0.5,
-                                                  "scenario.name": "bench_5r_C_60s"})
+    if hyper:
+        sys.path.insert(0, str(ROOT / "bench"))
+        from bench_hyper import scenario
+        cfg = dict(scenario(hyper, 10.0), **{"trajectory.duration": 400.0, "scenario.name": path.name})
+    else:
+        cfg = load_scenario("lecture_5r_C_gradient", {"trajectory.duration": 59.5, "trajectory.hold": 0.5,
+                                                      "scenario.name": "bench_5r_C_60s"})
     t0 = time.perf_counter()
     result = run(cfg)
     t_run = time.perf_counter() - t0
@@ -61,20 +71,23 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-cp", action="store_true", help="do not time cp-control")
     parser.add_argument("--rebuild", action="store_true", help="make the bench bag again")
+    parser.add_argument("--hyper", type=int, default=None, metavar="N",
+                        help="a 10 s bag of the uniform N-link arm instead of the 5R minute")
     parser.add_argument("--compare", action="store_true",
                         help="also time load_bag(fast=False) (message by message) and compare")
     args = parser.parse_args()
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    if args.rebuild or not (BAG / "metadata.yaml").exists():
-        info = make_bag(BAG)
+    bag = BAG if not args.hyper else BAG.parent / f"hyper{args.hyper}_10s"
+    if args.rebuild or not (bag / "metadata.yaml").exists():
+        info = make_bag(bag, args.hyper)
         print(f"bag: {info['steps']} steps; runner {info['runner_s']:.1f} s, bag written in {info['write_s']:.1f} s")
-    size = sum(f.stat().st_size for f in BAG.glob("*.mcap")) / 1e6
-    print(f"bag: {BAG} ({size:.0f} MB)")
+    size = sum(f.stat().st_size for f in bag.glob("*.mcap")) / 1e6
+    print(f"bag: {bag} ({size:.0f} MB)")
 
     from redlink.analysis.loaders import load_bag
     from redlink.analysis.metrics import compute_metrics
     t0 = time.perf_counter()
-    data = load_bag(BAG)
+    data = load_bag(bag)
     t_load = time.perf_counter() - t0
     t0 = time.perf_counter()
     m = compute_metrics(data)
@@ -87,7 +100,7 @@ def main() -> int:
         import numpy as np
 
         t0 = time.perf_counter()
-        slow = load_bag(BAG, fast=False)
+        slow = load_bag(bag, fast=False)
         t_slow = time.perf_counter() - t0
 
         def same(name, a, b):
@@ -102,10 +115,10 @@ def main() -> int:
                 if not same(f.name, getattr(data, f.name), getattr(slow, f.name))]
         print(f"in process: load_bag(fast=False) (message by message) {t_slow:.2f} s; "
               + (f"DIFFERENT: {', '.join(diff)}" if diff else "same RunData, bit for bit"))
-    wall, out = timed(["analyze", str(BAG), "--json"])
+    wall, out = timed(["analyze", str(bag), "--json"])
     print(f"redlink analyze (whole command, new process): {wall:.2f} s, exit {out.returncode}")
     with tempfile.TemporaryDirectory() as tmp:
-        wall, out = timed(["analyze", str(BAG), "--plots", tmp, "--report", str(Path(tmp) / "r.html")])
+        wall, out = timed(["analyze", str(bag), "--plots", tmp, "--report", str(Path(tmp) / "r.html")])
         print(f"redlink analyze --plots --report: {wall:.2f} s, exit {out.returncode}")
     if not args.skip_cp:
         with tempfile.TemporaryDirectory() as tmp:
