@@ -32,7 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "ros"))
 
-from netlab import Condition, Network, namespaces_refused, run_across_hosts  # noqa: E402
+from netlab import Condition, namespaces_refused, recorded_run_across_hosts  # noqa: E402
 from stack_runs import TEST_RUN_KEY, Run, assert_same_payloads, run_cli  # noqa: E402
 
 CONDITIONS = [Condition(), Condition(delay_ms=1.0), Condition(delay_ms=5.0),
@@ -49,13 +49,11 @@ def _summary_value(stdout: str, key: str) -> str:
 def _one(folder: Path, condition: Condition | None, sets: dict, domain_id: int) -> tuple[Run, dict]:
     if condition is None:
         return run_cli(folder, SCENARIO, sets, domain_id=domain_id), {}
-    with Network(["control", "planner", "recorder"], condition, folder=folder) as net:
-        results = run_across_hosts(net, folder, SCENARIO, sets, domain_id, TEST_RUN_KEY)
+    run, stats, results = recorded_run_across_hosts(folder, SCENARIO, sets, condition, domain_id, TEST_RUN_KEY)
     bad = {h: r[:3] for h, r in results.items() if r[0] != 0}
     if bad:
         raise RuntimeError(f"{condition.label()}: a launcher failed: {bad}")
-    rc, out, err, bags = results["recorder"]
-    return Run(SCENARIO, sets, rc, out, err, bags), net.stats()
+    return run, stats
 
 
 def lockstep(base: Path, duration: float, domain_id: int) -> None:

@@ -371,3 +371,15 @@ def run_across_hosts(net: Network, folder: Path, scenario: str, sets: dict, doma
             err += f"\n(netlab: the launcher on {host} did not finish within {timeout} s; interrupted)"
         results[host] = (proc.returncode, out, err, bags)
     return results
+
+
+def recorded_run_across_hosts(folder: Path, scenario: str, sets: dict, condition: Condition, domain_id: int,
+                              key: str, hosts=tuple(PLACEMENT)):
+    """:func:`run_across_hosts` on a :class:`Network` of its own under ``condition``: returns
+    the recorder's host's run (``stack_runs.Run``, its bag), the relay's counts once the
+    network is down, and every host's (returncode, stdout, stderr, bags)."""
+    from stack_runs import Run
+    with Network(list(hosts), condition, folder=folder) as net:
+        results = run_across_hosts(net, Path(folder) / "hosts", scenario, sets, domain_id, key)
+    rc, out, err, bags = results["recorder"]
+    return Run(scenario, dict(sets), rc, out, err, bags), net.stats(), results

@@ -27,14 +27,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from netlab import Condition, Network, namespaces_refused, run_across_hosts
+from netlab import Condition, namespaces_refused, recorded_run_across_hosts
 from redlink.analysis.loaders import recorder_losses
-from stack_runs import TEST_RUN_KEY, Run, assert_same_payloads, run_cli
+from stack_runs import TEST_RUN_KEY, assert_same_payloads, run_cli
 
 REFUSED = namespaces_refused()
 pytestmark = pytest.mark.skipif(REFUSED is not None, reason=f"no network namespaces here: {REFUSED}")
 
-HOSTS = ["control", "planner", "recorder"]
 SCENARIO = "lecture_4r_B"
 SHORT = {"trajectory.duration": 0.5, "trajectory.hold": 0.1}
 #: The lossy condition CI runs: 1 ms ± 0.5 ms per crossing, 5 % lost, 10 % reordered.
@@ -49,12 +48,8 @@ def _explain(results: dict) -> str:
 def test_lockstep_across_hosts_on_a_lossy_network_gives_the_one_host_bag(tmp_path, domain_id):
     one_host = run_cli(tmp_path / "one_host", SCENARIO, SHORT)
     assert one_host.returncode == 0, one_host.explain()
-    with Network(HOSTS, LOSSY, folder=tmp_path) as net:
-        results = run_across_hosts(net, tmp_path / "hosts", SCENARIO, SHORT, domain_id, TEST_RUN_KEY)
-    stats = net.stats()
+    across, stats, results = recorded_run_across_hosts(tmp_path, SCENARIO, SHORT, LOSSY, domain_id, TEST_RUN_KEY)
     assert all(rc == 0 for rc, *_ in results.values()), _explain(results)
-    rc, out, err, bags = results["recorder"]
-    across = Run(SCENARIO, SHORT, rc, out, err, bags)
     steps = across.steps
     print(f"{LOSSY.label()}: relay forwarded {stats['forwarded']} packets, dropped {stats['dropped']}, "
           f"reordered {stats['reordered']}; {steps} periods")
@@ -68,12 +63,8 @@ def test_lockstep_across_hosts_on_a_lossy_network_gives_the_one_host_bag(tmp_pat
 def test_real_time_across_hosts_counts_every_period_and_every_loss(tmp_path, domain_id):
     sets = {"sim.mode": "realtime", "trajectory.duration": 2.0, "trajectory.hold": 0.5}
     condition = Condition(delay_ms=1.0, jitter_ms=0.5, loss=0.01, seed=3)
-    with Network(HOSTS, condition, folder=tmp_path) as net:
-        results = run_across_hosts(net, tmp_path / "hosts", SCENARIO, sets, domain_id, TEST_RUN_KEY)
-    stats = net.stats()
+    run, stats, results = recorded_run_across_hosts(tmp_path, SCENARIO, sets, condition, domain_id, TEST_RUN_KEY)
     assert all(rc == 0 for rc, *_ in results.values()), _explain(results)
-    rc, out, err, bags = results["recorder"]
-    run = Run(SCENARIO, sets, rc, out, err, bags)
     values = run.values()
     in_time, missed = int(values["commands_in_time"]), int(values["missed_periods"])
     steps = run.steps
