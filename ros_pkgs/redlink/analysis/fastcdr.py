@@ -143,6 +143,9 @@ class Spans:
     src: Any                #: bytes-like
     starts: np.ndarray      #: (N,) int64 offset of each message (its CDR header) in ``src``
     lengths: np.ndarray     #: (N,) int64
+    #: Every start a multiple of 8 and 8 readable bytes after each message's last word:
+    #: ``src`` is already a :class:`Packed` layout (no copy needed).
+    aligned: bool = False
 
     def __len__(self) -> int:
         return int(self.starts.size)
@@ -158,7 +161,10 @@ def pack(raws) -> Packed:
     ``raws``: a list of bytes-like objects, or :class:`Spans`. Raises ``_Bail`` unless
     every message is little-endian CDR (header ``00 01``).
     """
-    if isinstance(raws, Spans):
+    if isinstance(raws, Spans) and raws.aligned:
+        u8 = np.frombuffer(raws.src, dtype=np.uint8)
+        packed = Packed(raws.src, u8, raws.starts + 4, raws.lengths - 4)
+    elif isinstance(raws, Spans):
         packed = _pack_spans(raws)
     else:
         packed = _pack_list(raws)
@@ -581,6 +587,14 @@ def _raw_from_indexes(files: list[Path], conns) -> dict[str, tuple[np.ndarray, A
     checked against its entry (opcode, channel, length, log time) and the per-channel
     counts against the statistics. The order is rosbags': files one after the other; in a
     file by log time, ties by chunk then by position in the chunk.
+
+    The wanted messages are copied out of each chunk as it is read, each to a multiple of
+    8 in one buffer for all topics (the :class:`Packed` layout, so :func:`pack` needs no
+    second copy), and the chunk is dropped: a 1000-link arm's 10 s bag is 1.7 GB of
+    records, and holding them all and joining them into one buffer took 16 of 35 s here
+    (memory this machine hands out slowly). The buffer is reserved at the chunks'
+    uncompressed size, which bounds the padded messages (each record has 31 bytes of
+    header); what is not written is never touched.
     """
     try:
         from mcap.data_stream import ReadDataStream
@@ -592,12 +606,18 @@ def _raw_from_indexes(files: list[Path], conns) -> dict[str, tuple[np.ndarray, A
         return None
     by_topic = {(c.topic, c.msgtype): c for c in conns}
     parts: dict[str, list] = {c.topic: [] for c in conns}
-    bufs: list[bytes] = []          # the decompressed records of every chunk read, in order
-    for fi, path in enumerate(files):
+    summaries = []
+    for path in files:
         with path.open("rb") as fh:
             summary = make_reader(fh).get_summary()
-            if summary is None or summary.statistics is None or not summary.chunk_indexes:
-                return None
+        if summary is None or summary.statistics is None or not summary.chunk_indexes:
+            return None
+        summaries.append(summary)
+    capacity = sum(ci.uncompressed_size for sm in summaries for ci in sm.chunk_indexes) + 16
+    dest = np.empty(capacity, dtype=np.uint8)     # pages are touched only where written
+    at = 0                                        # next free offset in dest (a multiple of 8)
+    for fi, (path, summary) in enumerate(zip(files, summaries)):
+        with path.open("rb") as fh:
             wanted = {}
             for cid, ch in summary.channels.items():
                 schema = summary.schemas.get(ch.schema_id)
@@ -620,7 +640,6 @@ def _raw_from_indexes(files: list[Path], conns) -> dict[str, tuple[np.ndarray, A
                     if chunk.uncompressed_crc and zlib.crc32(records) != chunk.uncompressed_crc:
                         return None
                 u8 = np.frombuffer(records, dtype=np.uint8)
-                bufs.append(records)
                 for cid in cids:
                     fh.seek(ci.message_index_offsets[cid])
                     ds = ReadDataStream(fh)
@@ -652,24 +671,28 @@ def _raw_from_indexes(files: list[Path], conns) -> dict[str, tuple[np.ndarray, A
                         return None
                     keep = (log >= ci.message_start_time) & (log <= ci.message_end_time)
                     k = int(keep.sum())
+                    lengths = rec_len[keep] - 22
+                    placed = np.empty(k, dtype=np.int64)
+                    for j, (a, n) in enumerate(zip((offs[keep] + 31).tolist(), lengths.tolist())):
+                        dest[at: at + n] = u8[a: a + n]
+                        placed[j] = at
+                        at += (n + 7) & ~7
                     parts[wanted[cid]].append((np.full(k, fi), log[keep], np.full(k, ci.chunk_start_offset),
-                                               offs[keep], offs[keep] + 31, rec_len[keep] - 22,
-                                               len(bufs) - 1))
+                                               offs[keep], placed, lengths))
+                del u8, records
             for cid, n in found.items():
                 if n != expected.get(cid, 0):
                     return None
-    # one source buffer: every chunk's records back to back (+ slack for 8-byte reads)
-    base = np.cumsum([0] + [len(b) for b in bufs[:-1]]).astype(np.int64)
-    src = b"".join([*bufs, bytes(8)])
+    dest[at: at + 16] = 0          # slack: the last message's last word, and one more read
+    src = dest[: at + 16]
     out: dict[str, tuple[np.ndarray, Any]] = {}
     for topic, plist in parts.items():
         if not plist:
             out[topic] = (np.zeros(0, dtype=np.int64), [])
             continue
         fis, log, cofs, offs, starts, lengths = (np.concatenate([p[i] for p in plist]) for i in range(6))
-        chunk = np.concatenate([np.full(p[4].size, p[6]) for p in plist]).astype(np.int64)
         order = np.lexsort((offs, cofs, log, fis))
-        out[topic] = (log[order], Spans(src, (starts + base[chunk])[order], lengths[order]))
+        out[topic] = (log[order], Spans(src, starts[order], lengths[order], aligned=True))
     return out
 
 
