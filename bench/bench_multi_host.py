@@ -62,7 +62,8 @@ def lockstep(base: Path, duration: float, domain_id: int) -> None:
     rtf_ref = float(ref.values()["real_time_factor"])
     print(f"\nlockstep, {SCENARIO} over {duration:g} s + 0.5 s hold ({ref.steps} periods); one host: control loop "
           f"real-time factor {rtf_ref:.3g}")
-    print(f"{'condition':<48} {'RTF':>6} {'ratio':>6}  {'bag == one host':<16} {'forwarded':>9} {'dropped':>8}")
+    print(f"{'condition':<48} {'RTF':>6} {'ratio':>6}  {'bag == one host':<16} {'forwarded':>9} {'dropped':>8} "
+          f"{'relay CPU s':>11}")
     for i, condition in enumerate(CONDITIONS):
         run, stats = _one(base / f"lockstep_{i}", condition, sets, domain_id)
         rtf = float(run.values()["real_time_factor"])
@@ -72,7 +73,7 @@ def lockstep(base: Path, duration: float, domain_id: int) -> None:
         except AssertionError as err:
             same = "NO: " + str(err).splitlines()[0][:60]
         print(f"{condition.label():<48} {rtf:6.3g} {rtf / rtf_ref:6.2f}  {same:<16} {stats['forwarded']:9d} "
-              f"{stats['dropped']:8d}", flush=True)
+              f"{stats['dropped']:8d} {stats.get('cpu_seconds', 0):11.2f}", flush=True)
 
 
 def realtime(base: Path, duration: float, domain_id: int) -> None:

@@ -244,6 +244,9 @@ def socket_bytes(address: str) -> bytes:
 
 
 def _write_stats(path: Path, stats: dict) -> None:
+    import resource
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    stats["cpu_seconds"] = round(usage.ru_utime + usage.ru_stime, 3)     # the relay's own cost
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(stats))
     os.replace(tmp, path)
