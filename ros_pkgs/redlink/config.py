@@ -122,7 +122,7 @@ def _p(*args, **kwargs) -> ParamSpec:
     return ParamSpec(*args, **kwargs)
 
 
-METHODS = ("optimum", "gradient_projection")
+METHODS = ("optimum", "gradient_projection", "segmented")
 TRAJECTORY_KINDS = ("lecture", "line", "circle", "polyline", "demand_filter")
 
 SCHEMA: tuple[ParamSpec, ...] = (
@@ -191,6 +191,10 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("resolver.damping", "float", 0.01, "Gradient projection: largest damping factor lambda.", "m", low=0.0),
     _p("resolver.singular_epsilon", "float", 0.01, "Gradient projection: smallest singular value below which "
        "damping starts.", "m", low=0.0),
+    _p("resolver.segments", "int", 2, "Segmented method: K segments of contiguous joints, each resolving its own "
+       "joints from its two neighbours' messages (1 <= K <= the arm's joints).", low=1, high=1000),
+    _p("resolver.segment_delay", "int", 0, "Segmented method: periods each message between neighbouring segments "
+       "takes per hop (0: ideal exchange within the period).", "periods", low=0, high=1000),
     _p("resolver.condition_limit", "float", 1000.0, "Condition number above which a step is near-singular.", low=1.0),
     _p("resolver.tau_threshold", "float", 0.0, "Closed chains: lowest transmission index accepted.", low=0.0,
        high=1.0, dynamic=True),

@@ -100,6 +100,8 @@ def build_resolver(cfg: Mapping[str, Any], mechanism) -> RedundancyResolver:
     else:
         params = dict(gain=cfg["resolver.gain"], damping=cfg["resolver.damping"],
                       singular_epsilon=cfg["resolver.singular_epsilon"], **common)
+        if method == "segmented":
+            params.update(segments=cfg["resolver.segments"], segment_delay=cfg["resolver.segment_delay"])
     resolver = make_resolver(method, mechanism, build_objective(cfg), **params)
     # Failed joints: the optimum method falls back to gradient projection (by composition).
     resolver = resolver if resolver.native_failed_joints else FaultTolerantResolver(resolver)

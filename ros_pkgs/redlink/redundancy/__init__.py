@@ -1,14 +1,15 @@
-"""Redundancy resolution: one base class, two resolvers (optimum configuration by
-downhill simplex; gradient projection)."""
+"""Redundancy resolution: one base class, three resolvers (optimum configuration by
+downhill simplex; gradient projection; segmented gradient projection)."""
 
 from .base import RESOLVERS, RedundancyResolver, ResolverStatus, ResolverStep, jdot_qd, pseudo_inverse
 from .fault_tolerant import FaultTolerantResolver
 from .gradient_projection import GradientProjectionResolver
+from .segmented import SegmentedResolver
 from .optimum import OptimumConfigurationResolver
 
 
 def make_resolver(method: str, mechanism, objective, **params) -> RedundancyResolver:
-    """Build a registered resolver ("optimum" or "gradient_projection")."""
+    """Build a registered resolver ("optimum", "gradient_projection" or "segmented")."""
     return RESOLVERS.create(method, mechanism=mechanism, objective=objective, **params)
 
 
@@ -42,5 +43,5 @@ def warm_up() -> bool:
     return hasattr(gradient_projection_step, "signatures")
 
 
-__all__ = ["RESOLVERS", "RedundancyResolver", "FaultTolerantResolver", "ResolverStatus", "ResolverStep", "GradientProjectionResolver",
+__all__ = ["RESOLVERS", "RedundancyResolver", "FaultTolerantResolver", "ResolverStatus", "ResolverStep", "GradientProjectionResolver", "SegmentedResolver",
            "OptimumConfigurationResolver", "make_resolver", "pseudo_inverse", "jdot_qd", "warm_up"]
