@@ -173,6 +173,7 @@ class BaseMessage:
     angle: float
     joints: PointMoments           # every upstream joint (weight 1)
     healthy_joints: PointMoments   # weighted by health (0 for a failed joint)
+    period: int = 0                # the period whose joint states it describes (latency model)
 
 
 @dataclass(frozen=True)
@@ -186,6 +187,7 @@ class TipMessage:
     dangle: float
     levers: LeverMoments
     healthy_levers: LeverMoments
+    period: int = 0                # the period whose joint states it describes (latency model)
 
 
 @dataclass(frozen=True)
@@ -235,17 +237,29 @@ class SegmentView:
         ux, uy = -h.y, h.x                                   # u = E v = J W 1
         return np.array([[G[0, 0], G[0, 1], ux], [G[1, 0], G[1, 1], uy], [ux, uy, h.count]])
 
-    def pose_error(self, target, posture: bool) -> np.ndarray:
-        """x_d − x (m) and, with the posture, φ_d − φ wrapped to (−π, π] (rad)."""
+    def pose_error(self, pose, posture: bool) -> np.ndarray:
+        """x_d − x (m) and, with the posture, φ_d − φ wrapped to (−π, π] (rad), for the
+        target pose ``(x_d, y_d, φ_d)``."""
         ex, ey, phi = self.end_effector
-        if posture:
-            return np.array([target.x[0] - ex, target.x[1] - ey, math.remainder(target.phi - phi, 2.0 * math.pi)])
-        return np.array([target.x[0] - ex, target.x[1] - ey])
+        return _pose_difference(pose, (ex, ey, phi), posture)
 
     def task_block(self, posture: bool, weights: np.ndarray) -> np.ndarray:
         """The segment's block of J W (with the posture row of ones when specified)."""
         J = self.jacobian * weights
         return np.vstack((J, weights)) if posture else J
+
+
+def _pose(target) -> tuple[float, float, float]:
+    """(x, y, φ) of a CP target (m, m, rad)."""
+    return float(target.x[0]), float(target.x[1]), float(target.phi)
+
+
+def _pose_difference(a, b, posture: bool) -> np.ndarray:
+    """a − b for poses (x, y, φ): the position (m) and, with the posture, the angle wrapped
+    to (−π, π] (rad)."""
+    if posture:
+        return np.array([a[0] - b[0], a[1] - b[1], math.remainder(a[2] - b[2], 2.0 * math.pi)])
+    return np.array([a[0] - b[0], a[1] - b[1]])
 
 
 def _indices(view: SegmentView) -> tuple[float, float, float]:
@@ -278,9 +292,12 @@ class Segment:
         their base pose comes from the upstream neighbour).
     is_last : True for the segment that carries the end effector.
 
-    State (set by whoever runs the segment each period): ``q``, ``qd`` (n_k,) (rad, rad/s),
-    the setpoint of its own joints, and ``weights`` (n_k,), 1 healthy, 0 failed.
-    Every method is a pure function of that state and the messages passed in.
+    State (set by whoever runs the segment each period, :meth:`start_period`): ``q``, ``qd``
+    (n_k,) (rad, rad/s), the setpoint of its own joints, ``weights`` (n_k,), 1 healthy,
+    0 failed; and for the latency model its own past states (:meth:`state_at`) and the
+    messages it received, by the period they describe (:meth:`keep`, :meth:`kept`).
+    The kinematics methods are pure functions of an own state (q, weights) and the
+    messages passed in.
     """
 
     def __init__(self, lengths, qd_max, q_min, q_max, base=None, is_last=False):
@@ -294,16 +311,59 @@ class Segment:
         self.q = np.zeros(n)
         self.qd = np.zeros(n)
         self.weights = np.ones(n)
+        self.history_length = 2
+        self._states = {}      # period -> (q, weights, the target pose q was resolved for)
+        self._received = {}    # (round, direction) -> {period: message}
+
+    def forget(self) -> None:
+        """Drop the remembered states and messages (a new path)."""
+        self._states, self._received = {}, {}
+
+    def start_period(self, period: int, q, qd, weights, resolved_for) -> None:
+        """Its own joints' setpoint (q, q̇), health, and the target pose (x, y, φ) that q was
+        resolved for, at the start of ``period``; remembered for the latency model."""
+        self.q, self.qd, self.weights = np.array(q), np.array(qd), np.array(weights)
+        self._states[period] = (self.q, self.weights, resolved_for)
+        for old in [p for p in self._states if p <= period - self.history_length]:
+            del self._states[old]
+
+    def state_at(self, period: int):
+        """(q, weights, resolved-for pose) at the start of ``period`` (the oldest kept if older)."""
+        if period in self._states:
+            return self._states[period]
+        return self._states[min(self._states)]
+
+    def keep(self, round_name: str, direction: str, message) -> None:
+        """Remember a received message by the period it describes."""
+        box = self._received.setdefault((round_name, direction), {})
+        box[message.period] = message
+        newest = max(box)
+        for old in [p for p in box if p <= newest - self.history_length]:
+            del box[old]
+
+    def kept(self, round_name: str, direction: str, period: int):
+        """The received message describing ``period`` (the nearest newer one, else the newest)."""
+        box = self._received.get((round_name, direction))
+        if not box:
+            return None
+        if period in box:
+            return box[period]
+        newer = [p for p in box if p >= period]
+        return box[min(newer)] if newer else box[max(box)]
+
+    def newest_period(self, round_name: str, direction: str, default: int) -> int:
+        box = self._received.get((round_name, direction))
+        return max(box) if box else default
 
     @property
     def n(self) -> int:
         return int(self.lengths.shape[0])
 
     # ------------------------------------------------------ own kinematics
-    def _local_chain(self):
+    def _local_chain(self, q):
         """Own joints relative to the own base frame: link angles ψ_i (rad), joint
         positions (n_k,), tip position (m)."""
-        psi = np.cumsum(self.q)
+        psi = np.cumsum(q)
         lx, ly = self.lengths * np.cos(psi), self.lengths * np.sin(psi)
         jx = np.concatenate(([0.0], np.cumsum(lx)))
         jy = np.concatenate(([0.0], np.cumsum(ly)))
@@ -316,17 +376,17 @@ class Segment:
             return self.base[0], self.base[1], 0.0, PointMoments(), PointMoments()
         return received.x, received.y, received.angle, received.joints, received.healthy_joints
 
-    def forward_kinematics(self, received: BaseMessage | None) -> BaseMessage:
+    def forward_kinematics(self, received: BaseMessage | None, q, weights, period: int) -> BaseMessage:
         """The message to the downstream neighbour: its base pose (our tip) and the moments
-        of every joint position up to and including ours."""
+        of every joint position up to and including ours, with our joints at ``q``."""
         bx, by, ba, joints, healthy = self._base_pose(received)
-        psi, jx, jy, tx, ty = self._local_chain()
+        psi, jx, jy, tx, ty = self._local_chain(q)
         c, s = math.cos(ba), math.sin(ba)
         px, py = bx + c * jx - s * jy, by + s * jx + c * jy
         ones = np.ones(self.n)
         return BaseMessage(bx + c * tx - s * ty, by + s * tx + c * ty, ba + float(psi[-1]),
                            joints.plus(PointMoments.of(px, py, ones)),
-                           healthy.plus(PointMoments.of(px, py, self.weights)))
+                           healthy.plus(PointMoments.of(px, py, weights)), period)
 
     def _end_effector_local(self, received: TipMessage | None, psi, tx, ty):
         """The end effector relative to the own base, in the own base frame (m, m, rad)."""
@@ -338,23 +398,24 @@ class Segment:
         return tx + c * received.dx - s * received.dy, ty + s * received.dx + c * received.dy, \
             float(psi[-1]) + received.dangle
 
-    def backward_kinematics(self, received: TipMessage | None) -> TipMessage:
+    def backward_kinematics(self, received: TipMessage | None, q, weights, period: int) -> TipMessage:
         """The message to the upstream neighbour: the end effector relative to our base
         (its tip) and the lever moments of our joints and every one after, in that frame."""
-        psi, jx, jy, tx, ty = self._local_chain()
+        psi, jx, jy, tx, ty = self._local_chain(q)
         ex, ey, ephi = self._end_effector_local(received, psi, tx, ty)
         rx, ry = ex - jx, ey - jy
         levers = LeverMoments.of(rx, ry, np.ones(self.n))
-        healthy = LeverMoments.of(rx, ry, self.weights)
+        healthy = LeverMoments.of(rx, ry, weights)
         if received is not None:
             levers = levers.plus(received.levers.rotated(psi[-1]))
             healthy = healthy.plus(received.healthy_levers.rotated(psi[-1]))
-        return TipMessage(ex, ey, ephi, levers, healthy)
+        return TipMessage(ex, ey, ephi, levers, healthy, period)
 
-    def view(self, base: BaseMessage | None, tip: TipMessage | None) -> SegmentView:
-        """Its Jacobian block and the chain's sums from the two messages received (world frame)."""
+    def view(self, base: BaseMessage | None, tip: TipMessage | None, q, weights) -> SegmentView:
+        """Its Jacobian block and the chain's sums from the two messages received (world
+        frame), with its joints at ``q``."""
         bx, by, ba, joints, healthy_joints = self._base_pose(base)
-        psi, jx, jy, tx, ty = self._local_chain()
+        psi, jx, jy, tx, ty = self._local_chain(q)
         ex, ey, ephi = self._end_effector_local(tip, psi, tx, ty)
         c, s = math.cos(ba), math.sin(ba)
         # Lever arms are differences: rotate them into the world frame.
@@ -362,7 +423,7 @@ class Segment:
         rx, ry = c * lrx - s * lry, s * lrx + c * lry
         pex, pey = bx + c * ex - s * ey, by + s * ex + c * ey
         own = LeverMoments.of(rx, ry, np.ones(self.n))
-        own_healthy = LeverMoments.of(rx, ry, self.weights)
+        own_healthy = LeverMoments.of(rx, ry, weights)
         upstream = joints.lever_moments(pex, pey)
         levers = upstream.plus(own)
         healthy = healthy_joints.lever_moments(pex, pey).plus(own_healthy)
@@ -493,6 +554,7 @@ class SegmentedResolver(GradientProjectionResolver):
                                  base=mechanism.base if k == 0 else None, is_last=(k == self.segment_count - 1))
                          for k, b in enumerate(self.blocks)]
         self._channels = {}
+        self._views = None
         super().__init__(mechanism, objective, **kwargs)
 
     def set_objective(self, objective) -> None:
@@ -509,6 +571,10 @@ class SegmentedResolver(GradientProjectionResolver):
         self._check_objective(self.objective)
         super().reset(q0)
         self._channels = {}
+        self._period = 0            # periods solved since the reset (the messages' clock)
+        self._resolved_for = None   # the target pose the current setpoint was resolved for
+        for seg in self.segments:
+            seg.forget()
 
     def describe(self):
         return {**super().describe(), "segments": self.segment_count, "segment_delay": self.segment_delay}
@@ -521,28 +587,60 @@ class SegmentedResolver(GradientProjectionResolver):
             ch = self._channels[key] = _Channel(self.segment_delay)
         return ch
 
-    def _hand_out_state(self, q, qd) -> None:
-        """Give each segment its own joints' setpoint and health (nothing else)."""
+    def _start_period(self, target) -> None:
+        """Give each segment its own joints' setpoint, health and the target pose its
+        setpoint was resolved for (nothing else) at the start of this period."""
         weights = self._failed.weights if self._failed is not None else None
+        resolved_for = self._resolved_for if self._resolved_for is not None else _pose(target)
+        lag = self.segment_delay * (self.segment_count - 1)
         for seg, b in zip(self.segments, self.blocks):
-            seg.q = np.array(q[b.start:b.stop])
-            seg.qd = np.array(qd[b.start:b.stop])
-            seg.weights = np.ones(seg.n) if weights is None else np.array(weights[b.start:b.stop])
+            seg.history_length = lag + 2
+            seg.start_period(self._period, self.q[b.start:b.stop], self.qd[b.start:b.stop],
+                             np.ones(seg.n) if weights is None else weights[b.start:b.stop], resolved_for)
 
-    def _kinematics_round(self, round_name: str) -> list[SegmentView]:
-        """Forward sweep of BaseMessages, backward sweep of TipMessages; each segment's view."""
-        segs, last = self.segments, len(self.segments) - 1
+    def _kinematics_round(self, round_name: str, snapshot: bool = False):
+        """Forward sweep of BaseMessages, backward sweep of TipMessages; each segment's view
+        and the period it describes.
+
+        ``snapshot`` (the latency model): a segment describes its own joints as they were
+        in the period of the message it passes on (its own remembered state), so every
+        message describes the whole upstream (downstream) chain at one period; its view is
+        of the older of its two sides' periods, with the other side's message of that
+        period. Otherwise every segment uses its current joints (ideal exchange only).
+        """
+        segs, last, now = self.segments, len(self.segments) - 1, self._period
+
+        def own_state(seg, period):
+            return seg.state_at(period)[:2] if snapshot else (seg.q, seg.weights)
+
         bases = [None] * len(segs)
         for k, seg in enumerate(segs):
-            bases[k] = self._channel(round_name, "forward", k - 1).receive() if k > 0 else None
+            if k > 0:
+                bases[k] = self._channel(round_name, "forward", k - 1).receive()
+                seg.keep(round_name, "forward", bases[k])
+            period = now if bases[k] is None else bases[k].period
             if k < last:
-                self._channel(round_name, "forward", k).send(seg.forward_kinematics(bases[k]))
+                self._channel(round_name, "forward", k).send(
+                    seg.forward_kinematics(bases[k], *own_state(seg, period), period))
         tips = [None] * len(segs)
         for k in range(last, -1, -1):
-            tips[k] = self._channel(round_name, "backward", k + 1).receive() if k < last else None
+            seg = segs[k]
+            if k < last:
+                tips[k] = self._channel(round_name, "backward", k + 1).receive()
+                seg.keep(round_name, "backward", tips[k])
+            period = now if tips[k] is None else tips[k].period
             if k > 0:
-                self._channel(round_name, "backward", k).send(segs[k].backward_kinematics(tips[k]))
-        return [seg.view(b, t) for seg, b, t in zip(segs, bases, tips)]
+                self._channel(round_name, "backward", k).send(
+                    seg.backward_kinematics(tips[k], *own_state(seg, period), period))
+        views, periods = [], []
+        for k, seg in enumerate(segs):
+            period = min(now if k == 0 else seg.newest_period(round_name, "forward", now),
+                         now if k == last else seg.newest_period(round_name, "backward", now))
+            base = None if k == 0 else seg.kept(round_name, "forward", period)
+            tip = None if k == last else seg.kept(round_name, "backward", period)
+            views.append(seg.view(base, tip, *own_state(seg, period)))
+            periods.append(period)
+        return views, periods
 
     def _reduction_round(self, round_name: str, contribution) -> list[PartialSum]:
         """Each segment's total of ``contribution(k, forward_received) -> PartialSum`` over
@@ -578,10 +676,29 @@ class SegmentedResolver(GradientProjectionResolver):
     def _solve(self, target, dt):
         if self.q is None:
             return super()._solve(target, dt)      # its message: needs a start configuration
+        self._start_period(target)
+        try:
+            return self._segments_solve(target, dt)
+        finally:
+            self._period += 1
+
+    def _segments_solve(self, target, dt):
+        """Steps 1 and 2 of the module docstring; the segments' new joint angles.
+
+        Segment k's pose correction is ``e_k = (x_d − x_d,prev) + β_k (x_prev(τ_k) − x(q(τ_k)))``:
+        the target's own motion since the last period (feedforward, known to every segment)
+        plus the error its view shows, at the period τ_k that view describes, against the
+        target the chain was then resolved for; ``β_k = 1/(1 + t − τ_k)``. With ideal
+        exchange τ_k = t, β_k = 1 and e_k = x_d − x(q): gradient projection's own step.
+        With a lag L = t − τ_k the feedback is a delayed integrator, e ← e − β e(−L),
+        stable for β < 2 sin(π/(2(2L + 1))) (≈ π/(2L + 1)); β = 1/(1 + L) is below that.
+        Extra Newton corrections need a fresh view of the corrected chain, which a late
+        exchange cannot give: with ``segment_delay`` > 0 there is one pass per period.
+        """
         posture = self.uses_posture(target)
         segs = self.segments
-        self._hand_out_state(self.q, self.qd)
-        views = self._kinematics_round("position")
+        views, periods = self._kinematics_round("position", snapshot=True)
+        self._views = views
         k_dt = self.gain * dt
         if self.gain > 0.0:
             of_posture = type(self.objective) is PostureManipulability
@@ -591,10 +708,17 @@ class SegmentedResolver(GradientProjectionResolver):
         else:
             grads = [np.zeros(seg.n) for seg in segs]
         errors, damped = [], False
+        now = self._period
         for k, (seg, v) in enumerate(zip(segs, views)):
             G, d = self._damped_gram(v, posture)
             damped |= d
-            err = v.pose_error(target, posture)
+            resolved_now = seg.state_at(now)[2]
+            if periods[k] == now:
+                err = v.pose_error(_pose(target), posture)
+            else:
+                feedback = 1.0 / (1.0 + now - periods[k])
+                err = _pose_difference(_pose(target), resolved_now, posture) \
+                    + feedback * v.pose_error(seg.state_at(periods[k])[2], posture)
             errors.append(err)
             J = v.task_block(posture, seg.weights)
             if self.gain > 0.0:
@@ -602,18 +726,20 @@ class SegmentedResolver(GradientProjectionResolver):
                 seg.q = seg.q + J.T @ (y[:, 0] - k_dt * y[:, 1]) + k_dt * grads[k]
             else:
                 seg.q = seg.q + J.T @ solve_small(G, err)
-        for i in range(self.newton_iterations - 1):
-            views = self._kinematics_round(f"newton{i}")
+        for i in range(self.newton_iterations - 1 if self.segment_delay == 0 else 0):
+            views = self._views = self._kinematics_round(f"newton{i}")[0]
             errors, damped = [], False
             for seg, v in zip(segs, views):
                 G, d = self._damped_gram(v, posture)
                 damped |= d
-                err = v.pose_error(target, posture)
+                err = v.pose_error(_pose(target), posture)
                 errors.append(err)
                 seg.q = seg.q + v.task_block(posture, seg.weights).T @ solve_small(G, err)
         q = self._gather([seg.q for seg in segs])
         error = max(float(np.sqrt(e @ e)) for e in errors)
         if error > 1e-3 * max(self.mechanism.reach, 1e-9):
+            for seg in segs:       # the setpoint is kept: so are the segments' joints
+                seg.q = seg.state_at(now)[0]
             return None, None, self.newton_iterations, ResolverStatus.UNREACHABLE, (
                 f"pose error {error:.3g} after the Newton steps: the target ({target.x[0]:.6g}, "
                 f"{target.x[1]:.6g}) m is out of reach here; keeping the last setpoint"), \
@@ -628,7 +754,8 @@ class SegmentedResolver(GradientProjectionResolver):
         (module docstring, steps 3 and 4); the segments hold ``q`` already."""
         posture = self.uses_posture(target)
         segs = self.segments
-        views = self._kinematics_round("rates")
+        # Ideal exchange: a view of the new joints; late: the last one (a new round is as late).
+        views = self._kinematics_round("rates")[0] if self.segment_delay == 0 else self._views
         grams = [self._damped_gram(v, posture)[0] for v in views]
         qd_null = self._null_rates
         xd = np.append(target.xd, target.phid) if posture else target.xd
@@ -675,6 +802,7 @@ class SegmentedResolver(GradientProjectionResolver):
         null_speed = math.sqrt(max(null_squared, 0.0)) / max(speed_ratio, 1.0) if self.gain > 0.0 else 0.0
         self.q, self.qd = q, qd_all
         self._last_index = target.index
+        self._resolved_for = _pose(target)
         value = self._reported_value(q, w, w_p)
         return ResolverStep(q=q, qd=qd_all, qdd=qdd_all, objective=self.objective.name, objective_value=value,
                             w=w, w_p=w_p, tau=_NAN, condition_number=cond, redundant_parameters=params,
