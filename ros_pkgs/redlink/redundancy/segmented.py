@@ -715,11 +715,13 @@ class SegmentedResolver(GradientProjectionResolver):
             resolved_now = seg.state_at(now)[2]
             if periods[k] == now:
                 err = v.pose_error(_pose(target), posture)
+                errors.append(err)
             else:
-                feedback = 1.0 / (1.0 + now - periods[k])
-                err = _pose_difference(_pose(target), resolved_now, posture) \
-                    + feedback * v.pose_error(seg.state_at(periods[k])[2], posture)
-            errors.append(err)
+                # The reach test takes the error the view shows (how far the chain was from
+                # its target then), not the target's own motion since, which is fed forward.
+                seen = v.pose_error(seg.state_at(periods[k])[2], posture)
+                errors.append(seen)
+                err = _pose_difference(_pose(target), resolved_now, posture) + seen / (1.0 + now - periods[k])
             J = v.task_block(posture, seg.weights)
             if self.gain > 0.0:
                 y = solve_small(G, np.column_stack((err, totals[k].values)))
