@@ -129,14 +129,15 @@ def test_segmented_run_tracks_trajectory_b_within_the_central_bound(uniform20):
 
 def test_late_messages_still_track_and_keep_the_objective(uniform20):
     """One period per hop with 5 segments (news from the far end 4 periods old): the
-    setpoint stays on the path within 0.1 mm and w within 1 % of the central run's."""
+    setpoint stays on the path within 0.1 mm, the arm within 0.5 mm, and w within 1 % of the
+    central run's."""
     mech, _, q0 = uniform20
     central = run_uniform20(q0)
     late = run_uniform20(q0, **{"resolver.method": "segmented", "resolver.segments": 5, "resolver.segment_delay": 1})
     assert late.ok
     path_error = np.hypot(*(np.array([mech.forward_kinematics(q)[:2] for q in late.q_des]) - late.x_des).T)
     assert path_error.max() < 1e-4
-    assert late.tracking_error().max() < 5e-3
+    assert late.tracking_error().max() < 5e-4     # rates projected with the late view: 7.7e-4
     assert np.mean(late.w) / np.mean(central.w) > 0.99
 
 

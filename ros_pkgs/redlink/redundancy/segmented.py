@@ -739,7 +739,9 @@ class SegmentedResolver(GradientProjectionResolver):
                 seg.q = seg.q + v.task_block(posture, seg.weights).T @ solve_small(G, err)
         q = self._gather([seg.q for seg in segs])
         error = max(float(np.sqrt(e @ e)) for e in errors)
-        if error > 1e-3 * max(self.mechanism.reach, 1e-9):
+        # A view L periods old may show up to L periods of the chain's own lag uncorrected.
+        lag = now - min(periods)
+        if error > 1e-3 * max(self.mechanism.reach, 1e-9) * (1 + lag):
             for seg in segs:       # the setpoint is kept: so are the segments' joints
                 seg.q = seg.state_at(now)[0]
             return None, None, self.newton_iterations, ResolverStatus.UNREACHABLE, (
@@ -752,25 +754,33 @@ class SegmentedResolver(GradientProjectionResolver):
         return q, None, self.newton_iterations, status, text, self.redundant_parameters(q)
 
     def _finish(self, target, dt, start, q, qd_native, iterations, status, text, params):
-        """The task-consistent rates, the speed scaling and the indices, by the segments
-        (module docstring, steps 3 and 4); the segments hold ``q`` already."""
+        """The rates, the speed scaling and the indices, by the segments (module docstring,
+        steps 3 and 4); the segments hold ``q`` already.
+
+        Ideal exchange: gradient projection's task-consistent rates. With late messages a
+        view describes the chain some periods ago, and rates projected with it disagree
+        with the setpoint's own motion (on uniform n = 20, K = 5, d = 1 the arm's tracking
+        error was 8x larger with them): each segment then gives its joints' own motion,
+        q̇_k = (q_k − q_k,prev)/dt and q̈_k = (q̇_k − q̇_k,prev)/dt, consistent with its q by
+        construction, and the chain's task consistency comes from the position correction.
+        """
         posture = self.uses_posture(target)
         segs = self.segments
-        # Ideal exchange: a view of the new joints; late: the last one (a new round is as late).
-        views = self._kinematics_round("rates")[0] if self.segment_delay == 0 else self._views
+        ideal = self.segment_delay == 0
+        views = self._kinematics_round("rates")[0] if ideal else self._views
         grams = [self._damped_gram(v, posture)[0] for v in views]
-        qd_null = self._null_rates
         xd = np.append(target.xd, target.phid) if posture else target.xd
         xdd = np.append(target.xdd, target.phidd) if posture else target.xdd
-        totals = self._reduction_round("null_rates", lambda k, _: PartialSum(
-            segs[k].task_vector(views[k], qd_null[k], posture)))
         qd_prev = [seg.qd for seg in segs]
-        qd, qdd_null = [], []
-        for k, seg in enumerate(segs):
-            J = views[k].task_block(posture, seg.weights)
-            qd_k = qd_null[k] + J.T @ solve_small(grams[k], xd - totals[k].values)
-            qd.append(qd_k)
-            qdd_null.append((qd_k - qd_prev[k]) / dt * seg.weights)
+        if ideal:
+            qd_null = self._null_rates
+            totals = self._reduction_round("null_rates", lambda k, _: PartialSum(
+                segs[k].task_vector(views[k], qd_null[k], posture)))
+            qd = [qd_null[k] + views[k].task_block(posture, seg.weights).T @ solve_small(grams[k], xd - totals[k].values)
+                  for k, seg in enumerate(segs)]
+        else:
+            qd = [(seg.q - seg.state_at(self._period - 1)[0]) / dt * seg.weights for seg in segs]
+        qdd_null = [(qd_k - qd_prev_k) / dt * seg.weights for qd_k, qd_prev_k, seg in zip(qd, qd_prev, segs)]
         m = xd.shape[0]
 
         def accelerations(k, ahead):
@@ -785,6 +795,9 @@ class SegmentedResolver(GradientProjectionResolver):
         totals = self._reduction_round("accelerations", accelerations)
         qdd = []
         for k, seg in enumerate(segs):
+            if not ideal:
+                qdd.append(qdd_null[k])
+                continue
             tot = totals[k].values
             jdot = tot[m:m + 2] if not posture else np.append(tot[m:m + 2], 0.0)
             J = views[k].task_block(posture, seg.weights)
