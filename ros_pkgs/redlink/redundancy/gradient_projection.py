@@ -162,16 +162,26 @@ class GradientProjectionResolver(RedundancyResolver):
             J = self._mask(J)
             correction, damped = self._apply_inverse(J, J @ J.T, err)
             q = q + correction
-        reach = getattr(mech, "reach", 1.0)
-        if float(np.sqrt(err @ err)) > 1e-3 * max(reach, 1e-9):
-            return None, None, self.newton_iterations, ResolverStatus.UNREACHABLE, (
-                f"pose error {float(np.sqrt(err @ err)):.3g} after the Newton steps: the target "
-                f"({target.x[0]:.6g}, {target.x[1]:.6g}) m is out of reach here; keeping the last setpoint"), \
-                self.redundant_parameters(self.q)
-        status, text = (ResolverStatus.NEAR_SINGULAR, "damped least squares near a singularity") if damped \
-            else (ResolverStatus.OK, "ok")
+        if float(np.sqrt(err @ err)) > self._reach_tolerance():
+            return self._unreachable(float(np.sqrt(err @ err)), target)
         # The base class turns the null-space intent k∇Φ into q̇ = J⁺ẋ + (I − J⁺J) k∇Φ at the final q.
         qd_null = self.gain * g if g is not None else np.zeros_like(q)
+        return self._solved(q, qd_null, damped)
+
+    def _reach_tolerance(self) -> float:
+        """Pose error (m) left after the Newton steps above which the target is out of reach."""
+        return 1e-3 * max(getattr(self.mechanism, "reach", 1.0), 1e-9)
+
+    def _unreachable(self, error: float, target):
+        """``_solve``'s answer for a target out of reach: keep the last setpoint."""
+        return None, None, self.newton_iterations, ResolverStatus.UNREACHABLE, (
+            f"pose error {error:.3g} after the Newton steps: the target ({target.x[0]:.6g}, "
+            f"{target.x[1]:.6g}) m is out of reach here; keeping the last setpoint"), self.redundant_parameters(self.q)
+
+    def _solved(self, q, qd_null, damped: bool):
+        """``_solve``'s answer for a target met at ``q`` (damped: near a singularity)."""
+        status, text = (ResolverStatus.NEAR_SINGULAR, "damped least squares near a singularity") if damped \
+            else (ResolverStatus.OK, "ok")
         return q, qd_null, self.newton_iterations, status, text, self.redundant_parameters(q)
 
     def describe(self):

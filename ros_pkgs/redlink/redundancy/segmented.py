@@ -63,10 +63,20 @@ Latency model (``segment_delay`` d, periods)
 --------------------------------------------
 Every message is delivered d periods after it was sent, per hop and per round: in
 period t a segment reads the message its neighbour sent in the same round of period
-t − d (the first d periods read period 0's), combines it with its own current joints and
-sends its own. News from a segment h hops away is therefore h·d periods old. A segment
-always uses its own joints' current state; only what the rest of the chain did is late.
-d = 0 is the ideal exchange (every round's sweep completes within the period).
+t − d (the first d periods read period 0's). News from a segment h hops away is therefore
+h·d periods old. d = 0 is the ideal exchange (every round's sweep completes within the
+period). A message describes one period: a segment composes the message it passes on
+with its own joints as they were in the period the received message describes (it
+remembers its last d·(K−1) + 2 states), so its view is a consistent picture of the whole
+chain at one period τ_k <= t, and it corrects (``SegmentedResolver._segments_solve``)
+
+    e_k = (x_d(t) − x_d(t−1)) + (x_d(τ_k − 1) − x(q(τ_k))) / (1 + t − τ_k)
+
+(feedforward of the target's motion plus the error it sees, with a gain that keeps the
+delayed integrator stable). Its rates are its own joints' motion (``_finish``).
+Combining late neighbours' poses with the own current joints instead, every segment
+corrects errors the others have already corrected: K = 5, d = 1 lost the path on a
+uniform 20-link arm.
 
 Failed joints: a locked (or limp) joint has health weight 0 in its segment (its column
 of J W is zero, its rates are zero), exactly as :mod:`redlink.redundancy.failures`.
@@ -93,7 +103,7 @@ import numpy as np
 from ..mechanisms.serial_chain import SerialChain
 from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import ParameterError
-from .base import RESOLVERS, ResolverStatus, ResolverStep, solve_small
+from .base import RESOLVERS, ResolverStep, solve_small
 from .gradient_projection import GradientProjectionResolver
 
 __all__ = ["BaseMessage", "TipMessage", "PartialSum", "PointMoments", "LeverMoments", "Segment",
@@ -104,9 +114,9 @@ _NAN = float("nan")
 
 # ------------------------------------------------------------------ moments
 @dataclass(frozen=True)
-class PointMoments:
-    """Weighted moments of joint positions p_j (world frame): Σw (joints), Σw p (m),
-    Σw p pᵀ (m², the entries xx, xy, yy)."""
+class _Moments:
+    """Weighted moments of a set of 2-D vectors u_j: Σw (joints), Σw u (m), Σw u uᵀ (m², the
+    entries xx, xy, yy)."""
 
     count: float = 0.0
     x: float = 0.0
@@ -116,13 +126,17 @@ class PointMoments:
     yy: float = 0.0
 
     @classmethod
-    def of(cls, px: np.ndarray, py: np.ndarray, weights: np.ndarray) -> "PointMoments":
-        return cls(float(weights.sum()), float(weights @ px), float(weights @ py), float(weights @ (px * px)),
-                   float(weights @ (px * py)), float(weights @ (py * py)))
+    def of(cls, ux: np.ndarray, uy: np.ndarray, weights: np.ndarray):
+        return cls(float(weights.sum()), float(weights @ ux), float(weights @ uy), float(weights @ (ux * ux)),
+                   float(weights @ (ux * uy)), float(weights @ (uy * uy)))
 
-    def plus(self, other: "PointMoments") -> "PointMoments":
-        return PointMoments(self.count + other.count, self.x + other.x, self.y + other.y, self.xx + other.xx,
-                            self.xy + other.xy, self.yy + other.yy)
+    def plus(self, other):
+        return type(self)(self.count + other.count, self.x + other.x, self.y + other.y, self.xx + other.xx,
+                          self.xy + other.xy, self.yy + other.yy)
+
+
+class PointMoments(_Moments):
+    """The moments of joint positions p_j (world frame)."""
 
     def lever_moments(self, ex: float, ey: float) -> "LeverMoments":
         """The moments of the lever arms r_j = p_e − p_j to the end effector (ex, ey) (m)."""
@@ -133,25 +147,8 @@ class PointMoments:
                             c * ey * ey - 2.0 * ey * self.y + self.yy)
 
 
-@dataclass(frozen=True)
-class LeverMoments:
-    """Weighted moments of lever arms r_j = p_e − p_j: Σw (joints), Σw r (m), Σw r rᵀ (m²)."""
-
-    count: float = 0.0
-    x: float = 0.0
-    y: float = 0.0
-    xx: float = 0.0
-    xy: float = 0.0
-    yy: float = 0.0
-
-    @classmethod
-    def of(cls, rx: np.ndarray, ry: np.ndarray, weights: np.ndarray) -> "LeverMoments":
-        p = PointMoments.of(rx, ry, weights)
-        return cls(p.count, p.x, p.y, p.xx, p.xy, p.yy)
-
-    def plus(self, other: "LeverMoments") -> "LeverMoments":
-        return LeverMoments(self.count + other.count, self.x + other.x, self.y + other.y, self.xx + other.xx,
-                            self.xy + other.xy, self.yy + other.yy)
+class LeverMoments(_Moments):
+    """The moments of lever arms r_j = p_e − p_j (differences: a frame turns them, no shift)."""
 
     def rotated(self, angle: float) -> "LeverMoments":
         """The same moments in a frame turned by ``angle`` (rad): R v and R M Rᵀ."""
@@ -741,17 +738,12 @@ class SegmentedResolver(GradientProjectionResolver):
         error = max(float(np.sqrt(e @ e)) for e in errors)
         # A view L periods old may show up to L periods of the chain's own lag uncorrected.
         lag = now - min(periods)
-        if error > 1e-3 * max(self.mechanism.reach, 1e-9) * (1 + lag):
+        if error > self._reach_tolerance() * (1 + lag):
             for seg in segs:       # the setpoint is kept: so are the segments' joints
                 seg.q = seg.state_at(now)[0]
-            return None, None, self.newton_iterations, ResolverStatus.UNREACHABLE, (
-                f"pose error {error:.3g} after the Newton steps: the target ({target.x[0]:.6g}, "
-                f"{target.x[1]:.6g}) m is out of reach here; keeping the last setpoint"), \
-                self.redundant_parameters(self.q)
-        status, text = (ResolverStatus.NEAR_SINGULAR, "damped least squares near a singularity") if damped \
-            else (ResolverStatus.OK, "ok")
+            return self._unreachable(error, target)
         self._null_rates = [self.gain * g for g in grads]      # q̇_null,k = k W∇Φ (at q_prev)
-        return q, None, self.newton_iterations, status, text, self.redundant_parameters(q)
+        return self._solved(q, None, damped)
 
     def _finish(self, target, dt, start, q, qd_native, iterations, status, text, params):
         """The rates, the speed scaling and the indices, by the segments (module docstring,
