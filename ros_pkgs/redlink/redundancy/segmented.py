@@ -73,7 +73,13 @@ chain at one period τ_k <= t, and it corrects (``SegmentedResolver._segments_so
     e_k = (x_d(t) − x_d(t−1)) + (x_d(τ_k − 1) − x(q(τ_k))) / (1 + t − τ_k)
 
 (feedforward of the target's motion plus the error it sees, with a gain that keeps the
-delayed integrator stable). Its rates are its own joints' motion (``_finish``).
+delayed integrator stable), and its null-space step k·dt becomes k·dt/(1 + 2(t − τ_k)):
+ascent on a gradient L periods old is a delayed integrator with gain a = k·dt·μ (μ the
+curvature of −Φ along the self-motion), stable for a < 2 sin(π/(2(2L+1))); the central
+step needs a < 2, and 2/(1 + 2L) <= 2 sin(π/(2(2L+1))) (sin x >= 2x/π), so the scaled step
+is stable wherever the central one is (linearised). Without it, K = 2, d = 1 on a uniform
+1000-link arm (k = 2.5, a ≈ 1.75 at the path start) diverged in 18 periods. Its rates are
+its own joints' motion (``_finish``).
 Combining late neighbours' poses with the own current joints instead, every segment
 corrects errors the others have already corrected: K = 5, d = 1 lost the path on a
 uniform 20-link arm.
@@ -689,6 +695,7 @@ class SegmentedResolver(GradientProjectionResolver):
         exchange τ_k = t, β_k = 1 and e_k = x_d − x(q): gradient projection's own step.
         With a lag L = t − τ_k the feedback is a delayed integrator, e ← e − β e(−L),
         stable for β < 2 sin(π/(2(2L + 1))) (≈ π/(2L + 1)); β = 1/(1 + L) is below that.
+        The null-space step k·dt is divided by 1 + 2L for the same reason (module docstring).
         Extra Newton corrections need a fresh view of the corrected chain, which a late
         exchange cannot give: with ``segment_delay`` > 0 there is one pass per period.
         """
@@ -722,7 +729,9 @@ class SegmentedResolver(GradientProjectionResolver):
             J = v.task_block(posture, seg.weights)
             if self.gain > 0.0:
                 y = solve_small(G, np.column_stack((err, totals[k].values)))
-                seg.q = seg.q + J.T @ (y[:, 0] - k_dt * y[:, 1]) + k_dt * grads[k]
+                # The gradient is of the view's period: ascent on it is a delayed integrator too.
+                k_dt_k = k_dt / (1.0 + 2.0 * (now - periods[k]))
+                seg.q = seg.q + J.T @ (y[:, 0] - k_dt_k * y[:, 1]) + k_dt_k * grads[k]
             else:
                 seg.q = seg.q + J.T @ solve_small(G, err)
         for i in range(self.newton_iterations - 1 if self.segment_delay == 0 else 0):
