@@ -73,13 +73,17 @@ chain at one period τ_k <= t, and it corrects (``SegmentedResolver._segments_so
     e_k = (x_d(t) − x_d(t−1)) + (x_d(τ_k − 1) − x(q(τ_k))) / (1 + t − τ_k)
 
 (feedforward of the target's motion plus the error it sees, with a gain that keeps the
-delayed integrator stable), and its null-space step k·dt becomes k·dt/(1 + 2(t − τ_k)):
-ascent on a gradient L periods old is a delayed integrator with gain a = k·dt·μ (μ the
+delayed integrator stable), and its null-space step k·dt becomes k·dt/(1 + 2(t − τ_k)).
+Ascent on a gradient L periods old is a delayed integrator with gain a = k·dt·μ (μ the
 curvature of −Φ along the self-motion), stable for a < 2 sin(π/(2(2L+1))); the central
-step needs a < 2, and 2/(1 + 2L) <= 2 sin(π/(2(2L+1))) (sin x >= 2x/π), so the scaled step
-is stable wherever the central one is (linearised). Without it, K = 2, d = 1 on a uniform
-1000-link arm (k = 2.5, a ≈ 1.75 at the path start) diverged in 18 periods. Its rates are
-its own joints' motion (``_finish``).
+step needs a < 2, and 2/(1 + 2L) <= 2 sin(π/(2(2L+1))) (sin x >= 2x/π), so the scaled
+step is stable wherever the central one is (linearised). That holds only if the view, ∇Φ
+and the projection's sum J g are all of one period: :meth:`SegmentedResolver._late_gradient_round`
+tags the sum with its period and each segment adds its term of that period, so the lag
+of a segment is d·(K − 1) + d·max(k, K − 1 − k). (With sums that mixed periods a uniform
+1000-link arm at k = 2.5, K = 2, d = 1 diverged even with the step divided by 5; without
+the division it diverges in 18 periods, as the model says: a ≈ 1.75 at the path start.)
+Its rates are its own joints' motion (``_finish``).
 Combining late neighbours' poses with the own current joints instead, every segment
 corrects errors the others have already corrected: K = 5, d = 1 lost the path on a
 uniform 20-link arm.
@@ -116,6 +120,10 @@ __all__ = ["BaseMessage", "TipMessage", "PartialSum", "PointMoments", "LeverMome
            "SegmentView", "SegmentedResolver", "segment_blocks"]
 
 _NAN = float("nan")
+#: With late messages the null-space step k·dt of a segment whose view is L periods old is
+#: divided by 1 + LATE_NULL_SPACE_DIVISOR·L (module docstring, "Latency model": 2 keeps
+#: the delayed ascent stable wherever the central step is).
+LATE_NULL_SPACE_DIVISOR = 2.0
 
 
 # ------------------------------------------------------------------ moments
@@ -202,12 +210,13 @@ class PartialSum:
     values: np.ndarray
     maximum: float = 0.0
     joint_rate: float = 0.0
+    period: int = 0                # latency model: the period whose joint states the sum is of
 
     def plus(self, other: "PartialSum | None") -> "PartialSum":
         if other is None:
             return self
         return PartialSum(self.values + other.values, max(self.maximum, other.maximum),
-                          self.joint_rate + other.joint_rate)
+                          self.joint_rate + other.joint_rate, self.period)
 
 
 # --------------------------------------------------------------------- view
@@ -597,7 +606,7 @@ class SegmentedResolver(GradientProjectionResolver):
         resolved_for = self._resolved_for if self._resolved_for is not None else _pose(target)
         lag = self.segment_delay * (self.segment_count - 1)
         for seg, b in zip(self.segments, self.blocks):
-            seg.history_length = lag + 2
+            seg.history_length = 2 * lag + 3    # a consistent gradient sum is up to 2·lag old
             seg.start_period(self._period, self.q[b.start:b.stop], self.qd[b.start:b.stop],
                              np.ones(seg.n) if weights is None else weights[b.start:b.stop], resolved_for)
 
@@ -644,6 +653,70 @@ class SegmentedResolver(GradientProjectionResolver):
             views.append(seg.view(base, tip, *own_state(seg, period)))
             periods.append(period)
         return views, periods
+
+    def _late_gradient_round(self, views, periods, posture):
+        """Latency model: the sum J g = Σ_j J_j W g_j with every term of one period, and each
+        segment's view, gradient and that sum all of that period.
+
+        The sum travels as a :class:`PartialSum` tagged with its period: a segment adds its
+        own term of the period the received sum is of (its view then, from the kinematics
+        messages it kept and its own remembered state), so no sum mixes periods; its total
+        is forward + own + backward of the older of its two sides' periods. (Sums of terms
+        of different periods broke the projection: a 1000-link arm at k = 2.5, K = 2,
+        d = 1 diverged with them however small the null-space step.) The lag this costs is
+        d·(K − 1) + d·max(k, K − 1 − k) periods instead of d·max(k, K − 1 − k).
+        Returns (views, periods, gradients, totals).
+        """
+        segs, last, now = self.segments, len(self.segments) - 1, self._period
+        of_posture = type(self.objective) is PostureManipulability
+        cache = [{} for _ in segs]
+
+        def at(k, period):
+            """Segment k's (view, W∇Φ, its term of J g) at ``period``."""
+            hit = cache[k].get(period)
+            if hit is None:
+                seg = segs[k]
+                base = None if k == 0 else seg.kept("position", "forward", period)
+                tip = None if k == last else seg.kept("position", "backward", period)
+                q, weights, _ = seg.state_at(period)
+                view = seg.view(base, tip, q, weights)
+                grad = seg.objective_gradient(view, of_posture) * weights
+                term = PartialSum(view.task_block(posture, weights) @ grad, period=period)
+                hit = cache[k][period] = (view, grad, term)
+            return hit
+
+        for k in range(len(segs)):
+            received = None
+            if k > 0:
+                received = self._channel("task_gradient", "forward", k - 1).receive()
+                segs[k].keep("task_gradient", "forward", received)
+            period = periods[0] if received is None else received.period
+            if k < last:
+                self._channel("task_gradient", "forward", k).send(at(k, period)[2].plus(received))
+        for k in range(last, -1, -1):
+            received = None
+            if k < last:
+                received = self._channel("task_gradient", "backward", k + 1).receive()
+                segs[k].keep("task_gradient", "backward", received)
+            period = periods[last] if received is None else received.period
+            if k > 0:
+                self._channel("task_gradient", "backward", k).send(at(k, period)[2].plus(received))
+        out_views, out_periods, grads, totals = [], [], [], []
+        for k, seg in enumerate(segs):
+            sides = [seg.newest_period("task_gradient", d, now) for d, has in
+                     (("forward", k > 0), ("backward", k < last)) if has]
+            period = min(sides) if sides else periods[k]
+            view, grad, term = at(k, period)
+            total = term
+            if k > 0:
+                total = total.plus(seg.kept("task_gradient", "forward", period))
+            if k < last:
+                total = total.plus(seg.kept("task_gradient", "backward", period))
+            out_views.append(view)
+            out_periods.append(period)
+            grads.append(grad)
+            totals.append(total)
+        return out_views, out_periods, grads, totals
 
     def _reduction_round(self, round_name: str, contribution) -> list[PartialSum]:
         """Each segment's total of ``contribution(k, forward_received) -> PartialSum`` over
@@ -695,22 +768,24 @@ class SegmentedResolver(GradientProjectionResolver):
         exchange τ_k = t, β_k = 1 and e_k = x_d − x(q): gradient projection's own step.
         With a lag L = t − τ_k the feedback is a delayed integrator, e ← e − β e(−L),
         stable for β < 2 sin(π/(2(2L + 1))) (≈ π/(2L + 1)); β = 1/(1 + L) is below that.
-        The null-space step k·dt is divided by 1 + 2L for the same reason (module docstring).
+        The null-space step k·dt is divided by 1 + 2L (module docstring).
         Extra Newton corrections need a fresh view of the corrected chain, which a late
         exchange cannot give: with ``segment_delay`` > 0 there is one pass per period.
         """
         posture = self.uses_posture(target)
         segs = self.segments
         views, periods = self._kinematics_round("position", snapshot=True)
-        self._views = views
         k_dt = self.gain * dt
-        if self.gain > 0.0:
+        if self.gain > 0.0 and self.segment_delay > 0:
+            views, periods, grads, totals = self._late_gradient_round(views, periods, posture)
+        elif self.gain > 0.0:
             of_posture = type(self.objective) is PostureManipulability
             grads = [seg.objective_gradient(v, of_posture) * seg.weights for seg, v in zip(segs, views)]
             totals = self._reduction_round("task_gradient", lambda k, _: PartialSum(
                 segs[k].task_vector(views[k], grads[k], posture)))
         else:
             grads = [np.zeros(seg.n) for seg in segs]
+        self._views = views
         errors, damped = [], False
         now = self._period
         for k, (seg, v) in enumerate(zip(segs, views)):
@@ -730,7 +805,7 @@ class SegmentedResolver(GradientProjectionResolver):
             if self.gain > 0.0:
                 y = solve_small(G, np.column_stack((err, totals[k].values)))
                 # The gradient is of the view's period: ascent on it is a delayed integrator too.
-                k_dt_k = k_dt / (1.0 + 2.0 * (now - periods[k]))
+                k_dt_k = k_dt / (1.0 + LATE_NULL_SPACE_DIVISOR * (now - periods[k]))
                 seg.q = seg.q + J.T @ (y[:, 0] - k_dt_k * y[:, 1]) + k_dt_k * grads[k]
             else:
                 seg.q = seg.q + J.T @ solve_small(G, err)
