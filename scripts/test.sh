@@ -10,16 +10,19 @@ cd "$ROOT"
 # What the tests need beyond the main job, from Debian, on a fresh machine (CI's; root there):
 # chromium for the report's browser test (tests/analysis/test_report_animation.py, driven by
 # Playwright without its own browser download) and npm for Foxglove's ws-protocol client
-# (setup.sh's npm ci, tests/ros/test_foxglove_view.py). Left alone when already there.
+# (setup.sh's npm ci, tests/ros/test_foxglove_view.py), a C compiler and iproute2 for the
+# network between the multi-host test's hosts (tests/ros/netlab.py). Left alone when there.
 need=()
 command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || need+=(chromium)
 command -v npm >/dev/null 2>&1 || need+=(nodejs npm)
+command -v cc >/dev/null 2>&1 || need+=(gcc libc6-dev)
+command -v ip >/dev/null 2>&1 || need+=(iproute2)
 if (( ${#need[@]} )); then
     if [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null 2>&1; then
-        echo "[test] installing ${need[*]} from Debian (apt-get) for the browser and Foxglove tests"
+        echo "[test] installing ${need[*]} from Debian (apt-get) for the browser, Foxglove and multi-host tests"
         apt-get update -qq >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
     else
-        echo "[test] warning: ${need[*]} missing (apt-get install ${need[*]}): the browser and Foxglove tests will fail"
+        echo "[test] warning: ${need[*]} missing (apt-get install ${need[*]}): the browser, Foxglove or multi-host tests will fail or skip"
     fi
 fi
 bash scripts/setup.sh --quiet

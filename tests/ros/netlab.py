@@ -5,18 +5,22 @@ tmpfs in its own mount namespace, so Fast DDS's shared-memory transport cannot c
 between hosts) and its own ``/etc/machine-id``; its only way out is a TUN device with an
 address on a subnet of the test's own (``10.213.<k>.<host>/24``, never routed anywhere).
 
-The network between them is :func:`relay`, a process that reads every IPv4 packet a host
-sends into its TUN device and writes it into the TUN device of the host it is addressed to
-(multicast and broadcast to every other host, as a switch would), after the condition's
-impairment: a delay, a jitter, a loss rate and a reordering rate, applied to each packet
-on each crossing (each direction), with a seeded random generator.
+The network between them is :func:`relay`: it makes the hosts, then runs the forwarder
+(``netlab_relay.c``, compiled with the system's ``cc`` on first use) on their TUN devices,
+which reads every IPv4 packet a host sends and writes it into the TUN device of the host
+it is addressed to (multicast and broadcast to every other host, as a switch would), after
+the condition's impairment: a delay, a jitter, a loss rate and a reordering rate, applied
+to each packet on each crossing (each direction), with a seeded random generator.
 
 Why not veth pairs and ``tc netem``: the kernel of this machine (and of CI, the same image)
 has no ``sch_netem`` (``tc qdisc add ... netem`` answers "Specified qdisc kind is
 unknown"; there is no ``modprobe`` and no module tree), so the impairment is done where
 ``netem`` would do it, one layer up, in user space. What that costs: every packet between
-hosts crosses one more process (counted in :attr:`Network.stats`), so the figures are for
-this emulated network, not for a wire.
+hosts crosses one more process (its packets and CPU time in :meth:`Network.stats`), so the
+figures are for this emulated network, not for a wire. The forwarder runs under
+SCHED_FIFO above the stack's real-time threads (a wire does not wait for the hosts' CPUs),
+and is C because the same loop in Python took ~40 µs of CPU per packet: at that priority
+60 % of a core, taken from the real-time control loop it was measuring.
 
 Semantics, as ``netem``'s: ``delay_ms`` ± ``jitter_ms`` (uniform) before delivery, so jitter
 reorders packets by itself; ``loss`` drops a packet with that probability; ``reorder``
@@ -37,11 +41,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import fcntl
-import heapq
 import json
 import os
-import random
-import select
 import shutil
 import signal
 import struct
@@ -53,6 +54,8 @@ from pathlib import Path
 TUNSETIFF = 0x400454CA
 IFF_TUN, IFF_NO_PI = 0x0001, 0x1000
 NETNS_ETC = Path("/etc/netns")
+#: The forwarding loop (C: the same loop in Python cost ~40 µs of CPU per packet, see there).
+RELAY_SOURCE = Path(__file__).resolve().parent / "netlab_relay.c"
 #: SCHED_FIFO priority of the relay: above the stack's real-time threads (redlink's
 #: sim.realtime_priority is 50), as a network's own hardware is not starved by the hosts.
 RELAY_PRIORITY = 70
@@ -91,7 +94,7 @@ def namespaces_refused() -> str | None:
     TUN device, or a kernel that refuses network namespaces."""
     if os.geteuid() != 0:
         return "network namespaces need root"
-    for tool in ("ip", "nsenter", "unshare", "mount"):
+    for tool in ("ip", "nsenter", "unshare", "mount", "cc"):
         if shutil.which(tool) is None:
             return f"{tool} is not installed"
     if not os.path.exists("/dev/net/tun"):
@@ -154,83 +157,41 @@ def _destroy_host(host: dict) -> None:
 
 def relay(tag: str, names: list[str], condition: Condition, subnet: int, stats_path: Path,
           ready=print) -> None:
-    """Make the hosts, forward packets between them under ``condition`` until SIGTERM or
-    SIGINT, then remove the hosts. ``ready`` gets one JSON line describing the hosts."""
+    """Make the hosts, run the forwarder (:data:`RELAY_SOURCE`, compiled once) on their TUN
+    devices under ``condition`` until SIGTERM or SIGINT, then remove the hosts. ``ready``
+    gets one JSON line describing the hosts."""
     hosts: list[dict] = []
     stop = []
-    try:   # the wire is not a process the hosts' real-time threads may starve (see the module doc)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RELAY_PRIORITY))
-        stats_scheduling = f"SCHED_FIFO {RELAY_PRIORITY}"
-    except (PermissionError, OSError) as err:
-        stats_scheduling = f"normal ({err})"
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    rng = random.Random(condition.seed)
-    stats = {"condition": dataclasses.asdict(condition), "hosts": {}, "forwarded": 0, "dropped": 0,
-             "reordered": 0, "multicast": 0, "unroutable": 0, "bytes": 0, "scheduling": stats_scheduling}
+    forwarder = None
     try:
-        for i, name in enumerate(names, start=1):
+        binary = build_relay()
+        for i, _name in enumerate(names, start=1):
             hosts.append(_make_host(tag, i, subnet))
-            stats["hosts"][name] = {"sent": 0, "received": 0}
-        by_address = {socket_bytes(h["address"]): k for k, h in enumerate(hosts)}
-        by_fd = {h["fd"]: k for k, h in enumerate(hosts)}
+        try:   # the wire is not a process the hosts' real-time threads may starve (module doc)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RELAY_PRIORITY))
+            scheduling = f"SCHED_FIFO {RELAY_PRIORITY}"
+        except OSError as err:
+            scheduling = f"normal ({err.strerror})"
+        c = condition
+        argv = [str(binary), str(stats_path), str(round(c.delay_ms * 1e3)), str(round(c.jitter_ms * 1e3)),
+                repr(c.loss), repr(c.reorder), str(c.seed),
+                *(f"{name}={h['fd']}={h['address']}" for name, h in zip(names, hosts))]
+        forwarder = subprocess.Popen(argv, pass_fds=[h["fd"] for h in hosts], stdin=subprocess.DEVNULL,
+                                     env=dict(os.environ, NETLAB_SCHEDULING=scheduling))
         ready(json.dumps({name: {"ns": h["ns"], "address": h["address"], "holder_pid": h["holder"].pid}
                           for name, h in zip(names, hosts)}))
-        pending: list[tuple[float, int, int, bytes]] = []   # (due, seq, destination host, packet)
-        seq = 0
-        delay, jitter = condition.delay_ms / 1e3, condition.jitter_ms / 1e3
-        last_write = time.monotonic()
-        while not stop:
-            now = time.monotonic()
-            while pending and pending[0][0] <= now:
-                _due, _s, k, packet = heapq.heappop(pending)
-                try:
-                    os.write(hosts[k]["fd"], packet)
-                    stats["hosts"][names[k]]["received"] += 1
-                except OSError:
-                    stats["dropped"] += 1    # the host's queue is full: the kernel would drop too
-            timeout = max(0.0, pending[0][0] - now) if pending else 0.5
-            try:
-                readable, _, _ = select.select(list(by_fd), [], [], timeout)
-            except InterruptedError:
-                continue
-            for fd in readable:
-                source = by_fd[fd]
-                for _ in range(64):       # drain a burst before looking at the clock again
-                    try:
-                        packet = os.read(fd, 65536)
-                    except BlockingIOError:
-                        break
-                    if len(packet) < 20 or packet[0] >> 4 != 4:
-                        continue          # IPv6 and runts: the hosts have IPv4 only
-                    stats["hosts"][names[source]]["sent"] += 1
-                    destination = packet[16:20]
-                    if 224 <= destination[0] <= 239 or destination == b"\xff\xff\xff\xff":
-                        targets = [k for k in range(len(hosts)) if k != source]
-                        stats["multicast"] += 1
-                    elif destination in by_address:
-                        targets = [by_address[destination]]
-                    else:
-                        stats["unroutable"] += 1
-                        continue
-                    for k in targets:
-                        if condition.loss and rng.random() < condition.loss:
-                            stats["dropped"] += 1
-                            continue
-                        stats["forwarded"] += 1
-                        stats["bytes"] += len(packet)
-                        if condition.reorder and rng.random() < condition.reorder:
-                            due = time.monotonic()
-                            stats["reordered"] += 1
-                        else:
-                            due = time.monotonic() + max(0.0, delay + (rng.uniform(-jitter, jitter) if jitter else 0.0))
-                        seq += 1
-                        heapq.heappush(pending, (due, seq, k, packet))
-            if time.monotonic() - last_write > 1.0:
-                _write_stats(stats_path, stats)
-                last_write = time.monotonic()
+        while not stop and forwarder.poll() is None:
+            time.sleep(0.05)
     finally:
-        _write_stats(stats_path, stats)
+        if forwarder is not None and forwarder.poll() is None:
+            forwarder.terminate()
+            try:
+                forwarder.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                forwarder.kill()
+                forwarder.wait()
         for host in hosts:
             try:
                 os.close(host["fd"])
@@ -239,17 +200,20 @@ def relay(tag: str, names: list[str], condition: Condition, subnet: int, stats_p
             _destroy_host(host)
 
 
-def socket_bytes(address: str) -> bytes:
-    return bytes(int(part) for part in address.split("."))
-
-
-def _write_stats(path: Path, stats: dict) -> None:
-    import resource
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    stats["cpu_seconds"] = round(usage.ru_utime + usage.ru_stime, 3)     # the relay's own cost
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(stats))
-    os.replace(tmp, path)
+def build_relay() -> Path:
+    """The forwarder, compiled from :data:`RELAY_SOURCE` with the system's C compiler into
+    ``tests/ros/.build/`` (once per version of the source)."""
+    import hashlib
+    source = RELAY_SOURCE.read_bytes()
+    binary = RELAY_SOURCE.parent / ".build" / f"netlab_relay-{hashlib.sha256(source).hexdigest()[:12]}"
+    if not binary.exists():
+        binary.parent.mkdir(exist_ok=True)
+        tmp = binary.with_suffix(f".{os.getpid()}")
+        done = subprocess.run(["cc", "-O2", "-Wall", "-o", str(tmp), str(RELAY_SOURCE)], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"cc could not build {RELAY_SOURCE.name}: {done.stderr.strip()}")
+        os.replace(tmp, binary)
+    return binary
 
 
 class Network:
