@@ -8,6 +8,7 @@ config, convert incoming messages, call the core, convert and publish. No math h
 from __future__ import annotations
 
 import functools
+import os
 import signal
 import sys
 from typing import Any, Callable, Iterable
@@ -439,6 +440,14 @@ class RedlinkNode(Node):
     def count(self, key: str, by: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + by
 
+    def published(self, pub) -> None:
+        """After each publish on a pipeline publisher: in lockstep across hosts, every
+        :attr:`AckWindow.WINDOW` messages wait for the readers to acknowledge (:class:`AckWindow`)."""
+        window = self.__dict__.get("_ack_window")
+        if window is None:
+            window = self._ack_window = AckWindow(self)
+        window.published(pub)
+
     def count_dropped(self, total: str, kind: str, text) -> None:
         """Count a dropped input under ``total`` and ``<total>_<kind>``; the first of each
         kind is said once in the log and /diagnostics (``text``: a string, or a callable
@@ -490,6 +499,47 @@ def _sigterm_as_interrupt(signum, frame):
 
 #: Wall time a stopping node waits for its last messages to be acknowledged (s).
 FLUSH_TIMEOUT = 5.0
+
+
+class AckWindow:
+    """Lockstep across hosts: every :attr:`WINDOW` messages on a pipeline publisher, wait
+    until every reader (the recorder on another host) has acknowledged them all.
+
+    A pipeline writer keeps the last 1000 messages (:data:`PIPELINE_QOS`); a reader that
+    falls further behind loses the oldest unacknowledged ones for good. On one host no
+    reader does, but across a lossy network each loss stalls its topic until it is
+    repaired, and a lockstep run, which goes as fast as its simulator and controller (on
+    their own host), outran its recorder: 261 of 2,500 /cp_target lost at 5 % loss (bench
+    bench_multi_host.py), so the bag was no longer the one-host bag. Waiting every 500
+    messages keeps the unacknowledged ones under the history's depth, so a lockstep run
+    goes at the pace of its slowest reader and its bag is complete. Only in lockstep and
+    only when the run is open to another host (``REDLINK_DDS_INTERFACE``): on one host the
+    wait would cost a heartbeat round (50 ms) for nothing, and in real time no node waits.
+    A reader that does not answer within :attr:`TIMEOUT` s (gone, stuck) is not waited for
+    again; what it then loses it counts itself."""
+
+    WINDOW = 500
+    TIMEOUT = 10.0
+
+    def __init__(self, node: "RedlinkNode"):
+        from .ros_env import DDS_INTERFACE_ENV
+        self.enabled = node.cfg["sim.mode"] == "lockstep" and bool(os.environ.get(DDS_INTERFACE_ENV))
+        self.counts: dict[int, int] = {}
+        self.waits = 0
+        self.timeouts = 0
+
+    def published(self, pub) -> None:
+        """Call after each publish on ``pub`` (a pipeline publisher)."""
+        if not self.enabled:
+            return
+        k = self.counts.get(id(pub), 0) + 1
+        self.counts[id(pub)] = k
+        if k % self.WINDOW == 0:
+            from rclpy.duration import Duration
+            self.waits += 1
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(self.TIMEOUT * 1e9))):
+                self.timeouts += 1
+                self.enabled = self.timeouts < 3
 
 
 def flush_publishers(node: Node, timeout: float = FLUSH_TIMEOUT) -> bool:

@@ -289,6 +289,7 @@ class ComputedTorqueControllerNode(ManagedNode):
         out = self.controller.compute(q, qd, q_des, qd_des, qdd_des)
         self.effort_pub.publish(self.guard.seal(wire.encode_effort(out.tau, dim_label=self.guard.tag(f"step:{k}")),
                                                 "effort_command"))
+        self.published(self.effort_pub)
         after = functools.partial(self._after_effort, state, setpoint, out)
         if self.defer is None:
             after()
@@ -315,6 +316,7 @@ class ComputedTorqueControllerNode(ManagedNode):
         sp_stamp, q_des, qd_des, qdd_des = setpoint
         k = int(round(stamp / (self.dt * cv.NS)))
         self.state_pub.publish(wire.encode_controller_state(stamp, self.names, q_des, qd_des, qdd_des, q, qd, out, k))
+        self.published(self.state_pub)
         self.count("commands")
         if self.reference_mode == "held":
             self.count("held_setpoint_periods")

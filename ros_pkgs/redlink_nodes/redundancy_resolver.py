@@ -245,7 +245,9 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
             self.setpoint_pub.publish(self.guard.seal(wire.encode_setpoint(
                 step.q, step.qd, step.qdd, stamp, self.names, msg.index,
                 frame_id=self.guard.tag(f"step:{msg.index}")), "joint_setpoint"))
+            self.published(self.setpoint_pub)
         self.state_pub.publish(wire.encode_resolver_state(step, stamp))
+        self.published(self.state_pub)
         if not self.lockstep:   # real time: how far ahead of the clock a target must be to be solved in time
             took = (time.monotonic() - started) * cv.NS
             # At most half the controller's window: one slow solve (a start-up one, a busy

@@ -80,8 +80,10 @@ class TrajectoryGenerator(ShutdownMixin, RedlinkNode):
                 self.pub.publish(self.guard.seal(wire.encode_setpoint(
                     sample.q, sample.qd, sample.qdd, stamp, self.names, k, frame_id=self.guard.tag(f"step:{k}")),
                     "joint_setpoint"))
+                self.published(self.pub)
             else:
                 self.pub.publish(self.guard.seal(wire.encode_target(sample, stamp, self.target_tag), "cp_target"))
+                self.published(self.pub)
             self.count("published")
             self.next_index += 1
             if final:

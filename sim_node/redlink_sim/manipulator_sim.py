@@ -289,6 +289,7 @@ class ManipulatorSim(ManagedNode):
         self.last_published = self.k
         self.state_pub.publish(self.guard.seal(wire.encode_joint_state(stamp, self.state_tag, self.names, s.q, s.qd,
                                                                        self.applied), "joint_states"))
+        self.published(self.state_pub)
         self.published_at = time.monotonic()
         self.awaiting = True
         self.wait_since = self.published_at
@@ -305,6 +306,7 @@ class ManipulatorSim(ManagedNode):
             self.clock_pub.publish(wire.encode_clock(stamp))
         x, y, phi = sc.end_effector_pose(self.mechanism, self.plant.state.q)
         self.pose_pub.publish(wire.encode_pose(stamp, x, y, phi))
+        self.published(self.pose_pub)
         if self.closed_chain:
             self.loop_residual = max(self.loop_residual, sc.loop_closure_error(self.plant))
         if self.k % DIAGNOSTICS_EVERY == 0:
