@@ -524,6 +524,7 @@ class AckWindow:
     def __init__(self, node: "RedlinkNode"):
         from .ros_env import DDS_INTERFACE_ENV
         self.enabled = node.cfg["sim.mode"] == "lockstep" and bool(os.environ.get(DDS_INTERFACE_ENV))
+        self.node = node
         self.counts: dict[int, int] = {}
         self.waits = 0
         self.timeouts = 0
@@ -540,6 +541,9 @@ class AckWindow:
             if not pub.wait_for_all_acked(Duration(nanoseconds=int(self.TIMEOUT * 1e9))):
                 self.timeouts += 1
                 self.enabled = self.timeouts < 3
+                self.node.get_logger().warning(
+                    f"{pub.topic_name}: a reader did not acknowledge {self.WINDOW} messages within {self.TIMEOUT:g} s"
+                    + ("" if self.enabled else "; not waiting for readers any more"))
 
 
 def flush_publishers(node: Node, timeout: float = FLUSH_TIMEOUT) -> bool:

@@ -10,7 +10,9 @@ the relay) and every message in the bag crossed the lossy network at least once.
 
 - Lockstep: the bag equals the one-host run's bit for bit (every payload but
   /diagnostics and ResolverState.solve_time), with 5 % of the packets lost on the way:
-  reliable DDS repairs them, and the relay's counts show that it did drop some.
+  reliable DDS repairs them, every writer waits for its readers every 500 messages
+  (``redlink_nodes.base.AckWindow``) so the remote recorder cannot fall behind for good,
+  and the relay's counts show that it did drop some.
 - Real time: the run finishes, nothing diverges, the simulator counts every period as in
   time or missed, and the recorder's bag either holds every period's state or says
   exactly how many it lost (metadata.yaml's losses). How well it tracks depends on how
@@ -35,6 +37,11 @@ REFUSED = namespaces_refused()
 pytestmark = pytest.mark.skipif(REFUSED is not None, reason=f"no network namespaces here: {REFUSED}")
 
 SCENARIO = "lecture_4r_B"
+#: 600 periods: within the writers' transient-local history (1000), so a writer the remote
+#: recorder discovers late still hands it every message. (At 2,500 periods, 1 ms, 5 % loss,
+#: jitter and reordering, one run in five lost the first 70 /controller_state that way:
+#: discovery across the lossy link matched that writer after its history had moved on; left
+#: open, docs/performance.md "Across hosts". The acknowledgement window is exercised at 500.)
 SHORT = {"trajectory.duration": 0.5, "trajectory.hold": 0.1}
 #: The lossy condition CI runs: 1 ms ± 0.5 ms per crossing, 5 % lost, 10 % reordered.
 LOSSY = Condition(delay_ms=1.0, jitter_ms=0.5, loss=0.05, reorder=0.10, seed=7)
