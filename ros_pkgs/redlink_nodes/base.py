@@ -526,7 +526,6 @@ class AckWindow:
         self.enabled = node.cfg["sim.mode"] == "lockstep" and bool(os.environ.get(DDS_INTERFACE_ENV))
         self.node = node
         self.counts: dict[int, int] = {}
-        self.waits = 0
         self.timeouts = 0
 
     def published(self, pub) -> None:
@@ -537,7 +536,6 @@ class AckWindow:
         self.counts[id(pub)] = k
         if k % self.WINDOW == 0:
             from rclpy.duration import Duration
-            self.waits += 1
             if not pub.wait_for_all_acked(Duration(nanoseconds=int(self.TIMEOUT * 1e9))):
                 self.timeouts += 1
                 self.enabled = self.timeouts < 3

@@ -286,17 +286,24 @@ class _Done(Exception):
 PART_QUIET_PERIOD = 2.0
 
 
+def _node_failure(n: str, node_code: int, logs: dict) -> tuple[str, int]:
+    """What the run says, and its exit code, when node process ``n`` ended with ``node_code``
+    (not 0) before the simulator."""
+    code = EXIT_BAD_INPUT if node_code == EXIT_BAD_INPUT else EXIT_NODE_DIED
+    if n == "recorder" and node_code == RECORDER_DISK_FULL:
+        said = [line for line in _tail(logs[n], 40).splitlines() if line.startswith("recorder: the disk")]
+        return "the disk filled, the run stopped early: " + (said[-1] if said else _tail(logs[n], 3)), code
+    return f"{n} died (exit code {node_code}):\n{_tail(logs[n])}", code
+
+
 def _wait_part(procs: dict, logs: dict, part: "Part") -> tuple[bool, str, int]:
     """Wait until every process of a part without the simulator has ended (they end by
     themselves at the run's end); the first that fails ends the part with its code."""
     while True:
         failed = [(n, p.returncode) for n, p in procs.items() if p.poll() is not None and p.returncode != 0]
         if failed:
-            n, node_code = failed[0]
-            code = EXIT_BAD_INPUT if node_code == EXIT_BAD_INPUT else EXIT_NODE_DIED
-            if n == "recorder" and node_code == RECORDER_DISK_FULL:
-                return False, "the disk filled, the run stopped early", code
-            return False, f"{n} died (exit code {node_code}):\n{_tail(logs[n])}", code
+            message, code = _node_failure(*failed[0], logs)
+            return False, message, code
         if all(p.poll() is not None for p in procs.values()):
             return True, f"this host's part ({', '.join(part.nodes)}) ended with the run", EXIT_OK
         time.sleep(0.05)
@@ -589,13 +596,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
             dead = [(n, p.returncode) for n, p in procs.items() if n != sim_name and p.poll() is not None
                     and p.returncode != 0]
             if dead:
-                n, node_code = dead[0]
-                code = EXIT_BAD_INPUT if node_code == EXIT_BAD_INPUT else EXIT_NODE_DIED
-                if n == "recorder" and node_code == RECORDER_DISK_FULL:
-                    said = [line for line in _tail(logs[n], 40).splitlines() if line.startswith("recorder: the disk")]
-                    message = "the disk filled, the run stopped early: " + (said[-1] if said else _tail(logs[n], 3))
-                else:
-                    message = f"{n} died (exit code {node_code}):\n{_tail(logs[n])}"
+                message, code = _node_failure(*dead[0], logs)
                 break
             time.sleep(0.02)
     except _Done:

@@ -158,16 +158,15 @@ class Spans:
 def pack(raws) -> Packed:
     """Pack serialized CDR messages (with their 4-byte header) into one buffer.
 
-    ``raws``: a list of bytes-like objects, or :class:`Spans`. Raises ``_Bail`` unless
-    every message is little-endian CDR (header ``00 01``).
+    ``raws``: a list of bytes-like objects, or :class:`Spans` (used as they are when
+    ``aligned``: the bag reader lays them out so). Raises ``_Bail`` unless every message
+    is little-endian CDR (header ``00 01``).
     """
     if isinstance(raws, Spans) and raws.aligned:
         u8 = np.frombuffer(raws.src, dtype=np.uint8)
         packed = Packed(raws.src, u8, raws.starts + 4, raws.lengths - 4)
-    elif isinstance(raws, Spans):
-        packed = _pack_spans(raws)
-    else:
-        packed = _pack_list(raws)
+    else:   # a list, or byte ranges at any offset (one copy each)
+        packed = _pack_list(raws.items() if isinstance(raws, Spans) else raws)
     n = packed.base.size
     if n and packed.size.min() < 0:
         raise _Bail("message shorter than its CDR header")
@@ -192,39 +191,6 @@ def _pack_list(raws: list) -> Packed:
     append(b"\0" * 8)                  # slack: a 4- or 8-byte read at the very end
     buf = b"".join(parts)
     return Packed(buf, np.frombuffer(buf, dtype=np.uint8), starts + 4, lengths - 4)
-
-
-def _pack_spans(spans: Spans) -> Packed:
-    """Copy the messages 8 bytes at a time, one gather per (start mod 8, length in words).
-
-    The messages of a group are laid out one after the other (the buffer is in group
-    order, ``base`` says where each message is), so each group is one ``np.take``.
-    """
-    src, starts, lengths = spans.src, spans.starts, spans.lengths
-    n, nsrc = starts.size, len(src)
-    words = (lengths + 7) // 8
-    # the last word of a message may run past its end, not past the buffer
-    if n and int((starts + 8 * words).max()) > nsrc:
-        return _pack_list(spans.items())
-    residue = starts % 8
-    key = residue * (int(words.max()) + 1 if n else 1) + words
-    order = np.argsort(key, kind="stable")
-    # 8-byte items of alignment 1 ("V8"): a take from an unaligned uint64 view is ~20x slower
-    dest = np.zeros(int(words.sum()) + 1 if n else 1, dtype="V8")       # + slack word
-    dest_at = np.zeros(n, dtype=np.int64)
-    at = 0
-    bounds = np.flatnonzero(np.diff(key[order])) + 1 if n else []
-    for group in np.split(order, bounds) if n else []:
-        r, w = int(residue[group[0]]), int(words[group[0]])
-        k = group.size
-        dest_at[group] = at + w * np.arange(k, dtype=np.int64)
-        if w:
-            view = np.frombuffer(src, dtype="V8", offset=r, count=(nsrc - r) // 8)
-            index = ((starts[group] - r) // 8)[:, None] + np.arange(w, dtype=np.int64)
-            np.take(view, index, out=dest[at: at + k * w].reshape(k, w), mode="clip")
-        at += k * w
-    u8 = dest.view(np.uint8)
-    return Packed(u8, u8, dest_at * 8 + 4, lengths - 4)
 
 
 # ----------------------------------------------------------------------------- the walk
