@@ -41,7 +41,6 @@ import functools
 
 from rclpy.qos import HistoryPolicy, QoSProfile
 
-from rclpy.event_handler import SubscriptionEventCallbacks
 
 from redlink import scenario as sc
 from redlink.control.setpoint_hold import HOLD_AFTER, SetpointHold
@@ -111,17 +110,13 @@ class ComputedTorqueControllerNode(ManagedNode):
         self.effort_pub = self.create_publisher(Float64MultiArray, "effort_command", PIPELINE_QOS)
         self.state_pub = self.create_publisher(ControllerState, "controller_state", PIPELINE_QOS)
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.create_subscription(JointTrajectory, "joint_setpoint", self._on_setpoint, provenance.input_qos(), raw=True,
-                                 event_callbacks=SubscriptionEventCallbacks(
-                                     matched=self.guard.on_matched("joint_setpoint")))
+        self.create_subscription(JointTrajectory, "joint_setpoint", self._on_setpoint, provenance.input_qos(), raw=True)
         # Realtime: only the newest state is worth an answer; a deep queue would turn a busy
         # moment into a growing delay between the state and the torque that answers it.
         state_qos = provenance.input_qos() if self.lockstep else QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=PIPELINE_QOS.reliability,
             durability=PIPELINE_QOS.durability)
-        self.create_subscription(JointState, "joint_states", self._on_state, state_qos, raw=True,
-                                 event_callbacks=SubscriptionEventCallbacks(
-                                     matched=self.guard.on_matched("joint_states")))
+        self.create_subscription(JointState, "joint_states", self._on_state, state_qos, raw=True)
         self.get_logger().info(f"computed torque, Kp = {self.controller.kp.tolist()}, Kd = {self.controller.kd.tolist()}")
 
     def drop_model(self) -> None:

@@ -118,10 +118,22 @@ class ManagedNode(ShutdownMixin, RedlinkNode, LifecycleNode):
             self._entities.append((destroy, entity))
         return entity
 
+    # What configure makes is destroyed at cleanup while the EventsExecutor spins: such an
+    # entity gets no QoS event handlers (not even rclpy's default incompatible-QoS warning).
+    # An event (a peer with incompatible QoS, a match) that reaches the handler of a
+    # destroyed entity raises InvalidHandle in the executor or crashes it with SIGSEGV
+    # (rclpy#1644): on CI a simulator vanished right after its cleanup. The peer with the
+    # incompatible QoS still gets the warning in its own log.
     def create_publisher(self, *args, **kwargs):
+        if self._recording and kwargs.get("event_callbacks") is None:
+            from rclpy.event_handler import PublisherEventCallbacks
+            kwargs["event_callbacks"] = PublisherEventCallbacks(use_default_callbacks=False)
         return self.own(self.destroy_publisher, super().create_publisher(*args, **kwargs))
 
     def create_subscription(self, *args, **kwargs):
+        if self._recording and kwargs.get("event_callbacks") is None:
+            from rclpy.event_handler import SubscriptionEventCallbacks
+            kwargs["event_callbacks"] = SubscriptionEventCallbacks(use_default_callbacks=False)
         return self.own(self.destroy_subscription, super().create_subscription(*args, **kwargs))
 
     def create_timer(self, *args, **kwargs):

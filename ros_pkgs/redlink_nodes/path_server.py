@@ -49,7 +49,6 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
@@ -149,11 +148,9 @@ class PathServer(ShutdownMixin, RedlinkNode):
                                durability=PIPELINE_QOS.durability)
         self.create_subscription(Clock, "/clock", self._on_clock, clock_qos, raw=True)
         self.state_sub = self.create_subscription(
-            JointState, "joint_states", self._on_state, provenance.input_qos(), raw=True,
-            event_callbacks=SubscriptionEventCallbacks(matched=self.guard.on_matched("joint_states")))
+            JointState, "joint_states", self._on_state, provenance.input_qos(), raw=True)
         self.create_subscription(JointTrajectory, "joint_setpoint", self._on_setpoint, provenance.input_qos(),
-                                 raw=True, event_callbacks=SubscriptionEventCallbacks(
-                                     matched=self.guard.on_matched("joint_setpoint")))
+                                 raw=True)
         self.create_subscription(PoseStamped, "ee_pose", self._on_pose, PIPELINE_QOS, raw=True)
         self.create_subscription(ResolverState, "resolver_state", self._on_resolver_state, PIPELINE_QOS, raw=True)
         # The action on a helper node and threads of its own: checking a goal takes tens of

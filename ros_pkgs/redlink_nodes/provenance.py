@@ -80,7 +80,14 @@ def input_qos():
 #: The name the graph gives an endpoint whose node is not discovered yet.
 UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 
-#: How often (wall time, s) the graph is read besides at each new match.
+#: How often (wall time, s) the number of publishers of each input is read (~40 µs a
+#: topic): a change has the new ones judged at once. Not a ``matched`` event callback:
+#: destroying a subscription that has one while an EventsExecutor spins crashes the
+#: process (InvalidHandle or SIGSEGV, rclpy#1644), which a lifecycle cleanup does.
+GRAPH_POLL_PERIOD = 0.25
+
+#: How often (wall time, s) every publisher is judged even when the count did not change
+#: (one left and another came between two polls). The full query costs ~0.7 ms a topic.
 GRAPH_CHECK_PERIOD = 2.0
 
 
@@ -268,6 +275,9 @@ class InputGuard:
         self.topics: list[str] = []
         self.expected: dict[str, set[str]] = {}       # written name -> full names of its expected writers
         self.seen: set[bytes] = set()                 # endpoint GIDs already judged
+        self._counts: dict[str, int] = {}             # written name -> publishers at the last judgement
+        self._unjudged: set[str] = set()              # topics with a publisher whose node name is not known yet
+        self._next_full_check = 0.0
         self.intruders: list[str] = []
         for t in topics:
             self.add_topic(t)
@@ -278,7 +288,7 @@ class InputGuard:
         if self.topics:
             from rclpy.clock import Clock, ClockType
             # Wall time: in lockstep the simulated clock runs much faster or slower.
-            self.timer = node.create_timer(GRAPH_CHECK_PERIOD, self.check_graph,
+            self.timer = node.create_timer(GRAPH_POLL_PERIOD, self.poll_graph,
                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _resolve(self, topic: str) -> str:
@@ -337,12 +347,23 @@ class InputGuard:
         return ", ".join(f"{_full_name(i.node_name, i.node_namespace)} (gid {bytes(i.endpoint_gid).hex()[:24]})"
                          for i in infos) or "none matched"
 
-    def on_matched(self, topic: str):
-        """A subscription ``matched`` event callback: judge the new publisher now."""
-        def callback(info) -> None:
-            if getattr(info, "current_count_change", 1) > 0:
+    def poll_graph(self) -> None:
+        """The timer (every :data:`GRAPH_POLL_PERIOD` s): judge the publishers of an input
+        whose number changed (or whose node names were not known yet), and all of them every
+        :data:`GRAPH_CHECK_PERIOD` s."""
+        import time
+        now = time.monotonic()
+        if now >= self._next_full_check:
+            self._next_full_check = now + GRAPH_CHECK_PERIOD
+            self.check_graph()
+            return
+        for topic in self.topics:
+            try:
+                count = self.node.count_publishers(self._resolve(topic))
+            except Exception:  # the node is going away
+                return
+            if count != self._counts.get(topic) or topic in self._unjudged:
                 self.check_graph(only=topic)
-        return callback
 
     def check_graph(self, only: str | None = None) -> None:
         """Report every publisher of our inputs that is not an expected writer, once per GID."""
@@ -351,12 +372,15 @@ class InputGuard:
                 infos = self.node.get_publishers_info_by_topic(self._resolve(topic))
             except Exception:
                 return
+            self._counts[topic] = len(infos)
+            self._unjudged.discard(topic)
             for info in infos:
                 gid = bytes(info.endpoint_gid)
                 if gid in self.seen:
                     continue
                 if info.node_name == UNKNOWN_NODE:
-                    continue          # matched before its participant's node names arrived: judged later
+                    self._unjudged.add(topic)   # its participant's node names not in yet: the next poll
+                    continue
                 self.seen.add(gid)
                 full = _full_name(info.node_name, info.node_namespace)
                 if full in self.expected[topic]:      # name and namespace: another arm's node is not ours

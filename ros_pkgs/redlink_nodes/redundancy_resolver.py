@@ -45,8 +45,6 @@ from redlink_msgs.msg import CartesianTarget, ResolverState
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from rclpy.event_handler import SubscriptionEventCallbacks
-
 from redlink.redundancy import ResolverStatus
 from redlink.trajectory import CartesianSample
 from redlink.control.setpoint_hold import HOLD_AFTER
@@ -109,9 +107,7 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         if any(f.mode == "limp" for f in schedule):
             self._follow_states()            # before the run starts: no state is missed
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.sub = self.create_subscription(CartesianTarget, "cp_target", self._on_target, provenance.input_qos(), raw=True,
-                                            event_callbacks=SubscriptionEventCallbacks(
-                                                matched=self.guard.on_matched("cp_target")))
+        self.sub = self.create_subscription(CartesianTarget, "cp_target", self._on_target, provenance.input_qos(), raw=True)
         self.last_status = ResolverStatus.OK
         self.get_logger().info(f"{self.resolver.method} resolver, objective {self.resolver.objective.name}"
                                + (f", {len(schedule)} scheduled failure(s)" if schedule else ""))
@@ -141,8 +137,7 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         if self.state_sub is None:
             self.guard.add_topic("joint_states")
             self.state_sub = self.create_subscription(JointState, "joint_states", self._on_state, provenance.input_qos(),
-                                                      raw=True, event_callbacks=SubscriptionEventCallbacks(
-                                                          matched=self.guard.on_matched("joint_states")))
+                                                      raw=True)
 
     def _on_state(self, data: bytes) -> None:
         if not self.guard.accepts(data, "joint_states", "states"):

@@ -80,7 +80,6 @@ from redlink_nodes import wire
 from redlink_nodes.base import PIPELINE_QOS, STOPPED_EARLY, normal_scheduling, realtime_scheduling, spin_node
 from redlink_nodes.lifecycle import ManagedNode
 from rclpy.duration import Duration
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.task import Future
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from rclpy.qos import DurabilityPolicy
@@ -192,9 +191,7 @@ class ManipulatorSim(ManagedNode):
         self.modes_published = 0
         self.state_tag = self.guard.tag("")
         # Raw CDR in and out (redlink_nodes.wire): the rclpy message classes cost ~20 µs a message.
-        self.create_subscription(Float64MultiArray, "effort_command", self._on_command, provenance.input_qos(), raw=True,
-                                 event_callbacks=SubscriptionEventCallbacks(
-                                     matched=self.guard.on_matched("effort_command")))
+        self.create_subscription(Float64MultiArray, "effort_command", self._on_command, provenance.input_qos(), raw=True)
         self.start_timer = self.create_timer(0.01, self._try_start)
         self.watchdog = self.create_timer(0.25, self._watch)
         self.get_logger().info(f"{self.mechanism.name}: {self.total} periods of {self.dt} s, {cfg['sim.mode']}")

@@ -10,7 +10,9 @@ time>`` per kind) and waits for SIGINT. It builds its messages with the project'
 what a node would send, except for what the trial changes. With ``$REDLINK_RUN_KEY`` set
 it seals them with that key (an insider sending garbage); without, it is an outsider. KIND ``freeze`` publishes
 nothing: it stops process PID (SIGSTOP) for SECONDS of wall time, as a busy machine
-would starve it, and lets it go on (SIGCONT).
+would starve it, and lets it go on (SIGCONT). KIND ``churn`` (AT_SECONDS ignored) makes and
+destroys publishers of ``/effort_command`` every few milliseconds until SIGINT, as peers
+joining and leaving the domain do, and writes REPORT_FILE once it has begun.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ def main() -> int:
 
     rclpy.init()
     node = rclpy.create_node("intruder")
+    if kind == "churn":
+        return churn(node, report)
     if kind == "freeze":
         # Above the stack's SCHED_FIFO threads (the loop's 51): a starved freezer on a busy
         # machine stopped the resolver at 4.49 s instead of 1.5 s, near the run's end.
@@ -99,6 +103,29 @@ def main() -> int:
         fh.writelines(lines)
     while not stop:
         rclpy.spin_once(node, timeout_sec=0.05)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def churn(node, report: str) -> int:
+    """Publishers of ``/effort_command`` made and destroyed, five at a time, until SIGINT:
+    every one a matched and an unmatched event at each subscriber of the topic."""
+    import rclpy
+    from std_msgs.msg import Float64MultiArray
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    rounds = 0
+    while not stop:
+        pubs = [node.create_publisher(Float64MultiArray, "/effort_command", 10) for _ in range(5)]
+        rclpy.spin_once(node, timeout_sec=0.005)
+        for pub in pubs:
+            node.destroy_publisher(pub)
+        rounds += 1
+        if rounds == 1:
+            with open(report, "w") as fh:
+                fh.write("churn 0 0\n")
     node.destroy_node()
     rclpy.try_shutdown()
     return 0

@@ -240,6 +240,31 @@ def test_the_launchers_manager_shuts_down_a_node_whose_configure_fails(procs, pr
     assert len(lines) == 1 and re.search(r"controller\.omega_n = 900", lines[0]), proc.output()
 
 
+def test_cleanup_while_peers_come_and_go_keeps_the_node_alive(procs, probe, run_dir):
+    """Configure and cleanup, again and again, on a simulator whose ``/effort_command`` sees
+    publishers join and leave all the while: the node answers every transition and every
+    query, and ends by its shutdown. (A subscription with a ``matched`` event callback,
+    destroyed at cleanup while an EventsExecutor spins, took the process down with
+    InvalidHandle or SIGSEGV, rclpy#1644: on CI the simulator vanished after a cleanup.)"""
+    from pathlib import Path
+    here = Path(__file__).parent
+    report = run_dir / "churn.txt"
+    sim = procs.start_python(["-m", "redlink_sim.manipulator_sim", "--ros-args", "--params-file",
+                              str(SCENARIO_DIR / "report_two_link.yaml"), "-p", "lifecycle.autostart:=false"], name="sim")
+    assert state(probe, SIM) == "unconfigured", sim.output()
+    churner = procs.start_python([here / "intruder.py", "churn", 0, report], name="churn")
+    probe.spin_until(report.exists, message="the publishers' churn to begin")
+    for cycle in range(12):
+        assert change(probe, SIM, "configure") is True, (cycle, sim.output())
+        spin_for(probe, 0.1)                # matched events of the churning publishers come in
+        assert change(probe, SIM, "cleanup") is True, (cycle, sim.output())
+        assert state(probe, SIM) == "unconfigured", (cycle, sim.output())
+        assert sim.alive(), (cycle, sim.output())
+    churner.stop()
+    assert change(probe, SIM, "shutdown") is True
+    assert sim.wait(timeout=20) == 130, sim.output()     # shut down before any run: interrupted
+
+
 def test_real_time_pause_is_no_missed_period(procs, probe, run_dir, domain_id, wait_until):
     """Real time (the composed loop): deactivating the simulator stops its clock; the
     pause counts no period as missed, and the run goes on at the next step."""
