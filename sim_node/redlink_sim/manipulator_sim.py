@@ -102,6 +102,9 @@ AUTO_SETTLE = 1.0
 PERIODIC_LATENCY_WINDOW = 1000
 #: s: how often a paused real-time loop looks whether it was activated again.
 PAUSE_POLL = 0.005
+#: s: how long the simulator waits, at its end, for every subscriber (the recorder) to
+#: acknowledge its final status (a busy machine's recorder may take seconds).
+FINAL_STATUS_ACK_TIMEOUT = 15.0
 
 
 class ManipulatorSim(ManagedNode):
@@ -612,9 +615,12 @@ class ManipulatorSim(ManagedNode):
         s = self.plant.state
         self.publish_diagnostics(stamp, level, message, step=self.k, final_q=np.round(s.q, 9).tolist(),
                                  **self._timing())
-        for pub in (self.diagnostics_pub, self.state_pub, self.pose_pub):
-            # Let every subscriber (the recorder) have the last messages before this process ends.
-            pub.wait_for_all_acked(Duration(seconds=5.0))
+        # Let every subscriber (the recorder) have the last messages before this process ends:
+        # the final status longest (a bag without it says the run never ended).
+        for pub, wait in ((self.diagnostics_pub, FINAL_STATUS_ACK_TIMEOUT), (self.state_pub, 5.0), (self.pose_pub, 5.0)):
+            if not pub.wait_for_all_acked(Duration(seconds=wait)):
+                self.get_logger().warning(f"{pub.topic_name}: a subscriber did not acknowledge the last messages "
+                                          f"within {wait:g} s; they may be missing from its record")
         self.get_logger().info(message) if level == "ok" else self.get_logger().error(message)
         self.exit_code = code
         self.done = True

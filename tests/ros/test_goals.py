@@ -8,8 +8,8 @@ is read at the end against the goals' own events on /path_events.
 Bounds stated here (lecture_4r_B_posture's arm, posture specified, 1 kHz real time on a
 shared machine): every goal's end-effector tracking error at most TRACKING_MAX (its rms at
 most TRACKING_RMS), its largest joint velocity jump at most JUMP_MAX; a hold (between goals,
-from 0.2 s after one ends, and around every rejection) moves the end effector by at most
-HOLD_DRIFT; across a cancel and a preemption the Cartesian setpoint's
+from 0.2 s after one ends and the controller's reference stops, and around every
+rejection) moves the end effector by at most HOLD_DRIFT; across a cancel and a preemption the Cartesian setpoint's
 acceleration changes by at most ACCEL_STEP per period and its velocity by at most the
 gate's cap times dt (no step).
 """
@@ -335,13 +335,25 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
     # The arm holds around the rejections: the measured end effector stays put.
     poses = np.array([[m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, m.pose.position.x, m.pose.position.y]
                       for _, m in data["/ee_pose"]])
+    # Settled: 0.2 s after the controller's reference last moved. (On a busy machine the
+    # resolver may fall behind and the controller approach the last setpoints after the
+    # goal's end: CI saw the arm still 0.26 mm from rest 0.2 s after a success.)
+    refs = read_bag(stack.bag(), ["/controller_state"])["/controller_state"]
+    ref_t = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in refs])
+    ref_moves = ref_t[1:][np.any(np.diff(np.array([m.reference for _, m in refs]), axis=0) != 0.0, axis=1)]
+
+    def settled(t0: float, t1: float) -> float:
+        """When the arm is settled in [t0, t1): 0.2 s after the reference's last move there."""
+        moved = ref_moves[(ref_moves >= t0) & (ref_moves < t1)]
+        return (moved[-1] if moved.size else t0) + 0.2
+
     # ... and through every hold between goals (the end of one, settled, to the next acceptance).
     ends = [e for e in events if e["event"] in ("succeeded", "canceled")]
     starts = [e["t"] for e in events if e["event"] in ("accepted", "stream_started")]
     held = 0.0
     for e in ends:
         nxt = min([t for t in starts if t > e["t"]], default=poses[-1, 0])
-        near = poses[(poses[:, 0] > e["t"] + 0.2) & (poses[:, 0] < nxt)]
+        near = poses[(poses[:, 0] > settled(e["t"], nxt)) & (poses[:, 0] < nxt)]
         if len(near) > 100:
             held += near[-1, 0] - near[0, 0]
             drift = float(np.max(np.hypot(near[:, 1] - near[0, 1], near[:, 2] - near[0, 2])))
@@ -349,7 +361,7 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
     assert held > 5.0, held     # s of holding checked
     # (Not the one refused while the stream moved the arm: that one is the stream's.)
     for e in (ev for ev in events if ev["event"] == "rejected" and not started["t"] <= ev["t"] <= stopped["t"]):
-        near = poses[(poses[:, 0] > e["t"] - 0.5) & (poses[:, 0] < e["t"] + 0.5)]
+        near = poses[(poses[:, 0] > max(e["t"] - 0.5, settled(e["t"] - 0.7, e["t"]))) & (poses[:, 0] < e["t"] + 0.5)]
         assert len(near) > 100
         drift = float(np.max(np.hypot(near[:, 1] - near[0, 1], near[:, 2] - near[0, 2])))
         assert drift <= HOLD_DRIFT, (e["reason"], drift)

@@ -195,7 +195,8 @@ def frozen_run(procs, run_dir, domain_id, wait_until, sets: dict, node: str, sec
     assert frozen_at < latest, f"the freezer came late (at t = {frozen_at} s, asked for 1.5 s): nothing to judge"
     r = Run(SCENARIO, sets, code, launcher.stdout(), launcher.stderr(), bags)
     assert code == 0, r.explain()
-    assert r.final().message == "finished"
+    final = r.final()
+    assert final is not None and final.message == "finished", (final and final.message, r.explain())
     return r, frozen_at
 
 
