@@ -27,7 +27,7 @@ from redlink.config import (SPECS, ForeignParameterError, NodeConfig, ParamSpec,
 from redlink.validation import ParameterError
 
 from . import conversions as cv
-from .ros_env import die_with_parent
+from .ros_env import die_with_parent, ignore_stop_signals
 
 #: Pipeline topics: reliable, with a deep history and transient-local durability, so a
 #: subscriber that matches late (a slow start) still gets every message of a lockstep run.
@@ -754,6 +754,7 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
             # node had answered parameter requests (ros2 param dump).
             executor.shutdown()
         rclpy.try_shutdown()
+        ignore_stop_signals()
     return code
 
 

@@ -152,7 +152,7 @@ from redlink.validation import ParameterError
 from redlink.analysis.bag import BagError, installed_typestore, message_definition
 from redlink.analysis.loaders import RECORDER_LOSSES_KEY, RECORDER_NAMESPACE_KEY
 
-from .ros_env import die_with_parent
+from .ros_env import die_with_parent, ignore_stop_signals
 
 #: Free space (bytes) the bag's file system must keep for the bag to close complete: the
 #: pending MCAP chunk (up to 1 MiB in rosbags), the summary and metadata.yaml, with room.
@@ -954,6 +954,7 @@ def main(args: list[str] | None = None) -> int:
         executor.shutdown()
         stop.install()   # the executor's teardown may have reset SIGINT/SIGTERM to default
         rclpy.try_shutdown()
+        ignore_stop_signals()   # the bag is closed: a signal now must not kill the exit (-2)
     return status
 
 

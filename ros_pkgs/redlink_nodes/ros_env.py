@@ -335,6 +335,23 @@ def apply_to_current_process(run_dir: str | os.PathLike[str],
     return changed
 
 
+def ignore_stop_signals() -> None:
+    """The process's work is done (its bag closed, its last messages acknowledged) and it is
+    about to end: SIGINT and SIGTERM are ignored from now on.
+
+    Why: when the interpreter finalizes, Python puts every signal it handles back to the
+    default action, and tearing down rclpy and Fast DDS there takes a while; a launcher's
+    SIGINT arriving then killed a recorder that had already closed its bag (exit -2
+    instead of 0). A signal ignored stays ignored through the finalization; SIGKILL still
+    ends a process that hangs there.
+    """
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, signal.SIG_IGN)
+        except ValueError:    # not the main thread
+            pass
+
+
 def die_with_parent(sig: int = signal.SIGTERM) -> bool:
     """Have the kernel send ``sig`` to this process when the launcher that started it dies
     (``prctl(PR_SET_PDEATHSIG)``), so that a SIGKILLed ``redlink run`` leaves no node behind;

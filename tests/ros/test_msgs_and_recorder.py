@@ -21,6 +21,7 @@ import pytest
 
 from redlink.analysis.bag import (BagError, BagTruncatedWarning, bag_summary, read_bag,
                                   read_bag_mcap)
+from test_node_behaviour import probe  # noqa: F401  (probe: the test's own rclpy node)
 
 N = 40
 DISCOVERY_TIMEOUT = 10.0   # s, for the publisher's wait on the recorder's subscriptions
@@ -333,6 +334,34 @@ def test_recorder_killed_with_sigkill_leaves_a_recoverable_bag(procs, run_dir, w
         got = read_bag(bag, recover=True)
     _check_messages(got, sent)
     assert bag_summary(bag)["complete"] is False
+
+
+def test_a_signal_while_the_recorder_ends_by_itself_is_no_kill(procs, run_dir, probe):
+    """The recorder ends by itself at the simulator's final status (``finish_on``), and SIGINT
+    keeps coming while it ends (a launcher stops every process at the end of a run): it
+    exits 0 with a complete bag. (While the interpreter finalizes, Python puts its signal
+    handlers back to the default action, and a SIGINT then killed a recorder that had
+    already closed its bag: exit -2.)"""
+    import os
+    import time
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from redlink_nodes.base import DIAGNOSTICS_QOS, RUN_STATUS
+    bag = run_dir / "bag_ends"
+    rec = _start_recorder(procs, bag, ["/diagnostics"])
+    probe.spin_until(bag.exists, message="the recorder's bag")
+    pub = probe.node.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+    pub.publish(DiagnosticArray(status=[DiagnosticStatus(name=RUN_STATUS, level=DiagnosticStatus.OK,
+                                                         message="finished")]))
+    probe.spin_until(lambda: "closing the bag" in rec.stderr() or not rec.alive(),
+                     message="the recorder to see the run's end")
+    signals = 0
+    while rec.alive():
+        os.kill(rec.pid, signal.SIGINT)
+        signals += 1
+        time.sleep(0.01)
+    assert rec.wait() == 0, (signals, rec.output())
+    assert bag_summary(bag)["complete"] is True
+    assert [st.message for _, m in read_bag(bag)["/diagnostics"] for st in m.status] == ["finished"]
 
 
 def test_recorder_refuses_an_existing_output(procs, run_dir):
