@@ -28,12 +28,16 @@ fi
 bash scripts/setup.sh --quiet
 export OPENBLAS_NUM_THREADS=1
 if [[ $# -eq 0 ]]; then
-    # The whole suite in two phases: the tests without ROS processes of their own on every
-    # core (pytest-xdist; CPU-bound numpy), then the ROS tests one at a time (their real-time
-    # trials measure what the machine grants a run: a second run beside them would take it).
+    # The whole suite in three phases: the tests without ROS processes of their own on every
+    # core (pytest-xdist; CPU-bound numpy); the ROS tests whose timing does not matter
+    # (lockstep runs, refusals, faults) two at a time, a module per worker (their module
+    # fixtures); then the ones marked serial (real time, load on purpose, fixed network
+    # namespaces) one at a time: they measure what the machine grants a run, and a second
+    # run beside them would take it.
     rc=0
     .venv/bin/python -m pytest tests/unit tests/analysis -q -n auto || rc=$?
-    .venv/bin/python -m pytest tests/ros -q || rc=$(( rc ? rc : $? ))
+    .venv/bin/python -m pytest tests/ros -q -m "not serial" -n 2 --dist loadfile || rc=$(( rc ? rc : $? ))
+    .venv/bin/python -m pytest tests/ros -q -m serial || rc=$(( rc ? rc : $? ))
     exit "$rc"
 fi
 targets=(tests)

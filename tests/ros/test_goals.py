@@ -28,6 +28,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+#: Alone on the machine (scripts/test.sh runs these one at a time): a real-time standing
+#: stack (redlink up) serves the whole module.
+pytestmark = pytest.mark.serial
+
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = "lecture_4r_B_posture"
 TRACKING_MAX = 0.02      # m

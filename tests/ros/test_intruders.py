@@ -200,6 +200,7 @@ def frozen_run(procs, run_dir, domain_id, wait_until, sets: dict, node: str, sec
     return r, frozen_at
 
 
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wait_until):
     """Real time, the resolver starved for 0.4 s of wall time (SIGSTOP, as a busy machine
     would): it says it fell behind and skips the targets too late to be tracked, counting
@@ -239,6 +240,7 @@ def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wa
 
 
 
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 def test_a_starved_controller_gets_the_arm_braked_not_driven(procs, run_dir, domain_id, wait_until):
     """Real time with the controller in a process of its own, stopped (SIGSTOP) for 0.5 s
     of wall time: no command answers the simulator's periods. It holds the last one for

@@ -159,6 +159,7 @@ def _check_lifecycle_chain(chain, nodes) -> None:
         (sim, "configuring", "unconfigured", (sim, Transition.TRANSITION_UNCONFIGURED_SHUTDOWN))]
 
 
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 def test_the_launch_file_composes_the_real_time_loop(monkeypatch, tmp_path):
     realtime = _scenario_file(tmp_path, "lecture_4r_B", **{"sim.mode": "realtime"})
     _, (_, *nodes, _) = _describe(monkeypatch, realtime)
@@ -187,6 +188,7 @@ def test_ros2_launch_finds_the_installed_copy():
         assert installed.read_text() == source.read_text()
 
 
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 @pytest.mark.parametrize("record", ["false", "true"])
 def test_the_bringup_launch_file_starts_what_redlink_up_starts(monkeypatch, record):
     """``bringup.launch.py`` is ``redlink up``: real time, standing (the path server, no

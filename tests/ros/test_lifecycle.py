@@ -265,6 +265,7 @@ def test_cleanup_while_peers_come_and_go_keeps_the_node_alive(procs, probe, run_
     assert sim.wait(timeout=20) == 130, sim.output()     # shut down before any run: interrupted
 
 
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 def test_real_time_pause_is_no_missed_period(procs, probe, run_dir, domain_id, wait_until):
     """Real time (the composed loop): deactivating the simulator stops its clock; the
     pause counts no period as missed, and the run goes on at the next step."""

@@ -34,7 +34,10 @@ from redlink.analysis.loaders import recorder_losses
 from stack_runs import TEST_RUN_KEY, assert_same_payloads, run_cli
 
 REFUSED = namespaces_refused()
-pytestmark = pytest.mark.skipif(REFUSED is not None, reason=f"no network namespaces here: {REFUSED}")
+#: Alone on the machine (scripts/test.sh runs these one at a time): its hosts are network
+#: namespaces with fixed names and addresses, and one trial is real time.
+pytestmark = [pytest.mark.skipif(REFUSED is not None, reason=f"no network namespaces here: {REFUSED}"),
+              pytest.mark.serial]
 
 SCENARIO = "lecture_4r_B"
 #: 600 periods: within the writers' transient-local history (1000), so a writer the remote

@@ -313,6 +313,7 @@ def test_controller_drops_non_finite_joint_state(procs, probe, cfg):
 
 
 # ---------------------------------------------------------------- simulator
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 def test_realtime_simulator_stops_when_no_first_command_comes(procs, probe, cfg):
     """Real time starts its clock at the answer to state 0: with a controller that never
     answers it stops after sim.command_timeout with an error, instead of waiting forever."""

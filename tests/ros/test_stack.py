@@ -287,6 +287,7 @@ def find_bag_or_none(bags: Path):
 
 
 # ---------------------------------------------- 6./7. interrupts and deaths
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 @pytest.mark.parametrize("sig, mode", [(signal.SIGINT, "lockstep"), (signal.SIGTERM, "lockstep"),
                                        (signal.SIGINT, "realtime")], ids=["SIGINT", "SIGTERM", "SIGINT-realtime"])
 def test_interrupt_keeps_the_bag(procs, run_dir, domain_id, wait_until, sig, mode):
@@ -351,6 +352,7 @@ def test_diverging_simulation_stops_with_an_error(runs):
 
 
 # ------------------------------------------------------------ 10. real time
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 @pytest.mark.parametrize("loop", ["composed", "separate", "single-process"])
 def test_realtime_mode_reports_timing(runs, loop):
     """Real time, with the simulator and the controller in one process (the default), in
@@ -385,6 +387,7 @@ def test_realtime_mode_reports_timing(runs, loop):
     assert any(kv.key == "realtime_scheduling" for kv in controller[-1].values), controller[-1]
 
 
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 def test_realtime_with_the_optimum_resolver_follows_the_path(runs):
     """The default scenario in real time, its optimum resolver in the loop: every target
     resolved or counted as skipped, every period counted, the end effector on the path. The shortened path is
@@ -422,6 +425,7 @@ def test_realtime_with_the_optimum_resolver_follows_the_path(runs):
               f"tracking error max {summary['tracking_error_max_m']:.3g} m")
 
 
+@pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 def test_realtime_scheduling_all_threads_and_back(tmp_path):
     """realtime_scheduling() moves every thread of the process (those started before and
     after) to SCHED_FIFO, or none of them; normal_scheduling() moves them back."""

@@ -22,6 +22,10 @@ from redlink import scenario as sc
 from redlink.config import SCENARIO_DIR, load_scenario
 from test_node_behaviour import Probe, probe, wait_matched  # noqa: F401  (probe: the test's own rclpy node)
 
+#: Alone on the machine (scripts/test.sh runs these one at a time): it loads the machine
+#: on purpose and measures what is left.
+pytestmark = pytest.mark.serial
+
 SCENARIO = "lecture_4r_B"
 PARAMS = SCENARIO_DIR / f"{SCENARIO}.yaml"
 
