@@ -392,10 +392,15 @@ def test_analyze_gives_the_metrics_per_goal(stack, outcomes):
     first = next(g for g in goals if g.outcome == "succeeded")
     one = analyze("--goal", str(first.number), "--json")
     values = json.loads(one.stdout)["metrics"]
-    # Its window only (the recorder may lose a few messages at its edges on a loaded machine).
+    # Its window only: every control step the bag holds in the goal's time, and no other
+    # (on a busy machine the recorder may lose messages, and counts them in metadata.yaml:
+    # a loaded run here kept 664 of a 1.55 s goal's 1551).
+    from redlink.analysis.loaders import load_bag
+    run = load_bag(bag)
+    in_window = int(((run.t >= first.t_start) & (run.t <= first.t_end)).sum())
+    assert in_window > 0 and values["control_steps"] == in_window, (values["control_steps"], in_window)
     span = first.t_end - first.t_start
     assert 0.5 * span <= values["duration_s"] <= span + 1e-9, (values["duration_s"], span)
-    assert values["control_steps"] >= 0.5 * span / DT, values["control_steps"]
     # Within the bound the goal itself was held to (the path server's own figure is computed
     # from the poses it received, against the target of each step: not the same pairs).
     assert 0.0 < values["tracking_error_max_m"] <= TRACKING_MAX, values["tracking_error_max_m"]
