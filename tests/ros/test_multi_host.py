@@ -34,10 +34,7 @@ from redlink.analysis.loaders import recorder_losses
 from stack_runs import TEST_RUN_KEY, assert_same_payloads, run_cli
 
 REFUSED = namespaces_refused()
-#: Alone on the machine (scripts/test.sh runs these one at a time): its hosts are network
-#: namespaces with fixed names and addresses, and one trial is real time.
-pytestmark = [pytest.mark.skipif(REFUSED is not None, reason=f"no network namespaces here: {REFUSED}"),
-              pytest.mark.serial]
+pytestmark = pytest.mark.skipif(REFUSED is not None, reason=f"no network namespaces here: {REFUSED}")
 
 SCENARIO = "lecture_4r_B"
 #: 600 periods: within the writers' transient-local history (1000), so a writer the remote
@@ -70,6 +67,10 @@ def test_lockstep_across_hosts_on_a_lossy_network_gives_the_one_host_bag(tmp_pat
     assert_same_payloads(one_host, across)
 
 
+# Real time: alone on the machine (scripts/test.sh). The hosts' names and addresses are fixed,
+# so the two trials never run at once: the lockstep one runs with the module in one worker
+# of the parallel phase, this one in the serial phase after it.
+@pytest.mark.serial
 def test_real_time_across_hosts_counts_every_period_and_every_loss(tmp_path, domain_id):
     sets = {"sim.mode": "realtime", "trajectory.duration": 2.0, "trajectory.hold": 0.5}
     condition = Condition(delay_ms=1.0, jitter_ms=0.5, loss=0.01, seed=3)
