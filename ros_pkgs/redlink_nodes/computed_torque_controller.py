@@ -41,7 +41,6 @@ import functools
 
 from rclpy.qos import HistoryPolicy, QoSProfile
 
-
 from redlink import scenario as sc
 from redlink.control.setpoint_hold import HOLD_AFTER, SetpointHold
 from redlink_msgs.msg import ControllerState
