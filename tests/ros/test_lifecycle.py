@@ -243,9 +243,11 @@ def test_the_launchers_manager_shuts_down_a_node_whose_configure_fails(procs, pr
 def test_cleanup_while_peers_come_and_go_keeps_the_node_alive(procs, probe, run_dir):
     """Configure and cleanup, again and again, on a simulator whose ``/effort_command`` sees
     publishers join and leave all the while: the node answers every transition and every
-    query, and ends by its shutdown. (A subscription with a ``matched`` event callback,
-    destroyed at cleanup while an EventsExecutor spins, took the process down with
-    InvalidHandle or SIGSEGV, rclpy#1644: on CI the simulator vanished after a cleanup.)"""
+    query, and ends by its shutdown. (A QoS event reaching the handler of a subscription
+    destroyed at cleanup while an EventsExecutor spins took the process down with
+    InvalidHandle or SIGSEGV, rclpy#1644: on CI the simulator vanished after a cleanup.
+    Here the events are rclpy's default incompatible-QoS ones: the churning publishers are
+    volatile, the simulator's input transient-local.)"""
     from pathlib import Path
     here = Path(__file__).parent
     report = run_dir / "churn.txt"
@@ -256,7 +258,7 @@ def test_cleanup_while_peers_come_and_go_keeps_the_node_alive(procs, probe, run_
     probe.spin_until(report.exists, message="the publishers' churn to begin")
     for cycle in range(12):
         assert change(probe, SIM, "configure") is True, (cycle, sim.output())
-        spin_for(probe, 0.1)                # matched events of the churning publishers come in
+        spin_for(probe, 0.1)                # the churning publishers' QoS events come in
         assert change(probe, SIM, "cleanup") is True, (cycle, sim.output())
         assert state(probe, SIM) == "unconfigured", (cycle, sim.output())
         assert sim.alive(), (cycle, sim.output())
