@@ -347,7 +347,9 @@ def test_a_signal_while_the_recorder_ends_by_itself_is_no_kill(procs, run_dir, p
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from redlink_nodes.base import DIAGNOSTICS_QOS, RUN_STATUS
     bag = run_dir / "bag_ends"
-    rec = _start_recorder(procs, bag, ["/diagnostics"])
+    # Subscribed at once, as a run's recorder is (the launcher names every topic's type):
+    # else its own finish_on subscription could see the status before the recording one exists.
+    rec = _start_recorder(procs, bag, ["/diagnostics"], "types:=[/diagnostics=diagnostic_msgs/msg/DiagnosticArray]")
     probe.spin_until(bag.exists, message="the recorder's bag")
     pub = probe.node.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
     pub.publish(DiagnosticArray(status=[DiagnosticStatus(name=RUN_STATUS, level=DiagnosticStatus.OK,
