@@ -45,6 +45,7 @@ import os
 import pathlib
 import secrets
 import struct
+import time
 from typing import Iterable
 
 KEY_ENV = "REDLINK_RUN_KEY"
@@ -87,7 +88,7 @@ UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 GRAPH_POLL_PERIOD = 0.25
 
 #: How often (wall time, s) every publisher is judged even when the count did not change
-#: (one left and another came between two polls). The full query costs ~0.7 ms a topic.
+#: (one left and another came between two polls); the full query costs more (docs/performance.md).
 GRAPH_CHECK_PERIOD = 2.0
 
 
@@ -351,7 +352,6 @@ class InputGuard:
         """The timer (every :data:`GRAPH_POLL_PERIOD` s): judge the publishers of an input
         whose number changed (or whose node names were not known yet), and all of them every
         :data:`GRAPH_CHECK_PERIOD` s."""
-        import time
         now = time.monotonic()
         if now >= self._next_full_check:
             self._next_full_check = now + GRAPH_CHECK_PERIOD

@@ -239,7 +239,6 @@ def test_realtime_resolver_falling_behind_degrades(procs, run_dir, domain_id, wa
     assert len(steps) > 1000 and max(steps) < 1.5 * own + 0.05, (len(steps), max(steps), own)
 
 
-
 @pytest.mark.serial      # real time: alone on the machine (scripts/test.sh)
 def test_a_starved_controller_gets_the_arm_braked_not_driven(procs, run_dir, domain_id, wait_until):
     """Real time with the controller in a process of its own, stopped (SIGSTOP) for 0.5 s
