@@ -10,7 +10,8 @@ from redlink.mechanisms import make_mechanism
 from redlink.objectives import make_objective
 from redlink.objectives.manipulability import serial_gradient
 from redlink.redundancy import GradientProjectionResolver, SegmentedResolver, pseudo_inverse
-from redlink.redundancy.segmented import BaseMessage, PartialSum, Segment, TipMessage, segment_blocks
+from redlink.redundancy.segmented import (BaseMessage, LocalExchange, PartialSum, Segment, TipMessage,
+                                         kinematics_round, segment_blocks)
 from redlink.runner import run
 from redlink.trajectory import CartesianSample
 from redlink.validation import ParameterError
@@ -37,9 +38,11 @@ def uniform20():
 def views_at(resolver, q):
     """The segments' views of one ideal kinematics round with the chain at q."""
     resolver.reset(q)
-    for seg, b in zip(resolver.segments, resolver.blocks):
+    segments, last = resolver.exchange.segments, resolver.segment_count - 1
+    for seg, b in zip(segments, resolver.blocks):
         seg.q, seg.weights = q[b.start:b.stop].copy(), np.ones(seg.n)
-    return resolver._kinematics_round("probe")[0]
+    return [view for view, _ in resolver.exchange.run(0, 0, lambda k, seg, send: kinematics_round(
+        seg, k, last, "probe", 0, False, send))]
 
 
 @pytest.mark.parametrize("posture", [False, True])
@@ -52,7 +55,7 @@ def test_each_segment_forms_its_block_of_j_and_the_global_gradient_from_messages
     views = views_at(res, q)
     J = np.concatenate([v.jacobian for v in views], axis=1)
     np.testing.assert_allclose(J, mech.jacobian(q), atol=1e-14)
-    g = np.concatenate([s.objective_gradient(v, posture) for s, v in zip(res.segments, views)])
+    g = np.concatenate([s.objective_gradient(v, posture) for s, v in zip(res.exchange.segments, views)])
     np.testing.assert_allclose(g, serial_gradient(mech.jacobian(q), posture=posture), atol=1e-12)
 
 
@@ -150,13 +153,14 @@ def test_with_late_messages_each_segment_uses_one_period_for_its_view_gradient_a
     K, d = 4, 1
     res = SegmentedResolver(mech, make_objective("manipulability"), segments=K, segment_delay=d, gain=5.0)
     seen = []
-    original = SegmentedResolver._late_gradient_round
+    original = LocalExchange.period
 
-    def recording(self, views, periods, posture):
-        out = original(self, views, periods, posture)
-        seen.append((self._period, out[1], [t.values for t in out[3]], [v.end_effector for v in out[0]]))
-        return out
-    monkeypatch.setattr(SegmentedResolver, "_late_gradient_round", recording)
+    def recording(self, requests):
+        replies = original(self, requests)
+        seen.append((requests[0].period, [r.view_period for r in replies], [r.task_gradient for r in replies],
+                     [r.end_effector for r in replies]))
+        return replies
+    monkeypatch.setattr(LocalExchange, "period", recording)
     res.reset(q0)
     starts = [q0]                    # the setpoint at the start of each period
     for k in range(40):
@@ -215,10 +219,10 @@ def test_a_segment_holds_only_its_own_joints_and_messages_do_not_grow_with_n():
         x0 = mech.forward_kinematics(q0)[:2]
         out = res.step(CartesianSample(t=0.0, x=x0, xd=np.array([0.01, 0.0]), xdd=np.zeros(2)), DT)
         assert out.status.name == "OK"
-        sent = [m for ch in res._channels.values() for m in ch._sent]
+        sent = res.exchange.messages()
         assert {type(m) for m in sent} == {BaseMessage, TipMessage, PartialSum}
         sizes[n] = sorted({_float_count(m) for m in sent})
-        for seg, block in zip(res.segments, segment_blocks(n, 4)):
+        for seg, block in zip(res.exchange.segments, segment_blocks(n, 4)):
             for name, value in _contents(vars(seg)):
                 assert not isinstance(value, (Segment, SegmentedResolver, type(mech))), name
                 if isinstance(value, np.ndarray):

@@ -63,6 +63,22 @@ _NAN = float("nan")
 _KINDS = {Manipulability: sk.MANIPULABILITY, PostureManipulability: sk.POSTURE_MANIPULABILITY}
 
 
+def damping_squared(G: np.ndarray, damping: float, singular_epsilon: float) -> float:
+    """λ² of the damped least-squares inverse Jᵀ(J Jᵀ + λ² I)⁻¹ for the Gram matrix G = J Jᵀ:
+    ``λ² = (1 − (σ_min/ε)²) · damping²`` when the smallest singular value σ_min = sqrt(λ_min(G))
+    of J is below ε = ``singular_epsilon``, else 0 (Nakamura & Hanafusa 1986; ε <= 0: never)."""
+    if singular_epsilon <= 0.0:
+        return 0.0
+    if G.shape[0] == 2:
+        lam_min = 0.5 * (G[0, 0] + G[1, 1] - math.hypot(G[0, 0] - G[1, 1], 2.0 * G[0, 1]))
+    else:
+        lam_min = float(np.linalg.eigvalsh(G)[0])
+    smin = math.sqrt(max(lam_min, 0.0))
+    if smin >= singular_epsilon:
+        return 0.0
+    return (1.0 - (smin / singular_epsilon) ** 2) * damping ** 2
+
+
 @RESOLVERS.register("gradient_projection")
 class GradientProjectionResolver(RedundancyResolver):
     """See module docstring.
@@ -109,16 +125,7 @@ class GradientProjectionResolver(RedundancyResolver):
         return J, err
 
     def _damping_squared(self, G):
-        if self.singular_epsilon <= 0.0:
-            return 0.0
-        if G.shape[0] == 2:
-            lam_min = 0.5 * (G[0, 0] + G[1, 1] - math.hypot(G[0, 0] - G[1, 1], 2.0 * G[0, 1]))
-        else:
-            lam_min = float(np.linalg.eigvalsh(G)[0])
-        smin = math.sqrt(max(lam_min, 0.0))
-        if smin >= self.singular_epsilon:
-            return 0.0
-        return (1.0 - (smin / self.singular_epsilon) ** 2) * self.damping ** 2
+        return damping_squared(G, self.damping, self.singular_epsilon)
 
     def _apply_inverse(self, J, G, v):
         """J⁺ v = Jᵀ (J Jᵀ + λ² I)⁻¹ v."""

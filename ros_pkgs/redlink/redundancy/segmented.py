@@ -105,7 +105,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,10 +113,11 @@ from ..mechanisms.serial_chain import SerialChain
 from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import ParameterError
 from .base import RESOLVERS, ResolverStep, solve_small
-from .gradient_projection import GradientProjectionResolver
+from .gradient_projection import GradientProjectionResolver, damping_squared
 
 __all__ = ["BaseMessage", "TipMessage", "PartialSum", "PointMoments", "LeverMoments", "Segment",
-           "SegmentView", "SegmentedResolver", "segment_blocks"]
+           "SegmentView", "SegmentRequest", "SegmentReply", "LocalExchange", "SegmentedResolver", "segment_blocks",
+           "segment_period", "make_segment"]
 
 _NAN = float("nan")
 #: With late messages the null-space step k·dt of a segment whose view is L periods old is
@@ -514,27 +514,349 @@ def segment_blocks(n: int, segments: int) -> list[range]:
     return out
 
 
-class _Channel:
-    """One direction of one link between neighbours in one round: what is received is
-    what was sent ``delay`` periods before (the oldest sent while fewer have been)."""
+# ------------------------------------------------------- one segment's period
+@dataclass(frozen=True)
+class SegmentRequest:
+    """What segment k is handed at the start of a period, besides its neighbours' messages:
+    its own joints' setpoint and health, the target, and the method's settings.
 
-    def __init__(self, delay: int):
-        self._sent = deque(maxlen=delay + 1)
+    period : the period being solved; epoch_start : the first period since the exchange
+    (re)started (a message due from before it is read from the same period instead);
+    q, qd, weights : (n_k,) its joints' setpoint (rad, rad/s) and health (1 healthy, 0 failed);
+    resolved_for : the target pose (x, y, φ) that q was resolved for; target : this period's
+    pose; task_rate, task_acceleration : ẋ_d, ẍ_d (m = 2, or 3 with the posture rate);
+    posture : the posture is part of the task; posture_objective : Φ = w_p (else w);
+    dt (s), gain (k of k∇Φ), damping, singular_epsilon, newton_iterations : gradient
+    projection's settings.
+    """
 
-    def send(self, message) -> None:
-        self._sent.append(message)
+    period: int
+    epoch_start: int
+    q: np.ndarray
+    qd: np.ndarray
+    weights: np.ndarray
+    resolved_for: tuple
+    target: tuple
+    task_rate: np.ndarray
+    task_acceleration: np.ndarray
+    posture: bool
+    posture_objective: bool
+    dt: float
+    gain: float
+    damping: float
+    singular_epsilon: float
+    newton_iterations: int
 
-    def receive(self):
-        return self._sent[0] if self._sent else None
+
+@dataclass(frozen=True)
+class SegmentReply:
+    """What segment k gives back for a period: its joints' new setpoint and what the chain's
+    decisions need (the reach test, the speed scaling, the report).
+
+    q, qd, qdd : (n_k,) its joints' setpoint (qd before the chain's speed scaling);
+    error : the pose error its view showed (m); view_period : the period that view describes;
+    damped : its Gram matrix was damped; totals : the chain's sums as it knows them (last
+    reduction round: J q̈_null, J̇q̇, J q̇, Σq̇², joints beyond limits; the largest speed ratio);
+    task_gradient : the sum J W ∇Φ it projected (None with gain 0); end_effector : p_e of
+    its view; w, w_p, condition_number : of J W from its view; null_squared : ‖N q̇‖².
+    """
+
+    period: int
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    error: float
+    view_period: int
+    damped: bool
+    totals: PartialSum
+    task_gradient: np.ndarray | None
+    end_effector: tuple
+    w: float
+    w_p: float
+    condition_number: float
+    null_squared: float
+
+
+def _damped_gram(view: SegmentView, request: SegmentRequest):
+    """The segment's G (damped least squares near a singularity) and whether it was damped."""
+    G = view.gram(request.posture)
+    lam2 = damping_squared(G, request.damping, request.singular_epsilon)
+    return (G + lam2 * np.eye(G.shape[0]) if lam2 else G), bool(lam2)
+
+
+def kinematics_round(seg: Segment, k: int, last: int, name: str, now: int, snapshot: bool, send):
+    """Generator, one segment's kinematics round: forward the BaseMessage, backward the
+    TipMessage; returns (its view, the period the view describes).
+
+    ``yield (name, direction)`` asks for the neighbour's message of that round (upstream for
+    "forward", downstream for "backward"); ``send(name, direction, message)`` passes one on.
+    ``snapshot`` (the latency model): the segment describes its own joints as they were in
+    the period of the message it passes on, so a message describes the whole upstream
+    (downstream) chain at one period; its view is of the older of its two sides' periods.
+    Otherwise it uses its current joints (rounds within one period at ideal exchange).
+    """
+    def own(period):
+        return seg.state_at(period)[:2] if snapshot else (seg.q, seg.weights)
+
+    base = tip = None
+    if k > 0:
+        base = yield (name, "forward")
+        seg.keep(name, "forward", base)
+    if k < last:
+        period = now if base is None else base.period
+        send(name, "forward", seg.forward_kinematics(base, *own(period), period))
+        tip = yield (name, "backward")
+        seg.keep(name, "backward", tip)
+    if k > 0:
+        period = now if tip is None else tip.period
+        send(name, "backward", seg.backward_kinematics(tip, *own(period), period))
+    period = min(now if k == 0 else seg.newest_period(name, "forward", now),
+                 now if k == last else seg.newest_period(name, "backward", now))
+    base = None if k == 0 else seg.kept(name, "forward", period)
+    tip = None if k == last else seg.kept(name, "backward", period)
+    return seg.view(base, tip, *own(period)), period
+
+
+def reduction_round(seg: Segment, k: int, last: int, name: str, contribution, send):
+    """Generator, one segment's reduction round: its total of ``contribution(forward
+    received) -> PartialSum`` over the chain (forward received + own + backward received)."""
+    ahead = behind = None
+    if k > 0:
+        ahead = yield (name, "forward")
+    own = contribution(ahead)
+    if k < last:
+        send(name, "forward", own.plus(ahead))
+        behind = yield (name, "backward")
+    if k > 0:
+        send(name, "backward", own.plus(behind))
+    return own.plus(ahead).plus(behind)
+
+
+def gradient_round(seg: Segment, k: int, last: int, view_period: int, request: SegmentRequest, send):
+    """Generator, one segment's share of the sum J g = Σ_j J_j W g_j (g = ∇Φ) with every term
+    of one period, and its view, W∇Φ and that sum all of that period; returns
+    (view, period, W∇Φ of its joints, the sum as a PartialSum).
+
+    The sum travels tagged with its period: a segment adds its own term of the period the
+    received sum is of (its view then, from the kinematics messages it kept and its own
+    remembered state), so no sum mixes periods; its total is forward + own + backward of
+    the older of its two sides' periods. (Sums of terms of different periods broke the
+    projection: a 1000-link arm at k = 2.5, K = 2, d = 1 diverged with them however small
+    the null-space step.) The lag this costs is d·(K − 1) + d·max(k, K − 1 − k) periods
+    instead of d·max(k, K − 1 − k). At ideal exchange every period is ``now``.
+    """
+    cache = {}
+    now, posture = request.period, request.posture
+
+    def at(period):
+        hit = cache.get(period)
+        if hit is None:
+            base = None if k == 0 else seg.kept("position", "forward", period)
+            tip = None if k == last else seg.kept("position", "backward", period)
+            q, weights, _ = seg.state_at(period)
+            view = seg.view(base, tip, q, weights)
+            grad = seg.objective_gradient(view, request.posture_objective) * weights
+            hit = cache[period] = (view, grad, PartialSum(view.task_block(posture, weights) @ grad, period=period))
+        return hit
+
+    ahead = behind = None
+    if k > 0:
+        ahead = yield ("task_gradient", "forward")
+        seg.keep("task_gradient", "forward", ahead)
+    if k < last:
+        send("task_gradient", "forward", at(view_period if ahead is None else ahead.period)[2].plus(ahead))
+        behind = yield ("task_gradient", "backward")
+        seg.keep("task_gradient", "backward", behind)
+    if k > 0:
+        send("task_gradient", "backward", at(view_period if behind is None else behind.period)[2].plus(behind))
+    sides = [seg.newest_period("task_gradient", d, now) for d, has in
+             (("forward", k > 0), ("backward", k < last)) if has]
+    period = min(sides) if sides else view_period
+    view, grad, total = at(period)
+    if k > 0:
+        total = total.plus(seg.kept("task_gradient", "forward", period))
+    if k < last:
+        total = total.plus(seg.kept("task_gradient", "backward", period))
+    return view, period, grad, total
+
+
+def segment_period(seg: Segment, k: int, last: int, delay: int, request: SegmentRequest, send):
+    """Generator: one period of segment k of K = last + 1 (module docstring, steps 1–4),
+    from its request and its neighbours' messages only; returns its :class:`SegmentReply`.
+
+    What it asks for (``yield (round, direction)``) and passes on (``send``) is all the
+    chain ever exchanges; whoever runs it (:class:`LocalExchange` in one process, a
+    segment node over DDS) delivers the neighbour's message of that round sent in period
+    max(t − d, epoch_start).
+
+    The pose correction is ``e_k = (x_d − x_d,prev) + β_k (x_prev(τ_k) − x(q(τ_k)))``: the
+    target's own motion since the last period (feedforward, known to every segment) plus
+    the error its view shows, at the period τ_k that view describes, against the target
+    the chain was then resolved for; ``β_k = 1/(1 + t − τ_k)``. With ideal exchange τ_k = t,
+    β_k = 1 and e_k = x_d − x(q): gradient projection's own step. With a lag L = t − τ_k
+    the feedback is a delayed integrator, e ← e − β e(−L), stable for
+    β < 2 sin(π/(2(2L + 1))) (≈ π/(2L + 1)); β = 1/(1 + L) is below that. The null-space
+    step k·dt is divided by 1 + 2L. Extra Newton corrections need a fresh view of the
+    corrected chain, which a late exchange cannot give: with d > 0 there is one pass per
+    period, and the rates are the segment's own motion, q̇_k = Δq_k/dt, q̈_k = Δq̇_k/dt
+    (rates projected with a late view disagree with the setpoint's own motion: on uniform
+    n = 20, K = 5, d = 1 the arm's tracking error was 8x larger with them).
+    """
+    now, posture, dt = request.period, request.posture, request.dt
+    seg.history_length = 2 * delay * last + 3       # a consistent gradient sum is up to 2·d·(K−1) old
+    seg.start_period(now, request.q, request.qd, request.weights, request.resolved_for)
+    view, period = yield from kinematics_round(seg, k, last, "position", now, True, send)
+    grad_view, grad_period, grad, total = yield from gradient_round(seg, k, last, period, request, send)
+    if request.gain > 0.0:
+        view, period = grad_view, grad_period
+    else:
+        grad = np.zeros(seg.n)
+    G, damped = _damped_gram(view, request)
+    if period == now:
+        seen = err = view.pose_error(request.target, posture)
+    else:
+        # The reach test takes the error the view shows (how far the chain was from its
+        # target then), not the target's own motion since, which is fed forward.
+        seen = view.pose_error(seg.state_at(period)[2], posture)
+        err = _pose_difference(request.target, seg.state_at(now)[2], posture) + seen / (1.0 + now - period)
+    J = view.task_block(posture, seg.weights)
+    if request.gain > 0.0:
+        y = solve_small(G, np.column_stack((err, total.values)))
+        # The gradient is of the view's period: ascent on it is a delayed integrator too.
+        k_dt = request.gain * dt / (1.0 + LATE_NULL_SPACE_DIVISOR * (now - period))
+        seg.q = seg.q + J.T @ (y[:, 0] - k_dt * y[:, 1]) + k_dt * grad
+    else:
+        seg.q = seg.q + J.T @ solve_small(G, err)
+    for i in range(request.newton_iterations - 1 if delay == 0 else 0):
+        view = (yield from kinematics_round(seg, k, last, f"newton{i}", now, False, send))[0]
+        G, damped = _damped_gram(view, request)
+        seen = view.pose_error(request.target, posture)
+        seg.q = seg.q + view.task_block(posture, seg.weights).T @ solve_small(G, seen)
+    # Steps 3 and 4: the rates, the speed scaling and the indices.
+    qd_prev = seg.qd
+    if delay == 0:
+        view = (yield from kinematics_round(seg, k, last, "rates", now, False, send))[0]
+        G = _damped_gram(view, request)[0]
+        qd_null = request.gain * grad                 # q̇_null,k = k W∇Φ (at q_prev)
+        null_total = yield from reduction_round(seg, k, last, "null_rates", lambda _: PartialSum(
+            seg.task_vector(view, qd_null, posture)), send)
+        qd = qd_null + view.task_block(posture, seg.weights).T @ solve_small(G, request.task_rate - null_total.values)
+    else:
+        G = _damped_gram(view, request)[0]
+        qd = (seg.q - seg.state_at(now)[0]) / dt * seg.weights
+    qdd_null = (qd - qd_prev) / dt * seg.weights
+    m = request.task_rate.shape[0]
+
+    def accelerations(ahead):
+        base_rate = 0.0 if ahead is None else ahead.joint_rate
+        ratio, beyond = seg.limit_counts(qd)
+        values = np.concatenate((seg.task_vector(view, qdd_null, posture), seg.velocity_product(view, base_rate, qd),
+                                 seg.task_vector(view, qd, posture), [float(qd @ qd), beyond]))
+        return PartialSum(values, ratio, float(qd.sum()))
+
+    tot = yield from reduction_round(seg, k, last, "accelerations", accelerations, send)
+    if delay == 0:
+        values = tot.values
+        jdot = values[m:m + 2] if not posture else np.append(values[m:m + 2], 0.0)
+        J = view.task_block(posture, seg.weights)
+        qdd = qdd_null + J.T @ solve_small(G, request.task_acceleration - jdot - values[:m])
+    else:
+        qdd = qdd_null
+    w, w_p, cond = _indices(view)
+    # ‖N q̇‖² = q̇ᵀq̇ − (J q̇)ᵀ G⁻¹ (J q̇), before the speed scaling, which scales it alike.
+    jqd = tot.values[m + 2:2 * m + 2]
+    null_squared = float(tot.values[2 * m + 2] - jqd @ solve_small(view.gram(posture), jqd))
+    return SegmentReply(now, seg.q, qd, qdd, float(np.sqrt(seen @ seen)), period, damped, tot,
+                        total.values if request.gain > 0.0 else None, view.end_effector, w, w_p, cond, null_squared)
+
+
+# ------------------------------------------------------------- the exchange
+class SegmentDeadlock(RuntimeError):
+    """Every unfinished segment waits for a message no segment will send (a bug)."""
+
+
+class LocalExchange:
+    """The K segments in this process: runs each one's :func:`segment_period` and delivers
+    their messages to each other (nothing else passes between them).
+
+    A message of round r sent in period s by segment k is what its neighbour reads in
+    period t when s = max(t − d, epoch_start): d periods late per hop, and within the
+    period at the start of an epoch.
+    """
+
+    def __init__(self, segments: list[Segment], delay: int):
+        self.segments = segments
+        self.delay = delay
+        self._sent = {}                # (round, direction, sender, sent period) -> message
+        self._restart = False
+
+    def reset(self) -> None:
+        """Forget every message and every segment's memory (a new path)."""
+        self._sent = {}
+        for seg in self.segments:
+            seg.forget()
+
+    def take_restart(self) -> bool:
+        """True once after the exchange asked for a new epoch (it lost its history)."""
+        restart, self._restart = self._restart, False
+        return restart
+
+    def messages(self) -> list:
+        """The messages held for delivery (the ones sent in the last d + 1 periods)."""
+        return list(self._sent.values())
+
+    def period(self, requests: list[SegmentRequest]) -> list[SegmentReply]:
+        """Every segment's :func:`segment_period` for ``requests`` (one per segment)."""
+        last = len(requests) - 1
+        return self.run(requests[0].period, requests[0].epoch_start, lambda k, seg, send: segment_period(
+            seg, k, last, self.delay, requests[k], send))
+
+    def run(self, now: int, epoch_start: int, program) -> list:
+        """Run ``program(k, segment, send)`` (a generator as :func:`segment_period`) on every
+        segment in period ``now`` until all have returned; their return values."""
+        for key in [key for key in self._sent if key[3] < now - self.delay]:
+            del self._sent[key]
+        due = max(now - self.delay, epoch_start)
+
+        def sender(k):
+            def send(name, direction, message):
+                self._sent[(name, direction, k, now)] = message
+            return send
+
+        running = {k: program(k, seg, sender(k)) for k, seg in enumerate(self.segments)}
+        wants = {k: None for k in running}
+        results = [None] * len(running)
+        while running:
+            progressed = False
+            for k in list(running):
+                key = wants[k]
+                if key is not None and key not in self._sent:
+                    continue
+                message = None if key is None else self._sent[key]
+                try:
+                    name, direction = running[k].send(message)
+                except StopIteration as done:
+                    results[k] = done.value
+                    del running[k]
+                else:
+                    wants[k] = (name, direction, k - 1 if direction == "forward" else k + 1, due)
+                progressed = True
+            if not progressed:
+                raise SegmentDeadlock(f"segments {sorted(running)} wait for {[wants[k] for k in sorted(running)]}")
+        return results
 
 
 # ----------------------------------------------------------------- resolver
 @RESOLVERS.register("segmented")
 class SegmentedResolver(GradientProjectionResolver):
     """Gradient projection computed by K segments that exchange messages with their
-    neighbours only (module docstring). Runs the K segments in this process, passing only
-    their messages; a segment is handed its own joints' setpoint and health each period
-    and nothing else.
+    neighbours only (module docstring). The resolver hands each segment its own joints'
+    setpoint and health each period (:class:`SegmentRequest`) and takes back its new
+    setpoint (:class:`SegmentReply`); it forms no Jacobian. What decides for the whole
+    chain is what a setpoint needs decided once: the reach test (the largest error a
+    segment saw), the speed scaling and the report (the last segment's sums). The
+    segments run in this process (:class:`LocalExchange`) or, in the ROS stack, one node
+    each (``resolver.segment_nodes``: :meth:`use_exchange` with the node's exchange).
 
     Parameters
     ----------
@@ -561,13 +883,20 @@ class SegmentedResolver(GradientProjectionResolver):
         self.segment_count = int(segments)
         self.segment_delay = int(segment_delay)
         self.blocks = segment_blocks(n, self.segment_count)
-        self.segments = [Segment(mechanism.lengths[b.start:b.stop], mechanism.qd_max[b.start:b.stop],
-                                 mechanism.q_min[b.start:b.stop], mechanism.q_max[b.start:b.stop],
-                                 base=mechanism.base if k == 0 else None, is_last=(k == self.segment_count - 1))
-                         for k, b in enumerate(self.blocks)]
-        self._channels = {}
-        self._views = None
+        self.exchange = LocalExchange(self.make_segments(mechanism, self.blocks), self.segment_delay)
+        self._replies = None
         super().__init__(mechanism, objective, **kwargs)
+
+    @staticmethod
+    def make_segments(mechanism, blocks) -> list[Segment]:
+        """One :class:`Segment` per block, each from its own links and limits only."""
+        return [make_segment(mechanism, blocks, k) for k in range(len(blocks))]
+
+    def use_exchange(self, exchange) -> None:
+        """Run the segments elsewhere: ``exchange.period(requests) -> replies`` (and
+        ``reset()``, ``take_restart()``) as :class:`LocalExchange` has them."""
+        self.exchange = exchange
+        self._epoch_start = self._period
 
     def set_objective(self, objective) -> None:
         self._check_objective(objective)
@@ -582,320 +911,82 @@ class SegmentedResolver(GradientProjectionResolver):
     def reset(self, q0=None) -> None:
         self._check_objective(self.objective)
         super().reset(q0)
-        self._channels = {}
+        self.exchange.reset()
         self._period = 0            # periods solved since the reset (the messages' clock)
+        self._epoch_start = 0       # the first period since the exchange (re)started
         self._resolved_for = None   # the target pose the current setpoint was resolved for
-        for seg in self.segments:
-            seg.forget()
 
     def describe(self):
         return {**super().describe(), "segments": self.segment_count, "segment_delay": self.segment_delay}
-
-    # ----------------------------------------------------- the message passing
-    def _channel(self, round_name: str, direction: str, sender: int) -> _Channel:
-        key = (round_name, direction, sender)
-        ch = self._channels.get(key)
-        if ch is None:
-            ch = self._channels[key] = _Channel(self.segment_delay)
-        return ch
-
-    def _start_period(self, target) -> None:
-        """Give each segment its own joints' setpoint, health and the target pose its
-        setpoint was resolved for (nothing else) at the start of this period."""
-        weights = self._failed.weights if self._failed is not None else None
-        resolved_for = self._resolved_for if self._resolved_for is not None else _pose(target)
-        lag = self.segment_delay * (self.segment_count - 1)
-        for seg, b in zip(self.segments, self.blocks):
-            seg.history_length = 2 * lag + 3    # a consistent gradient sum is up to 2·lag old
-            seg.start_period(self._period, self.q[b.start:b.stop], self.qd[b.start:b.stop],
-                             np.ones(seg.n) if weights is None else weights[b.start:b.stop], resolved_for)
-
-    def _kinematics_round(self, round_name: str, snapshot: bool = False):
-        """Forward sweep of BaseMessages, backward sweep of TipMessages; each segment's view
-        and the period it describes.
-
-        ``snapshot`` (the latency model): a segment describes its own joints as they were
-        in the period of the message it passes on (its own remembered state), so every
-        message describes the whole upstream (downstream) chain at one period; its view is
-        of the older of its two sides' periods, with the other side's message of that
-        period. Otherwise every segment uses its current joints (ideal exchange only).
-        """
-        segs, last, now = self.segments, len(self.segments) - 1, self._period
-
-        def own_state(seg, period):
-            return seg.state_at(period)[:2] if snapshot else (seg.q, seg.weights)
-
-        bases = [None] * len(segs)
-        for k, seg in enumerate(segs):
-            if k > 0:
-                bases[k] = self._channel(round_name, "forward", k - 1).receive()
-                seg.keep(round_name, "forward", bases[k])
-            period = now if bases[k] is None else bases[k].period
-            if k < last:
-                self._channel(round_name, "forward", k).send(
-                    seg.forward_kinematics(bases[k], *own_state(seg, period), period))
-        tips = [None] * len(segs)
-        for k in range(last, -1, -1):
-            seg = segs[k]
-            if k < last:
-                tips[k] = self._channel(round_name, "backward", k + 1).receive()
-                seg.keep(round_name, "backward", tips[k])
-            period = now if tips[k] is None else tips[k].period
-            if k > 0:
-                self._channel(round_name, "backward", k).send(
-                    seg.backward_kinematics(tips[k], *own_state(seg, period), period))
-        views, periods = [], []
-        for k, seg in enumerate(segs):
-            period = min(now if k == 0 else seg.newest_period(round_name, "forward", now),
-                         now if k == last else seg.newest_period(round_name, "backward", now))
-            base = None if k == 0 else seg.kept(round_name, "forward", period)
-            tip = None if k == last else seg.kept(round_name, "backward", period)
-            views.append(seg.view(base, tip, *own_state(seg, period)))
-            periods.append(period)
-        return views, periods
-
-    def _late_gradient_round(self, views, periods, posture):
-        """Latency model: the sum J g = Σ_j J_j W g_j with every term of one period, and each
-        segment's view, gradient and that sum all of that period.
-
-        The sum travels as a :class:`PartialSum` tagged with its period: a segment adds its
-        own term of the period the received sum is of (its view then, from the kinematics
-        messages it kept and its own remembered state), so no sum mixes periods; its total
-        is forward + own + backward of the older of its two sides' periods. (Sums of terms
-        of different periods broke the projection: a 1000-link arm at k = 2.5, K = 2,
-        d = 1 diverged with them however small the null-space step.) The lag this costs is
-        d·(K − 1) + d·max(k, K − 1 − k) periods instead of d·max(k, K − 1 − k).
-        Returns (views, periods, gradients, totals).
-        """
-        segs, last, now = self.segments, len(self.segments) - 1, self._period
-        of_posture = type(self.objective) is PostureManipulability
-        cache = [{} for _ in segs]
-
-        def at(k, period):
-            """Segment k's (view, W∇Φ, its term of J g) at ``period``."""
-            hit = cache[k].get(period)
-            if hit is None:
-                seg = segs[k]
-                base = None if k == 0 else seg.kept("position", "forward", period)
-                tip = None if k == last else seg.kept("position", "backward", period)
-                q, weights, _ = seg.state_at(period)
-                view = seg.view(base, tip, q, weights)
-                grad = seg.objective_gradient(view, of_posture) * weights
-                term = PartialSum(view.task_block(posture, weights) @ grad, period=period)
-                hit = cache[k][period] = (view, grad, term)
-            return hit
-
-        for k in range(len(segs)):
-            received = None
-            if k > 0:
-                received = self._channel("task_gradient", "forward", k - 1).receive()
-                segs[k].keep("task_gradient", "forward", received)
-            period = periods[0] if received is None else received.period
-            if k < last:
-                self._channel("task_gradient", "forward", k).send(at(k, period)[2].plus(received))
-        for k in range(last, -1, -1):
-            received = None
-            if k < last:
-                received = self._channel("task_gradient", "backward", k + 1).receive()
-                segs[k].keep("task_gradient", "backward", received)
-            period = periods[last] if received is None else received.period
-            if k > 0:
-                self._channel("task_gradient", "backward", k).send(at(k, period)[2].plus(received))
-        out_views, out_periods, grads, totals = [], [], [], []
-        for k, seg in enumerate(segs):
-            sides = [seg.newest_period("task_gradient", d, now) for d, has in
-                     (("forward", k > 0), ("backward", k < last)) if has]
-            period = min(sides) if sides else periods[k]
-            view, grad, term = at(k, period)
-            total = term
-            if k > 0:
-                total = total.plus(seg.kept("task_gradient", "forward", period))
-            if k < last:
-                total = total.plus(seg.kept("task_gradient", "backward", period))
-            out_views.append(view)
-            out_periods.append(period)
-            grads.append(grad)
-            totals.append(total)
-        return out_views, out_periods, grads, totals
-
-    def _reduction_round(self, round_name: str, contribution) -> list[PartialSum]:
-        """Each segment's total of ``contribution(k, forward_received) -> PartialSum`` over
-        the chain: forward received + own + backward received."""
-        segs, last = self.segments, len(self.segments) - 1
-        ahead, own = [None] * len(segs), [None] * len(segs)
-        for k in range(len(segs)):
-            ahead[k] = self._channel(round_name, "forward", k - 1).receive() if k > 0 else None
-            own[k] = contribution(k, ahead[k])
-            if k < last:
-                self._channel(round_name, "forward", k).send(own[k].plus(ahead[k]))
-        totals = [None] * len(segs)
-        for k in range(last, -1, -1):
-            behind = self._channel(round_name, "backward", k + 1).receive() if k < last else None
-            if k > 0:
-                self._channel(round_name, "backward", k).send(own[k].plus(behind))
-            totals[k] = own[k].plus(ahead[k]).plus(behind)
-        return totals
-
-    def _gather(self, parts) -> np.ndarray:
-        return np.concatenate(parts)
 
     # ------------------------------------------------------------------ step
     def step(self, target, dt):
         """The base class's step (checks, holds, NaN guard) around the segments' solve."""
         return super(GradientProjectionResolver, self).step(target, dt)
 
-    def _damped_gram(self, view: SegmentView, posture: bool):
-        G = view.gram(posture)
-        lam2 = self._damping_squared(G)
-        return (G + lam2 * np.eye(G.shape[0]) if lam2 else G), bool(lam2)
+    def _requests(self, target, dt) -> list[SegmentRequest]:
+        posture = self.uses_posture(target)
+        weights = self._failed.weights if self._failed is not None else np.ones(self.mechanism.n)
+        rate = np.append(target.xd, target.phid) if posture else np.asarray(target.xd, dtype=float)
+        acceleration = np.append(target.xdd, target.phidd) if posture else np.asarray(target.xdd, dtype=float)
+        common = dict(period=self._period, epoch_start=self._epoch_start,
+                      resolved_for=self._resolved_for if self._resolved_for is not None else _pose(target),
+                      target=_pose(target), task_rate=rate, task_acceleration=acceleration, posture=posture,
+                      posture_objective=type(self.objective) is PostureManipulability, dt=float(dt),
+                      gain=float(self.gain), damping=float(self.damping),
+                      singular_epsilon=float(self.singular_epsilon), newton_iterations=int(self.newton_iterations))
+        return [SegmentRequest(q=self.q[b.start:b.stop].copy(), qd=self.qd[b.start:b.stop].copy(),
+                               weights=weights[b.start:b.stop].copy(), **common) for b in self.blocks]
 
     def _solve(self, target, dt):
         if self.q is None:
             return super()._solve(target, dt)      # its message: needs a start configuration
-        self._start_period(target)
         try:
             return self._segments_solve(target, dt)
         finally:
             self._period += 1
 
     def _segments_solve(self, target, dt):
-        """Steps 1 and 2 of the module docstring; the segments' new joint angles.
-
-        Segment k's pose correction is ``e_k = (x_d − x_d,prev) + β_k (x_prev(τ_k) − x(q(τ_k)))``:
-        the target's own motion since the last period (feedforward, known to every segment)
-        plus the error its view shows, at the period τ_k that view describes, against the
-        target the chain was then resolved for; ``β_k = 1/(1 + t − τ_k)``. With ideal
-        exchange τ_k = t, β_k = 1 and e_k = x_d − x(q): gradient projection's own step.
-        With a lag L = t − τ_k the feedback is a delayed integrator, e ← e − β e(−L),
-        stable for β < 2 sin(π/(2(2L + 1))) (≈ π/(2L + 1)); β = 1/(1 + L) is below that.
-        The null-space step k·dt is divided by 1 + 2L (module docstring).
-        Extra Newton corrections need a fresh view of the corrected chain, which a late
-        exchange cannot give: with ``segment_delay`` > 0 there is one pass per period.
-        """
-        posture = self.uses_posture(target)
-        segs = self.segments
-        views, periods = self._kinematics_round("position", snapshot=True)
-        k_dt = self.gain * dt
-        if self.gain > 0.0 and self.segment_delay > 0:
-            views, periods, grads, totals = self._late_gradient_round(views, periods, posture)
-        elif self.gain > 0.0:
-            of_posture = type(self.objective) is PostureManipulability
-            grads = [seg.objective_gradient(v, of_posture) * seg.weights for seg, v in zip(segs, views)]
-            totals = self._reduction_round("task_gradient", lambda k, _: PartialSum(
-                segs[k].task_vector(views[k], grads[k], posture)))
-        else:
-            grads = [np.zeros(seg.n) for seg in segs]
-        self._views = views
-        errors, damped = [], False
-        now = self._period
-        for k, (seg, v) in enumerate(zip(segs, views)):
-            G, d = self._damped_gram(v, posture)
-            damped |= d
-            resolved_now = seg.state_at(now)[2]
-            if periods[k] == now:
-                err = v.pose_error(_pose(target), posture)
-                errors.append(err)
-            else:
-                # The reach test takes the error the view shows (how far the chain was from
-                # its target then), not the target's own motion since, which is fed forward.
-                seen = v.pose_error(seg.state_at(periods[k])[2], posture)
-                errors.append(seen)
-                err = _pose_difference(_pose(target), resolved_now, posture) + seen / (1.0 + now - periods[k])
-            J = v.task_block(posture, seg.weights)
-            if self.gain > 0.0:
-                y = solve_small(G, np.column_stack((err, totals[k].values)))
-                # The gradient is of the view's period: ascent on it is a delayed integrator too.
-                k_dt_k = k_dt / (1.0 + LATE_NULL_SPACE_DIVISOR * (now - periods[k]))
-                seg.q = seg.q + J.T @ (y[:, 0] - k_dt_k * y[:, 1]) + k_dt_k * grads[k]
-            else:
-                seg.q = seg.q + J.T @ solve_small(G, err)
-        for i in range(self.newton_iterations - 1 if self.segment_delay == 0 else 0):
-            views = self._views = self._kinematics_round(f"newton{i}")[0]
-            errors, damped = [], False
-            for seg, v in zip(segs, views):
-                G, d = self._damped_gram(v, posture)
-                damped |= d
-                err = v.pose_error(_pose(target), posture)
-                errors.append(err)
-                seg.q = seg.q + v.task_block(posture, seg.weights).T @ solve_small(G, err)
-        q = self._gather([seg.q for seg in segs])
-        error = max(float(np.sqrt(e @ e)) for e in errors)
-        # A view L periods old may show up to L periods of the chain's own lag uncorrected.
-        lag = now - min(periods)
+        """The segments' period; the chain's reach test on the largest error one saw (a view
+        L periods old may show up to L periods of the chain's own lag uncorrected)."""
+        if self.exchange.take_restart():
+            self._epoch_start = self._period
+        replies = self._replies = self.exchange.period(self._requests(target, dt))
+        error = max(r.error for r in replies)
+        lag = self._period - min(r.view_period for r in replies)
         if error > self._reach_tolerance() * (1 + lag):
-            for seg in segs:       # the setpoint is kept: so are the segments' joints
-                seg.q = seg.state_at(now)[0]
             return self._unreachable(error, target)
-        self._null_rates = [self.gain * g for g in grads]      # q̇_null,k = k W∇Φ (at q_prev)
-        return self._solved(q, None, damped)
+        return self._solved(np.concatenate([r.q for r in replies]), None, any(r.damped for r in replies))
 
     def _finish(self, target, dt, start, q, qd_native, iterations, status, text, params):
-        """The rates, the speed scaling and the indices, by the segments (module docstring,
-        steps 3 and 4); the segments hold ``q`` already.
-
-        Ideal exchange: gradient projection's task-consistent rates. With late messages a
-        view describes the chain some periods ago, and rates projected with it disagree
-        with the setpoint's own motion (on uniform n = 20, K = 5, d = 1 the arm's tracking
-        error was 8x larger with them): each segment then gives its joints' own motion,
-        q̇_k = (q_k − q_k,prev)/dt and q̈_k = (q̇_k − q̇_k,prev)/dt, consistent with its q by
-        construction, and the chain's task consistency comes from the position correction.
-        """
-        posture = self.uses_posture(target)
-        segs = self.segments
-        ideal = self.segment_delay == 0
-        views = self._kinematics_round("rates")[0] if ideal else self._views
-        grams = [self._damped_gram(v, posture)[0] for v in views]
-        xd = np.append(target.xd, target.phid) if posture else target.xd
-        xdd = np.append(target.xdd, target.phidd) if posture else target.xdd
-        qd_prev = [seg.qd for seg in segs]
-        if ideal:
-            qd_null = self._null_rates
-            totals = self._reduction_round("null_rates", lambda k, _: PartialSum(
-                segs[k].task_vector(views[k], qd_null[k], posture)))
-            qd = [qd_null[k] + views[k].task_block(posture, seg.weights).T @ solve_small(grams[k], xd - totals[k].values)
-                  for k, seg in enumerate(segs)]
-        else:
-            qd = [(seg.q - seg.state_at(self._period - 1)[0]) / dt * seg.weights for seg in segs]
-        qdd_null = [(qd_k - qd_prev_k) / dt * seg.weights for qd_k, qd_prev_k, seg in zip(qd, qd_prev, segs)]
-        m = xd.shape[0]
-
-        def accelerations(k, ahead):
-            seg, v = segs[k], views[k]
-            base_rate = 0.0 if ahead is None else ahead.joint_rate
-            ratio, beyond = seg.limit_counts(qd[k])
-            values = np.concatenate((seg.task_vector(v, qdd_null[k], posture),
-                                     seg.velocity_product(v, base_rate, qd[k]),
-                                     seg.task_vector(v, qd[k], posture), [float(qd[k] @ qd[k]), beyond]))
-            return PartialSum(values, ratio, float(qd[k].sum()))
-
-        totals = self._reduction_round("accelerations", accelerations)
-        qdd = []
-        for k, seg in enumerate(segs):
-            if not ideal:
-                qdd.append(qdd_null[k])
-                continue
-            tot = totals[k].values
-            jdot = tot[m:m + 2] if not posture else np.append(tot[m:m + 2], 0.0)
-            J = views[k].task_block(posture, seg.weights)
-            qdd.append(qdd_null[k] + J.T @ solve_small(grams[k], xdd - jdot - tot[:m]))
-        # Every segment has the same totals at delay 0; the report reads the last one's.
-        tot = totals[-1]
+        """The segments' rates, scaled as one (the joint-speed limit keeps the direction),
+        and the report from the last segment's sums (every segment has the same at d = 0)."""
+        replies = self._replies
+        last = replies[-1]
+        tot = last.totals
         speed_ratio = tot.maximum if self._speed_limited else 0.0
-        qd_all, qdd_all = self._gather(qd), self._gather(qdd)
+        qd_all = np.concatenate([r.qd for r in replies])
+        qdd_all = np.concatenate([r.qdd for r in replies])
         if speed_ratio > 1.0:
             qd_all = qd_all / speed_ratio
         at_limit = speed_ratio > 1.0 or tot.values[-1] > 0
-        w, w_p, cond = _indices(views[-1])
-        status, text = self._final_status(status, text, at_limit, cond)
-        # ‖N q̇‖² = q̇ᵀq̇ − (J q̇)ᵀ G⁻¹ (J q̇), before the speed scaling, which scales it alike.
-        jqd = tot.values[m + 2:2 * m + 2]
-        null_squared = tot.values[2 * m + 2] - float(jqd @ solve_small(views[-1].gram(posture), jqd))
-        null_speed = math.sqrt(max(null_squared, 0.0)) / max(speed_ratio, 1.0) if self.gain > 0.0 else 0.0
+        status, text = self._final_status(status, text, at_limit, last.condition_number)
+        null_speed = math.sqrt(max(last.null_squared, 0.0)) / max(speed_ratio, 1.0) if self.gain > 0.0 else 0.0
         self.q, self.qd = q, qd_all
         self._last_index = target.index
         self._resolved_for = _pose(target)
-        value = self._reported_value(q, w, w_p)
+        value = self._reported_value(q, last.w, last.w_p)
         return ResolverStep(q=q, qd=qd_all, qdd=qdd_all, objective=self.objective.name, objective_value=value,
-                            w=w, w_p=w_p, tau=_NAN, condition_number=cond, redundant_parameters=params,
-                            iterations=int(iterations), solve_time=time.perf_counter() - start, status=status,
-                            status_text=text, index=target.index, t=target.t, null_space_velocity=null_speed)
+                            w=last.w, w_p=last.w_p, tau=_NAN, condition_number=last.condition_number,
+                            redundant_parameters=params, iterations=int(iterations),
+                            solve_time=time.perf_counter() - start, status=status, status_text=text,
+                            index=target.index, t=target.t, null_space_velocity=null_speed)
+
+
+def make_segment(mechanism, blocks, k: int) -> Segment:
+    """Segment k of ``blocks`` (:func:`segment_blocks`) of a serial chain: its own links,
+    speed and position limits, the arm's base if it is the first, the end effector if last."""
+    b = blocks[k]
+    return Segment(mechanism.lengths[b.start:b.stop], mechanism.qd_max[b.start:b.stop],
+                   mechanism.q_min[b.start:b.stop], mechanism.q_max[b.start:b.stop],
+                   base=mechanism.base if k == 0 else None, is_last=(k == len(blocks) - 1))
