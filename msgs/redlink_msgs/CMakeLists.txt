@@ -22,6 +22,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ResolverState.msg"
   "msg/ControllerState.msg"
   "msg/JointModes.msg"
+  "msg/SegmentRequest.msg"
+  "msg/SegmentReply.msg"
+  "msg/SegmentMessage.msg"
   "srv/FailJoint.srv"
   "action/FollowCartesianPath.action"
   DEPENDENCIES std_msgs builtin_interfaces action_msgs

@@ -195,6 +195,14 @@ SCHEMA: tuple[ParamSpec, ...] = (
        "joints from its two neighbours' messages (1 <= K <= the arm's joints).", low=1, high=1000),
     _p("resolver.segment_delay", "int", 0, "Segmented method: periods each message between neighbouring segments "
        "takes per hop (0: ideal exchange within the period).", "periods", low=0, high=1000),
+    _p("resolver.segment_nodes", "bool", False, "Segmented method in the ROS stack: each segment is its own "
+       "segment_resolver node process and the neighbours' messages go over DDS topics (segment_<k>/...); "
+       "lockstep only. false: the segments run inside the resolver node."),
+    _p("resolver.segment_timeout", "float", 2.0, "Segment nodes: wall time the resolver waits for a segment's "
+       "answer before it restarts the exchange once, and then takes the segment as dead (its joints locked, "
+       "the resolver runs its messages).", "s", low=0.05, high=600.0),
+    _p("segment.index", "int", 0, "A segment_resolver node: the segment it runs (0 at the base, up to "
+       "resolver.segments - 1); the launcher sets it.", low=0, high=999),
     _p("resolver.condition_limit", "float", 1000.0, "Condition number above which a step is near-singular.", low=1.0),
     _p("resolver.tau_threshold", "float", 0.0, "Closed chains: lowest transmission index accepted.", low=0.0,
        high=1.0, dynamic=True),
@@ -350,6 +358,10 @@ NODE_PARAMETERS: dict[str, tuple[str, ...]] = {
     "manipulator_sim": ("mechanism.*", "trajectory.*", "sim.*", "resolver.objective", "resolver.objective_exponent",
                         "resolver.objective_terms", "resolver.objective_weights", "resolver.elbow", "resolver.seed",
                         "provenance.*", "lifecycle.*"),
+    # One segment of the segmented method (resolver.segment_nodes): its own links from the
+    # mechanism, its index, and how the segments exchange; the rest comes with each request.
+    "segment_resolver": ("mechanism.*", "resolver.segments", "resolver.segment_delay", "segment.index",
+                         "sim.dt", "sim.mode", "provenance.*"),
     # A standing stack's source of targets (instead of the generator): it learns paths from goals,
     # builds the resolver's copy that checks them, and paces itself on /clock as the generator.
     # trajectory.posture: the start configuration is the optimum in the scenario's posture mode,
@@ -471,6 +483,17 @@ def check_combined(out: Mapping[str, Any], names: Iterable[str] | None = None) -
         if have(s_key, c_key) and out[s_key] > out[c_key]:
             raise ParameterError(s_key, out[s_key], f"a value <= {c_key} = {out[c_key]:g} (the resolver's target "
                                  f"gate takes the goals' caps)")
+    if have("resolver.segment_nodes", "resolver.method") and out["resolver.segment_nodes"] \
+            and out["resolver.method"] != "segmented":
+        raise ParameterError("resolver.segment_nodes", True, f"false with resolver.method = "
+                             f"{out['resolver.method']!r} (segment nodes run the segmented method)")
+    if have("resolver.segment_nodes", "sim.mode") and out["resolver.segment_nodes"] and out["sim.mode"] != "lockstep":
+        raise ParameterError("resolver.segment_nodes", True, f"false with sim.mode = {out['sim.mode']!r}: segment "
+                             "nodes run in lockstep only (in real time the segments run inside the resolver node)")
+    if have("segment.index", "resolver.segments") and out["segment.index"] >= out["resolver.segments"]:
+        raise ParameterError("segment.index", out["segment.index"],
+                             f"an integer in [0, {out['resolver.segments'] - 1}] (resolver.segments = "
+                             f"{out['resolver.segments']})")
     if have("sim.dt", "controller.omega_n", "controller.kp", "controller.kd"):
         check_loop_gains(out)
 

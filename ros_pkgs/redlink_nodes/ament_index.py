@@ -46,6 +46,7 @@ EXECUTABLES: dict[str, str] = {
     "realtime_control_loop": "redlink_sim.control_loop:main",
     "recorder": "redlink_nodes.recorder:main",
     "path_server": "redlink_nodes.path_server:main",
+    "segment_resolver": "redlink_nodes.segment_resolver:main",
     "foxglove_view": "redlink_nodes.foxglove_view:main",
 }
 

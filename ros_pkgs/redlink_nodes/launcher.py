@@ -73,6 +73,7 @@ STANDING_TOPICS = TOPICS + ["/path_events"]
 TOPIC_TYPES["/path_events"] = "std_msgs/msg/String"
 
 #: node name -> module with main(); the order is the start order.
+SEGMENT = "segment_resolver"
 NODE_MODULES = {
     "redundancy_resolver": "redlink_nodes.redundancy_resolver",
     "computed_torque_controller": "redlink_nodes.computed_torque_controller",
@@ -82,6 +83,8 @@ NODE_MODULES = {
     "path_server": "redlink_nodes.path_server",
     # Real time, composed: the simulator and the controller in one process (sim.realtime_loop).
     "realtime_control_loop": "redlink_sim.control_loop",
+    # The segmented method with resolver.segment_nodes: K of these, segment_resolver_<k>.
+    SEGMENT: "redlink_nodes.segment_resolver",
 }
 SIM_STATUS = "redlink/manipulator_sim"
 COMPOSED = "realtime_control_loop"
@@ -183,12 +186,30 @@ def prepare_bags_dir(bags_dir: str | os.PathLike, name: str) -> tuple[pathlib.Pa
 
 def _nodes_for(cfg: dict) -> list[str]:
     """The nodes of a run, in start order; the last one (the simulator) owns time."""
-    names = [n for n in NODE_MODULES if n != COMPOSED]
+    names = [n for n in NODE_MODULES if n not in (COMPOSED, SEGMENT)]
     # The source of targets: the scenario's path (generator), or goals in a standing stack.
     names.remove("trajectory_generator" if cfg.get("sim.standing") else "path_server")
     if sc.is_joint_space(cfg):
         names.remove("redundancy_resolver")
+    elif cfg.get("resolver.segment_nodes"):
+        # The segments before the resolver, which waits for them to say they are ready.
+        names[:0] = [segment_process(k) for k in range(cfg["resolver.segments"])]
     return names
+
+
+def segment_process(k: int) -> str:
+    """The process (and node) name of segment k: ``segment_resolver_<k>``."""
+    return f"{SEGMENT}_{k}"
+
+
+def role_of(process: str) -> str:
+    """The node role (:data:`redlink.config.NODE_PARAMETERS`, the executable) of a process."""
+    return SEGMENT if process.startswith(SEGMENT + "_") else process
+
+
+def segment_index(process: str) -> int | None:
+    """k of ``segment_resolver_<k>``, None for any other process."""
+    return int(process[len(SEGMENT) + 1:]) if role_of(process) == SEGMENT else None
 
 
 def processes_for(cfg: dict) -> list[str]:
@@ -241,8 +262,11 @@ def process_parameters(cfg: dict, process: str) -> dict:
     """The parameters of one node process: only its nodes' roles
     (:data:`redlink.config.NODE_PARAMETERS`; the composed real-time loop holds two)."""
     from redlink.config import nodes_taking
-    roles = {"computed_torque_controller", "manipulator_sim"} if process == COMPOSED else {process}
-    return {name: value for name, value in cfg.items() if roles & set(nodes_taking(name))}
+    roles = {"computed_torque_controller", "manipulator_sim"} if process == COMPOSED else {role_of(process)}
+    own = {name: value for name, value in cfg.items() if roles & set(nodes_taking(name))}
+    if segment_index(process) is not None:
+        own["segment.index"] = segment_index(process)
+    return own
 
 
 def _parameter_arguments(parameters: dict) -> list[str]:
@@ -383,6 +407,10 @@ def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: b
     if unknown:
         raise ParameterError("topics", unknown, "topics of a redlink run: " + ", ".join(TOPICS))
     cfg = dict(cfg, **wiring(record and "/joint_states" in topics))
+    if single_process and cfg.get("resolver.segment_nodes"):
+        log("--single-process: the segments run inside the resolver node (resolver.segment_nodes: a process each "
+            "needs separate processes)")
+        cfg["resolver.segment_nodes"] = False
     if not cfg.get("provenance.writers"):   # who publishes each input: this plan's nodes
         cfg["provenance.writers"] = provenance.plan_writers(cfg)
     params_file = work / "scenario.yaml"
@@ -519,6 +547,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     ok, message, code = False, "", EXIT_NODE_DIED
+    lost_segments: list[str] = []
     local = (lambda n: True) if part is None else (lambda n: n in part.nodes)
     owns_time = part is None or part.owns_time
     try:
@@ -545,7 +574,8 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
             managed = node in MANAGED or node == COMPOSED
             own = work / f"{node}.params.yaml"
             own.write_text(to_ros_parameters_yaml(process_parameters(cfg, node)))
-            start(node, [sys.executable, "-m", NODE_MODULES[node], "--ros-args", *arm, "--params-file", str(own),
+            start(node, [sys.executable, "-m", NODE_MODULES[role_of(node)], "--ros-args", *arm,
+                         *(["-r", f"__node:={node}"] if role_of(node) != node else []), "--params-file", str(own),
                          *(_parameter_arguments(MANAGED_PARAMETERS) if managed else [])])
         log(f"started {', '.join(procs)} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']})"
             + ("" if part is None else f"; the run's other processes start elsewhere"))
@@ -595,6 +625,12 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
             # simulator may still wait for its last messages to be acknowledged.
             dead = [(n, p.returncode) for n, p in procs.items() if n != sim_name and p.poll() is not None
                     and p.returncode != 0]
+            for n, node_code in [d for d in dead if role_of(d[0]) == SEGMENT and d[1] < 0]:
+                # A segment killed: the resolver takes its joints as locked and runs its messages.
+                if n not in lost_segments:
+                    lost_segments.append(n)
+                    log(f"{n} died (signal {-node_code}); the resolver locks its joints and goes on")
+            dead = [d for d in dead if d[0] not in lost_segments]
             if dead:
                 message, code = _node_failure(*dead[0], logs)
                 break

@@ -72,6 +72,14 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         steps = sc.step_count(cfg, self.trajectory)
         schedule = self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism, steps))
         self.resolver.reset(q0)
+        self.segment_exchange = None
+        if cfg["resolver.segment_nodes"]:
+            # The segments as nodes (redlink_nodes.segments): this node hands each its request
+            # and gathers the replies; it forms no Jacobian.
+            from .segments import RemoteExchange
+            self.segment_exchange = RemoteExchange(self, self.mechanism, self.resolver.blocks,
+                                                   cfg["resolver.segment_delay"], cfg["resolver.segment_timeout"])
+            self.resolver.use_exchange(self.segment_exchange)
         # A standing stack holds for minutes between goals: the same target at rest, answered
         # by the same setpoint at rest without a solve (RedundancyResolver.resolve).
         self.resolver.hold_at_rest = bool(cfg["sim.standing"])
@@ -282,6 +290,12 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
             return f"re-planned after {after}: every joint healthy, the resolver's own method again"
         healthy = ", ".join(str(i) for i in np.flatnonzero(failed.healthy))
         return f"re-planned after {after}: {failed.text()}, the task goes to joint(s) {healthy or 'none'}"
+
+
+    def destroy_node(self) -> None:
+        if getattr(self, "segment_exchange", None) is not None:
+            self.segment_exchange.stop()
+        super().destroy_node()
 
 
 def main(args=None) -> int:

@@ -117,7 +117,7 @@ from .gradient_projection import GradientProjectionResolver, damping_squared
 
 __all__ = ["BaseMessage", "TipMessage", "PartialSum", "PointMoments", "LeverMoments", "Segment",
            "SegmentView", "SegmentRequest", "SegmentReply", "LocalExchange", "SegmentedResolver", "segment_blocks",
-           "segment_period", "make_segment"]
+           "segment_period", "make_segment", "message_values", "message_from_values"]
 
 _NAN = float("nan")
 #: With late messages the null-space step k·dt of a segment whose view is L periods old is
@@ -217,6 +217,38 @@ class PartialSum:
             return self
         return PartialSum(self.values + other.values, max(self.maximum, other.maximum),
                           self.joint_rate + other.joint_rate, self.period)
+
+
+def _moment_values(m: _Moments) -> tuple:
+    return (m.count, m.x, m.y, m.xx, m.xy, m.yy)
+
+
+def message_values(message) -> tuple[int, int, list[float]]:
+    """(kind, period, values) of a message between segments, flattened for a wire
+    (redlink_msgs/SegmentMessage: kind 0 BaseMessage, 1 TipMessage, 2 PartialSum)."""
+    if isinstance(message, PartialSum):
+        return 2, message.period, [message.maximum, message.joint_rate, *message.values.tolist()]
+    if isinstance(message, BaseMessage):
+        return 0, message.period, [message.x, message.y, message.angle, *_moment_values(message.joints),
+                                   *_moment_values(message.healthy_joints)]
+    return 1, message.period, [message.dx, message.dy, message.dangle, *_moment_values(message.levers),
+                               *_moment_values(message.healthy_levers)]
+
+
+def message_from_values(kind: int, period: int, values) -> "BaseMessage | TipMessage | PartialSum":
+    """The inverse of :func:`message_values`; ValueError for a kind or a length that does
+    not fit (a message from something else than a segment)."""
+    values = [float(v) for v in values]
+    if kind == 2:
+        if len(values) < 3:
+            raise ValueError(f"a PartialSum needs at least 3 values, got {len(values)}")
+        return PartialSum(np.array(values[2:]), values[0], values[1], int(period))
+    if kind not in (0, 1) or len(values) != 15:
+        raise ValueError(f"kind {kind} with {len(values)} values: BaseMessage (0) and TipMessage (1) have 15")
+    head, first, second = values[:3], values[3:9], values[9:]
+    if kind == 0:
+        return BaseMessage(*head, PointMoments(*first), PointMoments(*second), int(period))
+    return TipMessage(*head, LeverMoments(*first), LeverMoments(*second), int(period))
 
 
 # --------------------------------------------------------------------- view
@@ -520,9 +552,7 @@ class SegmentRequest:
     """What segment k is handed at the start of a period, besides its neighbours' messages:
     its own joints' setpoint and health, the target, and the method's settings.
 
-    period : the period being solved; epoch_start : the first period since the exchange
-    (re)started (a message due from before it is read from the same period instead);
-    q, qd, weights : (n_k,) its joints' setpoint (rad, rad/s) and health (1 healthy, 0 failed);
+    period : the period being solved; q, qd, weights : (n_k,) its joints' setpoint (rad, rad/s) and health (1 healthy, 0 failed);
     resolved_for : the target pose (x, y, φ) that q was resolved for; target : this period's
     pose; task_rate, task_acceleration : ẋ_d, ẍ_d (m = 2, or 3 with the posture rate);
     posture : the posture is part of the task; posture_objective : Φ = w_p (else w);
@@ -531,7 +561,6 @@ class SegmentRequest:
     """
 
     period: int
-    epoch_start: int
     q: np.ndarray
     qd: np.ndarray
     weights: np.ndarray
@@ -687,7 +716,8 @@ def segment_period(seg: Segment, k: int, last: int, delay: int, request: Segment
     What it asks for (``yield (round, direction)``) and passes on (``send``) is all the
     chain ever exchanges; whoever runs it (:class:`LocalExchange` in one process, a
     segment node over DDS) delivers the neighbour's message of that round sent in period
-    max(t − d, epoch_start).
+    max(t − d, epoch start): d periods late, and within the period in the first period
+    after the exchange (re)started.
 
     The pose correction is ``e_k = (x_d − x_d,prev) + β_k (x_prev(τ_k) − x(q(τ_k)))``: the
     target's own motion since the last period (feedforward, known to every segment) plus
@@ -780,26 +810,22 @@ class LocalExchange:
     their messages to each other (nothing else passes between them).
 
     A message of round r sent in period s by segment k is what its neighbour reads in
-    period t when s = max(t − d, epoch_start): d periods late per hop, and within the
-    period at the start of an epoch.
+    period t when s = max(t − d, t₀): d periods late per hop, and within the period in the
+    epoch's first period t₀ (the first period after :meth:`reset`).
     """
 
     def __init__(self, segments: list[Segment], delay: int):
         self.segments = segments
         self.delay = delay
         self._sent = {}                # (round, direction, sender, sent period) -> message
-        self._restart = False
+        self.epoch_start = None        # t₀: the first period since the reset
 
     def reset(self) -> None:
         """Forget every message and every segment's memory (a new path)."""
         self._sent = {}
+        self.epoch_start = None
         for seg in self.segments:
             seg.forget()
-
-    def take_restart(self) -> bool:
-        """True once after the exchange asked for a new epoch (it lost its history)."""
-        restart, self._restart = self._restart, False
-        return restart
 
     def messages(self) -> list:
         """The messages held for delivery (the ones sent in the last d + 1 periods)."""
@@ -808,15 +834,17 @@ class LocalExchange:
     def period(self, requests: list[SegmentRequest]) -> list[SegmentReply]:
         """Every segment's :func:`segment_period` for ``requests`` (one per segment)."""
         last = len(requests) - 1
-        return self.run(requests[0].period, requests[0].epoch_start, lambda k, seg, send: segment_period(
+        return self.run(requests[0].period, lambda k, seg, send: segment_period(
             seg, k, last, self.delay, requests[k], send))
 
-    def run(self, now: int, epoch_start: int, program) -> list:
+    def run(self, now: int, program) -> list:
         """Run ``program(k, segment, send)`` (a generator as :func:`segment_period`) on every
         segment in period ``now`` until all have returned; their return values."""
+        if self.epoch_start is None:
+            self.epoch_start = now
         for key in [key for key in self._sent if key[3] < now - self.delay]:
             del self._sent[key]
-        due = max(now - self.delay, epoch_start)
+        due = max(now - self.delay, self.epoch_start)
 
         def sender(k):
             def send(name, direction, message):
@@ -893,10 +921,9 @@ class SegmentedResolver(GradientProjectionResolver):
         return [make_segment(mechanism, blocks, k) for k in range(len(blocks))]
 
     def use_exchange(self, exchange) -> None:
-        """Run the segments elsewhere: ``exchange.period(requests) -> replies`` (and
-        ``reset()``, ``take_restart()``) as :class:`LocalExchange` has them."""
+        """Run the segments elsewhere: ``exchange.period(requests) -> replies`` and
+        ``exchange.reset()`` as :class:`LocalExchange` has them."""
         self.exchange = exchange
-        self._epoch_start = self._period
 
     def set_objective(self, objective) -> None:
         self._check_objective(objective)
@@ -913,7 +940,6 @@ class SegmentedResolver(GradientProjectionResolver):
         super().reset(q0)
         self.exchange.reset()
         self._period = 0            # periods solved since the reset (the messages' clock)
-        self._epoch_start = 0       # the first period since the exchange (re)started
         self._resolved_for = None   # the target pose the current setpoint was resolved for
 
     def describe(self):
@@ -929,7 +955,7 @@ class SegmentedResolver(GradientProjectionResolver):
         weights = self._failed.weights if self._failed is not None else np.ones(self.mechanism.n)
         rate = np.append(target.xd, target.phid) if posture else np.asarray(target.xd, dtype=float)
         acceleration = np.append(target.xdd, target.phidd) if posture else np.asarray(target.xdd, dtype=float)
-        common = dict(period=self._period, epoch_start=self._epoch_start,
+        common = dict(period=self._period,
                       resolved_for=self._resolved_for if self._resolved_for is not None else _pose(target),
                       target=_pose(target), task_rate=rate, task_acceleration=acceleration, posture=posture,
                       posture_objective=type(self.objective) is PostureManipulability, dt=float(dt),
@@ -949,8 +975,6 @@ class SegmentedResolver(GradientProjectionResolver):
     def _segments_solve(self, target, dt):
         """The segments' period; the chain's reach test on the largest error one saw (a view
         L periods old may show up to L periods of the chain's own lag uncorrected)."""
-        if self.exchange.take_restart():
-            self._epoch_start = self._period
         replies = self._replies = self.exchange.period(self._requests(target, dt))
         error = max(r.error for r in replies)
         lag = self._period - min(r.view_period for r in replies)
