@@ -42,7 +42,7 @@ from __future__ import annotations
 from redlink.config import load_scenario, scenario_path
 
 from .launcher import (MANAGED, MANAGED_PARAMETERS, STANDING_TOPICS, TOPICS, process_parameters, processes_for,
-                       recorder_parameters, wiring, with_start_configuration)
+                       recorder_parameters, role_of, wiring, with_start_configuration)
 from .names import ARM_REMAPS, normalize_namespace
 
 #: What bringup.launch.py sets beyond the scenario (as ``redlink up`` does).
@@ -118,6 +118,10 @@ def _actions(context, standing: bool):
             node = LifecycleNode(package="redlink", executable=exe, name=exe, output="screen",
                                  parameters=[*parameters, MANAGED_PARAMETERS], **{"namespace": "", **arm})
             managed[exe] = node
+        elif role_of(exe) != exe:
+            # A segment node (resolver.segment_nodes): named and indexed as the launcher does.
+            node = Node(package="redlink", executable=role_of(exe), name=exe, output="screen",
+                        parameters=[*parameters, {"segment.index": own["segment.index"]}], **arm)
         else:
             node = Node(package="redlink", executable=exe, output="screen", parameters=parameters, **arm)
         nodes.append(node)

@@ -114,6 +114,24 @@ def test_the_launch_file_starts_what_redlink_run_starts(monkeypatch, scenario):
     assert params["types"] == [f"{w}={TOPIC_TYPES[t]}" for w, t in zip(topics, TOPICS)] and params["use_sim_time"] is False
 
 
+def test_the_launch_file_starts_one_named_segment_node_per_segment(monkeypatch, tmp_path):
+    """resolver.segment_nodes: K ``segment_resolver`` nodes named segment_resolver_<k> with
+    segment.index k, before the resolver, as redlink run starts them."""
+    changes = {"mechanism.preset": "uniform", "mechanism.n": 12, "resolver.method": "segmented",
+               "resolver.objective": "manipulability", "resolver.segments": 3, "resolver.segment_delay": 1,
+               "resolver.segment_nodes": True}
+    _, (recorder, *rest, _) = _describe(monkeypatch, _scenario_file(tmp_path, "lecture_4r_B", **changes))
+    nodes = [a for a in rest if type(a).__name__ in ("Node", "LifecycleNode")]
+    processes = processes_for(load_scenario("lecture_4r_B", changes))
+    assert processes[:4] == ["segment_resolver_0", "segment_resolver_1", "segment_resolver_2", "redundancy_resolver"]
+    segments = nodes[:3]
+    for k, node in enumerate(segments):
+        assert (node.kwargs["executable"], node.kwargs["name"]) == ("segment_resolver", f"segment_resolver_{k}")
+        assert node.kwargs["parameters"][-1] == {"segment.index": k}
+    assert [n.kwargs["executable"] for n in nodes[3:]] == processes[3:]
+    assert "segment_resolver" in EXECUTABLES
+
+
 @pytest.mark.parametrize("given", ["arm1", "/arm1", "/arm1/"])
 def test_the_launch_file_starts_a_whole_arm_under_a_namespace(monkeypatch, given):
     """``namespace:=arm1``: every process, the recorder included, in /arm1, with the arm's own

@@ -11,7 +11,8 @@ from redlink.objectives import make_objective
 from redlink.objectives.manipulability import serial_gradient
 from redlink.redundancy import GradientProjectionResolver, SegmentedResolver, pseudo_inverse
 from redlink.redundancy.segmented import (BaseMessage, LocalExchange, PartialSum, Segment, TipMessage,
-                                         kinematics_round, segment_blocks)
+                                         kinematics_round, message_from_values, message_values,
+                                         segment_blocks)
 from redlink.runner import run
 from redlink.trajectory import CartesianSample
 from redlink.validation import ParameterError
@@ -41,7 +42,7 @@ def views_at(resolver, q):
     segments, last = resolver.exchange.segments, resolver.segment_count - 1
     for seg, b in zip(segments, resolver.blocks):
         seg.q, seg.weights = q[b.start:b.stop].copy(), np.ones(seg.n)
-    return [view for view, _ in resolver.exchange.run(0, 0, lambda k, seg, send: kinematics_round(
+    return [view for view, _ in resolver.exchange.run(0, lambda k, seg, send: kinematics_round(
         seg, k, last, "probe", 0, False, send))]
 
 
@@ -251,3 +252,34 @@ def _float_count(message) -> int:
         else:
             count += 1
     return count
+
+
+def test_every_message_flattens_to_at_most_16_numbers_and_back_exactly(uniform20):
+    """What a segment node puts on the wire (redlink_msgs/SegmentMessage) is the message itself."""
+    mech, traj, q0 = uniform20
+    res = SegmentedResolver(mech, make_objective("manipulability"), segments=4, segment_delay=1, gain=5.0)
+    res.reset(q0)
+    for k in range(3):
+        res.step(traj.sample(k * DT, index=k), DT)
+    sent = res.exchange.messages()
+    assert {type(m) for m in sent} == {BaseMessage, TipMessage, PartialSum}
+    for message in sent:
+        kind, period, values = message_values(message)
+        assert len(values) <= 16
+        back = message_from_values(kind, period, values)
+        assert type(back) is type(message) and message_values(back) == (kind, period, values)
+    with pytest.raises(ValueError, match="15"):
+        message_from_values(0, 0, [0.0] * 14)
+    with pytest.raises(ValueError, match="at least 3"):
+        message_from_values(2, 0, [1.0])
+
+
+def test_segment_nodes_need_the_segmented_method_in_lockstep_and_an_index_below_k():
+    ok = validate({"resolver.method": "segmented", "resolver.segment_nodes": True})
+    assert ok["resolver.segment_nodes"] is True
+    with pytest.raises(ParameterError, match=r"resolver\.segment_nodes .*resolver\.method = 'gradient_projection'"):
+        validate({"resolver.method": "gradient_projection", "resolver.segment_nodes": True})
+    with pytest.raises(ParameterError, match=r"resolver\.segment_nodes .*lockstep only"):
+        validate({"resolver.method": "segmented", "resolver.segment_nodes": True, "sim.mode": "realtime"})
+    with pytest.raises(ParameterError, match=r"segment\.index = 3 .*\[0, 2\]"):
+        validate({"resolver.segments": 3, "segment.index": 3})

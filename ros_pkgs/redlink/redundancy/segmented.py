@@ -743,7 +743,11 @@ def segment_period(seg: Segment, k: int, last: int, delay: int, request: Segment
         grad = np.zeros(seg.n)
     G, damped = _damped_gram(view, request)
     if period == now:
-        seen = err = view.pose_error(request.target, posture)
+        err = view.pose_error(request.target, posture)
+        # With late messages this happens in an epoch's first period only: its reach test
+        # too takes the error against the target the chain was resolved for, not the
+        # target's motion since (else a restarted exchange held a period on a fast path).
+        seen = err if delay == 0 else view.pose_error(seg.state_at(now)[2], posture)
     else:
         # The reach test takes the error the view shows (how far the chain was from its
         # target then), not the target's own motion since, which is fed forward.
