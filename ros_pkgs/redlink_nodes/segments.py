@@ -166,6 +166,8 @@ class SegmentHost:
         self._wants = None
         self._period = None
         self._due = None
+        self._batch = False
+        self._outbox = {direction: [] for direction in self.pubs}
 
     def matched(self) -> bool:
         """Every neighbour this segment sends to has matched its publishers."""
@@ -181,27 +183,48 @@ class SegmentHost:
                 del self.inbox[key]
             self._period = request.period
             self._due = max(request.period - self.delay, epoch_start)
+            # No neighbour reads this period's messages within it: one batch per direction.
+            self._batch = self._due < request.period
             self._program = segment_period(self.segment, self.k, self.last, self.delay, request, self._send)
             self._wants = None
             self._advance()
 
     def _send(self, name: str, direction: str, message) -> None:
-        kind, period, values = message_values(message)
-        m = SegmentMessage()
-        m.epoch, m.sent_period, m.round, m.kind, m.period = self.epoch, self._period, name, kind, period
-        m.values = values
-        self.pubs[direction].publish(m)
+        self._outbox[direction].append((name, *message_values(message)))
+        if not self._batch:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Publish what waits in the outbox, one SegmentMessage per direction."""
+        for direction, entries in self._outbox.items():
+            if not entries:
+                continue
+            m = SegmentMessage()
+            m.epoch, m.sent_period = self.epoch, self._period
+            m.rounds = [e[0] for e in entries]
+            m.kinds = array.array("B", [e[1] for e in entries])
+            m.periods = array.array("q", [int(e[2]) for e in entries])
+            m.sizes = array.array("I", [len(e[3]) for e in entries])
+            m.values = array.array("d", [v for e in entries for v in e[3]])
+            self.pubs[direction].publish(m)
+            entries.clear()
 
     def _on_message(self, direction: str, m: SegmentMessage) -> None:
         try:
-            message = message_from_values(m.kind, m.period, m.values)
+            if not len(m.rounds) == len(m.kinds) == len(m.periods) == len(m.sizes) or sum(m.sizes) != len(m.values):
+                raise ValueError("entries and values do not match")
+            received, start = [], 0
+            for name, kind, period, size in zip(m.rounds, m.kinds, m.periods, m.sizes):
+                received.append((name, message_from_values(kind, period, m.values[start:start + size])))
+                start += size
         except (ValueError, TypeError):
             self.dropped += 1
             return
         with self.lock:
             if self.epoch is not None and m.epoch < self.epoch:
                 return                                  # a dead epoch's (restarted since)
-            self.inbox[(int(m.epoch), m.round, direction, int(m.sent_period))] = message
+            for name, message in received:
+                self.inbox[(int(m.epoch), name, direction, int(m.sent_period))] = message
             self._advance()
 
     def _advance(self) -> None:
@@ -226,6 +249,7 @@ class SegmentHost:
 
     def _finish(self, reply) -> None:
         self._program = None
+        self._flush()
         self.on_reply(self.epoch, self._period, reply)
 
 
