@@ -600,7 +600,8 @@ def to_ros_parameters_yaml(cfg: Mapping[str, Any]) -> str:
 def parameters_markdown() -> str:
     """The parameter table of docs/interfaces.md (a test keeps the two identical)."""
     short = {"trajectory_generator": "generator", "redundancy_resolver": "resolver",
-             "computed_torque_controller": "controller", "manipulator_sim": "sim", "path_server": "path server"}
+             "computed_torque_controller": "controller", "manipulator_sim": "sim", "path_server": "path server",
+             "segment_resolver": "segment"}
     lines = ["| parameter | type | default | unit | allowed | run-time change | nodes | description |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in SCHEMA:
