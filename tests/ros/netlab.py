@@ -341,12 +341,14 @@ def run_across_hosts(net: Network, folder: Path, scenario: str, sets: dict, doma
 
 
 def recorded_run_across_hosts(folder: Path, scenario: str, sets: dict, condition: Condition, domain_id: int,
-                              key: str, hosts=tuple(PLACEMENT)):
+                              key: str, hosts=tuple(PLACEMENT), placement: dict | None = None):
     """:func:`run_across_hosts` on a :class:`Network` of its own under ``condition``: returns
     the recorder's host's run (``stack_runs.Run``, its bag), the relay's counts once the
-    network is down, and every host's (returncode, stdout, stderr, bags)."""
+    network is down, and every host's (returncode, stdout, stderr, bags). ``placement``:
+    host -> processes (default :data:`PLACEMENT`; its hosts are then ``hosts``)."""
     from stack_runs import Run
-    with Network(list(hosts), condition, folder=folder) as net:
-        results = run_across_hosts(net, Path(folder) / "hosts", scenario, sets, domain_id, key)
+    hosts = list(placement) if placement is not None else list(hosts)
+    with Network(hosts, condition, folder=folder) as net:
+        results = run_across_hosts(net, Path(folder) / "hosts", scenario, sets, domain_id, key, placement)
     rc, out, err, bags = results["recorder"]
     return Run(scenario, dict(sets), rc, out, err, bags), net.stats(), results

@@ -67,6 +67,37 @@ def test_lockstep_across_hosts_on_a_lossy_network_gives_the_one_host_bag(tmp_pat
     assert_same_payloads(one_host, across)
 
 
+#: The segmented method with a node per segment (resolver.segment_nodes), segments spread
+#: over two hosts: segment 0 beside the resolver, segments 1 and 2 on a host of their own,
+#: so that every period's neighbour messages between segments 0 and 1 and the requests and
+#: replies of segments 1 and 2 cross the lossy network.
+SEGMENTS = {"mechanism.preset": "uniform", "mechanism.n": 12, "mechanism.reach": 0.5, "resolver.method": "segmented",
+            "resolver.objective": "manipulability", "resolver.gain": 5.0, "controller.omega_n": 30.0,
+            "resolver.segments": 3, "resolver.segment_delay": 1, "resolver.segment_nodes": True,
+            "trajectory.duration": 0.3, "trajectory.hold": 0.0}
+SEGMENT_PLACEMENT = {"control": ["manipulator_sim", "computed_torque_controller"],
+                     "planner": ["redundancy_resolver", "trajectory_generator", "segment_resolver_0"],
+                     "segments": ["segment_resolver_1", "segment_resolver_2"],
+                     "recorder": ["recorder"]}
+
+
+def test_segment_nodes_across_hosts_on_a_lossy_network_give_the_one_host_bag(tmp_path, domain_id):
+    one_host = run_cli(tmp_path / "one_host", SCENARIO, SEGMENTS)
+    assert one_host.returncode == 0, one_host.explain()
+    across, stats, results = recorded_run_across_hosts(tmp_path, SCENARIO, SEGMENTS, LOSSY, domain_id, TEST_RUN_KEY,
+                                                       placement=SEGMENT_PLACEMENT)
+    assert all(rc == 0 for rc, *_ in results.values()), _explain(results)
+    steps = across.steps
+    print(f"segments over two hosts, {LOSSY.label()}: relay forwarded {stats['forwarded']} packets, dropped "
+          f"{stats['dropped']}; {steps} periods")
+    # Every period a request and a reply for segments 1 and 2, and segment 0's batch to
+    # segment 1, crossed to the segments' host.
+    assert stats["hosts"]["segments"]["received"] > 3 * steps, stats
+    assert stats["dropped"] > 0, stats
+    assert across.counts()["/joint_states"] == steps
+    assert_same_payloads(one_host, across)
+
+
 # Real time: alone on the machine (scripts/test.sh). The hosts' names and addresses are fixed,
 # so the two trials never run at once: the lockstep one runs with the module in one worker
 # of the parallel phase, this one in the serial phase after it.
