@@ -302,6 +302,7 @@ class RedlinkNode(Node):
         # on the service thread (below), answered even while this node's queue is long.
         super().__init__(node_name, parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)],
                          start_parameter_services=False, **kwargs)
+        _BUILDING.append(self)   # until spin_nodes has it: destroyed if the build is interrupted
         self.counters: dict[str, int] = {}
         self.status_values: dict[str, str] = {}   # reported in every /diagnostics status
         self.role = node_name
@@ -484,6 +485,12 @@ class RedlinkNode(Node):
 
 #: Signals that arrived while a node was being built (:func:`_sigterm_as_interrupt`).
 _SIGNALLED: list[int] = []
+#: Nodes whose constructor :func:`spin_nodes` has not got back yet. A SIGINT in the middle
+#: of one (its parameter services already answering on their thread) left the half-built
+#: node to the interpreter's teardown, which aborted the process ("terminate called without
+#: an active exception", exit -6: 5 of 6 tries when a ``ros2 param dump`` was followed at
+#: once by SIGINT); spin_nodes destroys them.
+_BUILDING: list = []
 
 
 def _sigterm_as_interrupt(signum, frame):
@@ -709,6 +716,7 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
         die_with_parent(signal.SIGTERM)   # a killed launcher's SIGTERM: the same clean stop
         for make_node in makers:
             nodes.append(make_node())
+            _BUILDING.clear()
         node = nodes[0]
         if _COMPOSED:
             _check_process_parameters(nodes)
@@ -748,6 +756,12 @@ def spin_nodes(makers: list[Callable[[], Node]], args=None, run: Callable | None
             flush_publishers(n)
         for n in nodes:
             n.destroy_node()
+        for n in [b for b in _BUILDING if b not in nodes]:
+            try:
+                n.destroy_node()     # half built: stops its service thread first
+            except Exception as err:  # noqa: BLE001 - what was not built yet cannot be destroyed
+                print(f"destroying the half-built node {n.get_name()}: {err}", file=sys.stderr)
+        _BUILDING.clear()
         if executor is not None:
             # Explicitly: an EventsExecutor left to the interpreter's teardown aborted the
             # process ("terminate called without an active exception", exit -6) after its

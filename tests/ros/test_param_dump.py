@@ -59,19 +59,18 @@ def _dump(probe, name, proc):
 
 
 def _stop(proc):
-    """SIGINT; the node stops within 30 s, with exit 0 or the known abort at interpreter
-    exit (test_a_node_stops_after_a_param_dump): any other exit, or none, fails."""
+    """SIGINT; the node stops within 30 s with exit 0: any other exit, or none, fails."""
     code = proc.stop(timeout=30)
-    assert code == 0 or (code == -6 and "terminate called without an active exception" in proc.output()), \
-        (code, proc.output())
+    assert code == 0, (code, proc.output())
 
 
 def test_a_node_stops_after_a_param_dump(procs, probe):
-    """After a ``ros2 param dump`` from a probe that stays on the domain, SIGINT stops the
-    node within 30 s, with exit 0 or, an open bug (found on main as well, not seen when the
-    dumping process has exited), the C++ runtime's abort at interpreter exit ('terminate
-    called without an active exception', -6, only the main thread left): any other exit,
-    or none, fails. (Was an xfail that could not fail.)"""
+    """After a ``ros2 param dump`` from a probe that stays on the domain, SIGINT at once
+    stops the node within 30 s with exit 0. The SIGINT lands while the node is still being
+    built (its parameter services answer from their own thread before its constructor
+    returns): that half-built node was left to the interpreter's teardown, which aborted
+    ('terminate called without an active exception', -6) in 5 of 6 tries; spin_nodes now
+    destroys it (redlink_nodes.base._BUILDING)."""
     ctl = _start(procs, "computed_torque_controller", PARAMS)
     _dump(probe, "computed_torque_controller", ctl)
     _stop(ctl)
