@@ -4,8 +4,9 @@ process per segment, their messages over DDS (``resolver.segment_nodes``).
 A uniform 20-link arm on trajectory B, three segments, one period per hop, lockstep:
 
 * the run through eight processes (recorder, three segments, resolver, controller,
-  generator, simulator) equals :mod:`redlink.runner` with the segments inside one process,
-  bit for bit: the processes exchange exactly what the in-process segments exchange;
+  generator, simulator), with a joint locked half way, equals :mod:`redlink.runner` with the
+  segments inside one process, bit for bit: the processes exchange exactly what the
+  in-process segments exchange;
 * a segment process killed half way: the resolver waits ``resolver.segment_timeout`` (0.5 s
   here), restarts the exchange, takes the silent segment as dead, has the simulator lock
   its joints and runs its messages itself (weight 0); the run finishes and, after a
@@ -42,18 +43,23 @@ TRACKING_AFTER_RECOVERY = 1e-3
 
 
 def test_segment_nodes_in_lockstep_equal_the_segments_in_one_process(tmp_path):
-    r = run_cli(tmp_path / "segments", SCENARIO, SEGMENTS)
+    """With a joint of segment 1 locked half way (sim.failures): its health reaches the
+    segment in each request, as in one process."""
+    sets = {**SEGMENTS, "sim.failures": ["9:locked@0.5"]}
+    r = run_cli(tmp_path / "segments", SCENARIO, sets)
     assert r.returncode == 0, r.explain()
     for k, block in enumerate(segment_blocks(20, 3)):
         log = (r.bag / "logs" / f"segment_resolver_{k}.log").read_text()
         assert f"segment {k} of 3: joints {block.start}..{block.stop - 1}" in log, log
-    ref = run(load_scenario(SCENARIO, {**SEGMENTS, "resolver.segment_nodes": False}))
+    ref = run(load_scenario(SCENARIO, {**sets, "resolver.segment_nodes": False}))
     assert ref.ok and ref.steps == r.steps == 1000
     d = r.data
     q = np.array([m.position for _, m in d["/joint_states"]])
     tau = np.array([m.data for _, m in d["/effort_command"]])
     np.testing.assert_array_equal(q, ref.q, err_msg="/joint_states position vs the runner's q")
     np.testing.assert_array_equal(tau, ref.tau, err_msg="/effort_command vs the runner's tau")
+    assert len(d["/joint_modes"]) == 1 and d["/joint_modes"][0][1].index == 500
+    assert np.all(q[501:, 9] == q[501, 9])        # held where the plant locked it
 
 
 def test_a_killed_segment_node_is_locked_and_the_others_carry_its_share(procs, run_dir, domain_id, wait_until):
