@@ -320,6 +320,28 @@ def _node_failure(n: str, node_code: int, logs: dict) -> tuple[str, int]:
     return f"{n} died (exit code {node_code}):\n{_tail(logs[n])}", code
 
 
+def _wait_for_segments(procs: dict, logs: dict, segments: list[str], timeout: float = 120.0) -> None:
+    """Until every segment node here has logged that it is ready (resolver.segment_nodes),
+    before the simulator's clock starts; RuntimeError naming the ones that did not."""
+    from .segments import SEGMENT_READY
+    waiting = [n for n in segments if n in procs]
+    deadline = time.monotonic() + timeout
+    while waiting:
+        for n in list(waiting):
+            if procs[n].poll() is not None:
+                raise RuntimeError(f"{n} exited with code {procs[n].returncode} before it was ready:\n"
+                                   + _tail(logs[n]))
+            try:
+                if SEGMENT_READY in logs[n].read_text(errors="replace"):
+                    waiting.remove(n)
+            except OSError:
+                pass
+        if waiting and time.monotonic() > deadline:
+            raise RuntimeError(f"{', '.join(waiting)} not ready within {timeout:g} s (their neighbours or the "
+                               f"resolver did not match their topics):\n" + _tail(logs[waiting[0]]))
+        time.sleep(0.05)
+
+
 def _wait_part(procs: dict, logs: dict, part: "Part") -> tuple[bool, str, int]:
     """Wait until every process of a part without the simulator has ended (they end by
     themselves at the run's end); the first that fails ends the part with its code."""
@@ -584,6 +606,7 @@ def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(),
             raise _Done
         sim_name = processes[-1]
         sim = procs[sim_name]
+        _wait_for_segments(procs, logs, [n for n in processes if role_of(n) == SEGMENT])
         # configure, then activate, the controller and the simulator (redlink_nodes.lifecycle);
         # a node that fails its configure is shut down, exits 2, and the loop below reports it.
         from .lifecycle import drive

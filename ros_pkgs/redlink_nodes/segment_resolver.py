@@ -25,7 +25,7 @@ from redlink.redundancy.segmented import make_segment, segment_blocks
 from redlink.validation import ParameterError
 
 from .base import RedlinkNode, ShutdownMixin, spin_node
-from .segments import READY_EVERY, SEGMENT_QOS, SegmentHost, msg_to_request, reply_to_msg, topic
+from .segments import READY_EVERY, SEGMENT_QOS, SEGMENT_READY, SegmentHost, msg_to_request, reply_to_msg, topic
 
 
 class SegmentResolverNode(ShutdownMixin, RedlinkNode):
@@ -49,6 +49,7 @@ class SegmentResolverNode(ShutdownMixin, RedlinkNode):
         self.request_sub = self.create_subscription(SegmentRequest, topic(k, "request"), self._on_request,
                                                     SEGMENT_QOS)
         self.requests = 0
+        self.said_ready = False
         self.ready_timer = self.create_timer(READY_EVERY, self._say_ready)
         self.get_logger().info(f"segment {k} of {count}: joints {self.block.start}..{self.block.stop - 1}, "
                                f"messages {cfg['resolver.segment_delay']} period(s) per hop")
@@ -58,6 +59,9 @@ class SegmentResolverNode(ShutdownMixin, RedlinkNode):
             self.ready_timer.cancel()
             return
         if self.host.matched() and self.reply_pub.get_subscription_count() >= 1:
+            if not self.said_ready:
+                self.said_ready = True
+                self.get_logger().info(SEGMENT_READY)   # the launcher waits for this line
             self.reply_pub.publish(reply_to_msg(None, 0, -1))
 
     def _on_request(self, m: SegmentRequest) -> None:

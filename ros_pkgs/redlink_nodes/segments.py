@@ -51,6 +51,10 @@ SEGMENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabilit
 READY_EVERY = 0.2
 #: How long the resolver waits for every segment to say ready before its first period (s).
 READY_TIMEOUT = 120.0
+#: What a segment node logs once it says ready (the launcher waits for it in every segment's
+#: log before it starts the simulator's clock: K processes starting on a busy machine took
+#: longer than the simulator's sim.command_timeout for its first command).
+SEGMENT_READY = "ready: the neighbours and the resolver matched"
 
 
 def topic(k: int, what: str) -> str:
