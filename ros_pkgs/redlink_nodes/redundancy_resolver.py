@@ -72,14 +72,6 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         steps = sc.step_count(cfg, self.trajectory)
         schedule = self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism, steps))
         self.resolver.reset(q0)
-        self.segment_exchange = None
-        if cfg["resolver.segment_nodes"]:
-            # The segments as nodes (redlink_nodes.segments): this node hands each its request
-            # and gathers the replies; it forms no Jacobian.
-            from .segments import RemoteExchange
-            self.segment_exchange = RemoteExchange(self, self.mechanism, self.resolver.blocks,
-                                                   cfg["resolver.segment_delay"], cfg["resolver.segment_timeout"])
-            self.resolver.use_exchange(self.segment_exchange)
         # A standing stack holds for minutes between goals: the same target at rest, answered
         # by the same setpoint at rest without a solve (RedundancyResolver.resolve).
         self.resolver.hold_at_rest = bool(cfg["sim.standing"])
@@ -104,6 +96,15 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         self.solve_lead_ns = 0.0           # real time: running mean of a solve's wall time (ns)
         self.stale_ns = HOLD_AFTER * self.step_ns   # the controller's window (redlink.control.setpoint_hold)
         self.guard = provenance.InputGuard(self, ["cp_target"])
+        self.segment_exchange = None
+        if cfg["resolver.segment_nodes"]:
+            # The segments as nodes (redlink_nodes.segments): this node hands each its request
+            # and gathers the replies; it forms no Jacobian.
+            from .segments import RemoteExchange
+            self.segment_exchange = RemoteExchange(self, self.mechanism, self.resolver.blocks,
+                                                   cfg["resolver.segment_delay"], cfg["resolver.segment_timeout"],
+                                                   self.guard.key)
+            self.resolver.use_exchange(self.segment_exchange)
         self.n = self.mechanism.n
         self.names = cv.joint_names(self.n)
         self.setpoint_pub = self.create_publisher(JointTrajectory, "joint_setpoint", PIPELINE_QOS)

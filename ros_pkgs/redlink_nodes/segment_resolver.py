@@ -25,7 +25,8 @@ from redlink.redundancy.segmented import make_segment, segment_blocks
 from redlink.validation import ParameterError
 
 from .base import RedlinkNode, ShutdownMixin, spin_node
-from .segments import READY_EVERY, SEGMENT_QOS, SEGMENT_READY, SegmentHost, msg_to_request, reply_to_msg, topic
+from . import provenance
+from .segments import READY_EVERY, SEGMENT_QOS, SEGMENT_READY, Seal, SegmentHost, msg_to_request, reply_to_msg, topic
 
 
 class SegmentResolverNode(ShutdownMixin, RedlinkNode):
@@ -43,11 +44,15 @@ class SegmentResolverNode(ShutdownMixin, RedlinkNode):
                                             f"an integer in [1, {mechanism.n}] (the arm's joints)"))
         self.index = k
         self.block = segment_blocks(mechanism.n, count)[k]
-        self.host = SegmentHost(self, k, count, make_segment(mechanism, segment_blocks(mechanism.n, count), k),
+        # The run key (its messages are sealed and checked as the control path's are); no
+        # graph watch: the resolver's side checks nothing but the MAC either.
+        self.seal = Seal(self, provenance.InputGuard(self, []).key)
+        self.host = SegmentHost(self, self.seal, k, count,
+                                make_segment(mechanism, segment_blocks(mechanism.n, count), k),
                                 cfg["resolver.segment_delay"], self._reply)
         self.reply_pub = self.create_publisher(SegmentReply, topic(k, "reply"), SEGMENT_QOS)
-        self.request_sub = self.create_subscription(SegmentRequest, topic(k, "request"), self._on_request,
-                                                    SEGMENT_QOS)
+        self.request_sub = self.create_subscription(SegmentRequest, topic(k, "request"), self._on_request_raw,
+                                                    SEGMENT_QOS, raw=True)
         self.requests = 0
         self.said_ready = False
         self.ready_timer = self.create_timer(READY_EVERY, self._say_ready)
@@ -62,7 +67,12 @@ class SegmentResolverNode(ShutdownMixin, RedlinkNode):
             if not self.said_ready:
                 self.said_ready = True
                 self.get_logger().info(SEGMENT_READY)   # the launcher waits for this line
-            self.reply_pub.publish(reply_to_msg(None, 0, -1))
+            self.seal.publish(self.reply_pub, reply_to_msg(None, 0, -1))
+
+    def _on_request_raw(self, buf: bytes) -> None:
+        m = self.seal.open(buf, self.request_sub.topic_name, SegmentRequest, "requests")
+        if m is not None:
+            self._on_request(m)
 
     def _on_request(self, m: SegmentRequest) -> None:
         try:
@@ -73,8 +83,15 @@ class SegmentResolverNode(ShutdownMixin, RedlinkNode):
         self.requests += 1
         self.host.start(int(m.epoch), int(m.epoch_start), request)
 
+    def on_shutdown(self) -> None:
+        """The process ends: a last status with every counter (requests answered, what was dropped)."""
+        self.counters["requests"] = self.requests
+        self.counters["dropped_segment_messages_unreadable"] = self.host.dropped
+        self.publish_diagnostics(self.get_clock().now().nanoseconds, "ok",
+                                 f"segment {self.index}: {self.requests} requests answered")
+
     def _reply(self, epoch: int, period: int, reply) -> None:
-        self.reply_pub.publish(reply_to_msg(reply, epoch, period))
+        self.seal.publish(self.reply_pub, reply_to_msg(reply, epoch, period))
 
 
 def main(args=None) -> int:

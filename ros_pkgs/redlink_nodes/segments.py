@@ -25,6 +25,9 @@ the simulator to lock the segment's joints (``~/fail_joint``, "locked") and runs
 segment itself, with weight 0 on its joints (so it only relays the chain's kinematics),
 on the same topics; its neighbours go on as before, the others carry its share of the
 task. In lockstep the whole stack waits meanwhile, so no simulated time passes.
+
+Every message is sealed with the run key (:class:`Seal`, as the control path is): what a
+process without the key publishes on these topics is dropped and counted.
 """
 
 from __future__ import annotations
@@ -38,11 +41,14 @@ import time
 import numpy as np
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
 from redlink_msgs.msg import SegmentMessage, SegmentReply, SegmentRequest
 
 from redlink.redundancy.segmented import (PartialSum, SegmentReply as CoreReply, SegmentRequest as CoreRequest,
                                           LocalExchange, make_segment, message_from_values, message_values,
                                           segment_period)
+
+from . import provenance
 
 #: Reliable, every message kept until acknowledged: a period's exchange must not lose one.
 SEGMENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
@@ -55,6 +61,45 @@ READY_TIMEOUT = 120.0
 #: log before it starts the simulator's clock: K processes starting on a busy machine took
 #: longer than the simulator's sim.command_timeout for its first command).
 SEGMENT_READY = "ready: the neighbours and the resolver matched"
+
+
+#: Where a segment message's tag starts in its CDR: after the encapsulation (4 bytes) and the
+#: string's length (4); ``tag`` is every segment message's first field.
+TAG_START = 8
+
+
+class Seal:
+    """The run key on the segment topics, as on the control path (:mod:`redlink_nodes.provenance`):
+    :meth:`publish` ends the message's ``tag`` with ``mac:<16 hex>`` over the topic's resolved
+    name and the rest of the serialized message; :meth:`open` verifies it, and counts and
+    drops (``dropped_<what>_unauthenticated``, said once) what a process without the key
+    wrote. Without a key (``REDLINK_RUN_KEY=none``) nothing is sealed or checked.
+    ``owner``: the RedlinkNode that counts and says."""
+
+    def __init__(self, owner, key: bytes | None):
+        self.owner, self.key = owner, key
+        self.tag = provenance.tag_text("", key is not None)
+
+    def publish(self, pub, msg) -> None:
+        msg.tag = self.tag
+        buf = serialize_message(msg)
+        if self.key is not None:
+            buf = provenance.seal(buf, self.key, "", TAG_START, pub.topic_name.encode())
+        pub.publish(buf)
+
+    def open(self, buf: bytes, topic_name: str, msg_type, what: str):
+        """The message of ``buf`` received on ``topic_name`` (resolved), or None (counted)."""
+        if self.key is not None:
+            why = provenance.verify(buf, self.key, "", TAG_START, topic_name.encode())
+            if why is not None:
+                self.owner.count_dropped(f"dropped_{what}", "unauthenticated", lambda: (
+                    f"{topic_name}: dropped a message that does not carry this run's MAC ({why})"))
+                return None
+        try:
+            return deserialize_message(buf, msg_type)
+        except Exception as err:   # noqa: BLE001 - bytes from anyone: never raise
+            self.owner.count_dropped(f"dropped_{what}", "malformed", f"{topic_name}: dropped a malformed message ({err})")
+            return None
 
 
 def topic(k: int, what: str) -> str:
@@ -147,8 +192,9 @@ class SegmentHost:
     Thread-safe (a lock around the generator): the resolver starts an adopted segment from
     its own thread while its messages arrive on the exchange's."""
 
-    def __init__(self, node, k: int, count: int, segment, delay: int, on_reply):
+    def __init__(self, node, seal: Seal, k: int, count: int, segment, delay: int, on_reply):
         self.node, self.k, self.last, self.segment, self.delay = node, k, count - 1, segment, delay
+        self.seal = seal
         self.on_reply = on_reply
         self.lock = threading.RLock()
         self.pubs = {}
@@ -159,10 +205,14 @@ class SegmentHost:
         self.subs = []
         if k > 0:
             self.subs.append(node.create_subscription(SegmentMessage, topic(k - 1, "forward"),
-                                                      functools.partial(self._on_message, "forward"), SEGMENT_QOS))
+                                                      functools.partial(self._on_raw, "forward"), SEGMENT_QOS,
+                                                      raw=True))
         if k < self.last:
             self.subs.append(node.create_subscription(SegmentMessage, topic(k + 1, "backward"),
-                                                      functools.partial(self._on_message, "backward"), SEGMENT_QOS))
+                                                      functools.partial(self._on_raw, "backward"), SEGMENT_QOS,
+                                                      raw=True))
+        self.sub_names = {direction: sub.topic_name for direction, sub in
+                          zip([d for d, has in (("forward", k > 0), ("backward", k < self.last)) if has], self.subs)}
         self.inbox: dict[tuple, object] = {}    # (epoch, round, direction, sent period) -> message
         self.dropped = 0                         # messages that were not a segment's
         self.epoch = None
@@ -210,8 +260,13 @@ class SegmentHost:
             m.periods = array.array("q", [int(e[2]) for e in entries])
             m.sizes = array.array("I", [len(e[3]) for e in entries])
             m.values = array.array("d", [v for e in entries for v in e[3]])
-            self.pubs[direction].publish(m)
+            self.seal.publish(self.pubs[direction], m)
             entries.clear()
+
+    def _on_raw(self, direction: str, buf: bytes) -> None:
+        m = self.seal.open(buf, self.sub_names[direction], SegmentMessage, "segment_messages")
+        if m is not None:
+            self._on_message(direction, m)
 
     def _on_message(self, direction: str, m: SegmentMessage) -> None:
         try:
@@ -227,8 +282,8 @@ class SegmentHost:
         with self.lock:
             if self.epoch is not None and m.epoch < self.epoch:
                 return                                  # a dead epoch's (restarted since)
-            for name, message in received:
-                self.inbox[(int(m.epoch), name, direction, int(m.sent_period))] = message
+            for name, message in received:   # the first of a key stands (a replay changes nothing)
+                self.inbox.setdefault((int(m.epoch), name, direction, int(m.sent_period)), message)
             self._advance()
 
     def _advance(self) -> None:
@@ -272,9 +327,10 @@ class RemoteExchange:
     :class:`~redlink.redundancy.segmented.SegmentedResolver` asks of an exchange.
     """
 
-    def __init__(self, node, mechanism, blocks, delay: int, timeout: float):
+    def __init__(self, node, mechanism, blocks, delay: int, timeout: float, key: bytes | None):
         import rclpy
         self.node, self.mechanism, self.blocks, self.delay, self.timeout = node, mechanism, blocks, delay, timeout
+        self.seal = Seal(node, key)
         self.count = len(blocks)
         self.helper = rclpy.create_node(f"_{node.get_name()}_segments", namespace=node.get_namespace(),
                                         context=node.context, use_global_arguments=False, enable_rosout=False,
@@ -282,7 +338,8 @@ class RemoteExchange:
         self.request_pubs = [self.helper.create_publisher(SegmentRequest, topic(k, "request"), SEGMENT_QOS)
                              for k in range(self.count)]
         self.reply_subs = [self.helper.create_subscription(SegmentReply, topic(k, "reply"),
-                                                           functools.partial(self._on_reply_msg, k), SEGMENT_QOS)
+                                                           functools.partial(self._on_reply_raw, k), SEGMENT_QOS,
+                                                           raw=True)
                            for k in range(self.count)]
         self.fail_joint = None
         self.cond = threading.Condition()
@@ -321,6 +378,11 @@ class RemoteExchange:
         return LocalExchange([make_segment(self.mechanism, self.blocks, k) for k in range(self.count)], self.delay)
 
     # -------------------------------------------------------------- replies
+    def _on_reply_raw(self, k: int, buf: bytes) -> None:
+        m = self.seal.open(buf, self.reply_subs[k].topic_name, SegmentReply, "segment_replies")
+        if m is not None:
+            self._on_reply_msg(k, m)
+
     def _on_reply_msg(self, k: int, m: SegmentReply) -> None:
         if m.period == -1:
             with self.cond:
@@ -403,7 +465,7 @@ class RemoteExchange:
                 # A dead segment's joints are locked: weight 0, it only relays the kinematics.
                 self.adopted[k].start(epoch, epoch_start, dataclasses.replace(req, weights=np.zeros_like(req.weights)))
             else:
-                self.request_pubs[k].publish(request_to_msg(req, epoch, epoch_start))
+                self.seal.publish(self.request_pubs[k], request_to_msg(req, epoch, epoch_start))
         deadline = time.monotonic() + self.timeout
         with self.cond:
             while len(self.replies) < self.count:
@@ -416,8 +478,8 @@ class RemoteExchange:
     def _adopt(self, k: int) -> None:
         """Run dead segment k here (its joints locked) and ask the simulator to lock them."""
         from redlink_msgs.srv import FailJoint
-        host = SegmentHost(self.helper, k, self.count, make_segment(self.mechanism, self.blocks, k), self.delay,
-                           lambda epoch, period, reply: self._on_reply(k, epoch, period, reply))
+        host = SegmentHost(self.helper, self.seal, k, self.count, make_segment(self.mechanism, self.blocks, k),
+                           self.delay, lambda epoch, period, reply: self._on_reply(k, epoch, period, reply))
         deadline = time.monotonic() + 5.0
         while not host.matched() and time.monotonic() < deadline:
             time.sleep(0.01)

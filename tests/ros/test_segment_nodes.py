@@ -10,7 +10,9 @@ A uniform 20-link arm on trajectory B, three segments, one period per hop, locks
 * a segment process killed half way: the resolver waits ``resolver.segment_timeout`` (0.5 s
   here), restarts the exchange, takes the silent segment as dead, has the simulator lock
   its joints and runs its messages itself (weight 0); the run finishes and, after a
-  recovery window of 0.2 s of simulated time, the arm tracks the path within 1 mm.
+  recovery window of 0.2 s of simulated time, the arm tracks the path within 1 mm;
+* a peer without the run key forging requests, replies and neighbour messages all through
+  a run changes nothing: every forgery is dropped and counted.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+from pathlib import Path
 
 import numpy as np
 
@@ -106,3 +109,31 @@ def test_a_killed_segment_node_is_locked_and_the_others_carry_its_share(procs, r
     counters = {kv.key: kv.value for kv in resolver.values} if resolver is not None else {}
     print(f"segment 1 killed; joints locked from step {lock_step}; tracking error after {RECOVERY} s: "
           f"max {error[after].max() * 1e3:.3f} mm; resolver counters {counters}")
+
+
+def test_forged_segment_traffic_from_a_peer_without_the_key_changes_nothing(procs, run_dir, domain_id, wait_until):
+    """A peer on the domain publishes plausible requests, replies and neighbour messages on
+    segment 1's topics all through the run, without the run key: every one is dropped and
+    counted, and the run is still the in-process run bit for bit."""
+    report = run_dir / "intruder.txt"
+    here = Path(__file__).resolve().parent
+    intruder = procs.start_python([str(here / "segment_intruder.py"), "1", str(report)], name="segment_intruder")
+    wait_until(report.exists, timeout=60, message="the intruder to publish")
+    sets = {**SEGMENTS, "trajectory.duration": 0.5, "scenario.name": "uniform20_segment_intruder"}
+    r = run_cli(run_dir / "run", SCENARIO, sets, domain_id=domain_id)
+    assert intruder.stop(timeout=30) == 0, intruder.output()
+    assert r.returncode == 0, r.explain()
+    ref = run(load_scenario(SCENARIO, {**sets, "resolver.segment_nodes": False}))
+    q = np.array([m.position for _, m in r.data["/joint_states"]])
+    np.testing.assert_array_equal(q, ref.q)
+    dropped = {}
+    for name in ("redlink/redundancy_resolver", "redlink/segment_resolver_0", "redlink/segment_resolver_1",
+                 "redlink/segment_resolver_2"):
+        status = final_status(r.data, name)
+        assert status is not None, name
+        dropped[name] = {kv.key: int(kv.value) for kv in status.values if kv.key.endswith("_unauthenticated")}
+    print("forged segment traffic dropped:", dropped, report.read_text().strip())
+    assert dropped["redlink/redundancy_resolver"].get("dropped_segment_replies_unauthenticated", 0) > 0, dropped
+    assert dropped["redlink/segment_resolver_1"].get("dropped_requests_unauthenticated", 0) > 0, dropped
+    assert dropped["redlink/segment_resolver_0"].get("dropped_segment_messages_unauthenticated", 0) > 0, dropped
+    assert dropped["redlink/segment_resolver_2"].get("dropped_segment_messages_unauthenticated", 0) > 0, dropped

@@ -10,6 +10,7 @@ uint8 BASE=0                      # BaseMessage: x, y, angle, then the joint pos
 uint8 TIP=1                       # TipMessage: dx, dy, dangle, then the lever moments, all and healthy
 uint8 PARTIAL_SUM=2               # PartialSum: maximum, joint_rate, then the summed task-space values
 
+string tag                        # "mac:<16 hex>": HMAC-SHA256/64 with the run key over the topic name and the rest of the message (redlink_nodes.provenance); empty without a key
 uint32 epoch                      # the exchange's epoch they belong to
 int64 sent_period                 # the period in which they were sent
 string[] rounds                   # per entry, the round: position, task_gradient, accelerations (at ideal exchange also newton<i>, rates, null_rates)

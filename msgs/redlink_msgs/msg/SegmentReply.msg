@@ -3,6 +3,7 @@
 # report). Published on segment_<k>/reply; the layout is
 # redlink.redundancy.segmented.SegmentReply's. period -1: "ready" (its topics are matched).
 
+string tag                        # "mac:<16 hex>": HMAC-SHA256/64 with the run key over the topic name and the rest of the message (redlink_nodes.provenance); empty without a key
 uint32 epoch                      # the request's epoch
 int64 period                      # the request's period; -1 before the first: the segment is ready
 float64[] q                       # its joints' new setpoint (rad)

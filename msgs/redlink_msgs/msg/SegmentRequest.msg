@@ -3,6 +3,7 @@
 # joints' setpoint and health, the target, and gradient projection's settings. Published on
 # segment_<k>/request; the layout is redlink.redundancy.segmented.SegmentRequest's.
 
+string tag                        # "mac:<16 hex>": HMAC-SHA256/64 with the run key over the topic name and the rest of the message (redlink_nodes.provenance); empty without a key
 uint32 epoch                      # counts the exchange's (re)starts; a segment forgets its memory on a new one
 int64 period                      # the period being solved (counted from the resolver's reset)
 int64 epoch_start                 # the first period of this epoch: a message due from before it is read from the same period
