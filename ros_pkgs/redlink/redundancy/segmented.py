@@ -42,7 +42,8 @@ a reduction round accumulates along the chain both ways (:class:`PartialSum`: fo
 sum over the upstream segments, backward over the downstream ones; a segment's total is
 forward + own + backward).
 
-One period (:class:`SegmentedResolver`) is gradient projection's own algorithm
+One period of one segment (:func:`segment_period`, run for the K of them by
+:class:`LocalExchange` or by a segment node each) is gradient projection's own algorithm
 (:mod:`redlink.redundancy.gradient_projection`), round by round:
 
 1. kinematics at q_prev; reduction of ``J_k g_k`` (g = W∇Φ); each segment then takes
@@ -68,7 +69,7 @@ h·d periods old. d = 0 is the ideal exchange (every round's sweep completes wit
 period). A message describes one period: a segment composes the message it passes on
 with its own joints as they were in the period the received message describes (it
 remembers its last d·(K−1) + 2 states), so its view is a consistent picture of the whole
-chain at one period τ_k <= t, and it corrects (``SegmentedResolver._segments_solve``)
+chain at one period τ_k <= t, and it corrects (:func:`segment_period`)
 
     e_k = (x_d(t) − x_d(t−1)) + (x_d(τ_k − 1) − x(q(τ_k))) / (1 + t − τ_k)
 
@@ -78,12 +79,12 @@ Ascent on a gradient L periods old is a delayed integrator with gain a = k·dt·
 curvature of −Φ along the self-motion), stable for a < 2 sin(π/(2(2L+1))); the central
 step needs a < 2, and 2/(1 + 2L) <= 2 sin(π/(2(2L+1))) (sin x >= 2x/π), so the scaled
 step is stable wherever the central one is (linearised). That holds only if the view, ∇Φ
-and the projection's sum J g are all of one period: :meth:`SegmentedResolver._late_gradient_round`
+and the projection's sum J g are all of one period: :func:`gradient_round`
 tags the sum with its period and each segment adds its term of that period, so the lag
 of a segment is d·(K − 1) + d·max(k, K − 1 − k). (With sums that mixed periods a uniform
 1000-link arm at k = 2.5, K = 2, d = 1 diverged even with the step divided by 5; without
 the division it diverges in 18 periods, as the model says: a ≈ 1.75 at the path start.)
-Its rates are its own joints' motion (``_finish``).
+Its rates are its own joints' motion (:func:`segment_period`).
 Combining late neighbours' poses with the own current joints instead, every segment
 corrects errors the others have already corrected: K = 5, d = 1 lost the path on a
 uniform 20-link arm.
