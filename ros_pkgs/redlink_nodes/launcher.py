@@ -720,7 +720,10 @@ def _run_single(cfg, bag, params_file, record, log, topics, arm) -> LaunchResult
     executor = EventsExecutor(context=context)
     code = EXIT_NODE_DIED
 
+    signalled: list[int] = []
+
     def sigterm_as_interrupt(signum, frame):   # SIGTERM stops like Ctrl-C: code 130, bag kept
+        signalled.append(signum)
         raise KeyboardInterrupt
     try:
         old_sigterm = signal.signal(signal.SIGTERM, sigterm_as_interrupt)
@@ -775,6 +778,15 @@ def _run_single(cfg, bag, params_file, record, log, topics, arm) -> LaunchResult
         message = f"invalid parameter (exit code {err.code})"
         code = EXIT_BAD_INPUT
     except KeyboardInterrupt:
+        message = "interrupted; the bag is kept"
+        code = EXIT_INTERRUPTED
+    except RuntimeError:
+        # The KeyboardInterrupt of a SIGTERM raised while the C++ executor was calling a
+        # Python callback reaches here as pybind11's RuntimeError ("Unable to convert call
+        # argument '0' to Python object"): the run was interrupted all the same (exit 130,
+        # not a traceback and 1; test_faults saw it once in a clean clone's suite).
+        if not signalled:
+            raise
         message = "interrupted; the bag is kept"
         code = EXIT_INTERRUPTED
     finally:
