@@ -170,6 +170,7 @@ class ManipulatorSim(ManagedNode):
         self.applied = np.zeros(self.n)
         # Real time: periods in a row without an answer; past hold_periods the arm is braked.
         self.unanswered = 0
+        self.brake_start_speed = 0.0   # max |q̇| when the current brake began (rad/s)
         self.hold_periods = int(round(cfg["sim.command_hold"] / self.dt))
         # q̇ decaying as exp(-t/T) is resolved by the integrator only for T of a few periods.
         self.brake_time = max(cfg["sim.brake_time"], 2.0 * self.dt)
@@ -463,8 +464,10 @@ class ManipulatorSim(ManagedNode):
         self.awaiting = False
         if at is not None:
             if self.unanswered > self.hold_periods:
+                # The brake's effect, said where no lost message can hide it (the log).
                 self.get_logger().info(f"commands answer again at step {self.k} after {self.unanswered} periods "
-                                       f"without: control resumed")
+                                       f"without: control resumed; |qd| max {self.brake_start_speed:.6g} rad/s when "
+                                       f"the brake began, {_speed(self.plant.state.qd):.6g} rad/s when it ended")
             self.unanswered = 0
             if at <= self.deadline:
                 self.count("commands_in_time")
@@ -497,6 +500,7 @@ class ManipulatorSim(ManagedNode):
             return self.last_tau
         if self.unanswered == self.hold_periods + 1:
             self.count("brakes")
+            self.brake_start_speed = _speed(self.plant.state.qd)
             text = (f"no command answered the last {self.hold_periods} periods (sim.command_hold = "
                     f"{self.cfg['sim.command_hold']:g} s) at step {self.k}: braking the arm to rest "
                     f"(sim.brake_time = {self.brake_time:g} s) until commands answer again")
@@ -624,6 +628,11 @@ class ManipulatorSim(ManagedNode):
         self.get_logger().info(message) if level == "ok" else self.get_logger().error(message)
         self.exit_code = code
         self.done = True
+
+
+def _speed(qd) -> float:
+    """max |q̇| (rad/s)."""
+    return float(np.max(np.abs(qd), initial=0.0))
 
 
 def _sleep_until(deadline: float) -> None:

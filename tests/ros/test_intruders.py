@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -196,7 +197,14 @@ def frozen_run(procs, run_dir, domain_id, wait_until, sets: dict, node: str, sec
     r = Run(SCENARIO, sets, code, launcher.stdout(), launcher.stderr(), bags)
     assert code == 0, r.explain()
     final = r.final()
-    assert final is not None and final.message == "finished", (final and final.message, r.explain())
+    if final is None or final.message != "finished":
+        # The simulator finished (exit 0, the launcher's line), but its last status is not in
+        # the bag: the starved recorder did not acknowledge it, and the simulator says so in
+        # its log (a real-time run on two cores; the recorder counts its losses).
+        sim_log = (r.bag / "logs" / "manipulator_sim.log").read_text()
+        assert "redlink: finished;" in r.stdout and \
+            "/diagnostics: a subscriber did not acknowledge the last messages" in sim_log, \
+            (final and final.message, r.explain())
     return r, frozen_at
 
 
@@ -255,17 +263,22 @@ def test_a_starved_controller_gets_the_arm_braked_not_driven(procs, run_dir, dom
     assert int(sim["brakes"]) >= 1 and int(sim["braked_periods"]) >= 300, sim   # 0.5 s less the 20 ms hold
     assert [st for _, m in r.data["/diagnostics"] for st in m.status
             if st.name == "redlink/manipulator_sim" and "braking the arm to rest" in st.message]
-    t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in r.data["/joint_states"]])
     q = np.array([m.position for _, m in r.data["/joint_states"]])
-    qd = np.array([m.velocity for _, m in r.data["/joint_states"]])
     assert np.isfinite(q).all() and np.abs(q).max() <= math.pi + 1e-6
-    # Braked: 0.25-0.4 s into the freeze (more than 4 time constants after the hold) the
-    # arm is nearly at rest, where a held torque would have kept accelerating it.
-    before = np.abs(qd[(t > frozen_at - 0.03) & (t < frozen_at + 0.01)])
-    braked = np.abs(qd[(t > frozen_at + 0.25) & (t < frozen_at + 0.45)])
-    assert before.size and braked.size, ("the bag lost the states around the freeze (the recorder counts its "
-                                         f"losses in metadata.yaml): {before.size}, {braked.size} states")
-    assert braked.max() < 0.05 * before.max() + 1e-3, (braked.max(), before.max())
+    # Braked: when the controller answers again (0.5 s into the freeze, ten time constants
+    # after the hold) the arm is nearly at rest, where a held torque would have kept
+    # accelerating it. Judged from the simulator's own log line, not from states in the
+    # bag: on two cores the real-time recorder (the lowest FIFO priority) loses 40-75 % of
+    # such a run in bursts, counted in metadata.yaml, and a burst over the window judged
+    # here failed the test in 3 of 7 runs on main.
+    log = (r.bag / "logs" / "manipulator_sim.log").read_text()
+    brakes = [(int(m.group(1)), float(m.group(2)), float(m.group(3))) for m in re.finditer(
+        r"after (\d+) periods without: control resumed; \|qd\| max (\S+) rad/s when the brake began, (\S+) "
+        r"rad/s when it ended", log)]
+    freeze = [b for b in brakes if b[0] >= 300]          # the 0.5 s freeze (other brakes: a busy machine)
+    assert freeze, brakes
+    _, began, ended = max(freeze)
+    assert ended < 0.05 * began + 1e-3, freeze
 
 
 if __name__ == "__main__":
