@@ -43,12 +43,13 @@ class SegmentResolverNode(ShutdownMixin, RedlinkNode):
             self._fail_start(ParameterError("resolver.segments", count,
                                             f"an integer in [1, {mechanism.n}] (the arm's joints)"))
         self.index = k
-        self.block = segment_blocks(mechanism.n, count)[k]
+        blocks = segment_blocks(mechanism.n, count)
+        self.block = blocks[k]
         # The run key (its messages are sealed and checked as the control path's are); no
         # graph watch: the resolver's side checks nothing but the MAC either.
         self.seal = Seal(self, provenance.InputGuard(self, []).key)
         self.host = SegmentHost(self, self.seal, k, count,
-                                make_segment(mechanism, segment_blocks(mechanism.n, count), k),
+                                make_segment(mechanism, blocks, k),
                                 cfg["resolver.segment_delay"], self._reply)
         self.reply_pub = self.create_publisher(SegmentReply, topic(k, "reply"), SEGMENT_QOS)
         self.request_sub = self.create_subscription(SegmentRequest, topic(k, "request"), self._on_request_raw,

@@ -348,7 +348,6 @@ class RemoteExchange:
         self.adopted: dict[int, SegmentHost] = {}
         self.epoch = 0
         self.epoch_start = None
-        self.restarts = 0
         self._current = None          # (epoch, period) being waited for
         self.executor = SingleThreadedExecutor(context=node.context)
         self.executor.add_node(self.helper)
@@ -444,7 +443,6 @@ class RemoteExchange:
                 f"{self.timeout:g} s; " + (f"taking segment(s) {dead} as dead (their joints locked)" if dead
                                             else "restarting the exchange"))
             self.node.count("segment_exchange_restarts")
-            self.restarts += 1
             with self.cond:
                 self.epoch += 1
                 self.epoch_start = requests[0].period
