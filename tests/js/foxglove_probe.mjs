@@ -9,13 +9,15 @@
 // Playback control (a bag served with the PlaybackControl capability): after N messages on
 // the first subscribed channel it sends a PlaybackControlRequest "pause" (request id
 // "pause-1"), MS ms later a "play" with a seek to NS (absolute ns, request id "seek-1"),
-// then collects N more messages on every channel. The requests are the protocol's binary
+// then collects N more messages on every channel after the server's answer to the seek. The requests are the protocol's binary
 // client message (opcode 3: command u8, speed f32, had_seek u8, seek_time u64, request id
 // u32 + UTF-8, little endian), which @foxglove/ws-protocol 0.8.0 (the newest on npm) does
 // not have yet: sent on its socket as Foxglove's app sends them. The server's PlaybackState
 // answers (binary opcode 5: status u8, current_time u64, speed f32, did_seek u8, request id)
 // are read from the same socket and listed in "playback"; every message on the channels is
-// kept with its receive time, and "sent" lists the requests with theirs.
+// kept with its receive time, and "sent" lists the requests with theirs. Messages and answers
+// carry "seq", their place in the order of arrival (receive times are whole milliseconds and
+// cannot order a frame against an answer of the same millisecond).
 //
 // Connects, lists the advertised channels, subscribes to every one (or to --topics), and
 // collects N decoded messages per channel (default 20). Prints one JSON object on stdout:
@@ -83,9 +85,15 @@ function finish(code) {
 }
 
 // The control sequence (--pause-after): where it is, and how many messages each channel
-// had when the seek was sent (the N more to collect count from there).
+// had when the seek was answered (the N more to collect count from there).
 let phase = pauseAfter > 0 ? "before" : "none";
 const atSeek = {};
+let arrived = 0; // arrival order of messages and playback answers
+
+function seekAnswered() {
+  for (const { topic } of decoders.values()) atSeek[topic] = out.messages[topic].length;
+  phase = "after";
+}
 
 function playbackRequest(command, requestId, seek) {
   const id = Buffer.from(requestId, "utf8");
@@ -113,12 +121,14 @@ ws.on("message", (raw, isBinary) => {
     didSeek: data[14] !== 0,
     requestId: idLen ? data.toString("utf8", 19, 19 + idLen) : null,
     time: Date.now(),
+    seq: arrived++,
   });
+  if (phase === "seeking" && out.playback[out.playback.length - 1].requestId === "seek-1") seekAnswered();
 });
 
 function complete() {
   if (decoders.size === 0) return false;
-  if (phase === "before" || phase === "paused") return false;
+  if (phase !== "none" && phase !== "after") return false;
   for (const { topic } of decoders.values()) {
     if ((out.messages[topic] || []).length < count + (atSeek[topic] || 0)) return false;
   }
@@ -130,9 +140,8 @@ function control(firstTopic) {
   phase = "paused";
   playbackRequest("pause", "pause-1", null);
   setTimeout(() => {
-    for (const { topic } of decoders.values()) atSeek[topic] = out.messages[topic].length;
+    phase = "seeking";
     playbackRequest("play", "seek-1", seekNs === null ? null : seekNs);
-    phase = "after";
   }, pauseMs);
 }
 
@@ -164,7 +173,7 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   const list = out.messages[d.topic];
   if (phase === "none" && list.length >= count) return;
   const bytes = new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
-  list.push({ logTime: Number(timestamp), receiveTime: Date.now(), data: d.decode(bytes) });
+  list.push({ logTime: Number(timestamp), receiveTime: Date.now(), seq: arrived++, data: d.decode(bytes) });
   if (phase === "before") control(decoders.values().next().value.topic);
   if (complete()) finish(0);
 });

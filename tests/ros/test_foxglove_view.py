@@ -300,7 +300,12 @@ def test_view_of_a_bag_paused_and_seeked_by_the_client(procs, wait_until, foxglo
     sent_seek = next(s["time"] for s in got["sent"] if s["requestId"] == "seek-1")
     while_paused = [m["logTime"] for m in scenes if paused["time"] < m["receiveTime"] < sent_seek]
     assert set(while_paused) <= {paused["currentTime"]}, (while_paused, paused)    # the frame held
-    after = [m for m in scenes if m["receiveTime"] > seeked["time"]]
+    # Between the seek's sending and its answer only the held frame or frames from the new
+    # head (the server's loop may publish one before the SDK sends the answer); after the
+    # answer, by arrival order, the probe's five or more, from the seek on and in order.
+    between = [m["logTime"] for m in scenes if m["receiveTime"] >= sent_seek and m["seq"] < seeked["seq"]]
+    assert all(t == paused["currentTime"] or seek <= t < paused["currentTime"] for t in between), (between, paused)
+    after = [m for m in scenes if m["seq"] > seeked["seq"]]
     stamps = [m["logTime"] for m in after]
     assert len(after) >= 5 and seek <= stamps[0] < paused["currentTime"] and stamps == sorted(stamps), stamps
     entities = {e["id"]: e for e in after[0]["data"]["entities"]}
