@@ -5,8 +5,10 @@ no redlink code, a process of its own on the stack's domain (issue 14, "Streamin
 
 It streams redlink_msgs/CartesianTarget on /cp_command at 50 Hz, best effort (as teleop
 nodes do): commands stepping from (X0, Y0) to (X1, Y1) m over RAMP_SECONDS, then holding
-(X1, Y1), posture PHI specified, until STOP_FILE exists (at most 120 s). Half way along
-the ramp it also sends one command with a NaN and one out of any arm's reach (10 m).
+(X1, Y1), posture PHI specified, until STOP_FILE exists (at most 120 s). At a quarter,
+half and three quarters of the ramp it also sends one command with a NaN and one out of
+any arm's reach (10 m): best effort may lose a message on a loaded machine, as it may lose
+any teleop command, and three tries half a second apart make losing all of a kind unlikely.
 Then it stops sending and stays on the domain 1 s (the stack's watchdog fires while its
 publisher is still there), writes REPORT_FILE (one JSON line: what it sent) and exits.
 """
@@ -44,7 +46,7 @@ def main() -> int:
         msg.header.stamp = node.get_clock().now().to_msg()
         pub.publish(msg)
         sent += 1
-        if i == n_ramp // 2:
+        if i in (n_ramp // 4, n_ramp // 2, 3 * n_ramp // 4):
             for wrong in (CartesianTarget(x=math.nan, y=y1, phi=phi, phi_specified=True),
                           CartesianTarget(x=10.0, y=0.0, phi=phi, phi_specified=True)):
                 pub.publish(wrong)

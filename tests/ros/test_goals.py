@@ -236,7 +236,7 @@ def test_a_streamed_teleop_is_followed_and_its_watchdog_brings_the_arm_to_rest(s
         if teleop.poll() is None:
             teleop.kill()
     sent = json.loads(report.read_text())
-    assert sent["sent"] >= 100 and len(sent["bad"]) == 2, sent     # the 2 s ramp at 50 Hz at least
+    assert sent["sent"] >= 100 and len(sent["bad"]) == 6, sent     # the 2 s ramp at 50 Hz at least
     _wait_for_log(stack, "coming to rest and holding")
     outcomes["stream"] = sent
     code, out, err = stack.goal("line", "--to", *map(str, start), "--duration", "1.5", "--posture", "constant")
@@ -329,8 +329,12 @@ def test_the_bag_holds_every_goal_and_setpoints_stay_continuous(stack, outcomes)
         for st in m.status:
             if st.name.endswith("path_server"):
                 diag.update({kv.key: kv.value for kv in st.values})
-    assert (diag.get("dropped_stream_non_finite"), diag.get("dropped_stream_unreachable"), diag.get("stream_stale"),
-            diag.get("streams")) == ("1", "1", str(streams), str(streams)), diag
+    # The teleop sent three of each kind, best effort: each kind dropped and counted, at most
+    # three times (best effort may lose some on a starved machine: a clean run here once
+    # counted neither of a single try).
+    dropped = (int(diag.get("dropped_stream_non_finite", 0)), int(diag.get("dropped_stream_unreachable", 0)))
+    assert all(1 <= d <= 3 for d in dropped), diag
+    assert (diag.get("stream_stale"), diag.get("streams")) == (str(streams), str(streams)), diag
     cancel = next(ev for ev in events if ev["event"] == "canceled")
     # Comes to rest: the targets after the canceled goal's result are at rest where it says it stopped.
     rest = [k for k in idx if targets[k].header.stamp.sec + targets[k].header.stamp.nanosec * 1e-9 > cancel["t"]][:50]
