@@ -56,7 +56,7 @@ def mjcf(chain) -> str:
         pos = f"{_num(chain.base[0])} {_num(chain.base[1])} 0" if i == 0 else f"{_num(chain.lengths[i - 1])} 0 0"
         izz = float(chain.inertias[i])
         out.append(f'<body name="link{i}" pos="{pos}">'
-                   f'<joint name="joint{i}" type="hinge" axis="0 0 1" damping="0" armature="0"/>'
+                   f'<joint name="joint{i}" type="hinge" axis="0 0 1" damping="0" armature="{_num(chain.armature[i])}"/>'
                    f'<inertial pos="{_num(chain.com[i])} 0 0" mass="{_num(chain.masses[i])}" '
                    f'diaginertia="{_num(izz / 2)} {_num(izz / 2)} {_num(izz)}"/>')
     out.append(f'<body name="tip" pos="{_num(chain.lengths[-1])} 0 0"><site name="tip"/>'

@@ -140,6 +140,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("mechanism.com", "float[]", [], "Joint-to-centre-of-mass distances (empty: the preset's).", "m"),
     _p("mechanism.gyration", "float[]", [], "Radii of gyration about the centres of mass (empty: the preset's).", "m"),
     _p("mechanism.tip_mass", "float", -1.0, "Point mass at the end effector; negative keeps the preset's value.", "kg"),
+    _p("mechanism.armature", "float[]", [], "Serial arms: rotor inertia reflected to each joint (a motor's rotor "
+       "inertia times its gear ratio squared); one value for every joint, or one per joint (empty: none).",
+       "kg·m^2"),
     _p("mechanism.q_min", "float[]", [], "Lower joint limits (empty: -pi).", "rad"),
     _p("mechanism.q_max", "float[]", [], "Upper joint limits (empty: +pi).", "rad"),
     _p("mechanism.qd_max", "float[]", [], "Joint speed limits (empty: none).", "rad/s"),

@@ -47,6 +47,12 @@ def build_mechanism(cfg: Mapping[str, Any]):
         if v is not None:
             overrides[key] = v
     is_serial_preset = preset in LECTURE_RATIOS or preset in ("two_link_report", "uniform", "serial")
+    armature = _nonempty(cfg, "mechanism.armature")
+    if armature is not None:
+        if not is_serial_preset:
+            raise ParameterError("mechanism.armature", armature, f"serial arms only (the {preset} closed chain "
+                                 f"has no rotor-inertia model): leave it empty")
+        overrides["armature"] = armature
     if is_serial_preset:
         if cfg["mechanism.tip_mass"] >= 0.0:
             overrides["tip_mass"] = cfg["mechanism.tip_mass"]

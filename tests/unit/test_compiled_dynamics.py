@@ -75,8 +75,9 @@ def test_parameters_lump_the_tip_mass_into_the_last_link():
     P = chain_parameters(chain)
     L, m, c, inertia, M = chain.lengths, chain.masses, chain.com, chain.inertias, chain.tip_mass
     np.testing.assert_array_equal(P[:, 0], L)
-    np.testing.assert_allclose(P[:2, 1:], np.column_stack((m, m * c, inertia + m * c * c))[:2], rtol=1e-15)
-    np.testing.assert_allclose(P[2, 1:], [m[2] + M, m[2] * c[2] + M * L[2], inertia[2] + m[2] * c[2] ** 2
+    np.testing.assert_allclose(P[:2, 1:4], np.column_stack((m, m * c, inertia + m * c * c))[:2], rtol=1e-15)
+    np.testing.assert_array_equal(P[:, 4], chain.armature)
+    np.testing.assert_allclose(P[2, 1:4], [m[2] + M, m[2] * c[2] + M * L[2], inertia[2] + m[2] * c[2] ** 2
                                           + M * L[2] ** 2], rtol=1e-15)
     assert not P.flags.writeable
 

@@ -25,17 +25,23 @@ the chain's tip mass ``M`` lumped into the last link at ``(L_{n-1}, 0)``, is::
 and the cross products are ``crm(v) = [[0, 0, 0], [vy, 0, -w], [-vx, w, 0]]``,
 ``crf(v) = -crm(v)^T``. Gravity ``g`` along -y enters as the base acceleration
 ``a_base = (0, 0, g)`` (the usual fictitious upward acceleration). Parameters come packed
-as ``P[i] = (L_i, m, h, J)`` (:func:`redlink.dynamics.compiled.chain_parameters`).
+as ``P[i] = (L_i, m, h, J, J_a)`` (:func:`redlink.dynamics.compiled.chain_parameters`),
+``J_a`` the rotor inertia reflected to joint ``i`` (armature, kg·m²): it adds ``J_a qdd_i``
+to ``tau_i`` and ``J_a`` to ``M_ii`` (Featherstone 2008, §9.6), so in the ABA
+``D_i = U_i[0] + J_a``.
 
 Articulated-body algorithm (Featherstone 2008, Table 7.1), specialised to this chain:
 
 1. base → tip: ``v_i = X_i v_{i-1} + S qd_i``, ``c_i = crm(v_i) S qd_i = qd_i (0, v_iy, -v_ix)``,
    ``IA_i = I_i``, ``pA_i = crf(v_i) I_i v_i``;
-2. tip → base: ``U_i = IA_i S`` (first column), ``D_i = U_i[0]``, ``u_i = tau_i - pA_i[0]``;
-   ``Ia = IA_i - U_i U_i^T / D_i`` (first row and column vanish, so it is a 2 x 2 block
-   ``B``), ``pa = pA_i + Ia c_i + U_i u_i / D_i``; ``IA_{i-1} += X_i^T Ia X_i`` (with
-   ``b = E^T B E``: ``[[L² b_yy, L b_xy, L b_yy], [., b_xx, b_xy], [., ., b_yy]]``),
-   ``pA_{i-1} += X_i^T pa``;
+2. tip → base: ``U_i = IA_i S`` (first column), ``D_i = U_i[0] + J_a``, ``u_i = tau_i - pA_i[0]``;
+   ``Ia = IA_i - U_i U_i^T / D_i``, ``pa = pA_i + Ia c_i + U_i u_i / D_i``;
+   ``IA_{i-1} += X_i^T Ia X_i``, ``pA_{i-1} += X_i^T pa``. Without armature the first row
+   and column of ``Ia`` vanish, so it is a 2 x 2 block ``B`` and, with ``b = E^T B E``,
+   ``X^T Ia X = [[L² b_yy, L b_xy, L b_yy], [., b_xx, b_xy], [., ., b_yy]]``; with it the
+   first row ``(a00, a01, a02) = J_a / D_i (U_0, U_1, U_2)`` adds, with
+   ``alpha = E^T (a01, a02)``, ``(a00 + 2 L alpha_y, alpha_x, alpha_y)`` to the first row
+   (as in the CRBA below);
 3. base → tip: ``a'_i = X_i a_{i-1} + c_i``, ``qdd_i = (u_i - U_i^T a'_i) / D_i``,
    ``a_i = a'_i + S qdd_i``.
 
@@ -55,7 +61,7 @@ import numpy as np
 from numba import njit, types
 
 _VEC = types.Array(types.float64, 1, "A", readonly=True)   # q, qd, tau: any layout, read only
-_PAR = types.Array(types.float64, 2, "C", readonly=True)   # P (n, 4)
+_PAR = types.Array(types.float64, 2, "C", readonly=True)   # P (n, 5)
 _OUT = types.Array(types.float64, 1, "C")
 _W = types.Array(types.float64, 2, "C")
 
@@ -104,7 +110,9 @@ def aba_into(q, qd, tau, P, g, out, W):  # pragma: no cover  (compiled; tested t
         W[i, _P2] = w * hx
     # 2. articulated inertias and bias forces, tip to base.
     for i in range(n - 1, -1, -1):
-        d = W[i, _I00]
+        ja = P[i, 4]
+        u0 = W[i, _I00]
+        d = u0 + ja
         u = tau[i] - W[i, _P0]
         W[i, _U] = u
         if i == 0:
@@ -117,7 +125,7 @@ def aba_into(q, qd, tau, P, g, out, W):  # pragma: no cover  (compiled; tested t
         ud = u / d
         c1 = W[i, _C1]
         c2 = W[i, _C2]
-        f0 = W[i, _P0] + d * ud
+        f0 = W[i, _P0] + u0 * ud
         fx = W[i, _P1] + a11 * c1 + a12 * c2 + i01 * ud
         fy = W[i, _P2] + a12 * c1 + a22 * c2 + i02 * ud
         c = W[i, _C]
@@ -132,6 +140,17 @@ def aba_into(q, qd, tau, P, g, out, W):  # pragma: no cover  (compiled; tested t
         gy = s * fx + c * fy
         L = P[i - 1, 0]
         k = i - 1
+        if ja != 0.0:
+            # The first row of Ia, ja/d (u0, i01, i02), no longer vanishes.
+            r = ja / d
+            a01 = r * i01
+            a02 = r * i02
+            f0 += a01 * c1 + a02 * c2
+            al_x = c * a01 - s * a02
+            al_y = s * a01 + c * a02
+            W[k, _I00] += r * u0 + 2.0 * L * al_y
+            W[k, _I01] += al_x
+            W[k, _I02] += al_y
         W[k, _I00] += L * L * b22
         W[k, _I01] += L * b12
         W[k, _I02] += L * b22
@@ -153,7 +172,7 @@ def aba_into(q, qd, tau, P, g, out, W):  # pragma: no cover  (compiled; tested t
         nax = c * ax + s * ty + W[i, _C1]
         ay = -s * ax + c * ty + W[i, _C2]
         ax = nax
-        qdd = (W[i, _U] - (W[i, _I00] * aw + W[i, _I01] * ax + W[i, _I02] * ay)) / W[i, _I00]
+        qdd = (W[i, _U] - (W[i, _I00] * aw + W[i, _I01] * ax + W[i, _I02] * ay)) / (W[i, _I00] + P[i, 4])
         aw += qdd
         out[i] = qdd
 
@@ -214,7 +233,7 @@ def rnea(q, qd, qdd, P, g):  # pragma: no cover
 
     Base → tip ``v_i = X_i v_{i-1} + S qd_i``, ``a_i = X_i a_{i-1} + S qdd_i + crm(v_i) S qd_i``
     (``a_base = (0, 0, g)``), ``f_i = I_i a_i + crf(v_i) I_i v_i``; tip → base
-    ``tau_i = f_i[0]``, ``f_{i-1} += X_i^T f_i``.
+    ``tau_i = f_i[0] + J_a qdd_i``, ``f_{i-1} += X_i^T f_i``.
     """
     n = q.shape[0]
     F = np.empty((n, 3))
@@ -251,7 +270,7 @@ def rnea(q, qd, qdd, P, g):  # pragma: no cover
         F[i, 2] = m * ay + h * aw + w * hx
     out = np.empty(n)
     for i in range(n - 1, -1, -1):
-        out[i] = F[i, 0]
+        out[i] = F[i, 0] + P[i, 4] * qdd[i] if P[i, 4] != 0.0 else F[i, 0]
         if i > 0:
             c = cs[i, 0]
             s = cs[i, 1]
@@ -271,7 +290,7 @@ def crba(q, P):  # pragma: no cover
     3 x 3: with ``alpha = E^T (Ic_01, Ic_02)`` and ``b = E^T B E`` for the lower 2 x 2 block
     ``B``, the new first row is ``(Ic_00 + 2 L alpha_y + L² b_yy, alpha_x + L b_xy,
     alpha_y + L b_yy)``); then ``M_ii = Ic_i[0, 0]`` and ``M_ij = (X_{j+1}^T ... X_i^T Ic_i S)[0]``
-    for ``j < i``.
+    for ``j < i``; the armature adds ``J_a`` to ``M_ii``.
     """
     n = q.shape[0]
     Ic = np.empty((n, 6))
@@ -291,7 +310,7 @@ def crba(q, P):  # pragma: no cover
         f0 = Ic[i, 0]
         fx = Ic[i, 1]
         fy = Ic[i, 2]
-        M[i, i] = f0
+        M[i, i] = f0 + P[i, 4]
         for j in range(i, 0, -1):
             c = cs[j, 0]
             s = cs[j, 1]

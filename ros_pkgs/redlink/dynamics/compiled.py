@@ -74,13 +74,16 @@ def compiled_available() -> bool:
 
 
 def chain_parameters(chain: SerialChain) -> np.ndarray:
-    """Per-link constants ``P[i] = (L_i, m_i, h_i, J_i)`` (m, kg, kg·m, kg·m²), read only.
+    """Per-link constants ``P[i] = (L_i, m_i, h_i, J_i, J_a,i)`` (m, kg, kg·m, kg·m², kg·m²),
+    read only.
 
     ``h_i = m_i c_i`` and ``J_i = I_i + m_i c_i²`` (first and second moments about joint
-    i); the last link carries the tip mass ``M``: ``m += M``, ``h += M L``, ``J += M L²``.
+    i); the last link carries the tip mass ``M``: ``m += M``, ``h += M L``, ``J += M L²``;
+    ``J_a,i`` is joint i's rotor inertia (``chain.armature``).
     """
     L, m, c, inertia = chain.lengths, chain.masses, chain.com, chain.inertias
-    P = np.empty((chain.n, 4))
+    P = np.empty((chain.n, 5))
+    P[:, 4] = chain.armature
     P[:, 0] = L
     P[:, 1] = m
     P[:, 2] = m * c

@@ -157,6 +157,14 @@ class DynamicsModel:
         self.beta = beta
         self.beta_off = beta_off  # zero diagonal: C_k has no self term (sin 0 = 0)
         self.link_inertia = inertia.copy()
+        # Rotor inertia J (armature) in absolute rates: 1/2 qd^T J qd with qd = T^{-1} w gives
+        # T^{-T} J T^{-1}, tridiagonal: J_k + J_{k+1} on the diagonal, -J_{k+1} beside it.
+        J = chain.armature
+        self.armature_absolute = None
+        if J.any():
+            beside = np.diag(J[1:], 1)
+            self.armature_absolute = np.diag(J + np.append(J[1:], 0.0)) - beside - beside.T
+            self.armature_absolute.setflags(write=False)
         self.gravity_coeff = chain.gravity * a
         self.total_mass = float(m.sum() + chain.tip_mass)
         self._v0 = chain.gravity * self.total_mass * float(chain.base[1])
@@ -184,6 +192,8 @@ class DynamicsModel:
         # cos(phi_k - phi_l) = c_k c_l + s_k s_l, as two outer products.
         D = self.beta * (c[:, None] * c + s[:, None] * s)
         D[self._diag] += self.link_inertia
+        if self.armature_absolute is not None:
+            D += self.armature_absolute
         return D
 
     def _C(self, c: np.ndarray, s: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -297,7 +307,7 @@ def build_pinocchio_model(chain: SerialChain):
     joint i. Link i's inertia is ``Inertia(m_i, [c_i, 0, 0], diag(I_i/2, I_i/2, I_i))``
     (a planar lamina; only I_zz = I_i acts in planar motion). The tip mass is a point
     body at ``(L_{n-1}, 0, 0)`` on the last joint, and an operational frame ``"tip"``
-    marks the end effector.
+    marks the end effector. The rotor inertias go to ``model.armature``.
     """
     pin = _import_pinocchio()
     model = pin.Model()
@@ -316,6 +326,7 @@ def build_pinocchio_model(chain: SerialChain):
         model.appendBodyToJoint(jid, pin.Inertia(chain.tip_mass, np.zeros(3), np.zeros((3, 3))), placement)
     model.addFrame(pin.Frame("tip", jid, placement, pin.FrameType.OP_FRAME))
     model.gravity = pin.Motion(np.array([0.0, -chain.gravity, 0.0]), np.zeros(3))
+    model.armature = np.array(chain.armature, dtype=float)
     return model
 
 

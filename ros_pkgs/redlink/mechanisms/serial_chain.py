@@ -171,6 +171,11 @@ class SerialChain:
         the link's inertia about its centre of mass is ``m_i k_i**2``. Default L_i/√12
         (a slender rod). Give ``inertias`` instead to set ``I_i`` (kg·m²) directly.
     tip_mass : point mass M at the end effector (kg), >= 0 (the report's payload).
+    armature : (n,) rotor inertia reflected to joint i (kg·m²), >= 0: a motor's rotor
+        inertia times its gear ratio squared, ``J_r N²``. It adds ``1/2 J_i qd_i²`` to the
+        kinetic energy, so ``M(q) + diag(J)`` is the mass matrix (Featherstone 2008, §9.6;
+        Pinocchio's ``Model.armature``, MuJoCo's joint ``armature``). One value sets every
+        joint; default 0 (no motor modelled).
     q_min, q_max : (n,) joint position limits (rad). Default ±π.
     qd_max : (n,) joint speed limits (rad/s), > 0. Default inf.
     tau_max : (n,) joint torque limits (N·m), > 0. Default inf.
@@ -185,6 +190,7 @@ class SerialChain:
     gyration: np.ndarray | None = None
     inertias: np.ndarray | None = None
     tip_mass: float = 0.0
+    armature: np.ndarray | float | None = None
     q_min: np.ndarray | None = None
     q_max: np.ndarray | None = None
     qd_max: np.ndarray | None = None
@@ -214,6 +220,10 @@ class SerialChain:
         with np.errstate(divide="ignore", invalid="ignore"):
             put("gyration", np.where(self.masses > 0, np.sqrt(inertias / np.where(self.masses > 0, self.masses, 1.0)), 0.0))
         put("tip_mass", finite_float("tip_mass", self.tip_mass, low=0.0, unit="kg"))
+        armature = np.zeros(n) if self.armature is None else self.armature
+        if np.size(armature) == 1:
+            armature = np.full(n, np.ravel(np.asarray(armature, dtype=float))[0])
+        put("armature", finite_array("armature", armature, size=n, low=0.0, unit="kg·m²"))
         for key, value in actuator_limits(self.q_min, self.q_max, self.qd_max, self.tau_max, n).items():
             put(key, value)
         put("base", finite_array("base", self.base, size=2, unit="m"))
@@ -221,7 +231,7 @@ class SerialChain:
         put("_lengths_list", [float(v) for v in self.lengths])
         put("_base_x", float(self.base[0]))
         put("_base_y", float(self.base[1]))
-        for arr in (self.lengths, self.masses, self.com, self.inertias, self.gyration,
+        for arr in (self.lengths, self.masses, self.com, self.inertias, self.gyration, self.armature,
                     self.q_min, self.q_max, self.qd_max, self.tau_max, self.base):
             arr.setflags(write=False)
 
@@ -243,7 +253,7 @@ class SerialChain:
 
     def replace(self, **changes: Any) -> "SerialChain":
         """A copy with some parameters changed (e.g. a controller model with a wrong tip mass)."""
-        kwargs = {k: getattr(self, k) for k in ("lengths", "masses", "com", "tip_mass", "q_min", "q_max",
+        kwargs = {k: getattr(self, k) for k in ("lengths", "masses", "com", "tip_mass", "armature", "q_min", "q_max",
                                                  "qd_max", "tau_max", "base", "gravity", "name")}
         kwargs["inertias"] = self.inertias
         if "gyration" in changes:
@@ -415,6 +425,7 @@ class SerialChain:
         return {"name": self.name, "n": self.n, "lengths": self.lengths.tolist(),
                 "masses": self.masses.tolist(), "com": self.com.tolist(),
                 "inertias": self.inertias.tolist(), "tip_mass": self.tip_mass,
+                "armature": self.armature.tolist(),
                 "q_min": self.q_min.tolist(), "q_max": self.q_max.tolist(),
                 "qd_max": self.qd_max.tolist(), "tau_max": self.tau_max.tolist(),
                 "base": self.base.tolist(), "gravity": self.gravity}
