@@ -161,12 +161,17 @@ def cmd_goal(args) -> int:
 
 def cmd_simulate(args) -> int:
     from redlink.runner import run, summary
+    from redlink.validation import ParameterError
     cfg = _load(args)
-    result = run(cfg)
-    print(f"redlink: {cfg['scenario.name']} through redlink.runner (no ROS)")
-    _print_summary(summary(result))
-    if args.json:
+    try:
+        result = run(cfg)
+    except ParameterError as err:    # a value only the built mechanism, resolver or controller can check
+        raise _bad_input(err)
+    if args.json:          # the summary alone, one JSON object, for a pipe (as redlink analyze --json)
         print(json.dumps(summary(result)))
+    else:
+        print(f"redlink: {cfg['scenario.name']} through redlink.runner (no ROS)")
+        _print_summary(summary(result))
     return 0 if result.ok else 1
 
 
@@ -476,7 +481,7 @@ def main(argv=None) -> int:
     p = sub.add_parser("simulate", help="run a scenario through redlink.runner in one process, no ROS")
     p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
     p.add_argument("--set", action="append", metavar="KEY=VALUE")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object only")
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("record", help="record topics of a running system (Ctrl-C to stop)")
     p.add_argument("topics", nargs="*", help="topics (default: every topic)")
