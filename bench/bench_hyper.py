@@ -72,9 +72,15 @@ PINOCCHIO_MAX_N = 500
 SIZE_OVERRIDES = {1000: {"resolver.gain": 2.5}}
 
 
+#: The path's duration (s) and the rotor inertia per joint (kg·m², none by default); set
+#: from the command line (``--path-duration``, ``--armature``).
+PATH = {"duration": 4.0, "armature": []}
+
+
 def scenario(n: int, duration: float, q0=None) -> dict:
     over = {"mechanism.preset": "uniform", "mechanism.n": n, "mechanism.reach": 0.5,
-            "trajectory.kind": "lecture", "trajectory.name": "B", "trajectory.duration": 4.0,
+            "mechanism.armature": PATH["armature"],
+            "trajectory.kind": "lecture", "trajectory.name": "B", "trajectory.duration": PATH["duration"],
             "trajectory.hold": 0.0, "resolver.method": "gradient_projection", "resolver.objective": "manipulability",
             "resolver.gain": 5.0, "controller.omega_n": 30.0, "sim.duration": duration,
             "scenario.name": f"hyper_uniform{n}", **SIZE_OVERRIDES.get(n, {})}
@@ -176,7 +182,11 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=500, help="control periods timed in process")
     parser.add_argument("--sizes", type=int, nargs="*", default=list(SIZES))
     parser.add_argument("--bags", default="bags/bench_hyper", help="where the stack runs are recorded")
+    parser.add_argument("--path-duration", type=float, default=4.0, help="trajectory B's duration (s)")
+    parser.add_argument("--armature", type=float, default=None,
+                        help="rotor inertia of every joint (kg·m², mechanism.armature; default none)")
     args = parser.parse_args(argv)
+    PATH.update(duration=args.path_duration, armature=[] if args.armature is None else [args.armature])
     bags = pathlib.Path(args.bags).resolve()
     starts, start_seconds = start_configurations(args.sizes, args.duration)
     rows = []
@@ -193,7 +203,8 @@ def main(argv=None):
     print()
     print(f"python {platform.python_version()}, numpy {numpy.__version__}, pinocchio {pinocchio.__version__}, "
           f"{platform.machine()}; in process: median of {args.steps} control periods; stack: "
-          f"{args.duration:g} s simulated ({int(round(args.duration / 1e-3))} periods), lockstep, 5 processes")
+          f"{args.duration:g} s simulated ({int(round(args.duration / 1e-3))} periods) of B over {args.path_duration:g} s, "
+          f"armature {args.armature if args.armature is not None else 'none'}, lockstep, 5 processes")
     print()
     print("| n | resolver step, in process (µs) | resolver solve_time in the stack, median (µs) | "
           "controller compute, in process (µs) | plant step, in process (µs) | real-time factor, lockstep "

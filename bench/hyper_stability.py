@@ -14,6 +14,8 @@ computed torque ω_n = 30 rad/s; dt = 1 ms; ``trajectory.hold`` 0):
    predicts for either hold point (:func:`~redlink.control.stability.held_torque_radius`)
    and the radius measured on the whole loop (controller + RK4 plant) by central
    differences of one period: above 1 the loop diverges.
+   ``--along midpoint`` analyses the states of the ``midpoint`` run instead; ``--armature J``
+   gives every joint the rotor inertia J (``mechanism.armature``).
 3. With ``--resolver-gains``: the largest |eigenvalue| of the gradient-projection
    resolver's own setpoint map ``q_k -> q_{k+1}`` at the path start (central differences of
    one ``step`` from ``reset(q)``), per gain: above 1 the reference itself diverges (the
@@ -41,8 +43,9 @@ from redlink.dynamics.backends import make_dynamics
 from redlink.runner import run, summary
 
 
-def scenario(n: int, duration: float, hold_point: str, q0=None, dt: float = 1e-3) -> dict:
+def scenario(n: int, duration: float, hold_point: str, q0=None, dt: float = 1e-3, armature=None) -> dict:
     over = {"mechanism.preset": "uniform", "mechanism.n": n, "mechanism.reach": 0.5,
+            "mechanism.armature": [] if armature is None else [armature],
             "trajectory.kind": "lecture", "trajectory.name": "B", "trajectory.duration": duration,
             "trajectory.hold": 0.0, "resolver.method": "gradient_projection",
             "resolver.objective": "manipulability", "resolver.gain": 5.0, "controller.omega_n": 30.0,
@@ -96,13 +99,18 @@ def main(argv=None):
     parser.add_argument("--dt", type=float, default=1e-3, help="control period sim.dt (s)")
     parser.add_argument("--steps", default="100,200,300,350,380", help="steps of the sample run to analyse")
     parser.add_argument("--resolver-gains", default="", help="gains at which to measure the resolver's setpoint map")
+    parser.add_argument("--armature", type=float, default=None,
+                        help="rotor inertia of every joint (kg·m², mechanism.armature; default none)")
+    parser.add_argument("--along", choices=("sample", "midpoint"), default="sample",
+                        help="the run whose states the table analyses")
     args = parser.parse_args(argv)
-    base = scenario(args.n, args.duration, "midpoint", dt=args.dt)
+    base = scenario(args.n, args.duration, "midpoint", dt=args.dt, armature=args.armature)
     mech = sc.build_mechanism(base)
     t0 = time.perf_counter()
     q0, _ = sc.initial_state(base, mech, sc.build_trajectory(base))
     print(f"uniform{args.n}: start configuration in {time.perf_counter() - t0:.1f} s; trajectory B over "
-          f"{args.duration:g} s, dt = {args.dt:g} s, omega_n = 30 rad/s")
+          f"{args.duration:g} s, dt = {args.dt:g} s, omega_n = 30 rad/s, armature "
+          f"{'none' if args.armature is None else f'{args.armature:g} kg·m²'}")
     for gain in (float(v) for v in args.resolver_gains.split(",") if v):
         print(f"  resolver.gain {gain:g}: setpoint map at the path start, largest |eigenvalue| "
               f"{resolver_map_radius(base, mech, q0, gain):.4f}", flush=True)
@@ -110,7 +118,7 @@ def main(argv=None):
         return
     runs = {}
     for hold_point in ("sample", "midpoint"):
-        cfg = scenario(args.n, args.duration, hold_point, q0, args.dt)
+        cfg = scenario(args.n, args.duration, hold_point, q0, args.dt, args.armature)
         result = run(cfg)
         s = summary(result)
         runs[hold_point] = (cfg, result)
@@ -118,7 +126,8 @@ def main(argv=None):
         print(f"  hold_point {hold_point:8s}: {s['steps']} steps, {end}; tracking error max "
               f"{s['tracking_error_max_m']:.3g} m, joint error max {s['joint_error_max_rad']:.3g} rad, "
               f"|qd| max {np.abs(result.qd).max():.3g} rad/s (reference {np.abs(result.qd_des).max():.3g})")
-    cfg, result = runs["sample"]
+    cfg, result = runs[args.along]
+    print(f"  the table: states of the {args.along} run")
     model = make_dynamics(mech, "numpy")
     kp = kd = None
     wn = cfg["controller.omega_n"]
