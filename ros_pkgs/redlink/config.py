@@ -190,7 +190,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("resolver.mode", "str", "continuation", "Optimum configuration: continuation (warm start) or global "
        "(multi-start at every point).", choices=("continuation", "global")),
     _p("resolver.elbow", "int", 1, "2R branch of the first two joints: 1 (lecture) or -1.", low=-1, high=1),
-    _p("resolver.gain", "float", 1.0, "Gradient projection: null-space gain k.", low=0.0, dynamic=True),
+    _p("resolver.gain", "float", 1.0, "Gradient projection: null-space gain k; one whose self-motion step is "
+       "unstable for the arm (k*dt*mu >= 2, measured at the start and at a change) is refused with the limit.",
+       low=0.0, dynamic=True),
     _p("resolver.damping", "float", 0.01, "Gradient projection: largest damping factor lambda.", "m", low=0.0),
     _p("resolver.singular_epsilon", "float", 0.01, "Gradient projection: smallest singular value below which "
        "damping starts.", "m", low=0.0),

@@ -243,6 +243,8 @@ def run(cfg: Mapping[str, Any], progress: Callable[[int, int], None] | None = No
                                    cfg["sim.saturation_time"], dt, mech.tau_max)
         tracking = tracking if tracking.enabled else None
     q0, qd0 = sc.initial_state(cfg, mech, traj)
+    if not sc.is_joint_space(cfg):
+        sc.check_self_motion_gain(cfg, mech, q0, traj.sample(0.0, index=0))
     return closed_loop(mech, setpoints, sc.build_controller(cfg, mech), sc.build_plant(cfg, mech), steps, dt, q0, qd0,
                        failures=sc.build_failure_schedule(cfg, mech, steps), tracking=tracking, cfg=cfg,
                        progress=progress)

@@ -116,6 +116,36 @@ def build_resolver(cfg: Mapping[str, Any], mechanism) -> RedundancyResolver:
     return resolver
 
 
+#: λ below −1 − this is refused (:func:`check_self_motion_gain`): the power iteration's
+#: estimate of a flat direction at −1 is not an instability.
+SELF_MOTION_MARGIN = 1e-3
+
+
+def check_self_motion_gain(cfg: Mapping[str, Any], mechanism, q, target) -> float | None:
+    """Refuse a gradient-projection ``resolver.gain`` whose self-motion step is unstable at
+    ``q`` for ``target`` (k·dt·μ >= 2: the setpoint map's dominant eigenvalue λ below −1,
+    :func:`redlink.redundancy.gradient_projection.self_motion_multiplier` on a resolver
+    built from ``cfg``); returns λ, or None where there is nothing to check (another
+    method, gain 0, a closed chain). The largest stable gain there is 2k / (1 − λ).
+    Raises :class:`ParameterError` naming ``resolver.gain``."""
+    from .redundancy.gradient_projection import self_motion_multiplier
+    gain = cfg.get("resolver.gain", 0.0)
+    if cfg.get("resolver.method") != "gradient_projection" or not gain > 0.0 or isinstance(mechanism, ClosedChain):
+        return None
+    dt = cfg["sim.dt"]
+    lam = self_motion_multiplier(build_resolver(cfg, mechanism), q, target, dt)
+    if lam == -math.inf:
+        raise ParameterError("resolver.gain", gain, (
+            f"a smaller gain for this arm and objective at sim.dt = {dt:g} s: the self-motion step k·dt·μ must stay "
+            f"below 2, and here one step of it alone leaves the task (the resolver holds its setpoint)"))
+    if lam < -1.0 - SELF_MOTION_MARGIN:
+        raise ParameterError("resolver.gain", gain, (
+            f"below {2.0 * gain / (1.0 - lam):.3g} for this arm and objective at sim.dt = {dt:g} s: the self-motion "
+            f"step k·dt·μ must stay below 2, and here the setpoint map multiplies a deviation along the task "
+            f"manifold by {lam:.3g} per period (stable above -1), so the reference itself would diverge"))
+    return lam
+
+
 def is_joint_space(cfg: Mapping[str, Any]) -> bool:
     """True for the report's joint-space demand (no CP path, no resolver)."""
     return cfg["trajectory.kind"] == "demand_filter"

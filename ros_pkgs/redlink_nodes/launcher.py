@@ -382,12 +382,16 @@ def with_start_configuration(cfg: dict) -> dict:
     resolver each (which also spares them importing scipy's optimizers: 0.4-0.7 s of each
     node's start-up). The same function on the same values gives the same floats, which
     the parameters file carries exactly (YAML writes a float's shortest round-trip form), so
-    a run stays equal to :mod:`redlink.runner` with ``sim.q0`` empty."""
-    if cfg["sim.q0"] or sc.is_joint_space(cfg):
+    a run stays equal to :mod:`redlink.runner` with ``sim.q0`` empty. A gradient-projection
+    gain whose self-motion is unstable there is refused here, before any process starts
+    (:func:`redlink.scenario.check_self_motion_gain`)."""
+    if sc.is_joint_space(cfg):
         return cfg
     mechanism = sc.build_mechanism(cfg)
-    q0, _ = sc.initial_state(cfg, mechanism, sc.build_trajectory(cfg))
-    return dict(cfg, **{"sim.q0": [float(v) for v in q0]})
+    trajectory = sc.build_trajectory(cfg)
+    q0, _ = sc.initial_state(cfg, mechanism, trajectory)      # a given sim.q0: only checked
+    sc.check_self_motion_gain(cfg, mechanism, q0, trajectory.sample(0.0, index=0))
+    return cfg if cfg["sim.q0"] else dict(cfg, **{"sim.q0": [float(v) for v in q0]})
 
 
 def launch(cfg: dict, *, bags_dir: str | os.PathLike = "bags", single_process: bool = False,

@@ -49,7 +49,7 @@ from redlink.redundancy import ResolverStatus
 from redlink.trajectory import CartesianSample
 from redlink.control.setpoint_hold import HOLD_AFTER
 from redlink.trajectory.continuity import TargetGate, path_limits
-from redlink.goals import GoalLimits
+from redlink.goals import GoalLimits, hold_sample
 import numpy as np
 
 from . import conversions as cv
@@ -72,6 +72,9 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         steps = sc.step_count(cfg, self.trajectory)
         schedule = self.build("failures", lambda: sc.build_failure_schedule(cfg, self.mechanism, steps))
         self.resolver.reset(q0)
+        # A node started on its own (ros2 run) checks its gain as the launcher does.
+        self.build("resolver.gain", lambda: sc.check_self_motion_gain(cfg, self.mechanism, q0,
+                                                                      self.trajectory.sample(0.0, index=0)))
         # A standing stack holds for minutes between goals: the same target at rest, answered
         # by the same setpoint at rest without a solve (RedundancyResolver.resolve).
         self.resolver.hold_at_rest = bool(cfg["sim.standing"])
@@ -126,6 +129,11 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         # old solution to the new one over resolver.blend_time (RedundancyResolver.change).
         objective = sc.build_objective(cfg) if any(k.startswith("resolver.objective") for k in changes) else None
         gain = changes.get("resolver.gain") if hasattr(self.resolver, "gain") else None
+        if (objective is not None or gain is not None) and getattr(self.resolver, "q", None) is not None:
+            # The new gain or objective's self-motion at the current setpoint, held there.
+            x, y, phi = sc.end_effector_pose(self.mechanism, self.resolver.q)
+            sc.check_self_motion_gain(cfg, self.mechanism, self.resolver.q,
+                                      hold_sample([x, y], phi, cfg["trajectory.posture"] != "free"))
 
         def mutate(resolver):
             if objective is not None:

@@ -6,7 +6,10 @@
   running stack's /redundancy_resolver: the setpoints blend (no jump) and the run
   finishes; ``controller.omega_n = 1e6`` is refused with the stability bound as reason;
 * ``mechanism.tau_max`` too small with gravity: the run stops "tracking impossible" with
-  the simulator's exit code 6 instead of "finished".
+  the simulator's exit code 6 instead of "finished";
+* a gradient-projection gain whose self-motion step is unstable for the arm (issue 16: the
+  1000-link arm at gain 5; here a 20-link arm at 10000, limit 6.38e3) is refused at start
+  by the launcher and by the node, and at run time.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ PARAMS = SCENARIO_DIR / "lecture_4r_B.yaml"
     ("redundancy_resolver", ["-p", "mechanism.n:=1001", "-p", "mechanism.preset:=uniform"], "mechanism.n"),
     ("redundancy_resolver", ["-p", "resolver.elbow:=2"], "resolver.elbow"),
     ("computed_torque_controller", ["-p", "controller.omega_n:=1e6"], "controller.omega_n"),
+    ("redundancy_resolver", ["-p", "mechanism.preset:=uniform", "-p", "mechanism.n:=20", "-p",
+                             "resolver.method:=gradient_projection", "-p", "resolver.gain:=10000.0"], "resolver.gain"),
     ("computed_torque_controller", ["-p", "controller.omega:=20.0"], "controller.omega"),
     ("trajectory_generator", ["-p", "trajectory.duraton:=2.0"], "trajectory.duraton"),
 ])
@@ -58,6 +63,8 @@ def test_malformed_params_file_is_one_line_and_exit_2(procs, run_dir):
     (["run", "BAD_YAML"], "not allowed: expected valid YAML"),
     (["run", "lecture_4r_B", "--set", "sim.dt=[1,"], "sim.dt = '[1,'"),
     (["run", "lecture_4r_B", "--set", "controller.omega_n=1e6"], "omega_n*dt"),
+    (["run", "lecture_4r_B", "--set", "mechanism.preset=uniform", "--set", "mechanism.n=20", "--set",
+      "resolver.method=gradient_projection", "--set", "resolver.gain=10000"], "k·dt·μ must stay below 2"),
     (["record", "-o", "BAGDIR"], None),
 ])
 def test_cli_bad_input_is_one_line_and_exit_2(run_dir, ros_env, argv, what):
@@ -127,3 +134,30 @@ def test_too_small_torque_limit_is_tracking_impossible(procs, run_dir, domain_id
     data = read_bag(find_bag(bags), ["/diagnostics"])
     status = final_status(data)
     assert status.message.startswith("tracking impossible at t = ") and "sim.tracking_error_max" in status.message
+
+
+def test_run_time_unstable_self_motion_gain_is_refused(procs, probe, run_dir, domain_id):
+    """``ros2 param set /redundancy_resolver resolver.gain 10000`` on a running 20-link arm
+    (gradient projection at 50): refused, the self-motion step at the current setpoint
+    being unstable; 1000 is taken (and blended in); the run finishes."""
+    from rosgraph_msgs.msg import Clock
+
+    from redlink_nodes.base import PIPELINE_QOS
+    sets = {"mechanism.preset": "uniform", "mechanism.n": 20, "resolver.method": "gradient_projection",
+            "resolver.objective": "manipulability", "resolver.gain": 50.0, "trajectory.kind": "lecture",
+            "trajectory.name": "B", "trajectory.duration": 3.0}
+    bags = run_dir / "bags"
+    run = procs.start_python(cli_args("lecture_4r_B", sets, bags, domain_id), name="redlink")
+    clock = probe.listen(Clock, "/clock", PIPELINE_QOS)
+    probe.spin_until(lambda: clock and clock[-1].clock.sec >= 1 or not run.alive(), timeout=RUN_TIMEOUT,
+                     message="1 s of simulated time")
+    assert run.alive(), run.output()
+    res = probe.set_parameter("redundancy_resolver", "resolver.gain", 10000.0)
+    assert not res.successful and "resolver.gain = 10000" in res.reason, res.reason
+    assert "k·dt·μ must stay below 2" in res.reason, res.reason
+    assert probe.get_parameter("redundancy_resolver", "resolver.gain") == 50.0
+    res = probe.set_parameter("redundancy_resolver", "resolver.gain", 1000.0)
+    assert res.successful, res.reason
+    assert run.wait(timeout=RUN_TIMEOUT) == 0, run.output()
+    _, states = _setpoints(find_bag(bags))
+    assert any("blending" in s.status_text for s in states)

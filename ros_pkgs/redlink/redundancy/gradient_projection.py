@@ -25,7 +25,10 @@ on a uniform 1000-link arm at the start of trajectory B, w = 13.6 and μ ≈ 700
 eigenvalue is −2.49 at k = 5 (the reference diverges in 15 periods), −1.09 at k = 3; at
 k = 2.5 the largest |eigenvalue| is 1.000 (directions along which w is flat; the curved one
 is at 1 − 2.5·10⁻³·700 ≈ −0.74): k < 2.9 at dt = 1 ms. At n = 500 the eigenvalues stay in
-[0, 1] at k = 5.
+[0, 1] at k = 5. :func:`self_motion_multiplier` measures the map's dominant eigenvalue λ at a
+configuration (power iteration, 2 steps per iteration: 34 ms at n = 1000), and
+:func:`redlink.scenario.check_self_motion_gain` refuses a gain with λ < −1 at the start
+configuration, and at a run-time change, naming the largest stable one, 2k / (1 − λ).
 
 Failed joints (:meth:`~redlink.redundancy.base.RedundancyResolver.set_failed_joints`):
 J is replaced by ``J W`` (failed columns zeroed) and ∇Φ by ``W ∇Φ`` in every pass, so the
@@ -61,6 +64,54 @@ _JACOBIAN_GRADIENTS = (Manipulability, PostureManipulability)
 _NAN = float("nan")
 #: The kernel's objective codes (∇Φ computed inside it), others give ∇Φ themselves.
 _KINDS = {Manipulability: sk.MANIPULABILITY, PostureManipulability: sk.POSTURE_MANIPULABILITY}
+
+
+def self_motion_multiplier(resolver, q, target, dt: float, iterations: int = 60, eps: float = 1e-7,
+                           seed: int = 0) -> float:
+    """The dominant eigenvalue λ of the setpoint map ``q ↦ step(target, dt).q`` at ``q``.
+
+    Power iteration on central differences of one step from ``resolver.reset(q ± eps v)``
+    (the resolver is a probe: its state is overwritten); λ is signed by the Rayleigh
+    quotient. Along the task manifold λ = 1 − k·dt·μ for the most curved direction
+    (module docstring): the self-motion is stable while λ > −1; directions where Φ is flat
+    give λ ≈ 1. One eigenvalue that stands out (an unstable one below −1 against the flat
+    directions' ≈ 1) is found to 1e-4 in 60 iterations; where they crowd below 1 the result
+    is one of them, which is all a stability check needs. Deterministic (``seed``).
+
+    A step the resolver refuses (it holds its setpoint: with a gain far too large the
+    self-motion alone leaves the task faster than the Newton steps bring it back) would
+    make the map look like the identity; it gives ``-inf`` instead.
+    """
+    q = np.asarray(q, dtype=float)
+    v = np.random.default_rng(seed).standard_normal(q.shape[0])
+    v /= np.linalg.norm(v)
+    lam = 0.0
+
+    class Refused(Exception):
+        pass
+
+    def step(x):
+        resolver.reset(x)
+        out = resolver.step(target, dt)
+        if out.held or not out.has_setpoint:
+            raise Refused
+        return out.q
+
+    try:
+        step(q)
+    except Refused:
+        return -math.inf
+    for _ in range(iterations):
+        try:
+            w = (step(q + eps * v) - step(q - eps * v)) / (2.0 * eps)
+        except Refused:
+            return -math.inf
+        size = float(np.linalg.norm(w))
+        if not (size > 0.0 and math.isfinite(size)):
+            return 0.0 if size == 0.0 else math.inf
+        lam = math.copysign(size, float(w @ v))
+        v = w / size
+    return lam
 
 
 def damping_squared(G: np.ndarray, damping: float, singular_epsilon: float) -> float:
