@@ -73,12 +73,26 @@ def _load(args):
         raise _bad_input(ParameterError("scenario", args.scenario, f"a readable YAML file ({err.strerror})"))
 
 
+#: Longer lists are printed as their first and last entries and their length: a 1000-link
+#: arm's torque peaks or final configuration would fill a screen (--json has them all).
+SUMMARY_LIST_MAX = 12
+
+
+def _short_list(items: list) -> str:
+    if len(items) <= SUMMARY_LIST_MAX:
+        return "[" + ", ".join(items) + "]"
+    return "[" + ", ".join(items[:4]) + ", …, " + ", ".join(items[-2:]) + f"] ({len(items)} values)"
+
+
 def _print_summary(summary: dict) -> None:
     for key, value in summary.items():
         if isinstance(value, float):
             value = f"{value:.6g}"
         elif isinstance(value, list) and value and isinstance(value[0], float):
-            value = "[" + ", ".join(f"{v:.4g}" for v in value) + "]"
+            value = _short_list([f"{v:.4g}" for v in value])
+        elif isinstance(value, dict):     # the simulator's status values: a configuration comes as a string
+            value = {k: _short_list(v[1:-1].split(", ")) if isinstance(v, str) and v.startswith("[")
+                     and v.endswith("]") and v.count(",") >= SUMMARY_LIST_MAX else v for k, v in value.items()}
         print(f"  {key}: {value}")
 
 

@@ -27,3 +27,14 @@ def test_a_bad_mechanism_value_is_one_line_and_exit_2():
     assert out.returncode == 2 and len(lines) == 1, out.stderr
     assert "mechanism.armature" in lines[0] and ">= 0" in lines[0], lines
     assert out.stdout == ""
+
+
+def test_long_lists_are_printed_short_and_json_keeps_them():
+    """A 30-link arm's 30 torque peaks: the first four, the last two and the count on
+    screen; all 30 in --json."""
+    sets = ["--set", "mechanism.preset=uniform", "--set", "mechanism.n=30", "--set",
+            "resolver.method=gradient_projection", "--set", "sim.duration=0.05"]
+    out = simulate(*sets)
+    line = next(ln for ln in out.stdout.splitlines() if "torque_peak_Nm" in ln)
+    assert out.returncode == 0 and line.endswith("(30 values)") and line.count(",") == 6, line
+    assert len(json.loads(simulate("--json", *sets).stdout)["torque_peak_Nm"]) == 30
