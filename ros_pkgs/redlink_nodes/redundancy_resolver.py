@@ -129,7 +129,8 @@ class RedundancyResolverNode(ShutdownMixin, RedlinkNode):
         # old solution to the new one over resolver.blend_time (RedundancyResolver.change).
         objective = sc.build_objective(cfg) if any(k.startswith("resolver.objective") for k in changes) else None
         gain = changes.get("resolver.gain") if hasattr(self.resolver, "gain") else None
-        if (objective is not None or gain is not None) and getattr(self.resolver, "q", None) is not None:
+        if (objective is not None or gain is not None) and cfg["resolver.method"] == "gradient_projection" \
+                and getattr(self.resolver, "q", None) is not None:
             # The new gain or objective's self-motion at the current setpoint, held there.
             x, y, phi = sc.end_effector_pose(self.mechanism, self.resolver.q)
             sc.check_self_motion_gain(cfg, self.mechanism, self.resolver.q,
