@@ -238,14 +238,25 @@ _TRAIL_FMA = _trail(1)
 _TRAIL_JT = _trail(4)
 
 
+#: Arrays longer than this are checked by numpy: ``math.isfinite`` over the values is
+#: faster for a few numbers (0.46 against 2.5 µs for two of 4), numpy for many (14 against
+#: 122 µs for two of 1000: a 1000-link arm's state).
+FINITE_LOOP_MAX = 64
+
+
 def finite(*arrays) -> bool:
     """True when every number in ``arrays`` (floats, sequences or 1-D ndarrays) is finite.
 
-    ``math.isfinite`` over the values: for the few numbers of a message this is faster
-    than a numpy reduction (no temporary arrays, no ufunc dispatch)."""
+    ``math.isfinite`` over the values for the few numbers of most messages (no temporary
+    arrays, no ufunc dispatch); one numpy reduction per array beyond
+    :data:`FINITE_LOOP_MAX` values."""
     isfinite = math.isfinite
     for a in arrays:
         if isinstance(a, np.ndarray):
+            if a.size > FINITE_LOOP_MAX:
+                if not np.isfinite(a).all():
+                    return False
+                continue
             a = a.tolist()
         elif not isinstance(a, (list, tuple)):
             if not isfinite(a):

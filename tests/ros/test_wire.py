@@ -534,6 +534,14 @@ def test_finite():
         assert not wire.finite(bad)
         assert not wire.finite(np.array([0.0]), np.float64(bad))
     assert wire.finite(np.array([1e308, 1e308]))        # no sum that overflows
+    # Long arrays take numpy's path: the same answers, wherever the bad value sits.
+    long = np.ones(wire.FINITE_LOOP_MAX + 1)
+    assert wire.finite(long, long.copy()) and wire.finite(np.full(1000, 1e308))
+    for bad in (math.nan, math.inf, -math.inf):
+        for where in (0, wire.FINITE_LOOP_MAX):
+            spoilt = long.copy()
+            spoilt[where] = bad
+            assert not wire.finite(spoilt) and not wire.finite(long, spoilt) and not wire.finite(spoilt, 1.0)
 
 
 def test_layout_caches_are_bounded():
