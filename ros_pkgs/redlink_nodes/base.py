@@ -507,6 +507,60 @@ def _sigterm_as_interrupt(signum, frame):
 #: Wall time a stopping node waits for its last messages to be acknowledged (s).
 FLUSH_TIMEOUT = 5.0
 
+#: The topics a run records (comma-separated, as the recorder is given them), set by the
+#: launcher in its nodes' environment when the run records; empty otherwise.
+RECORDED_ENV = "REDLINK_RECORDED"
+#: Names of the nodes whose readers are the recorder's (it takes on a helper node).
+RECORDER_READERS = ("_recorder_taker", "recorder")
+#: Wall time a node across hosts waits for the recorder's readers to be discovered (s).
+RECORDER_DISCOVERY_TIMEOUT = 10.0
+
+
+def publishers_awaiting_recorder(node: Node) -> list:
+    """Across hosts (``REDLINK_DDS_INTERFACE``) in a recorded run: ``node``'s publishers on
+    recorded topics whose recorder reader this process has not discovered yet.
+
+    A writer only waits for the acknowledgements of the readers it has matched: a recorder
+    on another host that this process had not discovered yet (discovery packets lost on a
+    lossy network) got none of a controller's 600 messages, and the controller stopped
+    without waiting (tests/ros/test_multi_host.py, about 1 run in 3). Topics compare by
+    their last name, so that an arm's namespace does not matter."""
+    from .ros_env import DDS_INTERFACE_ENV
+    recorded = {t.rstrip("/").rsplit("/", 1)[-1] for t in os.environ.get(RECORDED_ENV, "").split(",") if t}
+    if not recorded or not os.environ.get(DDS_INTERFACE_ENV):
+        return []
+    out = []
+    for pub in list(node.publishers):
+        try:
+            if pub.topic_name.rsplit("/", 1)[-1] not in recorded:
+                continue
+            infos = node.get_subscriptions_info_by_topic(pub.topic_name)
+        except Exception:  # noqa: BLE001 - the publisher or the context is already gone
+            continue
+        if not any(i.node_name in RECORDER_READERS for i in infos):
+            out.append(pub)
+    return out
+
+
+def await_recorder(node: Node, timeout: float = RECORDER_DISCOVERY_TIMEOUT) -> list[str]:
+    """Wait until the recorder's reader is discovered on every recorded topic ``node``
+    publishes (:func:`publishers_awaiting_recorder`), at most ``timeout`` s; the topics
+    still without it (logged)."""
+    import time
+    start = time.monotonic()
+    waiting = first = publishers_awaiting_recorder(node)
+    while waiting and time.monotonic() < start + timeout:
+        time.sleep(0.05)
+        waiting = publishers_awaiting_recorder(node)
+    missing = [p.topic_name for p in waiting]
+    if missing:
+        node.get_logger().warning(f"the recorder's reader of {', '.join(missing)} not discovered within "
+                                  f"{timeout:g} s: its messages may be missing from the bag")
+    elif first:
+        node.get_logger().info(f"waited {time.monotonic() - start:.2f} s for the recorder's reader of "
+                               f"{', '.join(p.topic_name for p in first)} to be discovered")
+    return missing
+
 
 class AckWindow:
     """Lockstep across hosts: every :attr:`WINDOW` messages on a pipeline publisher, wait
@@ -534,6 +588,7 @@ class AckWindow:
         self.node = node
         self.counts: dict[int, int] = {}
         self.timeouts = 0
+        self.awaited = False        # the recorder's readers waited for (once per node)
 
     def published(self, pub) -> None:
         """Call after each publish on ``pub`` (a pipeline publisher)."""
@@ -543,6 +598,9 @@ class AckWindow:
         self.counts[id(pub)] = k
         if k % self.WINDOW == 0:
             from rclpy.duration import Duration
+            if not self.awaited:      # the history still holds the first messages for a recorder found late
+                self.awaited = True
+                await_recorder(self.node)
             if not pub.wait_for_all_acked(Duration(nanoseconds=int(self.TIMEOUT * 1e9))):
                 self.timeouts += 1
                 self.enabled = self.timeouts < 3
@@ -557,13 +615,15 @@ def flush_publishers(node: Node, timeout: float = FLUSH_TIMEOUT) -> bool:
 
     A reliable message lost on the way is only repaired after the writer's next heartbeat
     (seconds with Fast DDS defaults), so a node that exits right away can take the repair,
-    and every message queued behind the lost one, with it.
+    and every message queued behind the lost one, with it. Across hosts it first waits for
+    the recorder's readers to be discovered (:func:`await_recorder`): a reader not matched
+    yet is not waited for, and its history (transient-local) reaches it only once matched.
     """
     import time
 
     from rclpy.duration import Duration
+    ok = not await_recorder(node)
     deadline = time.monotonic() + timeout
-    ok = True
     for pub in list(node.publishers):
         left = deadline - time.monotonic()
         try:

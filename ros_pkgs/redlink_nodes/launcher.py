@@ -544,8 +544,10 @@ def part_of_run(cfg: dict, nodes: list[str] | None, single_process: bool = False
 
 def _launch_multi(cfg, bag, work, params_file, env, record, log, topics, arm=(), namespace="/",
                   ready=None, part: Part | None = None) -> LaunchResult:
-    # Each child arms its parent-death signal against this pid (ros_env.die_with_parent).
-    env = dict(env, **{PARENT_PID_ENV: str(os.getpid())})
+    # Each child arms its parent-death signal against this pid (ros_env.die_with_parent);
+    # across hosts its writers wait for the recorder's readers (base.await_recorder).
+    from .base import RECORDED_ENV
+    env = dict(env, **{PARENT_PID_ENV: str(os.getpid()), RECORDED_ENV: ",".join(topics) if record else ""})
     procs: dict[str, subprocess.Popen] = {}
     cpu_seconds: dict[str, float] = {}
     logs: dict[str, pathlib.Path] = {}
