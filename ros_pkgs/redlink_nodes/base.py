@@ -510,8 +510,10 @@ FLUSH_TIMEOUT = 5.0
 #: The topics a run records (comma-separated, as the recorder is given them), set by the
 #: launcher in its nodes' environment when the run records; empty otherwise.
 RECORDED_ENV = "REDLINK_RECORDED"
-#: Names of the nodes whose readers are the recorder's (it takes on a helper node).
-RECORDER_READERS = ("_recorder_taker", "recorder")
+#: Names of the nodes whose readers are the recorder's (it takes on a helper node), and
+#: the name rmw_fastrtps gives an endpoint whose node it has not heard of yet: discovered
+#: (so matched), its ros_discovery_info still on the way over a lossy link.
+RECORDER_READERS = ("_recorder_taker", "recorder", "_NODE_NAME_UNKNOWN_")
 #: Wall time a node across hosts waits for the recorder's readers to be discovered (s).
 RECORDER_DISCOVERY_TIMEOUT = 10.0
 
@@ -588,7 +590,6 @@ class AckWindow:
         self.node = node
         self.counts: dict[int, int] = {}
         self.timeouts = 0
-        self.awaited = False        # the recorder's readers waited for (once per node)
 
     def published(self, pub) -> None:
         """Call after each publish on ``pub`` (a pipeline publisher)."""
@@ -598,9 +599,6 @@ class AckWindow:
         self.counts[id(pub)] = k
         if k % self.WINDOW == 0:
             from rclpy.duration import Duration
-            if not self.awaited:      # the history still holds the first messages for a recorder found late
-                self.awaited = True
-                await_recorder(self.node)
             if not pub.wait_for_all_acked(Duration(nanoseconds=int(self.TIMEOUT * 1e9))):
                 self.timeouts += 1
                 self.enabled = self.timeouts < 3
