@@ -80,35 +80,31 @@ def self_motion_multiplier(resolver, q, target, dt: float, iterations: int = 60,
 
     A step the resolver refuses (it holds its setpoint: with a gain far too large the
     self-motion alone leaves the task faster than the Newton steps bring it back) would
-    make the map look like the identity; it gives ``-inf`` instead.
+    make the map look like the identity; it gives ``-inf`` instead, as a non-finite one does.
     """
     q = np.asarray(q, dtype=float)
     v = np.random.default_rng(seed).standard_normal(q.shape[0])
     v /= np.linalg.norm(v)
     lam = 0.0
 
-    class Refused(Exception):
-        pass
-
     def step(x):
+        """The setpoint from ``x``, or None where the resolver holds instead."""
         resolver.reset(x)
         out = resolver.step(target, dt)
-        if out.held or not out.has_setpoint:
-            raise Refused
-        return out.q
+        return None if out.held or not out.has_setpoint else out.q
 
-    try:
-        step(q)
-    except Refused:
+    if step(q) is None:
         return -math.inf
     for _ in range(iterations):
-        try:
-            w = (step(q + eps * v) - step(q - eps * v)) / (2.0 * eps)
-        except Refused:
+        ahead, behind = step(q + eps * v), step(q - eps * v)
+        if ahead is None or behind is None:
             return -math.inf
+        w = (ahead - behind) / (2.0 * eps)
         size = float(np.linalg.norm(w))
-        if not (size > 0.0 and math.isfinite(size)):
-            return 0.0 if size == 0.0 else math.inf
+        if size == 0.0:
+            return 0.0
+        if not math.isfinite(size):       # a map that blows up is no stable one
+            return -math.inf
         lam = math.copysign(size, float(w @ v))
         v = w / size
     return lam
