@@ -146,6 +146,35 @@ def test_late_messages_still_track_and_keep_the_objective(uniform20):
     assert np.mean(late.w) / np.mean(central.w) > 0.85
 
 
+def test_with_late_messages_a_held_setpoint_is_followed_by_a_true_reach_test(uniform20):
+    """A segment's joints locked where the plant holds them, 2 mrad each from their
+    setpoint (``set_failed_joints`` with the measured angles, as the resolver node does when
+    a segment node dies): the chain is 3 mm off the path, more than the late reach test
+    allows, and the resolver holds. With views one period per hop old, a held setpoint
+    kept the view, its target and the error seen unchanged: the chain held for good, and
+    at the path's end it was 0.27 m off. The hold restarts the exchange, whose first period
+    is the ideal exchange's (Newton to the target): a few held periods, then on the path."""
+    mech, traj, q0 = uniform20
+    cfg = load_scenario("lecture_4r_B", {**UNIFORM20_B, "resolver.method": "segmented", "resolver.segments": 3,
+                                         "resolver.segment_delay": 1})
+    resolver = sc.build_resolver(cfg, mech)
+    resolver.reset(q0)
+    block = segment_blocks(mech.n, 3)[1]
+    statuses, errors = [], []
+    for k in range(1000):
+        if k == 600:
+            measured = resolver.q.copy()
+            measured[block.start:block.stop] += 0.002
+            resolver.set_failed_joints(locked=list(block), q=measured)
+        target = traj.sample(k * DT, index=k)
+        statuses.append(int(resolver.resolve(target, DT).status))
+        errors.append(float(np.hypot(*(mech.forward_kinematics(resolver.q)[:2] - target.x))))
+    held = [k for k, status in enumerate(statuses) if status == 1]
+    assert held and held[0] >= 600 and len(held) <= 5, held
+    assert max(errors[620:]) < 1e-4, max(errors[620:])
+    assert np.all(resolver.q[block.start:block.stop] == measured[block.start:block.stop])
+
+
 def test_with_late_messages_each_segment_uses_one_period_for_its_view_gradient_and_sum(uniform20, monkeypatch):
     """The projection's sum J g that a segment uses is the whole chain's J ∇w at the very
     period its view describes (what keeps late ascent stable), and that period is

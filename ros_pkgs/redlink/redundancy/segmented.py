@@ -732,6 +732,15 @@ def segment_period(seg: Segment, k: int, last: int, delay: int, request: Segment
     period, and the rates are the segment's own motion, q̇_k = Δq_k/dt, q̈_k = Δq̇_k/dt
     (rates projected with a late view disagree with the setpoint's own motion: on uniform
     n = 20, K = 5, d = 1 the arm's tracking error was 8x larger with them).
+
+    An epoch's first period (every message within the period, so τ_k = t for every
+    segment alike) is the ideal exchange's period whatever d: the Newton corrections,
+    the reach test on the error left after them against this period's target, and the
+    projected rates. The resolver restarts the exchange after a held period
+    (:meth:`SegmentedResolver._segments_solve`), so a hold is followed by this true
+    reach test: with late views alone, a held setpoint keeps the view, its target and so
+    the error seen unchanged, and the chain held for good (a segment node killed at
+    period 616 of trajectory B: 1,384 periods held at "pose error 0.0033").
     """
     now, posture, dt = request.period, request.posture, request.dt
     seg.history_length = 2 * delay * last + 3       # a consistent gradient sum is up to 2·d·(K−1) old
@@ -740,15 +749,17 @@ def segment_period(seg: Segment, k: int, last: int, delay: int, request: Segment
     grad_view, grad_period, grad, total = yield from gradient_round(seg, k, last, period, request, send)
     if request.gain > 0.0:
         view, period = grad_view, grad_period
+        # W∇Φ is of the view's period; a joint failed since is held from now on (with the
+        # health of then, a segment's locked joints moved 0.2 mrad in the L periods after).
+        grad = grad * seg.weights
     else:
         grad = np.zeros(seg.n)
     G, damped = _damped_gram(view, request)
-    if period == now:
-        err = view.pose_error(request.target, posture)
-        # With late messages this happens in an epoch's first period only: its reach test
-        # too takes the error against the target the chain was resolved for, not the
-        # target's motion since (else a restarted exchange held a period on a fast path).
-        seen = err if delay == 0 else view.pose_error(seg.state_at(now)[2], posture)
+    synchronous = period == now          # d = 0, or an epoch's first period (docstring)
+    if synchronous:
+        # Gradient projection's own step; its reach test takes the error left after the
+        # Newton corrections below (with one pass, this one, as the central step does).
+        err = seen = view.pose_error(request.target, posture)
     else:
         # The reach test takes the error the view shows (how far the chain was from its
         # target then), not the target's own motion since, which is fed forward.
@@ -762,14 +773,14 @@ def segment_period(seg: Segment, k: int, last: int, delay: int, request: Segment
         seg.q = seg.q + J.T @ (y[:, 0] - k_dt * y[:, 1]) + k_dt * grad
     else:
         seg.q = seg.q + J.T @ solve_small(G, err)
-    for i in range(request.newton_iterations - 1 if delay == 0 else 0):
+    for i in range(request.newton_iterations - 1 if synchronous else 0):
         view = (yield from kinematics_round(seg, k, last, f"newton{i}", now, False, send))[0]
         G, damped = _damped_gram(view, request)
         seen = view.pose_error(request.target, posture)
         seg.q = seg.q + view.task_block(posture, seg.weights).T @ solve_small(G, seen)
     # Steps 3 and 4: the rates, the speed scaling and the indices.
     qd_prev = seg.qd
-    if delay == 0:
+    if synchronous:
         view = (yield from kinematics_round(seg, k, last, "rates", now, False, send))[0]
         G = _damped_gram(view, request)[0]
         qd_null = request.gain * grad                 # q̇_null,k = k W∇Φ (at q_prev)
@@ -790,7 +801,7 @@ def segment_period(seg: Segment, k: int, last: int, delay: int, request: Segment
         return PartialSum(values, ratio, float(qd.sum()))
 
     tot = yield from reduction_round(seg, k, last, "accelerations", accelerations, send)
-    if delay == 0:
+    if synchronous:
         values = tot.values
         jdot = values[m:m + 2] if not posture else np.append(values[m:m + 2], 0.0)
         J = view.task_block(posture, seg.weights)
@@ -984,6 +995,10 @@ class SegmentedResolver(GradientProjectionResolver):
         error = max(r.error for r in replies)
         lag = self._period - min(r.view_period for r in replies)
         if error > self._reach_tolerance() * (1 + lag):
+            if lag > 0:
+                # The next period starts an epoch: Newton from the held setpoint towards
+                # its target, and the reach test on what is left (segment_period).
+                self.exchange.reset()
             return self._unreachable(error, target)
         return self._solved(np.concatenate([r.q for r in replies]), None, any(r.damped for r in replies))
 
