@@ -11,6 +11,8 @@ unreachable target, a near-singular configuration) are reported by a status inst
 
 from __future__ import annotations
 
+import difflib
+
 from typing import Any, Iterable
 
 import numpy as np
@@ -41,7 +43,11 @@ class UnknownNameError(ParameterError, KeyError):
 
     def __init__(self, name: str, value: Any, known: Iterable[str]):
         known = sorted(known)
-        super().__init__(name, value, "one of " + ", ".join(known))
+        # Dotted names compare by their last part: a shared "resolver." is no likeness.
+        last = {k.rsplit(".", 1)[-1]: k for k in known}
+        nearest = difflib.get_close_matches(str(value).rsplit(".", 1)[-1], list(last), n=1, cutoff=0.6)
+        hint = f" (did you mean {last[nearest[0]]}?)" if nearest else ""
+        super().__init__(name, value, "one of " + ", ".join(known) + hint)
         self.known = known
 
     def __str__(self) -> str:  # KeyError would otherwise quote the message

@@ -89,6 +89,21 @@ def test_integer_where_a_float_is_expected_is_accepted():
     assert validate({"controller.omega_n": 30})["controller.omega_n"] == 30.0
 
 
+@pytest.mark.parametrize("sets, nearest", [({"resolver.gian": 3.0}, "resolver.gain"),
+                                           ({"resolver.method": "gradient_projectoin"}, "gradient_projection"),
+                                           ({"mechanism.preset": "uniform_"}, "uniform")])
+def test_a_misspelt_name_is_refused_with_the_nearest_valid_one(sets, nearest):
+    with pytest.raises(ParameterError) as info:
+        sc.build_resolver(cfg := load_scenario("lecture_4r_B", sets), sc.build_mechanism(cfg))
+    assert str(info.value).endswith(f"(did you mean {nearest}?)"), str(info.value)
+
+
+def test_a_name_like_no_valid_one_gets_no_guess():
+    with pytest.raises(ParameterError) as info:
+        load_scenario("lecture_4r_B", {"resolver.qqqqq": 1.0})
+    assert "did you mean" not in str(info.value) and "resolver.gain" in str(info.value)
+
+
 def test_runner_tracks_the_lecture_path():
     cfg = load_scenario("lecture_4r_B_posture", SHORT | {"trajectory.duration": 1.0})
     result = run(cfg)
