@@ -41,8 +41,8 @@ SEGMENTS = {"mechanism.preset": "uniform", "mechanism.n": 20, "mechanism.reach":
             "resolver.segment_nodes": True, "scenario.name": "uniform20_segment_nodes"}
 #: After a segment's joints lock, the rest of the arm takes over within this (s, simulated).
 RECOVERY = 0.2
-#: Task-space tracking bound after the recovery (m): the in-process runs with the same
-#: joints locked at 1.0 s stay within 0.5 mm after 0.1 s.
+#: Task-space tracking bound after the recovery (m): in one process, the same joints
+#: locked at 0.3-0.6 s stay within 0.25 mm after 0.2 s (bench/segment_lock_study.py).
 TRACKING_AFTER_RECOVERY = 1e-3
 
 
