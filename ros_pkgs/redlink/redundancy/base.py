@@ -26,9 +26,16 @@ it; ``step`` is the method's own solve). It adds two guarantees to ``step``:
   task-consistent rates; so position, velocity and acceleration stay continuous (s, ṡ, s̈
   vanish at both ends: at s = 1 the output is the new solution itself). A new objective
   whose optimum lies 0.9 rad away otherwise jumps the setpoint by 0.9 rad in one period.
-* joint limits: no setpoint beyond ``[q_min, q_max]`` is published; a joint beyond is
-  clamped to its limit with zero rate and acceleration, and the status (AT_LIMIT) says
-  which joint and by how much.
+* joint limits: no setpoint beyond ``[q_min, q_max]`` is published. Where the method
+  continues from its own setpoint (``limits_by_redundancy``: gradient projection), a step
+  that would carry joints past a limit is solved again from the same start with those
+  joints held where they were (their columns out of J, as a locked joint's), so the other
+  joints carry the task; each period starts with every healthy joint free again, so a
+  held joint moves as soon as the step takes it back inside (the clamping loop of
+  Baerlocher & Boulic, "An inverse kinematics architecture enforcing an arbitrary number
+  of strict priority levels", The Visual Computer 20 (2004)). Otherwise, and for a joint
+  already beyond, it is clamped to its limit with zero rate and acceleration. Either way
+  the status (AT_LIMIT) says which joint and by how much.
 
 Failed joints (:mod:`redlink.redundancy.failures`): after ``set_failed_joints(locked,
 limp)`` the failed joints' columns are removed from J (``J W``, W = diag(healthy)), so
@@ -72,6 +79,9 @@ class ResolverStatus(IntEnum):
 
 #: rad/s: a setpoint this slow on every joint is at rest for ``hold_at_rest``.
 REST_RATE = 1e-4
+#: Solves of one step at most in the clamping loop (``limits_by_redundancy``): each pass
+#: holds the joints the last one carried past a limit.
+LIMIT_PASSES = 4
 
 
 def _rest_key(target: CartesianSample):
@@ -178,6 +188,9 @@ class RedundancyResolver:
     """
 
     method = "resolver"
+    #: A step that would carry joints past a limit is solved again with them held (module
+    #: docstring, "joint limits"): for methods whose next step starts from their setpoint.
+    limits_by_redundancy = False
     #: True when ``_solve`` itself works on the healthy columns (``_mask``); otherwise the
     #: resolver holds while a joint is failed, and :class:`~redlink.redundancy.fault_tolerant.
     #: FaultTolerantResolver` (what scenario.build_resolver builds) steps gradient projection.
@@ -339,7 +352,7 @@ class RedundancyResolver:
             self._blend.old_task = self._last_task
         self._last_task = task
         b = self._blend
-        out = self.step(target, dt)
+        out = self._step_within_limits(target, dt)
         if b is not None:
             old_target = target if b.old_task is None else replace(
                 target, phi_specified=b.old_task[0], phi=b.old_task[1], phid=0.0, phidd=0.0)
@@ -383,24 +396,65 @@ class RedundancyResolver:
         return replace(b, q=q, qd=qd, qdd=qdd,
                        status_text=text if b.status == ResolverStatus.OK else f"{b.status_text}; {text}")
 
-    def _within_limits(self, out: ResolverStep) -> ResolverStep:
-        """``out`` with every joint inside ``[q_min, q_max]``: a joint beyond is clamped to its
-        limit with zero rate and acceleration, and the status says so."""
-        if not out.has_setpoint:
-            return out
+    def _beyond_limits(self, q: np.ndarray) -> np.ndarray | None:
+        """The mask of joints of ``q`` outside ``[q_min, q_max]``, or None if there is none."""
         mech = self.mechanism
         lim = self._limits
         if lim is None or lim[0] is not mech:
             # Plain floats: on this per-period path, four numpy calls cost more than the loop.
             lim = self._limits = (mech, mech.q_min.tolist(), mech.q_max.tolist())
-        for x, a, b in zip(out.q.tolist(), lim[1], lim[2]):
+        for x, a, b in zip(q.tolist(), lim[1], lim[2]):
             if x < a or x > b:
-                break
-        else:
+                return (q < mech.q_min) | (q > mech.q_max)
+        return None
+
+    def _step_within_limits(self, target: CartesianSample, dt: float) -> ResolverStep:
+        """:meth:`step`, and with ``limits_by_redundancy`` the clamping loop (module docstring):
+        the joints a step would carry past a limit are held where they were and the step is
+        solved again from the same start, up to :data:`LIMIT_PASSES` times, while enough
+        healthy joints remain for the task. (Clamped only, the other joints kept a solution
+        for a configuration that was not published: a 20-link arm with 7 joints locked left
+        the path by 0.11 m, bench/segment_lock_study.py.)"""
+        start = (self.q, self.qd, self._last_index)
+        out = self.step(target, dt)
+        if not self.limits_by_redundancy or start[0] is None:
             return out
-        lo, hi = mech.q_min, mech.q_max
+        failed = self._failed
+        held = None
+        for _ in range(LIMIT_PASSES):
+            over = self._beyond_limits(out.q) if out.has_setpoint and not out.held else None
+            if over is None or (held is not None and not (over & ~held).any()):
+                break
+            held = over if held is None else held | over
+            trial = FailedJoints.from_masks(self.mechanism.n, held if failed is None else failed.locked | held,
+                                            None if failed is None else failed.limp)
+            if trial.healthy_count < (3 if self.uses_posture(target) else 2):
+                break
+            self.q, self.qd, self._last_index = start
+            self._failed = trial
+            try:
+                out = self.step(target, dt)
+            finally:
+                self._failed = failed
+        if held is None or not out.has_setpoint or out.held:
+            return out
+        joints = np.flatnonzero(held).tolist()
+        text = (f"joint(s) {', '.join(map(str, joints))} held inside the joint limits (the step would have "
+                f"carried them past); the other joints carry the task")
+        if out.status in (ResolverStatus.OK, ResolverStatus.AT_LIMIT):
+            return replace(out, status=ResolverStatus.AT_LIMIT, status_text=text)
+        return replace(out, status_text=f"{out.status_text}; {text}")
+
+    def _within_limits(self, out: ResolverStep) -> ResolverStep:
+        """``out`` with every joint inside ``[q_min, q_max]``: a joint beyond is clamped to its
+        limit with zero rate and acceleration, and the status says so."""
+        if not out.has_setpoint:
+            return out
+        over = self._beyond_limits(out.q)
+        if over is None:
+            return out
+        lo, hi = self.mechanism.q_min, self.mechanism.q_max
         q = out.q
-        over = (q < lo) | (q > hi)
         joints = np.flatnonzero(over)
         j = int(joints[0])
         text = (f"setpoint of joint(s) {', '.join(map(str, joints.tolist()))} beyond the joint limits (joint {j}: "

@@ -139,6 +139,7 @@ class GradientProjectionResolver(RedundancyResolver):
     """
 
     method = "gradient_projection"
+    limits_by_redundancy = True
     native_failed_joints = True
     #: Use the compiled step for serial chains (False: always the general path, to compare).
     fast_path = True

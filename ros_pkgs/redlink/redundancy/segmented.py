@@ -911,6 +911,10 @@ class SegmentedResolver(GradientProjectionResolver):
 
     method = "segmented"
     native_failed_joints = True
+    #: A period is one exchange among K segments (over DDS in the stack): it cannot be
+    #: solved twice, so a joint past a limit is clamped (docs/performance.md, "Where a
+    #: segment may lock").
+    limits_by_redundancy = False
     fast_path = False
 
     def __init__(self, mechanism, objective, segments: int = 2, segment_delay: int = 0, **kwargs):
