@@ -166,6 +166,7 @@ def reply_to_msg(reply: CoreReply | None, epoch: int, period: int) -> SegmentRep
     m.end_effector = [float(v) for v in reply.end_effector]
     m.w, m.w_p, m.condition_number = float(reply.w), float(reply.w_p), float(reply.condition_number)
     m.null_squared = float(reply.null_squared)
+    m.free_step = _doubles(reply.free_step)
     return m
 
 
@@ -180,7 +181,8 @@ def msg_to_reply(m: SegmentReply, n: int) -> CoreReply | None:
                                                               float(m.totals_joint_rate)),
                      task_gradient=np.array(m.task_gradient, dtype=float) if len(m.task_gradient) else None,
                      end_effector=tuple(float(v) for v in m.end_effector), w=float(m.w), w_p=float(m.w_p),
-                     condition_number=float(m.condition_number), null_squared=float(m.null_squared))
+                     condition_number=float(m.condition_number), null_squared=float(m.null_squared),
+                     free_step=_vector(m.free_step, n, "free_step"))
 
 
 # -------------------------------------------------------------------- host

@@ -196,11 +196,16 @@ def test_setpoint_never_beyond_a_joint_limit():
     assert clamped > 0
 
 
-def _limited_run(limits_by_redundancy: bool):
+#: Gradient projection, central and by two segments with messages one period late.
+LIMITED_METHODS = {"gradient_projection": {"resolver.method": "gradient_projection"},
+                   "segmented": {"resolver.method": "segmented", "resolver.segments": 2, "resolver.segment_delay": 1}}
+
+
+def _limited_run(method: str, limits_by_redundancy: bool):
     """Gradient projection on the lecture's 4R arm along B, joint 3 limited to
     q_max = -0.6 rad: from its start at -0.71 rad the path takes it to -0.46 rad."""
     cfg = load_scenario("lecture_4r_B", {"mechanism.q_max": [math.pi, math.pi, math.pi, -0.6],
-                                         "resolver.method": "gradient_projection", "resolver.gain": 5.0})
+                                         "resolver.gain": 5.0, **LIMITED_METHODS[method]})
     mech, traj = sc.build_mechanism(cfg), sc.build_trajectory(cfg)
     q0, _ = sc.initial_state(cfg, mech, traj)
     resolver = sc.build_resolver(cfg, mech)
@@ -217,20 +222,23 @@ def _limited_run(limits_by_redundancy: bool):
     return mech, np.array(q), np.array(path_error), texts
 
 
-def test_a_joint_at_its_limit_is_held_and_the_others_carry_the_task():
-    """The clamping loop (resolver.base, "joint limits"): a step that would carry joint 3
-    past its limit is solved again with joint 3 held where it was. The setpoint stays on
-    the path (1e-12 m) where clamping alone left it by 8.6 mm, and joint 3 moves again
+@pytest.mark.parametrize("method, bound", [("gradient_projection", 1e-9), ("segmented", 1e-4)])
+def test_a_joint_at_its_limit_is_held_and_the_others_carry_the_task(method, bound):
+    """Joint limits kept by the redundancy (resolver.base, "joint limits"): central
+    gradient projection solves a step that would carry joint 3 past its limit again with
+    joint 3 held where it was; the segmented method clamps it and holds it from the next
+    period. The setpoint stays on the path (1e-12 m central, 35 µm segmented with its late
+    correction) where clamping alone left it by 8.6 and 7.2 mm, and joint 3 moves again
     once the step takes it back inside."""
-    mech, q, path_error, texts = _limited_run(True)
+    mech, q, path_error, texts = _limited_run(method, True)
     assert (q <= mech.q_max).all() and (q >= mech.q_min).all()
-    assert path_error.max() < 1e-9, path_error.max()
-    held = [k for k, (status, text, qd3, qdd3) in enumerate(texts) if "joint(s) 3 held inside" in text]
+    assert path_error.max() < bound, path_error.max()
+    held = [k for k, (status, text, qd3, qdd3) in enumerate(texts) if "joint(s) 3 held" in text]
     assert held, "joint 3 never reached its limit"
     assert all(texts[k][0] == ResolverStatus.AT_LIMIT and texts[k][2] == 0.0 for k in held)
     released = [k for k in range(held[0], len(q)) if "held inside" not in texts[k][1] and q[k, 3] < q[held[0], 3] - 1e-3]
     assert released, "joint 3 stayed held to the end"
-    _, q_clamped, error_clamped, texts_clamped = _limited_run(False)
+    _, q_clamped, error_clamped, texts_clamped = _limited_run(method, False)
     assert (q_clamped <= mech.q_max).all()
     assert error_clamped.max() > 1e-3, error_clamped.max()      # what the loop is for
     assert any("clamped to the limit" in text for _, text, _, _ in texts_clamped)

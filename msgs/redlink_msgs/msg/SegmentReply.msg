@@ -21,3 +21,4 @@ float64 w                         # manipulability of J W from its view (m^2)
 float64 w_p                       # posture manipulability of J W from its view (m^2)
 float64 condition_number          # condition number of J W from its view (dimensionless)
 float64 null_squared              # |N qd|^2, the self-motion speed squared ((rad/s)^2)
+float64[] free_step                # the step each of its joints would have taken this period with weight 1 (rad): the resolver releases a joint it holds at a limit when this points back inside

@@ -33,9 +33,10 @@ it; ``step`` is the method's own solve). It adds two guarantees to ``step``:
   joints carry the task; each period starts with every healthy joint free again, so a
   held joint moves as soon as the step takes it back inside (the clamping loop of
   Baerlocher & Boulic, "An inverse kinematics architecture enforcing an arbitrary number
-  of strict priority levels", The Visual Computer 20 (2004)). Otherwise, and for a joint
-  already beyond, it is clamped to its limit with zero rate and acceleration. Either way
-  the status (AT_LIMIT) says which joint and by how much.
+  of strict priority levels", The Visual Computer 20 (2004)); the segmented method does
+  it one period late (:meth:`SegmentedResolver._step_within_limits`). Otherwise, and for
+  a joint already beyond, it is clamped to its limit with zero rate and acceleration.
+  Either way the status (AT_LIMIT) says which joint.
 
 Failed joints (:mod:`redlink.redundancy.failures`): after ``set_failed_joints(locked,
 limp)`` the failed joints' columns are removed from J (``J W``, W = diag(healthy)), so

@@ -106,14 +106,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..mechanisms.serial_chain import SerialChain
 from ..objectives.manipulability import Manipulability, PostureManipulability
 from ..validation import ParameterError
-from .base import RESOLVERS, ResolverStep, solve_small
+from .base import RESOLVERS, ResolverStatus, ResolverStep, solve_small
 from .gradient_projection import GradientProjectionResolver, damping_squared
 
 __all__ = ["BaseMessage", "TipMessage", "PartialSum", "PointMoments", "LeverMoments", "Segment",
@@ -588,7 +588,10 @@ class SegmentReply:
     damped : its Gram matrix was damped; totals : the chain's sums as it knows them (last
     reduction round: J q̈_null, J̇q̇, J q̇, Σq̇², joints beyond limits; the largest speed ratio);
     task_gradient : the sum J W ∇Φ it projected (None with gain 0); end_effector : p_e of
-    its view; w, w_p, condition_number : of J W from its view; null_squared : ‖N q̇‖².
+    its view; w, w_p, condition_number : of J W from its view; null_squared : ‖N q̇‖²;
+    free_step : (n_k,) the step each of its joints would have taken this period with its
+    weight 1 (rad; the resolver releases a joint it holds at a limit when this points back
+    inside).
     """
 
     period: int
@@ -605,6 +608,7 @@ class SegmentReply:
     w_p: float
     condition_number: float
     null_squared: float
+    free_step: np.ndarray
 
 
 def _damped_gram(view: SegmentView, request: SegmentRequest):
@@ -766,13 +770,22 @@ def segment_period(seg: Segment, k: int, last: int, delay: int, request: Segment
         seen = view.pose_error(seg.state_at(period)[2], posture)
         err = _pose_difference(request.target, seg.state_at(now)[2], posture) + seen / (1.0 + now - period)
     J = view.task_block(posture, seg.weights)
+    k_dt = 0.0
     if request.gain > 0.0:
         y = solve_small(G, np.column_stack((err, total.values)))
         # The gradient is of the view's period: ascent on it is a delayed integrator too.
         k_dt = request.gain * dt / (1.0 + LATE_NULL_SPACE_DIVISOR * (now - period))
-        seg.q = seg.q + J.T @ (y[:, 0] - k_dt * y[:, 1]) + k_dt * grad
+        lam = y[:, 0] - k_dt * y[:, 1]
+        seg.q = seg.q + J.T @ lam + k_dt * grad
     else:
-        seg.q = seg.q + J.T @ solve_small(G, err)
+        lam = solve_small(G, err)
+        seg.q = seg.q + J.T @ lam
+    # The step each joint would take with weight 1 (a held or failed one too): the resolver
+    # releases a joint it holds at a limit when this points back inside.
+    free_step = view.task_block(posture, np.ones(seg.n)).T @ lam
+    if k_dt:
+        free_step = free_step + k_dt * (grad if seg.weights.all() else
+                                        seg.objective_gradient(view, request.posture_objective))
     for i in range(request.newton_iterations - 1 if synchronous else 0):
         view = (yield from kinematics_round(seg, k, last, f"newton{i}", now, False, send))[0]
         G, damped = _damped_gram(view, request)
@@ -813,7 +826,8 @@ def segment_period(seg: Segment, k: int, last: int, delay: int, request: Segment
     jqd = tot.values[m + 2:2 * m + 2]
     null_squared = float(tot.values[2 * m + 2] - jqd @ solve_small(view.gram(posture), jqd))
     return SegmentReply(now, seg.q, qd, qdd, float(np.sqrt(seen @ seen)), period, damped, tot,
-                        total.values if request.gain > 0.0 else None, view.end_effector, w, w_p, cond, null_squared)
+                        total.values if request.gain > 0.0 else None, view.end_effector, w, w_p, cond, null_squared,
+                        free_step)
 
 
 # ------------------------------------------------------------- the exchange
@@ -911,10 +925,8 @@ class SegmentedResolver(GradientProjectionResolver):
 
     method = "segmented"
     native_failed_joints = True
-    #: A period is one exchange among K segments (over DDS in the stack): it cannot be
-    #: solved twice, so a joint past a limit is clamped (docs/performance.md, "Where a
-    #: segment may lock").
-    limits_by_redundancy = False
+    #: Joint limits kept by the redundancy one period late (:meth:`_step_within_limits`).
+    limits_by_redundancy = True
     fast_path = False
 
     def __init__(self, mechanism, objective, segments: int = 2, segment_delay: int = 0, **kwargs):
@@ -949,6 +961,40 @@ class SegmentedResolver(GradientProjectionResolver):
         self._check_objective(objective)
         super().set_objective(objective)
 
+    def _step_within_limits(self, target, dt):
+        """:meth:`step`, keeping the joint limits by the redundancy one period late (a period
+        is one exchange among the segments, over DDS in the stack, and cannot be solved
+        twice as the central resolver's is): a joint the step carried past a limit is
+        clamped there, the setpoint the next period starts from is the clamped one, and the
+        joint is held (weight 0 in its segment's request, as a locked joint) so the others
+        carry the task; it is released once the step it would take if it were free (each
+        segment's :attr:`SegmentReply.free_step`) points back inside."""
+        out = self.step(target, dt)
+        if not self.limits_by_redundancy or not out.has_setpoint or out.held or self._replies is None:
+            return out
+        mech = self.mechanism
+        held = self._held
+        if held is not None:
+            free = np.concatenate([r.free_step for r in self._replies])
+            held = held & ~(((self.q >= mech.q_max) & (free < 0.0)) | ((self.q <= mech.q_min) & (free > 0.0)))
+        over = self._beyond_limits(out.q)
+        if over is not None:
+            q = np.clip(out.q, mech.q_min, mech.q_max)
+            qd, qdd = out.qd.copy(), out.qdd.copy()
+            qd[over] = 0.0
+            qdd[over] = 0.0
+            self.q, self.qd = q, qd
+            held = over if held is None else held | over
+            out = replace(out, q=q, qd=qd, qdd=qdd)
+        self._held = held if held is not None and held.any() else None
+        if self._held is None:
+            return out
+        text = (f"joint(s) {', '.join(map(str, np.flatnonzero(self._held).tolist()))} held at the joint limits "
+                "until the step takes them back inside; the other joints carry the task")
+        if out.status in (ResolverStatus.OK, ResolverStatus.AT_LIMIT):
+            return replace(out, status=ResolverStatus.AT_LIMIT, status_text=text)
+        return replace(out, status_text=f"{out.status_text}; {text}")
+
     def _check_objective(self, objective) -> None:
         if type(objective) not in (Manipulability, PostureManipulability):
             raise ParameterError("resolver.objective", objective.name,
@@ -961,6 +1007,7 @@ class SegmentedResolver(GradientProjectionResolver):
         self.exchange.reset()
         self._period = 0            # periods solved since the reset (the messages' clock)
         self._resolved_for = None   # the target pose the current setpoint was resolved for
+        self._held = None           # joints held at a limit (weight 0) until their free step turns inward
 
     def describe(self):
         return {**super().describe(), "segments": self.segment_count, "segment_delay": self.segment_delay}
@@ -973,6 +1020,8 @@ class SegmentedResolver(GradientProjectionResolver):
     def _requests(self, target, dt) -> list[SegmentRequest]:
         posture = self.uses_posture(target)
         weights = self._failed.weights if self._failed is not None else np.ones(self.mechanism.n)
+        if self._held is not None:
+            weights = weights * ~self._held
         rate = np.append(target.xd, target.phid) if posture else np.asarray(target.xd, dtype=float)
         acceleration = np.append(target.xdd, target.phidd) if posture else np.asarray(target.xdd, dtype=float)
         common = dict(period=self._period,
