@@ -80,6 +80,9 @@ class ResolverStatus(IntEnum):
 
 #: rad/s: a setpoint this slow on every joint is at rest for ``hold_at_rest``.
 REST_RATE = 1e-4
+#: Joints up to which the limit check loops over plain floats (0.7 µs at n = 4, 3.2 µs with
+#: numpy); numpy above (69 µs against 4.7 µs at n = 1000).
+LIMITS_LOOP_MAX = 64
 #: Solves of one step at most in the clamping loop (``limits_by_redundancy``): each pass
 #: holds the joints the last one carried past a limit.
 LIMIT_PASSES = 4
@@ -400,9 +403,12 @@ class RedundancyResolver:
     def _beyond_limits(self, q: np.ndarray) -> np.ndarray | None:
         """The mask of joints of ``q`` outside ``[q_min, q_max]``, or None if there is none."""
         mech = self.mechanism
+        if q.shape[0] > LIMITS_LOOP_MAX:
+            over = (q < mech.q_min) | (q > mech.q_max)
+            return over if over.any() else None
         lim = self._limits
         if lim is None or lim[0] is not mech:
-            # Plain floats: on this per-period path, four numpy calls cost more than the loop.
+            # Plain floats: for a few joints, four numpy calls cost more than the loop.
             lim = self._limits = (mech, mech.q_min.tolist(), mech.q_max.tolist())
         for x, a, b in zip(q.tolist(), lim[1], lim[2]):
             if x < a or x > b:
