@@ -197,8 +197,12 @@ def test_setpoint_never_beyond_a_joint_limit():
 
 
 #: Gradient projection, central and by two segments with messages one period late.
+#: Gradient projection, central and by two segments with messages one period late; and
+#: the optimum method with joint 2 locked at step 100, planned by its fault-tolerant
+#: fallback (gradient projection on the remaining joints).
 LIMITED_METHODS = {"gradient_projection": {"resolver.method": "gradient_projection"},
-                   "segmented": {"resolver.method": "segmented", "resolver.segments": 2, "resolver.segment_delay": 1}}
+                   "segmented": {"resolver.method": "segmented", "resolver.segments": 2, "resolver.segment_delay": 1},
+                   "optimum, joint 2 locked": {"resolver.method": "optimum"}}
 
 
 def _limited_run(method: str, limits_by_redundancy: bool):
@@ -210,10 +214,14 @@ def _limited_run(method: str, limits_by_redundancy: bool):
     q0, _ = sc.initial_state(cfg, mech, traj)
     resolver = sc.build_resolver(cfg, mech)
     resolver.limits_by_redundancy = limits_by_redundancy
+    if "locked" in method:
+        resolver.fallback.limits_by_redundancy = limits_by_redundancy
     resolver.reset(q0)
     dt = cfg["sim.dt"]
     q, path_error, texts = [], [], []
     for k in range(sc.step_count(cfg, traj)):
+        if k == 100 and "locked" in method:
+            resolver.set_failed_joints(locked=[2], q=resolver.q)
         target = traj.sample(k * dt, index=k)
         out = resolver.resolve(target, dt)
         q.append(out.q)
@@ -222,14 +230,16 @@ def _limited_run(method: str, limits_by_redundancy: bool):
     return mech, np.array(q), np.array(path_error), texts
 
 
-@pytest.mark.parametrize("method, bound", [("gradient_projection", 1e-9), ("segmented", 1e-4)])
+@pytest.mark.parametrize("method, bound", [("gradient_projection", 1e-9), ("segmented", 1e-4),
+                                           ("optimum, joint 2 locked", 1e-9)])
 def test_a_joint_at_its_limit_is_held_and_the_others_carry_the_task(method, bound):
     """Joint limits kept by the redundancy (resolver.base, "joint limits"): central
     gradient projection solves a step that would carry joint 3 past its limit again with
     joint 3 held where it was; the segmented method clamps it and holds it from the next
     period. The setpoint stays on the path (1e-12 m central, 35 µm segmented with its late
     correction) where clamping alone left it by 8.6 and 7.2 mm, and joint 3 moves again
-    once the step takes it back inside."""
+    once the step takes it back inside. With joint 2 locked, the optimum method's fallback
+    does the same (1e-12 m; 12.5 mm clamped only)."""
     mech, q, path_error, texts = _limited_run(method, True)
     assert (q <= mech.q_max).all() and (q >= mech.q_min).all()
     assert path_error.max() < bound, path_error.max()

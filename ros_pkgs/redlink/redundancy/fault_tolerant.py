@@ -60,11 +60,16 @@ class FaultTolerantResolver:
     def step(self, target, dt: float):
         if not self._falls_back(target):
             return self.resolver.step(target, dt)
+        return self._fallback_step(target, dt, keep_limits=False)
+
+    def _fallback_step(self, target, dt: float, keep_limits: bool):
+        """The fallback's step from the wrapped resolver's state, stored back into it;
+        ``keep_limits``: with gradient projection's clamping loop (``resolve``)."""
         r, fb = self.resolver, self.fallback
         fb.objective = r.objective
         fb._failed = r.failed_joints
         fb.q, fb.qd, fb._last_index = r.q, r.qd, r._last_index
-        out = fb.step(target, dt)
+        out = fb._step_within_limits(target, dt) if keep_limits else fb.step(target, dt)
         r.q, r.qd, r._last_index = fb.q, fb.qd, fb._last_index
         out.status_text = (f"{out.status_text} ({r.method} resolver with {r.failed_joints.text()}: "
                            f"gradient projection on the remaining joints)")
@@ -77,4 +82,4 @@ class FaultTolerantResolver:
         if not self._falls_back(target):
             return self.resolver.resolve(target, dt)
         self.resolver._blend = None
-        return self.resolver._within_limits(self.step(target, dt))
+        return self.resolver._within_limits(self._fallback_step(target, dt, keep_limits=True))
