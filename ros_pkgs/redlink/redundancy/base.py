@@ -419,20 +419,33 @@ class RedundancyResolver:
         """:meth:`step`, and with ``limits_by_redundancy`` the clamping loop (module docstring):
         the joints a step would carry past a limit are held where they were and the step is
         solved again from the same start, up to :data:`LIMIT_PASSES` times, while enough
-        healthy joints remain for the task. (Clamped only, the other joints kept a solution
-        for a configuration that was not published: a 20-link arm with 7 joints locked left
-        the path by 0.11 m, bench/segment_lock_study.py.)"""
+        healthy joints remain for the task. A target out of reach with them held is held
+        (status and reason of that step, "with joint(s) … held inside the joint limits"),
+        as the optimum method holds a target it cannot reach within the limits; a joint
+        that started beyond its limit is not held but clamped (:meth:`_within_limits`), and
+        so is every joint when the method cannot plan without them (TOO_FEW_JOINTS).
+        (Clamped only, the other joints kept a solution for a configuration that was not
+        published: a 20-link arm with 7 joints locked left the path by 0.11 m,
+        bench/segment_lock_study.py.)"""
         start = (self.q, self.qd, self._last_index)
         out = self.step(target, dt)
         if not self.limits_by_redundancy or start[0] is None:
             return out
+        if not out.has_setpoint or out.held or self._beyond_limits(out.q) is None:
+            return out
+        # Holding a joint that started beyond its limit would keep it there: the clamp
+        # takes it back (_within_limits).
+        inside = self._beyond_limits(start[0])
+        inside = np.ones(self.mechanism.n, dtype=bool) if inside is None else ~inside
         failed = self._failed
-        held = None
+        first = (out, self.q, self.qd, self._last_index)
+        held = np.zeros(self.mechanism.n, dtype=bool)
         for _ in range(LIMIT_PASSES):
-            over = self._beyond_limits(out.q) if out.has_setpoint and not out.held else None
-            if over is None or (held is not None and not (over & ~held).any()):
+            over = self._beyond_limits(out.q)
+            new = None if over is None else over & inside & ~held
+            if new is None or not new.any():
                 break
-            held = over if held is None else held | over
+            held |= new
             trial = FailedJoints.from_masks(self.mechanism.n, held if failed is None else failed.locked | held,
                                             None if failed is None else failed.limp)
             if trial.healthy_count < (3 if self.uses_posture(target) else 2):
@@ -443,8 +456,16 @@ class RedundancyResolver:
                 out = self.step(target, dt)
             finally:
                 self._failed = failed
-        if held is None or not out.has_setpoint or out.held:
+            if out.status == ResolverStatus.TOO_FEW_JOINTS:
+                # The method cannot plan without them: the first step, clamped by _within_limits.
+                out, self.q, self.qd, self._last_index = first
+                return out
+        if not held.any():
             return out
+        if not out.has_setpoint or out.held:
+            # Out of reach within the limits: held, as the optimum method holds such a target.
+            return replace(out, status_text=f"{out.status_text} (with joint(s) "
+                           f"{', '.join(map(str, np.flatnonzero(held).tolist()))} held inside the joint limits)")
         joints = np.flatnonzero(held).tolist()
         text = (f"joint(s) {', '.join(map(str, joints))} held inside the joint limits (the step would have "
                 f"carried them past); the other joints carry the task")
