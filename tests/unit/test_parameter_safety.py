@@ -254,6 +254,19 @@ def test_a_joint_at_its_limit_is_held_and_the_others_carry_the_task(method, boun
     assert any("clamped to the limit" in text for _, text, _, _ in texts_clamped)
 
 
+def test_a_joint_that_starts_beyond_its_limit_is_clamped_not_held():
+    """Holding it would keep it beyond: the published setpoint is at the limit."""
+    cfg = load_scenario("lecture_4r_B", {"resolver.method": "gradient_projection", "resolver.gain": 5.0})
+    mech, traj = sc.build_mechanism(cfg), sc.build_trajectory(cfg)
+    q0, _ = sc.initial_state(cfg, mech, traj)            # joint 3 at -0.71 rad
+    limited = sc.build_mechanism(load_scenario("lecture_4r_B", {"mechanism.q_max": [math.pi, math.pi, math.pi, -0.8]}))
+    resolver = sc.build_resolver(cfg, mech)
+    resolver.reset(q0)
+    resolver.mechanism = limited
+    out = resolver.resolve(traj.sample(0.0, index=0), cfg["sim.dt"])
+    assert out.q[3] == -0.8 and "clamped to the limit" in out.status_text, (out.q, out.status_text)
+
+
 # --------------------------------------------------- tracking impossible
 class _Sample:
     def __init__(self, x):
