@@ -74,8 +74,9 @@ def test_a_killed_segment_node_is_locked_and_the_others_carry_its_share(procs, r
 
     # Killed early enough that the lock lands before period 610 (it lands 30-150 periods
     # after the bag shows 300): locked from 610 to 850, the remaining arm takes the branch
-    # of its self-motion where joint 14 reaches its limit near the path's end, in one
-    # process too (up to 50 mm off at 800; the central gradient projection does not).
+    # of its self-motion where a joint reaches its limit before the path's end, in one
+    # process too; held there, the arm still ends up to 21 mm off (docs/performance.md,
+    # "Where a segment may lock").
     def under_way():
         assert launcher.alive(), launcher.output()
         return flushed_count(bags, "/joint_states") >= 300
