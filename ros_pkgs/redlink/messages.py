@@ -7,8 +7,9 @@ common interfaces from ``Stores.ROS2_JAZZY``, redlink_msgs from their ``.msg`` t
 installed copy or the source tree's) and derives, per message type:
 
 * :func:`fields` the field order and types; :func:`constants` the constants;
-* :func:`layout` the packed CDR layout for given string and sequence lengths, as one
-  :class:`struct.Struct` (what the node codec :mod:`redlink_nodes.wire` packs with);
+* :func:`layout` the packed CDR layout for given string and sequence lengths (what the
+  node codec :mod:`redlink_nodes.wire` packs with): a :class:`struct.Struct`, or runs
+  of one and the float64 blocks of long sequences written with ``ndarray.tobytes``;
 * :func:`decoder` / :func:`encoder` a codec generated from the fields (a header, then
   primitives, strings, primitive and string sequences, nested structs), and
   :func:`record` the NamedTuple a decoder returns (fields named as in the message);
@@ -38,7 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["PRIMITIVES", "Field", "definitions", "fields", "constants", "layout", "record", "decoder",
+__all__ = ["PRIMITIVES", "Field", "definitions", "fields", "constants", "Layout", "layout", "BLOCK_MIN", "record", "decoder",
            "encoder", "columns", "numeric_fields", "ENCAPSULATION", "NS"]
 
 NS = 1_000_000_000
@@ -197,6 +198,58 @@ class _Builder:
         self.parts.append(f"{nbytes}s")
         self.o += nbytes
 
+    def seq(self, code: str, size: int, count: int) -> None:
+        """The elements of a primitive sequence (its count already written)."""
+        self.prim(code, size, count)
+
+
+#: A float64 sequence at least this long is packed as one block (``ndarray.tobytes``), not
+#: element by element through ``struct``: a JointState of 1000 joints packs in ~3 µs
+#: against ~90 µs; the two break even near 4–8 floats (bench/bench_wire.py --block-min).
+BLOCK_MIN = 8
+
+
+class _PackBuilder(_Builder):
+    """A :class:`_Builder` that splits the format into pieces: struct runs with the names
+    of the arguments they take, and float64 blocks between them; a sequence's elements are
+    one argument (expanded inside a run, an ndarray through ``tolist``; a block as it is)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.args, self.pieces, self.n, self.sequences = ["a0"], [], 1, False
+
+    def _take(self, k: int) -> None:
+        self.args += [f"a{self.n + i}" for i in range(k)]
+        self.n += k
+
+    def prim(self, code: str, size: int, count: int = 1) -> None:
+        super().prim(code, size, count)
+        self._take(count)
+
+    def raw(self, nbytes: int) -> None:
+        super().raw(nbytes)
+        self._take(1)
+
+    def seq(self, code: str, size: int, count: int) -> None:
+        self.sequences = True
+        if not count:
+            self.n += 1
+            return
+        if code != "d" or count < BLOCK_MIN:
+            _Builder.prim(self, code, size, count)
+            self.args.append(f"*(a{self.n}.tolist() if type(a{self.n}) is nd else a{self.n})")
+        else:
+            self.align(size)
+            self.close()
+            self.pieces.append(("block", f"a{self.n}"))
+            self.o += size * count
+        self.n += 1
+
+    def close(self) -> None:
+        if self.args or self.parts != ["<"]:
+            self.pieces.append(("run", "".join(self.parts), self.args))
+        self.parts, self.args = ["<"], []
+
 
 def _build(b: _Builder, msgtype: str, shape) -> None:
     for f in fields(msgtype):
@@ -211,7 +264,7 @@ def _build(b: _Builder, msgtype: str, shape) -> None:
             code, size, _ = PRIMITIVES[f.type]
             if f.seq:
                 b.prim("I", 4)
-                b.prim(code, size, next(shape))
+                b.seq(code, size, next(shape))
             else:
                 b.prim(code, size, f.count or 1)
         elif f.seq:
@@ -223,22 +276,49 @@ def _build(b: _Builder, msgtype: str, shape) -> None:
                 _build(b, f.type, shape)
 
 
+class Layout(NamedTuple):
+    """The packed CDR layout of one message shape: ``pack(*args)`` -> bytes, ``size`` bytes."""
+
+    pack: object
+    size: int
+    source: str
+
+
 @lru_cache(maxsize=4096)
-def layout(msgtype: str, shape: tuple = ()) -> struct.Struct:
-    """The packed CDR layout of one ``msgtype`` message as a :class:`struct.Struct`.
+def layout(msgtype: str, shape: tuple = ()):
+    """The packed CDR layout of one ``msgtype`` message, with ``pack(*args)`` and ``size``.
 
     ``shape``: the variable lengths in wire order: for a string its byte length with the
     NUL, for a primitive or struct sequence its count (then the shapes of its elements),
     for a string sequence the byte length of its encoded block. Pack with the
     encapsulation header, then per field: a primitive's value, a string's (length,
-    bytes), a sequence's count and elements, a string sequence's block.
+    bytes), a sequence's count and then **its elements as one argument** (a list or a 1-D
+    array), a string sequence's block. A message without sequences is one
+    :class:`struct.Struct`; otherwise a generated function joins struct runs and the
+    float64 blocks of long sequences (:data:`BLOCK_MIN`).
     """
-    b = _Builder()
+    b = _PackBuilder()
     it = iter(shape)
     _build(b, msgtype, it)
     if next(it, None) is not None:
         raise ValueError(f"{msgtype}: shape {shape!r} has more lengths than the message has variable fields")
-    return struct.Struct("".join(b.parts))
+    b.close()
+    size = 4 + b.o
+    if not b.sequences:
+        return struct.Struct(b.pieces[0][1])
+    env = {"join": b"".join, "D": np.ascontiguousarray, "F8": np.dtype("<f8"), "nd": np.ndarray}
+    exprs = []
+    for i, piece in enumerate(b.pieces):
+        if piece[0] == "block":
+            exprs.append(f"D({piece[1]}, F8).tobytes()")
+        else:
+            env[f"S{i}"] = struct.Struct(piece[1]).pack
+            exprs.append(f"S{i}({', '.join(piece[2])})")
+    params = ", ".join(f"a{i}" for i in range(b.n))
+    body = exprs[0] if len(exprs) == 1 else f"join(({', '.join(exprs)},))"
+    src = f"def pack({params}):\n    return {body}"
+    exec(compile(src, f"<layout {msgtype} {shape}>", "exec"), env)
+    return Layout(env["pack"], size, src)
 
 
 # ----------------------------------------------------------------------------- bag columns
@@ -444,9 +524,9 @@ def encoder(msgtype: str):
         elif f.seq:
             conv = "bool" if f.type == "bool" else ("int" if PRIMITIVES[f.type][0] in "bBhHiIqQ" else "float")
             pre.append(f"    s{i} = {a}")
-            pre.append(f"    s{i} = s{i}.tolist() if isinstance(s{i}, np.ndarray) else [{conv}(v) for v in s{i}]")
+            pre.append(f"    s{i} = s{i} if isinstance(s{i}, np.ndarray) else [{conv}(v) for v in s{i}]")
             key.append(f"len(s{i})")
-            args += [f"len(s{i})", f"*s{i}"]
+            args += [f"len(s{i})", f"s{i}"]
         else:
             conv = "bool" if f.type == "bool" else ("int" if PRIMITIVES[f.type][0] in "bBhHiIqQ" else "float")
             args.append(f"{conv}({a})")

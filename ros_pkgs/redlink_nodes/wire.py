@@ -7,7 +7,8 @@ message classes (per-field setter checks on construction, ``convert_from_py`` /
 ``convert_to_py``). rclpy publishes ``bytes`` as they are (``Publisher.publish(bytes)``)
 and hands a ``raw=True`` subscription the CDR bytes, so these functions replace
 "build message → serialize" and "deserialize → read fields" with one precompiled
-:class:`struct.Struct` per layout (cached by the lengths of strings and sequences) and
+layout per shape (cached by the lengths of strings and sequences: a :class:`struct.Struct`,
+with long float64 sequences written as blocks by ``ndarray.tobytes``) and
 :func:`numpy.frombuffer`. Measured here (JointState, 4 joints, CPython 3.11, 2 busy cores):
 encode ≈ 1.3 µs against 13–21 µs for ``conversions.joint_state_to_msg`` +
 ``serialize_message``, decode ≈ 2 µs against 20–28 µs for ``deserialize_message`` +
@@ -89,11 +90,6 @@ def _cached(cache: dict, msgtype: str, key) -> struct.Struct:
             cache.clear()
         s = cache[key] = messages.layout(msgtype, key)
     return s
-
-
-def _floats(v):
-    """A list of floats from an ndarray (fast path), otherwise the sequence itself."""
-    return v.tolist() if isinstance(v, np.ndarray) else v
 
 
 def _stamp(stamp_ns) -> tuple[int, int]:
@@ -280,11 +276,9 @@ def encode_joint_state(stamp_ns: int, frame_id: str, names: Sequence[str], q, qd
     sec, nsec = _stamp(stamp_ns)
     fb = frame_id.encode()
     nb = _string_seq(names)
-    q, qd, effort = _floats(q), _floats(qd), _floats(effort)
     key = (len(fb) + 1, len(nb), len(q), len(qd), len(effort))
     s = _JS.get(key) or _cached(_JS, _JS_T, key)
-    return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb, nb,
-                  len(q), *q, len(qd), *qd, len(effort), *effort)
+    return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb, nb, len(q), q, len(qd), qd, len(effort), effort)
 
 
 def decode_joint_state(buf, n: int | None = None, with_names: bool = False):
@@ -318,12 +312,11 @@ _FMA_T = "std_msgs/msg/Float64MultiArray"
 def encode_effort(data, dim_label: str = "joint") -> bytes:
     """std_msgs/msg/Float64MultiArray as ``conversions.effort_to_msg``: one dimension
     (``dim_label``, size n, stride n), data_offset 0, the n values."""
-    data = _floats(data)
     n = len(data)
     lb = dim_label.encode()
     key = (1, len(lb) + 1, n)
     s = _FMA.get(key) or _cached(_FMA, _FMA_T, key)
-    return s.pack(ENCAPSULATION, 1, len(lb) + 1, lb, n, n, 0, n, *data)
+    return s.pack(ENCAPSULATION, 1, len(lb) + 1, lb, n, n, 0, n, data)
 
 
 def decode_effort(buf, n: int | None = None, with_label: bool = False):
@@ -377,11 +370,10 @@ def encode_setpoint(q, qd, qdd, stamp_ns: int, names: Sequence[str], index: int 
     sec, nsec = _stamp(stamp_ns)
     fb = (f"step:{int(index)}" if frame_id is None else frame_id).encode()
     nb = _string_seq(names)
-    q, qd, qdd = _floats(q), _floats(qd), _floats(qdd)
     key = (len(fb) + 1, len(nb), 1, len(q), len(qd), len(qdd), 0)
     s = _JT.get(key) or _cached(_JT, _JT_T, key)
     return s.pack(ENCAPSULATION, sec, nsec, len(fb) + 1, fb, nb, 1,
-                  len(q), *q, len(qd), *qd, len(qdd), *qdd, 0, 0, 0)
+                  len(q), q, len(qd), qd, len(qdd), qdd, 0, (), 0, 0)
 
 
 def decode_setpoint(buf, n: int | None = None):
@@ -511,18 +503,15 @@ def encode_controller_state(stamp_ns: int, names, q_des, qd_des, qdd_des, q, qd,
     (``out`` a ControlOutput: error, error_rate, tau, saturated; frame_id empty)."""
     sec, nsec = _stamp(stamp_ns)
     nb = _string_seq(names)
-    arrays = [_floats(a) for a in (q_des, qd_des, qdd_des, q, qd, out.error, out.error_rate, out.tau)]
+    arrays = (q_des, qd_des, qdd_des, q, qd, out.error, out.error_rate, out.tau)
     sat = out.saturated
     sat = sat.tolist() if isinstance(sat, np.ndarray) else [bool(v) for v in sat]
     key = (1, len(nb), *map(len, arrays), len(sat))
     s = _CS.get(key) or _cached(_CS, _CS_T, key)
     args = [ENCAPSULATION, sec, nsec, 1, b"", nb]
     for a in arrays:
-        args.append(len(a))
-        args.extend(a)
-    args.append(len(sat))
-    args.extend(sat)
-    args.append(int(index))
+        args += (len(a), a)
+    args += (len(sat), sat, int(index))
     return s.pack(*args)
 
 

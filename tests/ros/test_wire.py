@@ -50,7 +50,7 @@ from redlink_nodes import wire
 
 ROOT = Path(__file__).resolve().parents[2]
 NS = cv.NS
-SIZES = (2, 4, 10, 100)
+SIZES = (2, 4, 7, 8, 10, 100)
 REPEATS = 6                       # random instances per (type, n)
 WORDS = ["", "a", "ab", "abc", "abcd", "base", "joint_0", "Φ", "ünïcödé ✓", "x" * 9, "step:12"]
 SPECIAL = [math.nan, math.inf, -math.inf, -0.0, 0.0, 5e-324, 1.7976931348623157e308]
