@@ -99,7 +99,7 @@ def _print_summary(summary: dict) -> None:
 def cmd_run(args) -> int:
     from redlink.analysis.run_summary import bag_run_summary
 
-    from .launcher import composed_realtime, launch
+    from .launcher import composed_loop, launch
     cfg = _load(args)
     if args.domain_id is not None:
         from redlink.validation import ParameterError
@@ -110,7 +110,7 @@ def cmd_run(args) -> int:
                                             f"an integer in [{DOMAIN_ID_MIN}, {DOMAIN_ID_MAX}] (the ROS_DOMAIN_IDs "
                                             f"whose Fast DDS ports do not collide on Linux)"))
     mode = "one process" if args.single_process else "separate processes"
-    if not args.single_process and composed_realtime(cfg):
+    if not args.single_process and composed_loop(cfg):
         mode += ", simulator + controller in one"
     arm = f", namespace {args.namespace}" if args.namespace else ""
     print(f"redlink: running {cfg['scenario.name']} ({mode}, {cfg['sim.mode']}{arm})")

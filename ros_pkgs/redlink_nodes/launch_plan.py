@@ -7,8 +7,9 @@
 Both start what the launcher (:mod:`redlink_nodes.launcher`) starts, from the same plan
 (:func:`~redlink_nodes.launcher.processes_for`): the recorder on every redlink topic, then
 the node processes with the scenario as their parameters. A joint-space scenario has no
-redundancy resolver, and in real time with ``sim.realtime_loop: composed`` (the default)
-the simulator and the controller are one process, ``realtime_control_loop``. The run is
+redundancy resolver, and in real time with ``sim.realtime_loop: composed`` (the default;
+in lockstep ``sim.lockstep_loop: composed``) the simulator and the controller are one
+process, ``realtime_control_loop``. The run is
 over when the process that owns time exits. ``namespace:=arm1`` starts the whole arm
 under ``/arm1``, with its own ``/arm1/clock`` and ``/arm1/diagnostics``
 (:data:`redlink_nodes.names.ARM_REMAPS`), as ``redlink run --namespace arm1`` does; one

@@ -4,7 +4,8 @@ Multi-process (default): the recorder, the redundancy resolver, the computed-tor
 controller, the trajectory generator and the simulator each run as their own process
 (own process group), over real DDS on loopback with a leased ``ROS_DOMAIN_ID``; in real
 time (``sim.realtime_loop: composed``, the default) the simulator and the controller
-share one process, ``realtime_control_loop`` (:mod:`redlink_sim.control_loop`).
+share one process, ``realtime_control_loop`` (:mod:`redlink_sim.control_loop`), and in
+lockstep when ``sim.lockstep_loop: composed``.
 ``single_process=True`` composes the same node classes on one EventsExecutor (in real
 time the calling thread then also runs the simulator's periods, and while they run the
 calling process is under SCHED_FIFO with its memory locked, see ``sim.realtime_priority``).
@@ -216,13 +217,16 @@ def processes_for(cfg: dict) -> list[str]:
     """The node processes of a multi-process run, in start order; the last one owns time.
     ``redlink run`` and the launch file (``launch/redlink.launch.py``) both start these."""
     names = _nodes_for(cfg)
-    if composed_realtime(cfg):
+    if composed_loop(cfg):
         names = [n for n in names if n not in ("computed_torque_controller", "manipulator_sim")] + [COMPOSED]
     return names
 
 
-def composed_realtime(cfg: dict) -> bool:
-    return cfg["sim.mode"] == "realtime" and cfg["sim.realtime_loop"] == "composed"
+def composed_loop(cfg: dict) -> bool:
+    """Whether the simulator and the controller run in one process (``realtime_control_loop``):
+    ``sim.realtime_loop`` in real time, ``sim.lockstep_loop`` in lockstep."""
+    key = "sim.realtime_loop" if cfg["sim.mode"] == "realtime" else "sim.lockstep_loop"
+    return cfg[key] == "composed"
 
 
 def wiring(record_joint_states: bool) -> dict:

@@ -14,8 +14,10 @@ virtual machine can delay. This is the shape of ros2_control, whose controller m
 runs the hardware interface and the controllers in one real-time loop.
 
 The launcher starts this process instead of the two separate ones when
-``sim.mode: realtime`` and ``sim.realtime_loop: composed`` (the default). Lockstep runs
-keep the separate processes; this process runs lockstep too (spinning as usual).
+``sim.mode: realtime`` and ``sim.realtime_loop: composed`` (the default), and in lockstep
+when ``sim.lockstep_loop: composed`` (not the default): the executor then spins as usual,
+and each state reaches the controller and its torque the simulator inside the process,
+the two hops across processes of every period gone (the same bags bit for bit).
 """
 
 from __future__ import annotations

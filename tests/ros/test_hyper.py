@@ -34,8 +34,10 @@ UNIFORM200_B_1S = {"mechanism.preset": "uniform", "mechanism.n": 200, "mechanism
                    "trajectory.hold": 0.0, "resolver.method": "gradient_projection",
                    "resolver.objective": "manipulability", "resolver.gain": 5.0, "controller.omega_n": 30.0,
                    "scenario.name": "uniform200_B_1s"}
+# The 1000-link arm with the simulator and the controller in one process (sim.lockstep_loop),
+# as bench/bench_hyper.py runs it: its 24 KB states and 8 KB torques stay inside that process.
 UNIFORM1000_B_1S = dict(UNIFORM200_B_1S, **{"mechanism.n": 1000, "mechanism.armature": [1e-7], "resolver.gain": 2.5,
-                                            "scenario.name": "uniform1000_B_1s"})
+                                            "sim.lockstep_loop": "composed", "scenario.name": "uniform1000_B_1s"})
 
 
 @pytest.mark.parametrize("over", [UNIFORM200_B_1S, UNIFORM1000_B_1S], ids=["n200", "n1000_armature"])

@@ -178,6 +178,19 @@ def test_single_process_equals_multi_process(runs, scenario):
     assert_same_payloads(multi, single)
 
 
+@pytest.mark.parametrize("scenario", ["lecture_4r_B", "report_two_link"])
+def test_composed_lockstep_equals_multi_process(runs, scenario):
+    """``sim.lockstep_loop: composed``: the simulator and the controller in one process
+    (realtime_control_loop), the states and torques passed inside it; the same payloads."""
+    multi, composed = runs.get(scenario), runs.get(scenario, extra={"sim.lockstep_loop": "composed"})
+    assert composed.returncode == 0, composed.explain()
+    started = next(line for line in composed.stdout.splitlines() if "started" in line)
+    assert "realtime_control_loop" in started and "manipulator_sim" not in started, started
+    assert "simulator + controller in one" in composed.stdout, composed.stdout[:300]
+    assert multi.returncode == 0, multi.explain()
+    assert_same_payloads(multi, composed)
+
+
 # ---------------------------------------------------- 4. stack vs the runner
 @pytest.mark.parametrize("scenario", ["lecture_4r_B", "report_two_link"])
 def test_stack_equals_runner(runs, oracle, scenario):
