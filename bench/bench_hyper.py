@@ -9,7 +9,9 @@ computed torque ω_n = 30 rad/s, dt = 1 ms. For each n:
   ``--steps`` targets of the path, fed through the same loop as the runner: resolver →
   controller → plant), and the plant step for reference;
 * through the stack, a short real multi-process lockstep run (``redlink.launcher.launch``,
-  recorded like any ``redlink run``): the median of ``/resolver_state`` ``solve_time`` (the
+  recorded like any ``redlink run``), once per ``--lockstep-loop`` layout (default both:
+  ``sim.lockstep_loop`` separate, five processes, and composed, the simulator and the
+  controller in one of four): the median of ``/resolver_state`` ``solve_time`` (the
   resolver's own measurement inside its process) and the simulator's final
   ``real_time_factor`` (simulated time over the wall time of its control loop).
 
@@ -185,6 +187,10 @@ def main(argv=None):
     parser.add_argument("--path-duration", type=float, default=4.0, help="trajectory B's duration (s)")
     parser.add_argument("--armature", type=float, default=None,
                         help="rotor inertia of every joint (kg·m², mechanism.armature; default none)")
+    parser.add_argument("--lockstep-loop", nargs="+", default=["separate", "composed"],
+                        choices=("separate", "composed"),
+                        help="sim.lockstep_loop of the stack runs, each n run once per layout, in turn "
+                             "(default both: the simulator and the controller as two processes, and as one)")
     args = parser.parse_args(argv)
     PATH.update(duration=args.path_duration, armature=[] if args.armature is None else [args.armature])
     bags = pathlib.Path(args.bags).resolve()
@@ -195,30 +201,41 @@ def main(argv=None):
         reference = None if n < HUNDREDS else ("pinocchio" if n <= PINOCCHIO_MAX_N else "numpy")
         core = in_process(cfg, args.steps, reference)
         core["reference"] = reference
-        stack = through_stack(cfg, bags)
+        per_loop = {}
+        for loop in args.lockstep_loop:
+            per_loop[loop] = through_stack(dict(cfg, **{"sim.lockstep_loop": loop}), bags)
+            print(f"n = {n}, {loop}: done ({per_loop[loop]['bag']}); stack "
+                  f"{ {k: v for k, v in per_loop[loop].items() if k != 'bag'} }", flush=True)
+        stack = dict(per_loop[args.lockstep_loop[0]], loops=per_loop)
         rows.append((n, core, stack))
-        print(f"n = {n}: done ({stack['bag']}); in process {core}; stack "
-              f"{ {k: v for k, v in stack.items() if k != 'bag'} }", flush=True)
+        print(f"n = {n}: in process {core}", flush=True)
     import numpy, pinocchio  # noqa: E401  (versions for the record)
     print()
     print(f"python {platform.python_version()}, numpy {numpy.__version__}, pinocchio {pinocchio.__version__}, "
           f"{platform.machine()}; in process: median of {args.steps} control periods; stack: "
           f"{args.duration:g} s simulated ({int(round(args.duration / 1e-3))} periods) of B over {args.path_duration:g} s, "
-          f"armature {args.armature if args.armature is not None else 'none'}, lockstep, 5 processes")
+          f"armature {args.armature if args.armature is not None else 'none'}, lockstep, sim.lockstep_loop "
+          f"{' and '.join(args.lockstep_loop)} (5 and 4 processes); the other stack columns from the "
+          f"{args.lockstep_loop[0]} run")
     print()
+    loops = args.lockstep_loop
     print("| n | resolver step, in process (µs) | resolver solve_time in the stack, median (µs) | "
-          "controller compute, in process (µs) | plant step, in process (µs) | real-time factor, lockstep "
-          "multi-process | latency /joint_states → /effort_command, median (ms) |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+          "controller compute, in process (µs) | plant step, in process (µs) | "
+          + " | ".join(f"real-time factor, lockstep multi-process, {loop}" for loop in loops)
+          + " | latency /joint_states → /effort_command, median (ms) |")
+    print("| --- | --- | --- | --- | --- | " + "--- | " * len(loops) + "--- |")
     for n, core, stack in rows:
+        rtfs = " | ".join(f"{stack['loops'][loop]['rtf']:.3f}" for loop in loops)
+        latency = " / ".join(str(stack['loops'][loop]['latency_median_ms']) for loop in loops)
         print(f"| {n} | {core['resolver']:.0f} | {stack['solve_us']:.0f} | {core['controller']:.0f} | "
-              f"{core['plant']:.0f} | {stack['rtf']:.3f} | {stack['latency_median_ms']} |")
+              f"{core['plant']:.0f} | {rtfs} | {latency} |")
     ns = [n for n, _, _ in rows]
     print(f"| growth: t ∝ n^p, p = | {slope(ns, [c['resolver'] for _, c, _ in rows]):.2f} | "
           f"{slope(ns, [s['solve_us'] for _, _, s in rows]):.2f} | "
           f"{slope(ns, [c['controller'] for _, c, _ in rows]):.2f} | "
           f"{slope(ns, [c['plant'] for _, c, _ in rows]):.2f} | "
-          f"{slope(ns, [1.0 / s['rtf'] for _, _, s in rows]):.2f} (of 1/RTF) | |")
+          + " | ".join(f"{slope(ns, [1.0 / s['loops'][loop]['rtf'] for _, _, s in rows]):.2f} (of 1/RTF)"
+                       for loop in loops) + " | |")
     big = [(n, c, s) for n, c, s in rows if n >= HUNDREDS]
     if big:
         print()
