@@ -45,6 +45,8 @@ Run::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_hyper.py [--duration 1.0] [--steps 500]
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_hyper.py --sizes 200 500 1000
+    # the stack without recording its per-period topics (what the recorder costs):
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_hyper.py --sizes 1000 --topics /diagnostics
 """
 
 from __future__ import annotations
@@ -147,22 +149,27 @@ def in_process(cfg: dict, steps: int, reference_backend: str | None = None) -> d
     return {k: 1e6 * float(np.median(v)) if v else math.nan for k, v in times.items()}
 
 
-def through_stack(cfg: dict, bags: pathlib.Path) -> dict:
-    result = launch(cfg, bags_dir=bags, log=lambda s: None)
+def through_stack(cfg: dict, bags: pathlib.Path, topics: list[str] | None = None) -> dict:
+    """One recorded lockstep run through the stack; ``topics``: what the recorder records
+    (default every topic of the run; without ``/resolver_state`` the solve time is nan)."""
+    result = launch(cfg, bags_dir=bags, log=lambda s: None, **({"topics": topics} if topics else {}))
     if not result.ok:
         raise SystemExit(f"bench_hyper: stack run of {cfg['scenario.name']} failed: {result.message}")
     summary = bag_run_summary(result.bag)
     values = summary.get("sim_values", {})
-    solve = [m.solve_time for _, m in read_bag(result.bag, ["/resolver_state"])["/resolver_state"]]
+    recorded = not topics or "/resolver_state" in topics
+    solve = [m.solve_time for _, m in read_bag(result.bag, ["/resolver_state"])["/resolver_state"]] if recorded else []
     rtf = float(values.get("real_time_factor", "nan"))
     bag_bytes = sum(f.stat().st_size for f in pathlib.Path(result.bag).rglob("*") if f.is_file())
-    t0 = time.perf_counter()
-    analyze = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "analyze", str(result.bag), "--json"],
-                             capture_output=True, text=True)
-    analyze_s = time.perf_counter() - t0
-    if analyze.returncode != 0:
-        raise SystemExit(f"bench_hyper: redlink analyze {result.bag} failed: {analyze.stderr[-500:]}")
-    return {"rtf": rtf, "solve_us": 1e6 * float(np.median(solve)),
+    analyze_s = math.nan        # redlink analyze needs the run's topics
+    if not topics:
+        t0 = time.perf_counter()
+        analyze = subprocess.run([sys.executable, "-m", "redlink_nodes.cli", "analyze", str(result.bag), "--json"],
+                                 capture_output=True, text=True)
+        analyze_s = time.perf_counter() - t0
+        if analyze.returncode != 0:
+            raise SystemExit(f"bench_hyper: redlink analyze {result.bag} failed: {analyze.stderr[-500:]}")
+    return {"rtf": rtf, "solve_us": 1e6 * float(np.median(solve)) if solve else math.nan,
             "rtf_total": result.real_time_factor, "bag": result.bag, "steps": len(solve),
             "tracking_error_max_m": summary.get("tracking_error_max_m", math.nan),
             "latency_median_ms": values.get("latency_median_ms", "–"),
@@ -191,6 +198,9 @@ def main(argv=None):
                         choices=("separate", "composed"),
                         help="sim.lockstep_loop of the stack runs, each n run once per layout, in turn "
                              "(default both: the simulator and the controller as two processes, and as one)")
+    parser.add_argument("--topics", nargs="+", default=None,
+                        help="what the stack runs record (default every topic; e.g. /diagnostics: the stack "
+                             "without a recorder on its per-period topics, its real-time factor still in the bag)")
     args = parser.parse_args(argv)
     PATH.update(duration=args.path_duration, armature=[] if args.armature is None else [args.armature])
     bags = pathlib.Path(args.bags).resolve()
@@ -203,7 +213,7 @@ def main(argv=None):
         core["reference"] = reference
         per_loop = {}
         for loop in args.lockstep_loop:
-            per_loop[loop] = through_stack(dict(cfg, **{"sim.lockstep_loop": loop}), bags)
+            per_loop[loop] = through_stack(dict(cfg, **{"sim.lockstep_loop": loop}), bags, args.topics)
             print(f"n = {n}, {loop}: done ({per_loop[loop]['bag']}); stack "
                   f"{ {k: v for k, v in per_loop[loop].items() if k != 'bag'} }", flush=True)
         stack = dict(per_loop[args.lockstep_loop[0]], loops=per_loop)
@@ -216,7 +226,7 @@ def main(argv=None):
           f"{args.duration:g} s simulated ({int(round(args.duration / 1e-3))} periods) of B over {args.path_duration:g} s, "
           f"armature {args.armature if args.armature is not None else 'none'}, lockstep, sim.lockstep_loop "
           f"{' and '.join(args.lockstep_loop)} (5 and 4 processes); the other stack columns from the "
-          f"{args.lockstep_loop[0]} run")
+          f"{args.lockstep_loop[0]} run; recorded: {' '.join(args.topics) if args.topics else 'every topic'}")
     print()
     loops = args.lockstep_loop
     print("| n | resolver step, in process (µs) | resolver solve_time in the stack, median (µs) | "
