@@ -6,7 +6,8 @@ ActionClient in this process sends ``--goals`` goals in turn: short lines back a
 workspace (rejected after the whole reachability check). Printed per kind: count, median,
 p90 and largest time from sending the goal to the server's answer (wall clock, the
 client's side: the plan, the reachability check through the resolver's copy and two DDS
-hops), and the stack's down with SIGINT.
+hops; and the server's own check time, ``check_ms`` of its ``/path_events`` event), and the
+stack's down with SIGINT.
 
 Run::
 
@@ -16,6 +17,8 @@ Run::
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import signal
 import subprocess
@@ -27,6 +30,37 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The two kinds of goal sent: short lines back and forth, and one that leaves the workspace.
+GOALS = {"accepted": dict(kind="line", points=[0.2, -0.3], duration=0.5, posture="constant", phi_start=float("nan")),
+         "rejected": dict(kind="line", points=[0.9, 0.1], duration=2.0, posture="constant", phi_start=float("nan"))}
+
+
+def in_process_check_ms(scenario: str, goals: dict, repeats: int = 20) -> dict:
+    """The reference measured in the same run: the server's work for each goal (``plan_goal``
+    + ``check_reachable``, as ``path_server._on_goal`` calls them) in this process, from the
+    scenario's start configuration (where ``redlink up`` holds), median ms of ``repeats``."""
+    from redlink import scenario as sc
+    from redlink.config import load_scenario
+    from redlink.goals import GoalLimits, GoalRequest, check_reachable, hold_sample, plan_goal
+    from redlink.validation import ParameterError
+    cfg = load_scenario(scenario, {})
+    mech = sc.build_mechanism(cfg)
+    resolver, limits, traj = sc.build_resolver(cfg, mech), GoalLimits.from_config(cfg), sc.build_trajectory(cfg)
+    q0, _ = sc.initial_state(cfg, mech, traj)
+    s0 = traj.sample(0.0, index=0)
+    start = hold_sample(s0.x, s0.phi, s0.phi_specified)
+    out = {}
+    for kind, fields in goals.items():
+        request, times = GoalRequest(**fields), []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            try:
+                check_reachable(plan_goal(request, start, limits), resolver, q0, limits.check_samples)
+            except ParameterError:
+                pass
+            times.append((time.perf_counter() - t0) * 1e3)
+        out[kind] = float(np.median(times))
+    return out
 
 
 def main() -> int:
@@ -35,6 +69,7 @@ def main() -> int:
     ap.add_argument("--goals", type=int, default=20, help="accepted goals (as many rejected ones)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="for redlink up")
     args = ap.parse_args()
+    reference = in_process_check_ms(args.scenario, GOALS)   # before the stack takes the cores
     from redlink_nodes.ros_env import lease_domain_id, ros_environment
     work = Path(tempfile.mkdtemp(prefix="bench_goals_"))
     lease = lease_domain_id()
@@ -71,27 +106,45 @@ def main() -> int:
             return cond()
         assert spin_until(lambda: client.server_is_ready() and events), "no server"
         times = {"accepted": [], "rejected": []}
+        checks = {"accepted": [], "rejected": []}    # the server's own check_ms (/path_events)
+
+        def check_ms(kind):
+            """The server's check time of the newest goal of this kind, from its event."""
+            def newest():
+                for m in reversed(events):
+                    e = json.loads(m.data)
+                    if e.get("event") == kind and id(m) not in seen:
+                        return m, e
+                return None
+            spin_until(lambda: newest() is not None, timeout=5.0)
+            got = newest()
+            if got is None:
+                return math.nan
+            seen.add(id(got[0]))
+            return float(got[1].get("check_ms", math.nan))
+        seen = {id(m) for m in events}
         ends = [(0.2, -0.3), (0.144, -0.407)]
         for i in range(args.goals):
-            for kind, goal in (("accepted", FollowCartesianPath.Goal(kind="line", points=list(ends[i % 2]),
-                                                                       duration=0.5, posture="constant",
-                                                                       phi_start=float("nan"))),
-                               ("rejected", FollowCartesianPath.Goal(kind="line", points=[0.9, 0.1], duration=2.0,
-                                                                       posture="constant",
-                                                                       phi_start=float("nan")))):
+            for kind, fields in (("accepted", dict(GOALS["accepted"], points=list(ends[i % 2]))),
+                                 ("rejected", GOALS["rejected"])):
+                goal = FollowCartesianPath.Goal(**fields)
                 sent = time.monotonic()
                 f = client.send_goal_async(goal)
                 spin_until(f.done)
                 times[kind].append((time.monotonic() - sent) * 1e3)
                 handle = f.result()
                 assert handle.accepted == (kind == "accepted"), kind
+                checks[kind].append(check_ms(kind))
                 if handle.accepted:
                     r = handle.get_result_async()
                     spin_until(r.done)
         for kind, t in times.items():
             t = np.array(t)
             print(f"{kind}: {len(t)} goals, goal sent -> answer: median {np.median(t):.1f} ms, "
-                  f"p90 {np.percentile(t, 90):.1f} ms, largest {t.max():.1f} ms")
+                  f"p90 {np.percentile(t, 90):.1f} ms, largest {t.max():.1f} ms; the server's own check "
+                  f"(plan + reachability, its check_ms) median {np.nanmedian(checks[kind]):.1f} ms, "
+                  f"largest {np.nanmax(checks[kind]):.1f} ms; the same work in this process "
+                  f"{reference[kind]:.1f} ms")
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
