@@ -196,7 +196,6 @@ def test_setpoint_never_beyond_a_joint_limit():
     assert clamped > 0
 
 
-#: Gradient projection, central and by two segments with messages one period late.
 #: Gradient projection, central and by two segments with messages one period late; and
 #: the optimum method with joint 2 locked at step 100, planned by its fault-tolerant
 #: fallback (gradient projection on the remaining joints).
