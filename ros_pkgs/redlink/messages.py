@@ -204,8 +204,8 @@ class _Builder:
 
 
 #: A float64 sequence at least this long is packed as one block (``ndarray.tobytes``), not
-#: element by element through ``struct``: a JointState of 1000 joints packs in ~3 µs
-#: against ~90 µs; the two break even near 4–8 floats (bench/bench_wire.py --block-min).
+#: element by element through ``struct``: a JointState of 1000 joints packs in ~3–4 µs
+#: against ~90–120 µs; the two break even near 4–8 floats (bench/bench_wire.py --block-min).
 BLOCK_MIN = 8
 
 
