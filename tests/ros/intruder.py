@@ -25,6 +25,9 @@ import time
 
 import numpy as np
 
+#: s between two looks at the newest /clock tick while waiting for the moment to act.
+CLOCK_POLL = 0.002
+
 
 def main() -> int:
     kind, at, report = sys.argv[1], float(sys.argv[2]), sys.argv[3]
@@ -61,8 +64,12 @@ def main() -> int:
     pubs = {topic_of(k): node.create_publisher(CartesianTarget if topic_of(k) == "/cp_target" else Float64MultiArray,
                                                topic_of(k), qos) for k in kinds if k != "freeze"}
     now = [-1]
-    node.create_subscription(Clock, "/clock", lambda m: now.__setitem__(0, m.clock.sec * 10**9 + m.clock.nanosec),
-                             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    # Only the newest tick matters, looked at every CLOCK_POLL s: taking each of the
+    # 1000 ticks a second, the freezer (at FIFO 60) took 40 % of a core for the whole run
+    # and overloaded the two cores the stack it tests runs on.
+    clock_sub = node.create_subscription(Clock, "/clock",
+                                         lambda m: now.__setitem__(0, m.clock.sec * 10**9 + m.clock.nanosec),
+                                         QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
     cfg = load_scenario("lecture_4r_B")
     dt = cfg["sim.dt"]
     path = sc.build_trajectory(cfg)
@@ -70,10 +77,12 @@ def main() -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     while not stop and now[0] < at * 1e9:
-        rclpy.spin_once(node, timeout_sec=0.01)
+        rclpy.spin_once(node, timeout_sec=0.0)
+        time.sleep(CLOCK_POLL)
     if stop:
         return 0
     k = int(now[0] // sc.stamp_ns(1, dt))
+    node.destroy_subscription(clock_sub)     # the ticks are no longer needed
     if kind == "freeze":
         pid, seconds = int(sys.argv[4]), float(sys.argv[5])
         os.kill(pid, signal.SIGSTOP)
@@ -82,7 +91,7 @@ def main() -> int:
         with open(report, "w") as fh:
             fh.write(f"{kind} {seconds} {now[0] / 1e9}\n")
         while not stop:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            time.sleep(0.05)
         return 0
 
     lines = []
@@ -101,8 +110,8 @@ def main() -> int:
         lines.append(f"{kind} {len(out)} {now[0] / 1e9}\n")
     with open(report, "w") as fh:
         fh.writelines(lines)
-    while not stop:
-        rclpy.spin_once(node, timeout_sec=0.05)
+    while not stop:              # the publishers stay (transient-local: a late reader still gets them)
+        time.sleep(0.05)
     node.destroy_node()
     rclpy.try_shutdown()
     return 0

@@ -201,7 +201,9 @@ def frozen_run(procs, run_dir, domain_id, wait_until, sets: dict, node: str, sec
         # The simulator finished (exit 0, the launcher's line), but its last status is not in
         # the bag: the starved recorder did not acknowledge it, and the simulator says so in
         # its log (a real-time run on two cores; the recorder counts its losses).
-        sim_log = (r.bag / "logs" / "manipulator_sim.log").read_text()
+        # (The simulator's log: its own process, or the composed real-time loop's.)
+        logs = [r.bag / "logs" / f"{name}.log" for name in ("manipulator_sim", "realtime_control_loop")]
+        sim_log = "".join(log.read_text() for log in logs if log.exists())
         assert "redlink: finished;" in r.stdout and \
             "/diagnostics: a subscriber did not acknowledge the last messages" in sim_log, \
             (final and final.message, r.explain())
