@@ -558,15 +558,6 @@ class PathServer(ShutdownMixin, RedlinkNode):
             fb.resolver_status, fb.resolver_status_text = state.status, state.status_text
         g.handle.publish_feedback(fb)
 
-
-def _indexed(sample, k: int):
-    """``sample`` with index k (the plan's samples carry plan indices)."""
-    if sample.index == k:
-        return sample
-    from dataclasses import replace
-    return replace(sample, index=k, final=False)
-
-
     def destroy_node(self) -> None:
         self.stopping = True                 # running execute callbacks end (aborted)
         executor = getattr(self, "action_executor", None)
@@ -575,6 +566,14 @@ def _indexed(sample, k: int):
             self.action_thread.join(timeout=2.0)
             self.action_node.destroy_node()
         super().destroy_node()
+
+
+def _indexed(sample, k: int):
+    """``sample`` with index k (the plan's samples carry plan indices)."""
+    if sample.index == k:
+        return sample
+    from dataclasses import replace
+    return replace(sample, index=k, final=False)
 
 
 def main(args=None) -> int:
