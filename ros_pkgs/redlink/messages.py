@@ -285,7 +285,7 @@ class Layout(NamedTuple):
 
 
 @lru_cache(maxsize=4096)
-def layout(msgtype: str, shape: tuple = ()):
+def layout(msgtype: str, shape: tuple = ()) -> "struct.Struct | Layout":
     """The packed CDR layout of one ``msgtype`` message, with ``pack(*args)`` and ``size``.
 
     ``shape``: the variable lengths in wire order: for a string its byte length with the

@@ -82,8 +82,9 @@ _BAD = (struct.error, ValueError, IndexError, OverflowError)
 
 # =============================================================== helpers (encode)
 
-def _cached(cache: dict, msgtype: str, key) -> struct.Struct:
-    """``messages.layout(msgtype, key)`` through a per-type dict (cheaper than lru_cache)."""
+def _cached(cache: dict, msgtype: str, key) -> "struct.Struct | messages.Layout":
+    """``messages.layout(msgtype, key)`` through a per-type dict (cheaper than lru_cache);
+    either has ``pack`` and ``size``."""
     s = cache.get(key)
     if s is None:
         if len(cache) >= _CACHE_MAX:
