@@ -264,8 +264,9 @@ SCHEMA: tuple[ParamSpec, ...] = (
     _p("sim.lockstep_loop", "str", "separate", "Lockstep mode, under `redlink run`: separate runs the simulator "
        "and the controller as their own processes (the default); composed runs them in one process "
        "(redlink_sim.control_loop; the state and the torque pass between them inside the process), the same "
-       "bags bit for bit, faster where the messages are large: the 1000-link arm's control loop real-time "
-       "factor 0.4-0.6 -> 0.7-0.8 here (docs/performance.md).", choices=("separate", "composed")),
+       "bags bit for bit; it may be faster where the messages are large (the 1000-link arm's control loop "
+       "real-time factor 0.56-0.80 composed against 0.55-0.60 separate here; at 500 links no faster: "
+       "docs/performance.md).", choices=("separate", "composed")),
     _p("sim.wait_for_subscribers", "int", -1, "Subscribers of /joint_states to wait for before the first step; "
        "-1 (auto): the controller and every other subscriber the graph shows (a recorder started before the "
        "simulator), once none has appeared for 1 s. redlink run sets the count of its plan (the controller and "
