@@ -782,7 +782,8 @@ def segment_period(seg: Segment, k: int, last: int, delay: int, request: Segment
         seg.q = seg.q + J.T @ lam
     # The step each joint would take with weight 1 (a held or failed one too): the resolver
     # releases a joint it holds at a limit when this points back inside.
-    free_step = view.task_block(posture, np.ones(seg.n)).T @ lam
+    J_free = J if seg.weights.all() else view.task_block(posture, np.ones(seg.n))
+    free_step = J_free.T @ lam
     if k_dt:
         free_step = free_step + k_dt * (grad if seg.weights.all() else
                                         seg.objective_gradient(view, request.posture_objective))
