@@ -37,6 +37,7 @@ approaches them over a stated time instead of jumping (``approached_setpoints``)
 
 from __future__ import annotations
 
+import bisect
 import functools
 
 from rclpy.qos import HistoryPolicy, QoSProfile
@@ -58,6 +59,51 @@ from .lifecycle import ManagedNode
 DIAGNOSTICS_EVERY = 1000  # control periods
 #: s: the longest the first real-time answer waits for the resolver to get its lead.
 PRIME_WAIT = 1.0
+
+
+class SetpointBuffer:
+    """The setpoints received and not yet superseded, ``(stamp_ns, q, qd, qdd)`` by stamp.
+
+    Real time asks every period for the newest one not after the state's stamp, while the
+    resolver may be hundreds of periods ahead of the clock (a standing stack's targets, a
+    loop that overran): scanning the whole store each period took a third of the composed
+    loop's thread on a slow machine, which then overran and braked the arm. The stamps are
+    kept sorted (they arrive in order; a late one is inserted by bisection), so the query
+    and the pruning are bisections.
+    """
+
+    def __init__(self):
+        self.by_stamp: dict[int, tuple] = {}
+        self.stamps: list[int] = []
+
+    def __contains__(self, stamp: int) -> bool:
+        return stamp in self.by_stamp
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def get(self, stamp: int):
+        return self.by_stamp.get(stamp)
+
+    def add(self, setpoint: tuple) -> None:
+        stamp = setpoint[0]
+        self.by_stamp[stamp] = setpoint
+        if not self.stamps or stamp > self.stamps[-1]:
+            self.stamps.append(stamp)
+        else:
+            bisect.insort(self.stamps, stamp)
+
+    def newest_until(self, stamp: int):
+        """The setpoint with the largest stamp ≤ ``stamp``, or None."""
+        i = bisect.bisect_right(self.stamps, stamp)
+        return self.by_stamp[self.stamps[i - 1]] if i else None
+
+    def drop_before(self, stamp: int) -> None:
+        """Forget the setpoints stamped before ``stamp`` (the one in use stays)."""
+        i = bisect.bisect_left(self.stamps, stamp)
+        for old in self.stamps[:i]:
+            del self.by_stamp[old]
+        del self.stamps[:i]
 
 
 class ComputedTorqueControllerNode(ManagedNode):
@@ -86,7 +132,7 @@ class ComputedTorqueControllerNode(ManagedNode):
         self.dt = cfg["sim.dt"]
         self.lockstep = cfg["sim.mode"] == "lockstep"
         self.names = cv.joint_names(self.n)
-        self.setpoints: dict[int, tuple] = {}
+        self.setpoints = SetpointBuffer()
         self.latest_setpoint = None
         self.pending_state = None
         self.step_ns = sc.stamp_ns(1, self.dt)
@@ -120,7 +166,7 @@ class ComputedTorqueControllerNode(ManagedNode):
 
     def drop_model(self) -> None:
         self.mechanism = self.controller = self.modes = self.guard = None
-        self.setpoints, self.latest_setpoint, self.pending_state = {}, None, None
+        self.setpoints, self.latest_setpoint, self.pending_state = SetpointBuffer(), None, None
 
     def activate_node(self) -> None:
         """Track again: from a hold, the next setpoints are approached from it at rest."""
@@ -177,7 +223,7 @@ class ComputedTorqueControllerNode(ManagedNode):
         if stamp in self.setpoints or (self.lockstep and stamp <= self.last_answered):
             return self._drop("setpoints", "duplicate")        # the first setpoint of a step stands
         sp = (stamp, q_des, qd_des, qdd_des)
-        self.setpoints[stamp] = sp
+        self.setpoints.add(sp)
         if self.latest_setpoint is None or stamp >= self.latest_setpoint[0]:
             self.latest_setpoint = sp
         self._try_pending()
@@ -200,7 +246,7 @@ class ComputedTorqueControllerNode(ManagedNode):
             if sp is None or not self.modes.ready(stamp):
                 return
         else:
-            sp = self._newest_setpoint_until(stamp)
+            sp = self.setpoints.newest_until(stamp)
             if sp is None or not self._primed():
                 return
         state, self.pending_state = self.pending_state, None
@@ -252,13 +298,6 @@ class ComputedTorqueControllerNode(ManagedNode):
         self._try_pending()
         if self.pending_state is not None:
             self.count("no_setpoint_yet")
-
-    def _newest_setpoint_until(self, stamp: int):
-        best = None
-        for s, sp in self.setpoints.items():
-            if s <= stamp and (best is None or s > best[0]):
-                best = sp
-        return best
 
     def _control(self, state, setpoint) -> None:
         stamp, q, qd = state
@@ -319,8 +358,7 @@ class ComputedTorqueControllerNode(ManagedNode):
         if out.saturated.any():
             self.count("saturated_periods")
         # Keep the setpoint just used (realtime holds it until a newer one is due).
-        for old in [s for s in self.setpoints if s < sp_stamp]:
-            del self.setpoints[old]
+        self.setpoints.drop_before(sp_stamp)
         if k % DIAGNOSTICS_EVERY == 0:
             self.publish_diagnostics(stamp, "ok", "tracking", index=k)
 

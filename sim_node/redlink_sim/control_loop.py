@@ -30,19 +30,39 @@ from redlink_nodes.computed_torque_controller import ComputedTorqueControllerNod
 from .manipulator_sim import ManipulatorSim
 
 
+#: Passes over the ready events once the deadline has passed, while the state still waits
+#: for its answer: the state's delivery to the controller and the torque's back are one
+#: event each, a setpoint or two may be queued before them.
+LATE_PASSES = 8
+
+
 def spin_until(executor, deadline: float, stopped, sim: ManipulatorSim, deferred: list) -> None:
     """Run the executor's events until the ``time.monotonic()`` deadline (or a signal).
 
     Whatever the controller deferred (its ``/controller_state`` and counters) runs once the
     simulator has the torque, so that the state-to-torque chain holds nothing else.
+
+    A deadline already past (the loop overran: a host stall, a slow period) still gets a
+    few passes over the events that are ready, while the state published last waits for
+    its answer: the controller is in this thread, and its answer, late (counted missed and
+    late), is the torque for the state that is, where a held one is not. Without them an
+    overrunning loop never ran the controller until it had caught up, every period of the
+    catch-up was missed, and after ``sim.command_hold`` the simulator braked the arm: on a
+    machine where a period took about its length, a goal's tracking error reached 0.2 m.
     """
     while not stopped():
         if deferred and not sim.awaiting:
             run_deferred(deferred)
         left = deadline - time.monotonic()
         if left <= 0:
-            return
+            break
         executor.spin_once(timeout_sec=left)
+    for _ in range(LATE_PASSES):
+        if not sim.awaiting or stopped():
+            break
+        executor.spin_once(timeout_sec=0.0)
+    if deferred and not sim.awaiting:     # else they would pile up while the loop catches up
+        run_deferred(deferred)
 
 
 def run_deferred(deferred: list) -> None:

@@ -541,10 +541,18 @@ class ManipulatorSim(ManagedNode):
             if not self.active:
                 deadline = self._pause(wait_until, keep_going)
                 continue
-            if deadline > time.monotonic():
+            late = time.monotonic() - deadline
+            if late < 0:
                 wait_until(deadline)
             else:
                 self.count("overruns")
+                # Composed, less than a period late: the controller's answer is one pass
+                # over the ready events away; taken late, it is the torque for the state
+                # that is (control_loop.spin_until). Further behind, the loop catches up
+                # first (each period of the catch-up then misses: held, then braked), or
+                # it would never catch up while a period's work is close to its length.
+                if self.step_on_answer and late < period:
+                    wait_until(deadline)
             with self.lock:
                 if not self.active:        # deactivated while waiting: this step waits too
                     continue
