@@ -5,7 +5,13 @@ One stack serves the whole module (`stack`): it comes up holding, takes goals in
 refuses bad ones, is canceled half way and preempted, and its bag (`redlink up --record`)
 is read at the end against the goals' own events on /path_events.
 
-Bounds stated here (lecture_4r_B_posture's arm, posture specified, 1 kHz real time on a
+The stack runs at 500 Hz (``sim.dt`` = DT = 2 ms, the scenario's 1 ms otherwise): at 1 kHz
+its four processes need about 1.8 of this machine's two cores while merely holding (a
+slowed virtual machine, docs/performance.md, "A standing stack's CPU"), and a recorder and
+the goal clients beside them were starved; what this module tests is the goals, not
+whether the machine keeps up with 1 kHz.
+
+Bounds stated here (lecture_4r_B_posture's arm, posture specified, real time on a
 shared machine): every goal's end-effector tracking error at most TRACKING_MAX (its rms at
 most TRACKING_RMS), its largest joint velocity jump at most JUMP_MAX; a hold (between goals,
 from 0.2 s after one ends and the controller's reference stops, and around every
@@ -38,8 +44,8 @@ TRACKING_MAX = 0.02      # m
 TRACKING_RMS = 0.005     # m
 JUMP_MAX = 1.0           # rad/s between two setpoints
 HOLD_DRIFT = 1e-4        # m
-ACCEL_STEP = 0.05        # m/s² per period (a goal's own jerk here is below 0.01)
-DT = 0.001
+ACCEL_STEP = 0.05        # m/s² per period (a goal's own jerk here is below 0.01 per 1 ms period)
+DT = 0.002
 #: s: the stream's watchdog here: a teleop process at normal priority on a loaded 2-core
 #: machine was starved for more than the default 0.1 s between two of its commands.
 STREAM_TIMEOUT = 0.5
@@ -56,7 +62,7 @@ class Stack:
         with self.out.open("wb") as fo, self.err.open("wb") as fe:
             self.popen = subprocess.Popen([sys.executable, "-m", "redlink_nodes.cli", "up", SCENARIO, "--record",
                                            "--domain-id", str(domain_id), "--bags", str(base / "bags"),
-                                           "--set", f"goals.stream_timeout={STREAM_TIMEOUT}"],
+                                           "--set", f"goals.stream_timeout={STREAM_TIMEOUT}", "--set", f"sim.dt={DT}"],
                                           stdout=fo, stderr=fe, stdin=subprocess.DEVNULL, env=self.env,
                                           cwd=str(base), start_new_session=True)
         self.code = None

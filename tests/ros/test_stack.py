@@ -374,8 +374,13 @@ def test_realtime_mode_reports_timing(runs, loop):
     # report_two_link: the shortest shipped run. The 4R scenarios with their optimum resolver
     # run in real time too since the compiled simplex (docs/performance.md), but take longer.
     single = loop == "single-process"
-    r = runs.get("report_two_link", single=single,
-                 extra={"sim.mode": "realtime", "sim.realtime_loop": "composed" if single else loop})
+    extra = {"sim.mode": "realtime", "sim.realtime_loop": "composed" if single else loop}
+    if single:
+        # Every node's callbacks in one thread: at 1 kHz a period's work there is about its
+        # length on this (slowed) 2-core machine, 1-32 % of the periods in time; 500 Hz
+        # gives 95 %. What is tested is the counting, not the machine's speed.
+        extra["sim.dt"] = 0.002
+    r = runs.get("report_two_link", single=single, extra=extra)
     assert r.returncode == 0, r.explain()
     started = next(line for line in r.stdout.splitlines() if "started" in line)
     assert ("realtime_control_loop" in started) == (loop == "composed"), started
