@@ -127,8 +127,9 @@ def test_gain_change_blends_over_the_given_steps():
 
 
 # ------------------------------------------------------ objective blend
-def _resolve_with_change(blend_time: float, *, scenario="lecture_4r_B", at=3.0, objective="manipulability"):
-    cfg = load_scenario(scenario)
+def _resolve_with_change(blend_time: float, *, scenario="lecture_4r_B", at=3.0, objective="manipulability",
+                         overrides=None):
+    cfg = load_scenario(scenario, overrides or {})
     mech = sc.build_mechanism(cfg)
     traj = sc.build_trajectory(cfg)
     res = sc.build_resolver(cfg, mech)
@@ -174,6 +175,23 @@ def test_objective_change_without_blend_jumps_and_with_blend_is_continuous():
     assert out[-1].objective == "manipulability"
     assert "blending" in out[k0 + 10].status_text
     assert "blending" not in out[-1].status_text
+
+
+def test_an_objective_change_to_a_far_optimum_does_not_cycle_among_optima():
+    """The trial (issue 12): `resolver.objective manipulability` set at 2.05 s of
+    lecture_4r_B's path over 12 s diverged the stack (3 runs of 3, exit 3). There the new
+    objective's optimum lies far along the self-motion; the optimum resolver's warm start
+    extrapolated its last three optima across that jump, and its solutions cycled among
+    optima every 3 periods, 1.5 rad apart, which the blend passed on as 0.3-2.4 rad steps
+    per period (OptimumConfigurationResolver.PREDICTOR_RESET: the predictor starts again
+    after a jump)."""
+    mech, traj, dt, k0, out = _resolve_with_change(0.5, at=2.046, overrides={"trajectory.duration": 12.0})
+    q = np.array([s.q for s in out])
+    dq = np.abs(np.diff(q, axis=0)).max(axis=1)
+    own = dq[: k0 - 5].max()                   # the path's own largest step before the change
+    assert dq[k0 - 5:].max() < own + 0.01, (dq[k0 - 5:].max(), own)
+    assert np.abs([s.qd for s in out[k0:]]).max() < 10.0   # rad/s (the trial: 100-970)
+    assert "blending" in out[k0 + 100].status_text and out[-1].objective == "manipulability"
 
 
 def test_setpoint_never_beyond_a_joint_limit():

@@ -150,6 +150,9 @@ class OptimumConfigurationResolver(RedundancyResolver):
     SIMPLEX_PER_ERROR = 4.0
     #: Smallest warm simplex, in units of the tolerance; see :meth:`_continue`.
     SIMPLEX_FLOOR = 10.0
+    #: After a run-time objective change, the predictor restarts from each new optimum
+    #: alone until a warm start lands within this of its prediction (rad; :meth:`_continue`).
+    PREDICTOR_SETTLED = 1e-2
     #: Nelder–Mead iteration cap of the multi-start's screening runs (:meth:`_sobol_search`):
     #: 4 free parameters converge in 150–450; an objective that diverges (w of a closed
     #: chain at its singularity) would run to max_iterations from every start.
@@ -190,6 +193,8 @@ class OptimumConfigurationResolver(RedundancyResolver):
         return state
 
     def _objective_changed(self):
+        # At run time (optima to continue from): the predictor settles on the new track first.
+        self._settling = getattr(self, "_params", None) is not None
         # The fused cost covers w and w_p of small serial arms (small_chain.small_serial_cost).
         mech = self.mechanism
         self._small = isinstance(mech, SerialChain) and mech.n <= 8 and \
@@ -210,6 +215,7 @@ class OptimumConfigurationResolver(RedundancyResolver):
         super().reset(q0)
         self._params = None if q0 is None else self.redundant_parameters(self.q)
         self._history = [] if self._params is None else [self._params]
+        self._settling = False
         self._prediction_error = None  # of the last successful warm start (rad); None: unknown
         self._plan = None
 
@@ -364,7 +370,11 @@ class OptimumConfigurationResolver(RedundancyResolver):
                 f"target ({x:.6g}, {y:.6g}) m cannot be reached within the joint limits"), params
         q = q_ik if self.q is None else unwrap_to(q_ik, self.q)
         self._params = params
-        self._history = (self._history + [params])[-3:]
+        if self._settling and (prediction_error is None or prediction_error > self.PREDICTOR_SETTLED):
+            self._history = [params]    # not on the new objective's track yet: no extrapolation
+        else:
+            self._settling = False
+            self._history = (self._history + [params])[-3:]
         self._prediction_error = prediction_error
         return q, None, iterations, ResolverStatus.OK, ok_text, params
 
@@ -387,6 +397,17 @@ class OptimumConfigurationResolver(RedundancyResolver):
         termination test at once wherever the gradient of Φ is below fatol / xatol, and
         returns the prediction unrefined (errors up to 4e-4 rad were seen with a floor of 1×).
         Without a previous error (after a reset or a failed point) it is ``initial_step``.
+
+        The extrapolation assumes the optima lie on one smooth track. A new objective at run
+        time (:meth:`set_objective`) puts the first optimum far from the last ones: until a
+        warm start lands within PREDICTOR_SETTLED of its prediction (on the new track), the
+        predictor starts from the newest optimum alone. Extrapolated across that jump, the
+        next prediction lay a jump's length beyond it, the simplex found a third optimum
+        there, and the warm starts cycled among optima (``manipulability`` set at 2.05 s of
+        lecture_4r_B: a 3-period cycle of solutions 1.5 rad apart, passed on by the blend
+        as 0.3-2.4 rad steps, diverged the arm). The path's own switches between optima
+        (the lecture's discontinuities, coarse steps) keep the extrapolation, as they always
+        have: not examined here.
         """
         tol = self.continuation_xatol
         hist = [self._free_part(p, fixed).tolist() for p in self._history]
