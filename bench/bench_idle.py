@@ -13,6 +13,7 @@ shows in the CPU and the periods).
 Run::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_idle.py [--scenario lecture_4r_B_posture] [--minutes 10]
+        [--set sim.dt=0.002 ...]
 """
 
 from __future__ import annotations
@@ -33,11 +34,12 @@ TOPICS = ["/diagnostics", "/ee_pose", "/path_events"]
 TICK = os.sysconf("SC_CLK_TCK")
 
 
-def _stack(scenario: str, domain_id: int, bags: str) -> int:
+def _stack(scenario: str, domain_id: int, bags: str, sets: list[str]) -> int:
     """(child) The standing stack, as redlink up, recording TOPICS only."""
     from redlink.config import load_scenario
+    from redlink_nodes.cli import _overrides
     from redlink_nodes.launcher import launch
-    cfg = load_scenario(scenario, {"sim.mode": "realtime", "sim.standing": True})
+    cfg = load_scenario(scenario, {**_overrides(sets), "sim.mode": "realtime", "sim.standing": True})
     result = launch(cfg, bags_dir=bags, domain_id=domain_id, record=True, topics=TOPICS,
                     log=lambda s: print(s, file=sys.stderr, flush=True), ready=lambda line: print(line, flush=True))
     return result.code
@@ -69,16 +71,18 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="lecture_4r_B_posture")
     ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter (repeatable)")
     ap.add_argument("--stack", nargs=3, metavar=("SCENARIO", "DOMAIN", "BAGS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.stack:
-        return _stack(args.stack[0], int(args.stack[1]), args.stack[2])
+        return _stack(args.stack[0], int(args.stack[1]), args.stack[2], args.set)
     from redlink.analysis.bag import read_bag
     from redlink_nodes.ros_env import lease_domain_id
     work = Path(tempfile.mkdtemp(prefix="bench_idle_"))
     with lease_domain_id() as lease:
         up = subprocess.Popen([sys.executable, __file__, "--stack", args.scenario, str(lease.domain_id),
-                               str(work / "bags")], stdout=subprocess.PIPE, stderr=(work / "stack.err").open("w"),
+                               str(work / "bags"), *[a for kv in args.set for a in ("--set", kv)]],
+                              stdout=subprocess.PIPE, stderr=(work / "stack.err").open("w"),
                               text=True, start_new_session=True, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
         try:
             line = up.stdout.readline().strip()
@@ -96,7 +100,7 @@ def main() -> int:
         finally:
             os.killpg(up.pid, signal.SIGINT)
             code = up.wait(timeout=120)
-    print(f"idle {args.scenario} for {(t2 - t0) / 60:.1f} min (load average at start {load0:.2f}, at the end "
+    print(f"idle {args.scenario} {' '.join(args.set)} for {(t2 - t0) / 60:.1f} min (load average at start {load0:.2f}, at the end "
           f"{load2[0]:.2f} / {load2[1]:.2f} / {load2[2]:.2f} over 1 / 5 / 15 min); stack exit {code}")
     print(f"{'process':<26} {'CPU 1st min %':>14} {'CPU all %':>10} {'RSS 1 min MiB':>14} {'RSS end MiB':>12}")
     for name in pids:
