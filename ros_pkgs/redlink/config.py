@@ -462,8 +462,11 @@ def validate(values: Mapping[str, Any], *, strict: bool = True,
         if spec is None:
             if strict:
                 section = name.split(".", 1)[0]
-                known = [s.name for s in SCHEMA if s.section == section] or sorted({s.section for s in SCHEMA})
-                raise UnknownNameError("parameter", name, known)
+                known = [s.name for s in SCHEMA if s.section == section]
+                if known:
+                    raise UnknownNameError("parameter", name, known)
+                # A misspelt section: the sections, and the nearest parameter of any of them.
+                raise UnknownNameError("parameter", name, sorted({s.section for s in SCHEMA}), list(SPECS))
             continue
         out[name] = spec.check(value)
     if out["sim.clock_every"] == 0:

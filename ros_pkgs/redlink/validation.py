@@ -41,17 +41,35 @@ class ParameterError(ValueError):
 class UnknownNameError(ParameterError, KeyError):
     """A registry lookup with a name that is not registered."""
 
-    def __init__(self, name: str, value: Any, known: Iterable[str]):
+    def __init__(self, name: str, value: Any, known: Iterable[str], alike: Iterable[str] | None = None):
+        """``alike``: the names to suggest from, when not ``known`` itself (a misspelt
+        section lists the sections, and suggests the nearest parameter of any)."""
         known = sorted(known)
-        # Dotted names compare by their last part: a shared "resolver." is no likeness.
-        last = {k.rsplit(".", 1)[-1]: k for k in known}
-        nearest = difflib.get_close_matches(str(value).rsplit(".", 1)[-1], list(last), n=1, cutoff=0.6)
-        hint = f" (did you mean {last[nearest[0]]}?)" if nearest else ""
+        nearest = nearest_name(str(value), known if alike is None else alike)
+        hint = f" (did you mean {nearest}?)" if nearest else ""
         super().__init__(name, value, "one of " + ", ".join(known) + hint)
         self.known = known
 
     def __str__(self) -> str:  # KeyError would otherwise quote the message
         return self.args[0]
+
+
+def nearest_name(value: str, known: Iterable[str]) -> str | None:
+    """The known name most like ``value``, or None when none is alike (difflib ratio 0.6).
+
+    Dotted names compare by their last part first (a shared ``resolver.`` is no likeness),
+    and among the names with the likest last part by the whole name: ``resolver.mod`` is
+    ``resolver.mode``, not ``sim.mode``, and ``sim.duraton`` is ``sim.duration``, not
+    ``trajectory.duration`` (several sections share ``mode``, ``duration``, ``blend_time``,
+    ``damping`` and ``name``).
+    """
+    by_last: dict[str, list[str]] = {}
+    for k in known:
+        by_last.setdefault(k.rsplit(".", 1)[-1], []).append(k)
+    best = difflib.get_close_matches(value.rsplit(".", 1)[-1], list(by_last), n=1, cutoff=0.6)
+    if not best:
+        return None
+    return max(by_last[best[0]], key=lambda k: difflib.SequenceMatcher(None, value, k).ratio())
 
 
 def _short(value: Any) -> str:

@@ -82,15 +82,14 @@ def unknown_parameter(node: Node, known: Iterable[str], role: str | None = None)
     refused too, naming the nodes it belongs to (:func:`addressed_parameters`); the same
     name under ``/**`` is for the other nodes of the scenario and is left to them.
     """
-    import difflib
+    from redlink.validation import nearest_name
     known = set(known)
     valid = sorted(known | set(SPECS) | set(ROS_PARAMETERS))
     for name, param in getattr(node, "_parameter_overrides", {}).items():
         if name in valid or name.startswith("qos_overrides."):
             continue
-        nearest = difflib.get_close_matches(name, sorted(known) or valid, n=1, cutoff=0.6) \
-            or difflib.get_close_matches(name, valid, n=1, cutoff=0.6)
-        hint = f"did you mean {nearest[0]}?" if nearest else "no parameter has a similar name"
+        nearest = nearest_name(name, sorted(known)) or nearest_name(name, valid)
+        hint = f"did you mean {nearest}?" if nearest else "no parameter has a similar name"
         return ParameterError(name, param.value, f"a parameter this node knows ({hint} every parameter is listed "
                                                  f"in docs/interfaces.md)")
     if role is not None:

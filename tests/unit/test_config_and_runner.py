@@ -91,7 +91,12 @@ def test_integer_where_a_float_is_expected_is_accepted():
 
 @pytest.mark.parametrize("sets, nearest", [({"resolver.gian": 3.0}, "resolver.gain"),
                                            ({"resolver.method": "gradient_projectoin"}, "gradient_projection"),
-                                           ({"mechanism.preset": "uniform_"}, "uniform")])
+                                           ({"mechanism.preset": "uniform_"}, "uniform"),
+                                           # a misspelt section: the nearest parameter of any, and
+                                           # where sections share the last part, the section decides
+                                           ({"controler.blend_time": 0.1}, "controller.blend_time"),
+                                           ({"resolvr.damping": 0.1}, "resolver.damping"),
+                                           ({"trajectori.duration": 1.0}, "trajectory.duration")])
 def test_a_misspelt_name_is_refused_with_the_nearest_valid_one(sets, nearest):
     with pytest.raises(ParameterError) as info:
         sc.build_resolver(cfg := load_scenario("lecture_4r_B", sets), sc.build_mechanism(cfg))
