@@ -89,25 +89,32 @@ def _setpoints(bag):
     return q, [m for _, m in msgs["/resolver_state"]]
 
 
+#: The trials' path: lecture_4r_B over 12 s (the change lands at 2 s, early on the path).
+LONG = {"trajectory.duration": 12.0}
+
+
 def test_run_time_objective_change_blends_and_unstable_gain_is_refused(procs, probe, run_dir, domain_id):
-    """The trial: `ros2 param set /redundancy_resolver resolver.objective manipulability`
-    while lecture_4r_B runs jumped the setpoints 0.9 rad in one step and diverged."""
+    """The trials: `ros2 param set /redundancy_resolver resolver.objective manipulability`
+    while lecture_4r_B runs jumped the setpoints 0.9 rad in one step and diverged; blended,
+    set as soon as the clock passed 2 s of the path over 12 s, it still diverged (3 runs of
+    3: the optimum resolver's warm starts cycled among the new objective's optima,
+    tests/unit/test_parameter_safety.py)."""
     from rosgraph_msgs.msg import Clock
 
     from redlink_nodes.base import PIPELINE_QOS
     bags = run_dir / "bags"
-    run = procs.start_python(cli_args("lecture_4r_B", {}, bags, domain_id), name="redlink")
+    run = procs.start_python(cli_args("lecture_4r_B", LONG, bags, domain_id), name="redlink")
     clock = probe.listen(Clock, "/clock", PIPELINE_QOS)
     probe.spin_until(lambda: clock and clock[-1].clock.sec >= 2 or not run.alive(), timeout=RUN_TIMEOUT,
                      message="2 s of simulated time")
     assert run.alive(), run.output()
-    res = probe.set_parameter("computed_torque_controller", "controller.omega_n", 1e6)
-    assert not res.successful and "controller.omega_n" in res.reason and "omega_n*dt" in res.reason, res.reason
-    assert probe.get_parameter("computed_torque_controller", "controller.omega_n") == 30.0
     res = probe.set_parameter("redundancy_resolver", "resolver.objective", "manipulability")
     assert res.successful, res.reason
     changed_at = clock[-1].clock.sec + 1e-9 * clock[-1].clock.nanosec
     assert changed_at < 4.0, "the change came too late to be seen in the run"
+    res = probe.set_parameter("computed_torque_controller", "controller.omega_n", 1e6)
+    assert not res.successful and "controller.omega_n" in res.reason and "omega_n*dt" in res.reason, res.reason
+    assert probe.get_parameter("computed_torque_controller", "controller.omega_n") == 30.0
     assert run.wait(timeout=RUN_TIMEOUT) == 0, run.output()
     q, states = _setpoints(find_bag(bags))
     assert [s.objective for s in states[-5:]] == ["manipulability"] * 5
@@ -120,7 +127,7 @@ def test_run_time_objective_change_blends_and_unstable_gain_is_refused(procs, pr
     # 0.9 s) and above 0.03 rad until 2.57 s, so where the change lands (the probe's timing)
     # its window may hold some of the path's own steps: bounded by the path's largest.
     from redlink.runner import run as run_alone
-    own = np.abs(np.diff(run_alone(load_scenario("lecture_4r_B")).q_des, axis=0)).max()
+    own = np.abs(np.diff(run_alone(load_scenario("lecture_4r_B", LONG)).q_des, axis=0)).max()
     assert step[k - 2:k + 600].max() < own + 0.02, (step[k - 2:k + 600].max(), own)
 
 
