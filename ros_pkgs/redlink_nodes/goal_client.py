@@ -44,6 +44,8 @@ REASON_WAIT = 5.0
 PROBE_EVERY = 1.0
 #: s: a goal's server unseen this long is gone (the stack was stopped).
 SERVER_GONE = 5.0
+#: s: the longest the client waits for its own ROS teardown once its result is out.
+TEARDOWN_MAX = 10.0
 
 
 def add_arguments(p) -> None:
@@ -165,7 +167,7 @@ def run(args) -> int:
             f = msg.feedback
             print(f"progress {f.progress:.3f}  t {f.path_time:.3f} s  error {f.tracking_error * 1e3:.3f} mm  "
                   f"{f.objective} {f.objective_value:.4g}  status {f.resolver_status}", file=sys.stderr)
-    try:
+    def exchange() -> int:
         # Ready when the server's goal service is seen *and* the path server has reached us:
         # rmw_fastrtps drops a service response whose client it has not matched yet
         # ("failed to send response (timeout)"), and on a loaded machine the client then
@@ -243,11 +245,36 @@ def run(args) -> int:
             return EXIT_OK
         print(f"redlink: goal {text}; reason: {r.reason}", file=sys.stderr)
         return EXIT_INTERRUPTED if interrupted else EXIT_FAILED
+
+    code = EXIT_INTERRUPTED
+    try:
+        code = exchange()
+        return code
     finally:
         if args.json:
             print(json.dumps(out, allow_nan=True), flush=True)
-        client.destroy()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        _bounded_teardown(code, lambda: (client.destroy(), executor.shutdown(), node.destroy_node(),
+                                         rclpy.try_shutdown()))
+
+
+def _bounded_teardown(code: int, teardown) -> None:
+    """Run ``teardown`` (the ROS objects' destruction); should it not return within
+    TEARDOWN_MAX s, exit with ``code`` anyway: the result is out by then. (Once in ~40
+    goals on a loaded machine the client hung in its teardown after printing a rejection,
+    until the test's 120 s timeout killed it; rclpy and Fast DDS have known teardown hangs.)
+    A hang that holds the GIL, where the timer thread cannot run, is ended by faulthandler
+    a little later, its tracebacks on stderr saying where it hung."""
+    import faulthandler
+    import threading
+    sys.stdout.flush()
+    sys.stderr.flush()
+    timer = threading.Timer(TEARDOWN_MAX, os._exit, args=(code,))
+    timer.daemon = True
+    timer.start()
+    faulthandler.dump_traceback_later(TEARDOWN_MAX + 5.0, exit=True)
+    try:
+        teardown()
+    finally:
+        timer.cancel()
+        faulthandler.cancel_dump_traceback_later()
 
