@@ -47,8 +47,9 @@ def spin_until(executor, deadline: float, stopped, sim: ManipulatorSim, deferred
     its answer: the controller is in this thread, and its answer, late (counted missed and
     late), is the torque for the state that is, where a held one is not. Without them an
     overrunning loop never ran the controller until it had caught up, every period of the
-    catch-up was missed, and after ``sim.command_hold`` the simulator braked the arm: on a
-    machine where a period took about its length, a goal's tracking error reached 0.2 m.
+    catch-up was missed, and after ``sim.command_hold`` the simulator braked the arm (with
+    the controller's former scan of its setpoints making a period about as long as the
+    period, goals tracked to 0.2-0.4 m; docs/performance.md, "A standing stack's CPU").
     """
     while not stopped():
         if deferred and not sim.awaiting:
