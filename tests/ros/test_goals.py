@@ -6,7 +6,7 @@ refuses bad ones, is canceled half way and preempted, and its bag (`redlink up -
 is read at the end against the goals' own events on /path_events.
 
 The stack runs at 500 Hz (``sim.dt`` = DT = 2 ms, the scenario's 1 ms otherwise): at 1 kHz
-its four processes need about 1.8 of this machine's two cores while merely holding (a
+its four processes need about 1.9 of this machine's two cores while merely holding (a
 slowed virtual machine, docs/performance.md, "A standing stack's CPU"), and a recorder and
 the goal clients beside them were starved; what this module tests is the goals, not
 whether the machine keeps up with 1 kHz.

@@ -336,3 +336,19 @@ def test_realtime_simulator_stops_when_no_first_command_comes(procs, probe, cfg)
     assert status.level == DiagnosticStatus.ERROR and "sim.command_timeout = 1.0" in status.message, status
     assert len(states) == 1                 # the clock never started: no state after state 0
     assert sim.wait(timeout=30) == 4, sim.output()   # stalled (3 is diverged)
+
+
+def test_the_controllers_setpoints_are_found_by_stamp_in_any_arrival_order():
+    """SetpointBuffer (the controller's store): the newest setpoint not after a state's
+    stamp, whatever order the setpoints came in, and pruning keeps the one in use."""
+    from redlink_nodes.computed_torque_controller import SetpointBuffer
+    buf = SetpointBuffer()
+    for stamp in (30, 10, 20, 50, 40):                 # one late, one out of order
+        buf.add((stamp, "q", "qd", "qdd"))
+    assert buf.stamps == [10, 20, 30, 40, 50] and len(buf) == 5 and 40 in buf
+    assert buf.newest_until(5) is None
+    assert [buf.newest_until(s)[0] for s in (10, 11, 29, 30, 49, 50, 1000)] == [10, 10, 20, 30, 40, 50, 50]
+    buf.drop_before(30)
+    assert buf.stamps == [30, 40, 50] and buf.get(20) is None and buf.newest_until(35)[0] == 30
+    buf.drop_before(1000)
+    assert len(buf) == 0 and buf.newest_until(1000) is None
