@@ -102,6 +102,9 @@ AUTO_SETTLE = 1.0
 PERIODIC_LATENCY_WINDOW = 1000
 #: s: how often a paused real-time loop looks whether it was activated again.
 PAUSE_POLL = 0.005
+#: Real time: the loop's own thread waking this many periods after a deadline is a stall of
+#: the simulator itself (the host held it), and the clock is re-based (:meth:`_run_periods`).
+STALL_PERIODS = 5
 #: s: how long the simulator waits, at its end, for every subscriber (the recorder) to
 #: acknowledge its final status (a busy machine's recorder may take seconds).
 FINAL_STATUS_ACK_TIMEOUT = 15.0
@@ -542,17 +545,27 @@ class ManipulatorSim(ManagedNode):
                 deadline = self._pause(wait_until, keep_going)
                 continue
             late = time.monotonic() - deadline
+            if late >= 0:
+                self.count("overruns")
+                if late >= STALL_PERIODS * period:
+                    # The simulator's own thread woke this late: the host held it, no
+                    # controller was late. Caught up, the lost periods ran back to back,
+                    # each missed (the answer to a state just published cannot be in yet),
+                    # the arm was braked after sim.command_hold, and on a machine where the
+                    # catch-up's work took about a period it never caught up: braked to the
+                    # end of the run (the starved-controller test, CI and 1 clean run in 6).
+                    # The clock is re-based instead; the real-time factor shows the time lost.
+                    self.count("stalls")
+                    self.count("stalled_periods", int(late / period))
+                    deadline = time.monotonic()
+                    late = 0.0
             if late < 0:
                 wait_until(deadline)
-            else:
-                self.count("overruns")
+            elif self.step_on_answer and late < period:
                 # Composed, less than a period late: the controller's answer is one pass
                 # over the ready events away; taken late, it is the torque for the state
-                # that is (control_loop.spin_until). Further behind, the loop catches up
-                # first (each period of the catch-up then misses: held, then braked), or
-                # it would never catch up while a period's work is close to its length.
-                if self.step_on_answer and late < period:
-                    wait_until(deadline)
+                # that is (control_loop.spin_until), where a held one is not.
+                wait_until(deadline)
             with self.lock:
                 if not self.active:        # deactivated while waiting: this step waits too
                     continue
