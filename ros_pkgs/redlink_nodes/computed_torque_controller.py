@@ -133,7 +133,6 @@ class ComputedTorqueControllerNode(ManagedNode):
         self.lockstep = cfg["sim.mode"] == "lockstep"
         self.names = cv.joint_names(self.n)
         self.setpoints = SetpointBuffer()
-        self.latest_setpoint = None
         self.pending_state = None
         self.step_ns = sc.stamp_ns(1, self.dt)
         self.last_answered = -1            # stamp of the last state answered (ns)
@@ -166,7 +165,7 @@ class ComputedTorqueControllerNode(ManagedNode):
 
     def drop_model(self) -> None:
         self.mechanism = self.controller = self.modes = self.guard = None
-        self.setpoints, self.latest_setpoint, self.pending_state = SetpointBuffer(), None, None
+        self.setpoints, self.pending_state = SetpointBuffer(), None
 
     def activate_node(self) -> None:
         """Track again: from a hold, the next setpoints are approached from it at rest."""
@@ -224,8 +223,6 @@ class ComputedTorqueControllerNode(ManagedNode):
             return self._drop("setpoints", "duplicate")        # the first setpoint of a step stands
         sp = (stamp, q_des, qd_des, qdd_des)
         self.setpoints.add(sp)
-        if self.latest_setpoint is None or stamp >= self.latest_setpoint[0]:
-            self.latest_setpoint = sp
         self._try_pending()
 
     def _try_pending(self) -> None:
@@ -259,7 +256,7 @@ class ComputedTorqueControllerNode(ManagedNode):
         import time
         if self.first_setpoint_at is None:
             self.first_setpoint_at = time.monotonic()
-        if self.latest_setpoint[0] >= self.prime_ns or time.monotonic() - self.first_setpoint_at > PRIME_WAIT:
+        if self.setpoints.stamps[-1] >= self.prime_ns or time.monotonic() - self.first_setpoint_at > PRIME_WAIT:
             self.prime_timer.cancel()
             self.prime_timer = None
             return True
